@@ -1,5 +1,14 @@
 //! Wavefront OBJ: `v` and `f` records; polygons are fan-triangulated.
+//!
+//! Read: `v x y z [w | r g b]` (anything after xyz is ignored), `f` with
+//! `v`, `v/vt`, `v//vn` and `v/vt/vn` corners, positive (1-based) and
+//! negative (relative to the vertices read so far) indices, `#` comments,
+//! CRLF line ends and `\` line continuation. `vn`, `vt`, `vp`, `g`, `o`,
+//! `s`, `mtllib`, `usemtl`, `l`, `p` and any other record are skipped.
+//! Written: `v` and `f` only, coordinates in Rust's shortest round-trip
+//! decimal form, so `f64` positions survive a write/read exactly.
 
+use super::{line_of, parse_f64, parse_i64, show, tokens};
 use crate::{Error, Location, Result, TriMesh};
 use std::io::Write;
 use std::path::Path;
@@ -7,76 +16,163 @@ use std::path::Path;
 /// Reads an OBJ file (positions and faces; other records are ignored).
 pub fn read_obj(path: impl AsRef<Path>) -> Result<TriMesh> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read_bytes(path)?;
     parse_obj(&bytes, path)
 }
 
 /// Parses OBJ text; `path` is only used in error messages.
+///
+/// Errors name the 1-based line: a malformed or non-finite coordinate, a
+/// face with fewer than three corners, an index of 0 or outside the vertex
+/// list, NUL bytes (binary data).
 pub fn parse_obj(bytes: &[u8], path: &Path) -> Result<TriMesh> {
-    let mut positions: Vec<[f64; 3]> = Vec::new();
-    let mut triangles: Vec<[u32; 3]> = Vec::new();
-    let mut poly: Vec<u32> = Vec::new();
-    for (ln, line) in bytes.split(|&b| b == b'\n').enumerate() {
-        let line_no = ln + 1;
-        let err = |m: String| Error::parse(path, Location::Line(line_no), m);
-        let line = std::str::from_utf8(line).map_err(|_| err("not UTF-8 text".into()))?;
-        let line = line.split('#').next().unwrap_or("");
-        let mut it = line.split_ascii_whitespace();
+    if let Some(pos) = bytes.iter().position(|&b| b == 0) {
+        return Err(Error::parse(
+            path,
+            Location::Line(line_of(bytes, pos)),
+            "NUL byte: binary data, not OBJ text",
+        ));
+    }
+    let mut st = ObjState {
+        positions: Vec::with_capacity(bytes.len() / 64),
+        triangles: Vec::with_capacity(bytes.len() / 32),
+        poly: Vec::new(),
+        max_index: None,
+    };
+    let mut joined: Vec<u8> = Vec::new();
+    let mut joined_start = 0usize;
+    for (ln, raw) in bytes.split(|&b| b == b'\n').enumerate() {
+        let line = raw.strip_suffix(b"\r").unwrap_or(raw);
+        let continued = line.last() == Some(&b'\\');
+        if continued || !joined.is_empty() {
+            if joined.is_empty() {
+                joined_start = ln + 1;
+            }
+            let body = if continued {
+                &line[..line.len() - 1]
+            } else {
+                line
+            };
+            joined.extend_from_slice(body);
+            joined.push(b' ');
+            if continued {
+                continue;
+            }
+            let logical = std::mem::take(&mut joined);
+            st.line(&logical, joined_start)
+                .map_err(|m| Error::parse(path, Location::Line(joined_start), m))?;
+        } else {
+            st.line(line, ln + 1)
+                .map_err(|m| Error::parse(path, Location::Line(ln + 1), m))?;
+        }
+    }
+    if !joined.is_empty() {
+        let logical = std::mem::take(&mut joined);
+        st.line(&logical, joined_start)
+            .map_err(|m| Error::parse(path, Location::Line(joined_start), m))?;
+    }
+    let n = st.positions.len();
+    if let Some((i, line)) = st.max_index
+        && i as usize >= n
+    {
+        return Err(Error::parse(
+            path,
+            Location::Line(line),
+            format!(
+                "face index {} out of range (the file has {n} vertices)",
+                i + 1
+            ),
+        ));
+    }
+    TriMesh::new(st.positions, st.triangles)
+        .map_err(|e| Error::parse(path, Location::File, e.to_string()))
+}
+
+struct ObjState {
+    positions: Vec<[f64; 3]>,
+    triangles: Vec<[u32; 3]>,
+    poly: Vec<u32>,
+    /// Largest 0-based positive index and its line, checked once all
+    /// vertices are known (positive indices may refer forward).
+    max_index: Option<(u32, usize)>,
+}
+
+impl ObjState {
+    fn line(&mut self, line: &[u8], line_no: usize) -> std::result::Result<(), String> {
+        let line = match line.iter().position(|&b| b == b'#') {
+            Some(c) => &line[..c],
+            None => line,
+        };
+        let mut it = tokens(line);
         match it.next() {
-            Some("v") => {
+            Some(b"v") => {
                 let mut p = [0.0; 3];
                 for c in &mut p {
                     let tok = it
                         .next()
-                        .ok_or_else(|| err("vertex with fewer than 3 coordinates".into()))?;
-                    *c = tok
-                        .parse::<f64>()
-                        .map_err(|_| err(format!("bad coordinate {tok:?}")))?;
-                    if !c.is_finite() {
-                        return Err(err(format!("non-finite coordinate {tok:?}")));
-                    }
+                        .ok_or_else(|| "vertex with fewer than 3 coordinates".to_string())?;
+                    *c = parse_f64(tok)?;
                 }
-                positions.push(p);
+                self.positions.push(p);
             }
-            Some("f") => {
-                poly.clear();
+            Some(b"f") => {
+                self.poly.clear();
+                let n = self.positions.len() as i64;
                 for tok in it {
-                    let idx = tok.split('/').next().unwrap_or("");
-                    let i: i64 = idx
-                        .parse()
-                        .map_err(|_| err(format!("bad face index {tok:?}")))?;
-                    let n = positions.len() as i64;
-                    let abs = if i > 0 { i - 1 } else { n + i };
-                    if i == 0 || abs < 0 || abs >= n {
-                        return Err(err(format!(
-                            "face index {i} out of range (there are {n} vertices so far)"
-                        )));
+                    let first = tok.split(|&b| b == b'/').next().unwrap_or(tok);
+                    let i =
+                        parse_i64(first).ok_or_else(|| format!("bad face corner {}", show(tok)))?;
+                    let abs = if i > 0 {
+                        i - 1
+                    } else if i < 0 {
+                        n + i
+                    } else {
+                        return Err("face index 0 (OBJ indices start at 1)".into());
+                    };
+                    if abs < 0 {
+                        return Err(format!(
+                            "relative face index {i} out of range ({n} vertices so far)"
+                        ));
                     }
-                    poly.push(abs as u32);
+                    if abs > u32::MAX as i64 - 1 {
+                        return Err(format!("face index {i} exceeds the u32 range"));
+                    }
+                    let abs = abs as u32;
+                    if self.max_index.is_none_or(|(m, _)| abs > m) {
+                        self.max_index = Some((abs, line_no));
+                    }
+                    self.poly.push(abs);
                 }
-                if poly.len() < 3 {
-                    return Err(err(format!("face with {} vertices", poly.len())));
+                if self.poly.len() < 3 {
+                    return Err(format!(
+                        "face with {} corners (at least 3 needed)",
+                        self.poly.len()
+                    ));
                 }
-                for k in 1..poly.len() - 1 {
-                    triangles.push([poly[0], poly[k], poly[k + 1]]);
+                let p = &self.poly;
+                for k in 1..p.len() - 1 {
+                    self.triangles.push([p[0], p[k], p[k + 1]]);
                 }
             }
             _ => {}
         }
+        Ok(())
     }
-    TriMesh::new(positions, triangles).map_err(|e| Error::parse(path, Location::File, e.to_string()))
 }
 
 /// Writes positions and triangles as OBJ (`v x y z`, `f a b c`, 1-based),
 /// with full `f64` round-trip precision.
 pub fn write_obj(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<()> {
-    super::write_atomic(path, |w| {
-        for p in mesh.positions() {
-            writeln!(w, "v {} {} {}", p[0], p[1], p[2])?;
-        }
-        for t in mesh.triangles() {
-            writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
-        }
-        Ok(())
-    })
+    super::write_atomic(path, |w| write_obj_to(w, mesh))
+}
+
+/// Writes OBJ text to any writer (what [`write_obj`] puts in the file).
+pub fn write_obj_to(w: &mut dyn Write, mesh: &TriMesh) -> std::io::Result<()> {
+    for p in mesh.positions() {
+        writeln!(w, "v {} {} {}", p[0], p[1], p[2])?;
+    }
+    for t in mesh.triangles() {
+        writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
+    }
+    Ok(())
 }
