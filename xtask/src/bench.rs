@@ -26,7 +26,27 @@ struct Row {
     inputs: &'static [&'static str],
 }
 
-const ROWS: &[Row] = &[];
+const ROWS: &[Row] = &[
+    Row {
+        name: "obj-parse",
+        what: "OBJ parse of crane frame 0 from memory (vs trimesh.load)",
+        package: "cagecap-geom",
+        target: "io",
+        id: "io/obj_parse_crane0",
+        peer: "obj_parse.py",
+        inputs: &["dataset:crane:0"],
+    },
+    Row {
+        name: "sequence-stream",
+        what: "stream the 175 crane OBJ frames from disk (vs trimesh.load per frame)",
+        package: "cagecap-geom",
+        target: "io",
+        id: "io/sequence_crane",
+        peer: "sequence_stream.py",
+        // usize::MAX as the frame selects the dataset folder itself.
+        inputs: &["dataset:crane:18446744073709551615"],
+    },
+];
 
 pub fn run(args: &[String]) -> Result<(), String> {
     if args.iter().any(|a| a == "--list") {

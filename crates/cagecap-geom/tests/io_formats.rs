@@ -515,3 +515,17 @@ fn sequence_order_lazy_frames_and_connectivity_errors() {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
+
+#[test]
+fn ply_property_less_element_with_huge_count_is_instant() {
+    let text = b"ply\nformat binary_little_endian 1.0\nelement nothing 999999999999999999\n\
+element vertex 3\nproperty double x\nproperty double y\nproperty double z\nend_header\n";
+    let mut bytes = text.to_vec();
+    for v in [[0.0f64, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+        for c in v {
+            bytes.extend(c.to_le_bytes());
+        }
+    }
+    let m = ply::parse_ply(&bytes, Path::new("t.ply")).unwrap();
+    assert_eq!((m.vertex_count(), m.face_count()), (3, 0));
+}

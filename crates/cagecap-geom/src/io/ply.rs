@@ -451,6 +451,11 @@ fn read_body<B: Body>(
         } else if flist.is_some() {
             data.triangles.reserve(cap);
         }
+        if el.props.is_empty() {
+            // Instances without properties occupy no bytes; a huge count must
+            // not become a long empty loop.
+            continue;
+        }
         for row in 0..el.count {
             let err_at = |b: &B, m: String| {
                 Error::parse(path, b.location(), format!("{} {row}: {m}", el.name))
