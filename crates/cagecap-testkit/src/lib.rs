@@ -71,7 +71,11 @@ pub fn dataset(name: &str) -> Option<PathBuf> {
     std::fs::create_dir_all(&cache).unwrap();
     // Unpack into a private folder, then rename: concurrent test processes
     // never see a half-unpacked dataset.
-    let tmp = cache.join(format!(".{name}.{}.{:?}", std::process::id(), std::thread::current().id()));
+    let tmp = cache.join(format!(
+        ".{name}.{}.{:?}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).unwrap();
     let file = std::fs::File::open(&archive).unwrap();
@@ -162,7 +166,11 @@ def out(v):\n    sys.stdout.write('\\n' + json.dumps(v, default=lambda o: o.toli
             String::from_utf8_lossy(&output.stderr)
         );
         let stdout = String::from_utf8_lossy(&output.stdout);
-        let last = stdout.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+        let last = stdout
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("");
         serde_json::from_str(last)
             .unwrap_or_else(|e| panic!("oracle printed no JSON ({e}): {stdout}"))
     }

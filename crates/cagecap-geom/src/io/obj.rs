@@ -64,7 +64,8 @@ pub fn parse_obj(bytes: &[u8], path: &Path) -> Result<TriMesh> {
             _ => {}
         }
     }
-    TriMesh::new(positions, triangles).map_err(|e| Error::parse(path, Location::File, e.to_string()))
+    TriMesh::new(positions, triangles)
+        .map_err(|e| Error::parse(path, Location::File, e.to_string()))
 }
 
 /// Writes positions and triangles as OBJ (`v x y z`, `f a b c`, 1-based),
