@@ -94,7 +94,11 @@ pub fn normalized_uniform_laplacian(topology: &Topology) -> SparseMatrix {
 fn half_cotangents(p: [[f64; 3]; 3]) -> Option<[f64; 3]> {
     let [a, b, c] = p.map(v3);
     // Squared side lengths, numbered as the opposite corner.
-    let l2 = [(c - b).length_squared(), (a - c).length_squared(), (b - a).length_squared()];
+    let l2 = [
+        (c - b).length_squared(),
+        (a - c).length_squared(),
+        (b - a).length_squared(),
+    ];
     let dbl_area = (b - a).cross(c - a).length();
     if !(dbl_area > f64::EPSILON * (l2[0] + l2[1] + l2[2])) {
         return None;
@@ -127,7 +131,10 @@ pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
 /// [`cotangent_laplacian`] for another frame of an animation: the
 /// connectivity of `topology` with `positions` (one per vertex), without
 /// rebuilding the topology.
-pub fn cotangent_laplacian_with(topology: &Topology, positions: &[[f64; 3]]) -> Result<SparseMatrix> {
+pub fn cotangent_laplacian_with(
+    topology: &Topology,
+    positions: &[[f64; 3]],
+) -> Result<SparseMatrix> {
     if positions.len() != topology.vertex_count() {
         return Err(Error::Invalid(format!(
             "cotangent Laplacian: {} positions for a topology of {} vertices",
@@ -168,7 +175,11 @@ pub fn mass_matrix(mesh: &TriMesh) -> Vec<f64> {
             continue;
         };
         let [a, b, cc] = corners.map(v3);
-        let l2 = [(cc - b).length_squared(), (a - cc).length_squared(), (b - a).length_squared()];
+        let l2 = [
+            (cc - b).length_squared(),
+            (a - cc).length_squared(),
+            (b - a).length_squared(),
+        ];
         let area = 0.5 * (b - a).cross(cc - a).length();
         // cot θ_i < 0 ⇔ θ_i obtuse.
         let obtuse = (0..3).find(|&i| c[i] < 0.0);

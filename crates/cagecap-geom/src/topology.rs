@@ -172,8 +172,8 @@ impl Topology {
             3 * f as usize + t.iter().position(|&x| x == v).unwrap()
         };
         for (e, &[a, b]) in edges.iter().enumerate() {
-            let faces = &edge_face_list
-                [edge_face_offsets[e] as usize..edge_face_offsets[e + 1] as usize];
+            let faces =
+                &edge_face_list[edge_face_offsets[e] as usize..edge_face_offsets[e + 1] as usize];
             for w in faces.windows(2) {
                 for v in [a, b] {
                     corners.union(corner_of(w[0], v), corner_of(w[1], v));
@@ -265,7 +265,10 @@ impl Topology {
 
     /// Number of faces incident to each edge.
     pub fn edge_face_counts(&self) -> Vec<u32> {
-        self.edge_face_offsets.windows(2).map(|w| w[1] - w[0]).collect()
+        self.edge_face_offsets
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .collect()
     }
 
     /// For face `f`, the edge opposite each corner: `face_edges(f)[i]` joins
