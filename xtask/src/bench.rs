@@ -26,7 +26,15 @@ struct Row {
     inputs: &'static [&'static str],
 }
 
-const ROWS: &[Row] = &[];
+const ROWS: &[Row] = &[Row {
+    name: "cotmatrix",
+    what: "cotangent Laplacian, crane frame 0 (vs igl.cotmatrix)",
+    package: "cagecap-geom",
+    target: "laplacian",
+    id: "laplacian/cotangent_crane",
+    peer: "cotmatrix.py",
+    inputs: &["dataset:crane:0"],
+}];
 
 pub fn run(args: &[String]) -> Result<(), String> {
     if args.iter().any(|a| a == "--list") {
