@@ -1,1 +1,840 @@
-//! (being written)
+//! Spatial queries over the triangles of a mesh: closest point, ray casts and
+//! inside/outside by the generalized winding number.
+//!
+//! [`TriangleBvh`] is a binary bounding volume hierarchy whose *topology* is
+//! built by the [obvhs] PLOC builder (Meister & Bittner 2018, "Parallel
+//! Locally-Ordered Clustering for Bounding Volume Hierarchy Construction")
+//! from `f32` triangle boxes rounded outward, and whose boxes are then refit
+//! in `f64` from the exact triangle corners. Every query therefore prunes with
+//! exact `f64` boxes and evaluates the exact `f64` primitive tests: the results
+//! do not depend on `f32` rounding, nor on the tree's shape (ties are broken by
+//! the smaller face index).
+//!
+//! Used across the book for sparse constraints and registration (closest
+//! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
+
+use crate::{Error, Result, TriMesh};
+use obvhs::{BvhBuildParams, aabb::Aabb, bvh2::builder::build_bvh2};
+use rayon::prelude::*;
+use std::f64::consts::PI;
+
+/// A point of the surface closest to a query: see [`TriangleBvh::closest_point`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClosestPoint {
+    /// Euclidean distance from the query to [`point`](Self::point).
+    pub distance: f64,
+    /// The closest surface point.
+    pub point: [f64; 3],
+    /// Index of the face holding it (the smallest index among equally close faces).
+    pub face: u32,
+    /// Barycentric coordinates of `point` in `face`'s corners (sum to 1, each in `[0, 1]`).
+    pub bary: [f64; 3],
+}
+
+/// A ray–triangle intersection: see [`TriangleBvh::ray_cast`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayHit {
+    /// Ray parameter: the hit is at `origin + t * dir` (in units of `|dir|`).
+    pub t: f64,
+    /// Index of the face hit.
+    pub face: u32,
+    /// Barycentric coordinates of the hit in `face`'s corners.
+    pub bary: [f64; 3],
+}
+
+/// One node of the hierarchy, boxes in exact `f64`.
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    min: [f64; 3],
+    max: [f64; 3],
+    /// Inner node: index of the first child (the second is `first + 1`).
+    /// Leaf: index of the first triangle in [`TriangleBvh::tris`].
+    first: u32,
+    /// Number of triangles; 0 for an inner node.
+    count: u32,
+}
+
+/// Far-field data of a node for the fast winding number (Barill et al. 2018).
+#[derive(Debug, Clone, Copy)]
+struct FarField {
+    /// Σ area·normal of the node's triangles (half the sum of cross products).
+    area_normal: [f64; 3],
+    /// Area-weighted centroid of the node's triangles (the expansion centre p̃).
+    center: [f64; 3],
+    /// Radius of a ball around `center` holding the node's box.
+    radius: f64,
+    /// First moment M = Σ a_f (c_f − p̃) ⊗ n_f (c_f the face centroid): the
+    /// second-order term of the expansion.
+    moment: [[f64; 3]; 3],
+}
+
+/// A node whose centre is farther than `FAR_FIELD_RATIO × radius` from the
+/// query uses the dipole approximation; nearer nodes are opened. Barill et al.
+/// use β = 2 with a second-order expansion; the first-order expansion here
+/// needs a larger ratio for the same accuracy (errors below 1e-3 on the test
+/// shapes, measured in `tests/bvh.rs`).
+const FAR_FIELD_RATIO: f64 = 4.0;
+
+/// Relative tolerance of the ray–triangle barycentric bounds, so that a ray
+/// through an edge shared by two triangles hits at least one of them.
+const RAY_EDGE_TOLERANCE: f64 = 1e-12;
+
+/// A bounding volume hierarchy over the triangles of a [`TriMesh`], answering
+/// closest-point, ray and inside/outside queries exactly in `f64`.
+///
+/// Built once per frame (≈ milliseconds for 20 000 triangles); queries are
+/// `&self` and can run from many threads. It keeps its own copy of the
+/// triangle corners, so the mesh may be dropped or changed afterwards (the
+/// face indices returned still refer to the mesh it was built from).
+#[derive(Debug, Clone)]
+pub struct TriangleBvh {
+    nodes: Vec<Node>,
+    far: Vec<FarField>,
+    /// Triangle corners in leaf order.
+    tris: Vec<[[f64; 3]; 3]>,
+    /// Original face index of each entry of `tris`.
+    faces: Vec<u32>,
+    /// Depth of the tree (root = 1), bounding traversal stacks.
+    depth: usize,
+}
+
+impl TriangleBvh {
+    /// Builds the hierarchy over every face of `mesh` (degenerate faces
+    /// included: they are closest points like any other and never hit by rays).
+    ///
+    /// Errors when the mesh has no faces.
+    pub fn new(mesh: &TriMesh) -> Result<Self> {
+        let m = mesh.face_count();
+        if m == 0 {
+            return Err(Error::Invalid(
+                "cannot build a triangle BVH over a mesh with no faces".into(),
+            ));
+        }
+        let corners: Vec<[[f64; 3]; 3]> = (0..m).map(|f| mesh.face_corners(f)).collect();
+        let boxes: Vec<Aabb> = corners.par_iter().map(|t| outward_f32_box(t)).collect();
+        let bvh2 = build_bvh2(
+            &boxes,
+            BvhBuildParams::fast_build(),
+            &mut std::time::Duration::default(),
+        );
+
+        // Re-lay the tree out depth first with siblings adjacent, gathering the
+        // triangles of each leaf contiguously, then refit in f64.
+        let mut out = TriangleBvh {
+            nodes: Vec::with_capacity(bvh2.nodes.len()),
+            far: Vec::new(),
+            tris: Vec::with_capacity(m),
+            faces: Vec::with_capacity(m),
+            depth: 0,
+        };
+        out.nodes.push(Node {
+            min: [0.0; 3],
+            max: [0.0; 3],
+            first: 0,
+            count: 0,
+        });
+        // (obvhs node, our node, depth)
+        let mut stack = vec![(0usize, 0usize, 1usize)];
+        while let Some((src, dst, depth)) = stack.pop() {
+            out.depth = out.depth.max(depth);
+            let n = &bvh2.nodes[src];
+            if n.is_leaf() {
+                let start = out.tris.len();
+                for k in n.first_index..n.first_index + n.prim_count {
+                    let face = bvh2.primitive_indices[k as usize];
+                    out.tris.push(corners[face as usize]);
+                    out.faces.push(face);
+                }
+                out.nodes[dst].first = start as u32;
+                out.nodes[dst].count = n.prim_count;
+            } else {
+                let child = out.nodes.len();
+                out.nodes[dst].first = child as u32;
+                let blank = out.nodes[dst];
+                out.nodes.push(blank);
+                out.nodes.push(blank);
+                stack.push((n.first_index as usize, child, depth + 1));
+                stack.push((n.first_index as usize + 1, child + 1, depth + 1));
+            }
+        }
+        debug_assert_eq!(out.tris.len(), m, "every face in exactly one leaf");
+        out.far = vec![
+            FarField {
+                area_normal: [0.0; 3],
+                center: [0.0; 3],
+                radius: 0.0,
+                moment: [[0.0; 3]; 3],
+            };
+            out.nodes.len()
+        ];
+        out.refit(0);
+        Ok(out)
+    }
+
+    /// Number of triangles indexed.
+    pub fn face_count(&self) -> usize {
+        self.tris.len()
+    }
+
+    /// Refits node `i` from its triangles or children: exact `f64` box, area
+    /// vector, area-weighted centroid; returns the node's total area.
+    fn refit(&mut self, i: usize) -> f64 {
+        let node = self.nodes[i];
+        let (min, max, area_normal, weighted, area);
+        // Σ c_f ⊗ a_f n_f about the origin; centred below.
+        let mut s = [[0.0; 3]; 3];
+        if node.count > 0 {
+            let mut lo = [f64::INFINITY; 3];
+            let mut hi = [f64::NEG_INFINITY; 3];
+            let mut an = [0.0; 3];
+            let mut wc = [0.0; 3];
+            let mut a = 0.0;
+            for t in &self.tris[node.first as usize..(node.first + node.count) as usize] {
+                for c in t {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(c[k]);
+                        hi[k] = hi[k].max(c[k]);
+                    }
+                }
+                let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
+                let ta = 0.5 * norm(n);
+                let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
+                for k in 0..3 {
+                    an[k] += 0.5 * n[k];
+                    wc[k] += ta * c[k];
+                    for j in 0..3 {
+                        s[k][j] += c[k] * 0.5 * n[j];
+                    }
+                }
+                a += ta;
+            }
+            (min, max, area_normal, weighted, area) = (lo, hi, an, wc, a);
+        } else {
+            let l = node.first as usize;
+            let al = self.refit(l);
+            let ar = self.refit(l + 1);
+            let (a, b) = (self.nodes[l], self.nodes[l + 1]);
+            let (fa, fb) = (self.far[l], self.far[l + 1]);
+            let mut lo = [0.0; 3];
+            let mut hi = [0.0; 3];
+            let mut an = [0.0; 3];
+            let mut wc = [0.0; 3];
+            for k in 0..3 {
+                lo[k] = a.min[k].min(b.min[k]);
+                hi[k] = a.max[k].max(b.max[k]);
+                an[k] = fa.area_normal[k] + fb.area_normal[k];
+                wc[k] = al * fa.center[k] + ar * fb.center[k];
+                for j in 0..3 {
+                    s[k][j] = fa.moment[k][j]
+                        + fa.center[k] * fa.area_normal[j]
+                        + fb.moment[k][j]
+                        + fb.center[k] * fb.area_normal[j];
+                }
+            }
+            (min, max, area_normal, weighted, area) = (lo, hi, an, wc, al + ar);
+        }
+        let center = if area > 0.0 {
+            weighted.map(|w| w / area)
+        } else {
+            [0, 1, 2].map(|k| 0.5 * (min[k] + max[k]))
+        };
+        // Radius: the farthest corner for a leaf; for an inner node the
+        // smaller of the farthest box corner and the children's spheres.
+        let radius = if node.count > 0 {
+            let tris = &self.tris[node.first as usize..(node.first + node.count) as usize];
+            tris.iter()
+                .flat_map(|t| t.iter())
+                .map(|&c| norm(sub(c, center)))
+                .fold(0.0, f64::max)
+        } else {
+            let mut r2 = 0.0;
+            for k in 0..3 {
+                let d = (center[k] - min[k]).abs().max((max[k] - center[k]).abs());
+                r2 += d * d;
+            }
+            let l = node.first as usize;
+            let spheres =
+                [l, l + 1].map(|c| norm(sub(self.far[c].center, center)) + self.far[c].radius);
+            r2.sqrt().min(spheres[0].max(spheres[1]))
+        };
+        self.nodes[i].min = min;
+        self.nodes[i].max = max;
+        let mut moment = s;
+        for k in 0..3 {
+            for j in 0..3 {
+                moment[k][j] -= center[k] * area_normal[j];
+            }
+        }
+        self.far[i] = FarField {
+            area_normal,
+            center,
+            radius,
+            moment,
+        };
+        area
+    }
+
+    /// The point of the surface closest to `p`, with its face and barycentric
+    /// coordinates; `None` when `p` is not finite.
+    ///
+    /// Exact point–triangle distance by the Voronoi-region method of Ericson,
+    /// *Real-Time Collision Detection* (2005) §5.1.5, in `f64`, with a
+    /// nearest-child-first traversal pruned by the exact squared distance to
+    /// each node's box. Among equally close faces the smallest index wins.
+    /// Used for the closest-point constraints of §2.3.3 and the ICP-like
+    /// registration of §4.3.
+    pub fn closest_point(&self, p: [f64; 3]) -> Option<ClosestPoint> {
+        if !p.iter().all(|c| c.is_finite()) {
+            return None;
+        }
+        let mut best_d2 = f64::INFINITY;
+        let mut best: Option<(u32, [f64; 3], [f64; 3])> = None;
+        let mut stack: Vec<(u32, f64)> = Vec::with_capacity(self.depth + 2);
+        stack.push((0, box_distance2(&self.nodes[0], p)));
+        while let Some((i, d2)) = stack.pop() {
+            if d2 > best_d2 {
+                continue;
+            }
+            let node = &self.nodes[i as usize];
+            if node.count > 0 {
+                for k in node.first..node.first + node.count {
+                    let (q, bary) = closest_point_on_triangle(p, self.tris[k as usize]);
+                    let e = sub(q, p);
+                    let qd2 = dot(e, e);
+                    let face = self.faces[k as usize];
+                    let better = match best {
+                        None => true,
+                        Some((bf, _, _)) => qd2 < best_d2 || (qd2 == best_d2 && face < bf),
+                    };
+                    if better {
+                        best_d2 = qd2;
+                        best = Some((face, q, bary));
+                    }
+                }
+            } else {
+                let l = node.first;
+                let dl = box_distance2(&self.nodes[l as usize], p);
+                let dr = box_distance2(&self.nodes[l as usize + 1], p);
+                // Push the farther child first so the nearer one is popped next.
+                if dl <= dr {
+                    stack.push((l + 1, dr));
+                    stack.push((l, dl));
+                } else {
+                    stack.push((l, dl));
+                    stack.push((l + 1, dr));
+                }
+            }
+        }
+        best.map(|(face, point, bary)| ClosestPoint {
+            distance: best_d2.sqrt(),
+            point,
+            face,
+            bary,
+        })
+    }
+
+    /// [`closest_point`](Self::closest_point) for many points, in parallel
+    /// (rayon); the result does not depend on the thread count.
+    pub fn closest_points(&self, points: &[[f64; 3]]) -> Vec<Option<ClosestPoint>> {
+        points.par_iter().map(|&p| self.closest_point(p)).collect()
+    }
+
+    /// The first face hit by the ray `origin + t·dir`, `0 ≤ t ≤ t_max`;
+    /// `None` on a miss or a non-finite or zero ray.
+    ///
+    /// Möller & Trumbore (1997), "Fast, minimum storage ray–triangle
+    /// intersection", in `f64`, with barycentric bounds widened by a relative
+    /// 1e-12 so a ray through an edge or vertex shared by several triangles
+    /// hits at least one of them (it may report either; among equal `t` the
+    /// smallest face index wins). Triangles parallel to the ray are never hit.
+    pub fn ray_cast(&self, origin: [f64; 3], dir: [f64; 3], t_max: f64) -> Option<RayHit> {
+        let ray = Ray::new(origin, dir, t_max)?;
+        let mut best: Option<RayHit> = None;
+        let mut limit = t_max;
+        let mut stack: Vec<(u32, f64)> = Vec::with_capacity(self.depth + 2);
+        if let Some(t) = ray.box_entry(&self.nodes[0], limit) {
+            stack.push((0, t));
+        }
+        while let Some((i, t_enter)) = stack.pop() {
+            if t_enter > limit {
+                continue;
+            }
+            let node = &self.nodes[i as usize];
+            if node.count > 0 {
+                for k in node.first..node.first + node.count {
+                    if let Some((t, bary)) =
+                        ray_triangle_intersection(origin, dir, self.tris[k as usize])
+                    {
+                        let face = self.faces[k as usize];
+                        let better = t <= limit
+                            && match best {
+                                None => true,
+                                Some(b) => t < b.t || (t == b.t && face < b.face),
+                            };
+                        if better {
+                            limit = t;
+                            best = Some(RayHit { t, face, bary });
+                        }
+                    }
+                }
+            } else {
+                let l = node.first;
+                let tl = ray.box_entry(&self.nodes[l as usize], limit);
+                let tr = ray.box_entry(&self.nodes[l as usize + 1], limit);
+                match (tl, tr) {
+                    (Some(a), Some(b)) if a <= b => {
+                        stack.push((l + 1, b));
+                        stack.push((l, a));
+                    }
+                    (Some(a), Some(b)) => {
+                        stack.push((l, a));
+                        stack.push((l + 1, b));
+                    }
+                    (Some(a), None) => stack.push((l, a)),
+                    (None, Some(b)) => stack.push((l + 1, b)),
+                    (None, None) => {}
+                }
+            }
+        }
+        best
+    }
+
+    /// Every face hit by the ray `origin + t·dir`, `0 ≤ t ≤ t_max`, sorted by
+    /// `t` then face index (same intersection test as
+    /// [`ray_cast`](Self::ray_cast)). A ray through an edge shared by two faces
+    /// may list both, at the same `t`.
+    pub fn ray_cast_all(&self, origin: [f64; 3], dir: [f64; 3], t_max: f64) -> Vec<RayHit> {
+        let mut hits = Vec::new();
+        let Some(ray) = Ray::new(origin, dir, t_max) else {
+            return hits;
+        };
+        let mut stack: Vec<u32> = Vec::with_capacity(self.depth + 2);
+        stack.push(0);
+        while let Some(i) = stack.pop() {
+            let node = &self.nodes[i as usize];
+            if ray.box_entry(node, t_max).is_none() {
+                continue;
+            }
+            if node.count > 0 {
+                for k in node.first..node.first + node.count {
+                    if let Some((t, bary)) =
+                        ray_triangle_intersection(origin, dir, self.tris[k as usize])
+                        && t <= t_max
+                    {
+                        hits.push(RayHit {
+                            t,
+                            face: self.faces[k as usize],
+                            bary,
+                        });
+                    }
+                }
+            } else {
+                stack.push(node.first + 1);
+                stack.push(node.first);
+            }
+        }
+        hits.sort_by(|a, b| a.t.total_cmp(&b.t).then(a.face.cmp(&b.face)));
+        hits
+    }
+
+    /// Generalized winding number of the surface at `p` (NaN when `p` is not
+    /// finite): 1 inside and 0 outside a closed, outward-oriented surface, −1
+    /// inside an inward-oriented one, and a smooth measure of insideness for
+    /// open or self-intersecting surfaces.
+    ///
+    /// w(p) = Σ_f Ω_f(p) / 4π (Jacobson, Kavan & Sorkine-Hornung 2013, "Robust
+    /// inside-outside segmentation using generalized winding numbers"), each
+    /// triangle's signed solid angle Ω_f by Van Oosterom & Strackee (1983),
+    /// see [`triangle_solid_angle`]. Evaluated hierarchically after Barill et
+    /// al. 2018, "Fast winding numbers for soups and clouds": a node whose
+    /// area-weighted centre p̃ is farther than 3× its radius contributes its
+    /// dipole term (p̃ − p)·N / (4π |p̃ − p|³), N = Σ a_f n_f; nearer nodes are
+    /// opened down to exact per-triangle sums, so the triangles near `p` are
+    /// always summed exactly.
+    pub fn winding_number(&self, p: [f64; 3]) -> f64 {
+        if !p.iter().all(|c| c.is_finite()) {
+            return f64::NAN;
+        }
+        let mut sum = 0.0;
+        let mut stack: Vec<u32> = Vec::with_capacity(self.depth + 2);
+        stack.push(0);
+        while let Some(i) = stack.pop() {
+            let node = &self.nodes[i as usize];
+            let far = &self.far[i as usize];
+            let d = sub(far.center, p);
+            let dist2 = dot(d, d);
+            if dist2 > (FAR_FIELD_RATIO * far.radius).powi(2) {
+                sum += far_field(far, d, dist2);
+                continue;
+            }
+            if node.count > 0 {
+                for k in node.first..node.first + node.count {
+                    sum += triangle_solid_angle(p, self.tris[k as usize]);
+                }
+            } else {
+                stack.push(node.first + 1);
+                stack.push(node.first);
+            }
+        }
+        sum / (4.0 * PI)
+    }
+
+    /// Whether `p` is inside the surface: [`winding_number`](Self::winding_number)
+    /// ≥ ½ (Jacobson et al. 2013). `false` for a non-finite `p`. Robust to
+    /// small holes and self-intersections; for an inward-oriented surface
+    /// nothing is inside.
+    pub fn contains(&self, p: [f64; 3]) -> bool {
+        self.winding_number(p) >= 0.5
+    }
+
+    /// [`contains`](Self::contains) for many points, in parallel (rayon); the
+    /// result does not depend on the thread count.
+    pub fn contains_many(&self, points: &[[f64; 3]]) -> Vec<bool> {
+        points.par_iter().map(|&p| self.contains(p)).collect()
+    }
+}
+
+/// Second-order far-field solid angle of a node seen from p, with
+/// r = p̃ − p (`d`) and ρ = |r|: the Taylor expansion of
+/// Σ_f a_f n_f · (x − p)/|x − p|³ about p̃ (Barill et al. 2018 §3.2),
+/// Ω ≈ r·N/ρ³ + tr(M)/ρ³ − 3 rᵀM r/ρ⁵.
+#[inline]
+fn far_field(far: &FarField, d: [f64; 3], dist2: f64) -> f64 {
+    let inv3 = 1.0 / (dist2 * dist2.sqrt());
+    let m = &far.moment;
+    let trace = m[0][0] + m[1][1] + m[2][2];
+    let mut rmr = 0.0;
+    for k in 0..3 {
+        rmr += d[k] * dot(m[k], d);
+    }
+    inv3 * (dot(d, far.area_normal) + trace - 3.0 * rmr / dist2)
+}
+
+/// Generalized winding number of `mesh` at `p` by the exact sum over every
+/// triangle, Σ_f Ω_f(p) / 4π (Jacobson et al. 2013): O(faces) per point, the
+/// reference that [`TriangleBvh::winding_number`] approximates far away.
+pub fn winding_number_exact(mesh: &TriMesh, p: [f64; 3]) -> f64 {
+    (0..mesh.face_count())
+        .map(|f| triangle_solid_angle(p, mesh.face_corners(f)))
+        .sum::<f64>()
+        / (4.0 * PI)
+}
+
+/// Signed solid angle subtended at `p` by the triangle `t` (positive when `p`
+/// sees its back, i.e. lies on the inner side of a counter-clockwise face).
+///
+/// Van Oosterom & Strackee (1983), "The solid angle of a plane triangle":
+/// with a, b, c the corners relative to `p`,
+/// tan(Ω/2) = a·(b×c) / (|a||b||c| + (a·b)|c| + (b·c)|a| + (c·a)|b|),
+/// evaluated with `atan2` so Ω ∈ (−2π, 2π]. Zero for `p` on the triangle's plane.
+pub fn triangle_solid_angle(p: [f64; 3], t: [[f64; 3]; 3]) -> f64 {
+    let a = sub(t[0], p);
+    let b = sub(t[1], p);
+    let c = sub(t[2], p);
+    let (la, lb, lc) = (norm(a), norm(b), norm(c));
+    let num = dot(a, cross(b, c));
+    let den = la * lb * lc + dot(a, b) * lc + dot(b, c) * la + dot(c, a) * lb;
+    2.0 * num.atan2(den)
+}
+
+/// The point of triangle `t` closest to `p`, and its barycentric coordinates.
+///
+/// Ericson, *Real-Time Collision Detection* (2005) §5.1.5: classify `p`
+/// against the Voronoi regions of the vertices, edges and face and project
+/// accordingly. A degenerate triangle (zero area: repeated or collinear
+/// corners) is treated as the union of its three edges.
+pub fn closest_point_on_triangle(p: [f64; 3], t: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
+    let [a, b, c] = t;
+    let ab = sub(b, a);
+    let ac = sub(c, a);
+    let n = cross(ab, ac);
+    let scale = dot(ab, ab).max(dot(ac, ac)).max(dot(sub(c, b), sub(c, b)));
+    if dot(n, n) <= (1e-14 * scale) * (1e-14 * scale) {
+        return closest_point_on_edges(p, t);
+    }
+    let ap = sub(p, a);
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return (a, [1.0, 0.0, 0.0]);
+    }
+    let bp = sub(p, b);
+    let d3 = dot(ab, bp);
+    let d4 = dot(ac, bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return (b, [0.0, 1.0, 0.0]);
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return (add(a, scale3(ab, v)), [1.0 - v, v, 0.0]);
+    }
+    let cp = sub(p, c);
+    let d5 = dot(ab, cp);
+    let d6 = dot(ac, cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return (c, [0.0, 0.0, 1.0]);
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return (add(a, scale3(ac, w)), [1.0 - w, 0.0, w]);
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return (add(b, scale3(sub(c, b), w)), [0.0, 1.0 - w, w]);
+    }
+    let denom = 1.0 / (va + vb + vc);
+    let v = vb * denom;
+    let w = vc * denom;
+    let u = 1.0 - v - w;
+    let q = add(a, add(scale3(ab, v), scale3(ac, w)));
+    (q, [u, v, w])
+}
+
+/// Closest point on the three edges of a (degenerate) triangle.
+fn closest_point_on_edges(p: [f64; 3], t: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
+    let mut best = (f64::INFINITY, t[0], [1.0, 0.0, 0.0]);
+    for (i, j) in [(0usize, 1usize), (1, 2), (2, 0)] {
+        let e = sub(t[j], t[i]);
+        let len2 = dot(e, e);
+        let s = if len2 > 0.0 {
+            (dot(sub(p, t[i]), e) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let q = add(t[i], scale3(e, s));
+        let d = sub(q, p);
+        let d2 = dot(d, d);
+        if d2 < best.0 {
+            let mut bary = [0.0; 3];
+            bary[i] = 1.0 - s;
+            bary[j] += s;
+            best = (d2, q, bary);
+        }
+    }
+    (best.1, best.2)
+}
+
+/// Intersection of the ray `origin + t·dir`, `t ≥ 0`, with triangle `tri`:
+/// `(t, [1−u−v, u, v])`, or `None` (parallel or missed).
+///
+/// Möller & Trumbore (1997): solve origin + t·dir = a + u(b−a) + v(c−a) by
+/// Cramer's rule with triple products; u, v, 1−u−v are accepted down to a
+/// relative −1e-12 so shared edges are not missed.
+pub fn ray_triangle_intersection(
+    origin: [f64; 3],
+    dir: [f64; 3],
+    tri: [[f64; 3]; 3],
+) -> Option<(f64, [f64; 3])> {
+    let e1 = sub(tri[1], tri[0]);
+    let e2 = sub(tri[2], tri[0]);
+    let pvec = cross(dir, e2);
+    let det = dot(e1, pvec);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let tvec = sub(origin, tri[0]);
+    let u = dot(tvec, pvec) * inv;
+    let lo = -RAY_EDGE_TOLERANCE;
+    let hi = 1.0 + RAY_EDGE_TOLERANCE;
+    if !(lo..=hi).contains(&u) {
+        return None;
+    }
+    let qvec = cross(tvec, e1);
+    let v = dot(dir, qvec) * inv;
+    if v < lo || u + v > hi {
+        return None;
+    }
+    let t = dot(e2, qvec) * inv;
+    if !(t >= 0.0) {
+        return None;
+    }
+    Some((t, [1.0 - u - v, u, v]))
+}
+
+/// A ray prepared for slab tests against `f64` boxes.
+struct Ray {
+    origin: [f64; 3],
+    inv_dir: [f64; 3],
+    /// Axes along which the ray does not move.
+    flat: [bool; 3],
+}
+
+impl Ray {
+    fn new(origin: [f64; 3], dir: [f64; 3], t_max: f64) -> Option<Ray> {
+        let finite = origin.iter().chain(dir.iter()).all(|c| c.is_finite());
+        if !finite || dir == [0.0; 3] || t_max.is_nan() || t_max < 0.0 {
+            return None;
+        }
+        Some(Ray {
+            origin,
+            inv_dir: dir.map(|d| 1.0 / d),
+            flat: dir.map(|d| d == 0.0),
+        })
+    }
+
+    /// Parameter where the ray enters `node`'s box within `[0, t_max]`, or
+    /// `None`. The exit parameter is widened by 1 + 2γ₃ (Pharr, Jakob &
+    /// Humphreys, *PBRT* 3rd ed. §3.9.2) so rounding never loses a box the
+    /// ray grazes.
+    fn box_entry(&self, node: &Node, t_max: f64) -> Option<f64> {
+        const GAMMA3: f64 = 3.0 * f64::EPSILON / (1.0 - 3.0 * f64::EPSILON);
+        let mut t0 = 0.0f64;
+        let mut t1 = t_max;
+        for k in 0..3 {
+            if self.flat[k] {
+                if self.origin[k] < node.min[k] || self.origin[k] > node.max[k] {
+                    return None;
+                }
+                continue;
+            }
+            let a = (node.min[k] - self.origin[k]) * self.inv_dir[k];
+            let b = (node.max[k] - self.origin[k]) * self.inv_dir[k];
+            let (near, far) = if a <= b { (a, b) } else { (b, a) };
+            t0 = t0.max(near);
+            t1 = t1.min(far * (1.0 + 2.0 * GAMMA3));
+        }
+        (t0 <= t1).then_some(t0)
+    }
+}
+
+/// The `f32` box of a triangle, rounded outward so it holds the `f64` corners.
+fn outward_f32_box(t: &[[f64; 3]; 3]) -> Aabb {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for c in t {
+        for k in 0..3 {
+            let x = c[k] as f32;
+            let down = if (x as f64) > c[k] { x.next_down() } else { x };
+            let up = if (x as f64) < c[k] { x.next_up() } else { x };
+            lo[k] = lo[k].min(down);
+            hi[k] = hi[k].max(up);
+        }
+    }
+    Aabb::new(glam::Vec3A::from(lo), glam::Vec3A::from(hi))
+}
+
+/// Squared distance from `p` to `node`'s box (0 inside).
+fn box_distance2(node: &Node, p: [f64; 3]) -> f64 {
+    let mut d2 = 0.0;
+    for k in 0..3 {
+        let d = (node.min[k] - p[k]).max(p[k] - node.max[k]).max(0.0);
+        d2 += d * d;
+    }
+    d2
+}
+
+#[inline]
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline]
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline]
+fn scale3(a: [f64; 3], s: f64) -> [f64; 3] {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline]
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+#[inline]
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tetra() -> TriMesh {
+        // Outward-oriented (counter-clockwise seen from outside).
+        TriMesh::new(
+            vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, 0.0, 1.0],
+            ],
+            vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn empty_mesh_is_an_error() {
+        let m = TriMesh::new(vec![[0.0; 3]], vec![]).unwrap();
+        let e = TriangleBvh::new(&m).unwrap_err();
+        assert!(e.to_string().contains("no faces"), "{e}");
+    }
+
+    #[test]
+    fn tetra_inside_outside_and_sign() {
+        let m = tetra();
+        let bvh = TriangleBvh::new(&m).unwrap();
+        let w = bvh.winding_number([0.1, 0.1, 0.1]);
+        assert!((w - 1.0).abs() < 1e-12, "{w}");
+        let w = bvh.winding_number([2.0, 2.0, 2.0]);
+        assert!(w.abs() < 1e-3, "{w}");
+        assert!(winding_number_exact(&m, [2.0, 2.0, 2.0]).abs() < 1e-12);
+        assert!(bvh.contains([0.2, 0.2, 0.2]));
+        assert!(!bvh.contains([-0.1, 0.2, 0.2]));
+        assert!(!bvh.contains([f64::NAN, 0.0, 0.0]));
+        assert!(bvh.winding_number([f64::INFINITY, 0.0, 0.0]).is_nan());
+    }
+
+    #[test]
+    fn closest_point_regions() {
+        let t = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let (q, b) = closest_point_on_triangle([0.25, 0.25, 3.0], t);
+        assert_eq!(q, [0.25, 0.25, 0.0]);
+        assert!((b[0] - 0.5).abs() < 1e-15 && (b[1] - 0.25).abs() < 1e-15);
+        assert_eq!(closest_point_on_triangle([-1.0, -1.0, 0.0], t).0, [0.0; 3]);
+        assert_eq!(
+            closest_point_on_triangle([2.0, 2.0, 0.0], t).0,
+            [0.5, 0.5, 0.0]
+        );
+        // Degenerate (collinear) triangle: closest point on its segments.
+        let d = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
+        let (q, b) = closest_point_on_triangle([1.5, 1.0, 0.0], d);
+        assert_eq!(q, [1.5, 0.0, 0.0]);
+        let back = [0, 1, 2].map(|k| b[0] * d[0][k] + b[1] * d[1][k] + b[2] * d[2][k]);
+        assert_eq!(back, q);
+        let (q, _) = closest_point_on_triangle([0.0, 5.0, 0.0], [[1.0; 3]; 3]);
+        assert_eq!(q, [1.0; 3]);
+    }
+
+    #[test]
+    fn ray_through_shared_edge_hits() {
+        let m = tetra();
+        let bvh = TriangleBvh::new(&m).unwrap();
+        // Through the edge (1,0,0)-(0,1,0) of faces 0 and 3, from outside.
+        let hit = bvh
+            .ray_cast([0.5, 0.5, -1.0], [0.0, 0.0, 1.0], f64::INFINITY)
+            .expect("edge ray must hit");
+        assert!((hit.t - 1.0).abs() < 1e-12);
+        assert!(
+            bvh.ray_cast([0.5, 0.5, -1.0], [0.0, 0.0, 1.0], 0.5)
+                .is_none()
+        );
+        assert!(bvh.ray_cast([0.0; 3], [0.0; 3], 1.0).is_none());
+        let all = bvh.ray_cast_all([0.2, 0.2, -1.0], [0.0, 0.0, 1.0], f64::INFINITY);
+        assert_eq!(all.len(), 2);
+        assert!(all[0].t < all[1].t);
+        assert_eq!(all[0].face, 0);
+        assert_eq!(all[1].face, 3);
+    }
+}

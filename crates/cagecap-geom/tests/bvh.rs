@@ -1,0 +1,494 @@
+//! TriangleBvh: closest points, rays and winding numbers against trimesh on
+//! crane frame 0 and a generated torus, plus winding-number properties.
+
+use cagecap_geom::TriMesh;
+use cagecap_geom::bvh::{TriangleBvh, closest_point_on_triangle, winding_number_exact};
+use cagecap_geom::geometry::bounding_box;
+use cagecap_testkit::{json, mesh_json};
+use proptest::prelude::*;
+use std::f64::consts::PI;
+
+/// A small deterministic generator (SplitMix64), so the tests need no RNG crate.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn in_box(&mut self, lo: [f64; 3], hi: [f64; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|k| lo[k] + (hi[k] - lo[k]) * self.next())
+    }
+    fn unit(&mut self) -> [f64; 3] {
+        let z = 2.0 * self.next() - 1.0;
+        let a = 2.0 * PI * self.next();
+        let s = (1.0 - z * z).sqrt();
+        [s * a.cos(), s * a.sin(), z]
+    }
+}
+
+/// Outward-oriented icosphere of radius 1 (`subdiv` 4-to-1 refinements).
+fn icosphere(subdiv: usize) -> TriMesh {
+    let t = (1.0 + 5f64.sqrt()) / 2.0;
+    let mut v: Vec<[f64; 3]> = vec![
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ];
+    let mut f: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..subdiv {
+        let mut mid = std::collections::HashMap::new();
+        let mut nf = Vec::new();
+        for [a, b, c] in f {
+            let mut m = |i: u32, j: u32| {
+                *mid.entry((i.min(j), i.max(j))).or_insert_with(|| {
+                    let p = [0, 1, 2].map(|k| 0.5 * (v[i as usize][k] + v[j as usize][k]));
+                    v.push(p);
+                    (v.len() - 1) as u32
+                })
+            };
+            let (ab, bc, ca) = (m(a, b), m(b, c), m(c, a));
+            nf.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+        }
+        f = nf;
+    }
+    for p in &mut v {
+        let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        *p = p.map(|c| c / n);
+    }
+    TriMesh::new(v, f).unwrap()
+}
+
+/// Outward-oriented torus around z: tube radius `r` around a circle of radius `big`.
+fn torus(big: f64, r: f64, nu: usize, nv: usize) -> TriMesh {
+    let mut v = Vec::new();
+    for i in 0..nu {
+        let u = 2.0 * PI * i as f64 / nu as f64;
+        for j in 0..nv {
+            let w = 2.0 * PI * j as f64 / nv as f64;
+            v.push([
+                (big + r * w.cos()) * u.cos(),
+                (big + r * w.cos()) * u.sin(),
+                r * w.sin(),
+            ]);
+        }
+    }
+    let id = |i: usize, j: usize| ((i % nu) * nv + (j % nv)) as u32;
+    let mut f = Vec::new();
+    for i in 0..nu {
+        for j in 0..nv {
+            f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+            f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    TriMesh::new(v, f).unwrap()
+}
+
+fn flipped(m: &TriMesh) -> TriMesh {
+    let f = m.triangles().iter().map(|&[a, b, c]| [a, c, b]).collect();
+    TriMesh::new(m.positions().to_vec(), f).unwrap()
+}
+
+fn crane() -> Option<TriMesh> {
+    let path = cagecap_testkit::dataset_frame("crane", 0)?;
+    Some(cagecap_geom::io::read_mesh(path).unwrap())
+}
+
+fn expanded_box(m: &TriMesh, by: f64) -> ([f64; 3], [f64; 3], f64) {
+    let (lo, hi) = bounding_box(m.positions());
+    let diag = ((0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>()).sqrt();
+    (
+        [0, 1, 2].map(|k| lo[k] - by * (hi[k] - lo[k])),
+        [0, 1, 2].map(|k| hi[k] + by * (hi[k] - lo[k])),
+        diag,
+    )
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+}
+
+#[test]
+fn torus_winding_numbers_inside_outside_flipped() {
+    let m = torus(1.0, 0.35, 64, 32);
+    let bvh = TriangleBvh::new(&m).unwrap();
+    let fb = TriangleBvh::new(&flipped(&m)).unwrap();
+    let mut rng = Rng(7);
+    let mut checked = 0;
+    for _ in 0..2000 {
+        let p = [
+            3.0 * rng.next() - 1.5,
+            3.0 * rng.next() - 1.5,
+            rng.next() - 0.5,
+        ];
+        // Distance to the tube's core circle; the polygon deviates from the
+        // smooth torus by < 0.01, so stay 0.03 clear of it.
+        let rho = (p[0] * p[0] + p[1] * p[1]).sqrt();
+        let s = ((rho - 1.0).powi(2) + p[2] * p[2]).sqrt();
+        if (s - 0.35).abs() < 0.03 {
+            continue;
+        }
+        let expect = if s < 0.35 { 1.0 } else { 0.0 };
+        let w = bvh.winding_number(p);
+        assert!(
+            (w - expect).abs() < WINDING_TOLERANCE,
+            "{p:?}: w = {w}, want {expect}"
+        );
+        assert!((fb.winding_number(p) + expect).abs() < WINDING_TOLERANCE);
+        let e = winding_number_exact(&m, p);
+        assert!(
+            (e - expect).abs() < 1e-9,
+            "{p:?}: exact w = {e}, want {expect}"
+        );
+        assert_eq!(bvh.contains(p), expect == 1.0);
+        assert!(!fb.contains(p));
+        checked += 1;
+    }
+    assert!(checked > 1500);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+    #[test]
+    fn icosphere_winding_number_is_one_inside_zero_outside(
+        dir in prop::array::uniform3(-1.0f64..1.0),
+        radius in 0.0f64..3.0,
+    ) {
+        let n = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+        prop_assume!(n > 1e-3);
+        // The subdivided icosphere lies between radius 0.99 and 1.
+        prop_assume!(!(0.97..=1.02).contains(&radius));
+        let p = dir.map(|c| c / n * radius);
+        let expect = if radius < 0.97 { 1.0 } else { 0.0 };
+        let w = sphere_bvh().0.winding_number(p);
+        prop_assert!((w - expect).abs() < WINDING_TOLERANCE, "w = {} at r = {}", w, radius);
+        let wf = sphere_bvh().1.winding_number(p);
+        prop_assert!((wf + expect).abs() < WINDING_TOLERANCE, "flipped w = {}", wf);
+        prop_assert!(sphere_bvh().0.contains(p) == (expect == 1.0));
+        prop_assert!(!sphere_bvh().1.contains(p));
+    }
+}
+
+fn sphere_bvh() -> &'static (TriangleBvh, TriangleBvh) {
+    static S: std::sync::OnceLock<(TriangleBvh, TriangleBvh)> = std::sync::OnceLock::new();
+    S.get_or_init(|| {
+        let m = icosphere(3);
+        (
+            TriangleBvh::new(&m).unwrap(),
+            TriangleBvh::new(&flipped(&m)).unwrap(),
+        )
+    })
+}
+
+/// The hierarchical winding number deviates from the exact sum by the
+/// truncation of the far-field expansion: measured up to 0.016 (icosphere
+/// centre, where every node's error has the same sign), far below the ½
+/// margin of `contains`.
+const WINDING_TOLERANCE: f64 = 0.03;
+
+/// The hierarchical winding number against the exact sum: within 1e-3 far
+/// away (outside a ball of twice the bounding diagonal), within
+/// [`WINDING_TOLERANCE`] and with the same inside/outside answer everywhere
+/// else, including 1e-5·diag off the surface where the nearby triangles are
+/// summed exactly.
+fn check_hierarchical_against_exact(m: &TriMesh, seed: u64) {
+    let bvh = TriangleBvh::new(m).unwrap();
+    let (lo, hi, diag) = expanded_box(m, 0.5);
+    let mut rng = Rng(seed);
+    let centre = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
+    for _ in 0..200 {
+        let u = rng.unit();
+        let s = diag * (2.0 + 3.0 * rng.next());
+        let p = [0, 1, 2].map(|k| centre[k] + s * u[k]);
+        let (w, e) = (bvh.winding_number(p), winding_number_exact(m, p));
+        assert!((w - e).abs() < 1e-3, "far {p:?}: {w} vs {e}");
+    }
+    let mut worst: f64 = 0.0;
+    for _ in 0..200 {
+        let p = rng.in_box(lo, hi);
+        let (w, e) = (bvh.winding_number(p), winding_number_exact(m, p));
+        worst = worst.max((w - e).abs());
+        let d = bvh.closest_point(p).unwrap().distance;
+        if d > 1e-6 * diag {
+            assert_eq!(w >= 0.5, e >= 0.5, "{p:?}: {w} vs {e}");
+        }
+    }
+    assert!(worst < WINDING_TOLERANCE, "worst far-field error {worst}");
+    // Points 1e-5·diag off the surface, on both sides of random faces.
+    for _ in 0..200 {
+        let f = (rng.next() * m.face_count() as f64) as usize;
+        let c = m.face_corners(f);
+        let (a, b) = (rng.next(), rng.next());
+        let (a, b) = if a + b > 1.0 {
+            (1.0 - a, 1.0 - b)
+        } else {
+            (a, b)
+        };
+        let e1 = [0, 1, 2].map(|k| c[1][k] - c[0][k]);
+        let e2 = [0, 1, 2].map(|k| c[2][k] - c[0][k]);
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let nn = dist(n, [0.0; 3]);
+        if nn == 0.0 {
+            continue;
+        }
+        for side in [-1.0, 1.0] {
+            let p =
+                [0, 1, 2].map(|k| c[0][k] + a * e1[k] + b * e2[k] + side * 1e-5 * diag * n[k] / nn);
+            let (w, e) = (bvh.winding_number(p), winding_number_exact(m, p));
+            assert!((w - e).abs() < WINDING_TOLERANCE, "near {p:?}: {w} vs {e}");
+            assert_eq!(w >= 0.5, e >= 0.5, "near {p:?}: {w} vs {e}");
+        }
+    }
+}
+
+#[test]
+fn hierarchical_winding_number_matches_exact_torus() {
+    check_hierarchical_against_exact(&torus(1.0, 0.3, 48, 24), 11);
+}
+
+#[test]
+fn hierarchical_winding_number_matches_exact_crane() {
+    if let Some(m) = crane() {
+        check_hierarchical_against_exact(&m, 12);
+    }
+}
+
+#[test]
+fn closest_point_matches_brute_force() {
+    let m = torus(1.0, 0.4, 40, 20);
+    let bvh = TriangleBvh::new(&m).unwrap();
+    let mut rng = Rng(3);
+    for _ in 0..500 {
+        let p = rng.in_box([-2.0; 3], [2.0; 3]);
+        let c = bvh.closest_point(p).unwrap();
+        let (mut bd, mut bf) = (f64::INFINITY, 0);
+        for f in 0..m.face_count() {
+            let (q, _) = closest_point_on_triangle(p, m.face_corners(f));
+            let d = (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>();
+            if d < bd {
+                (bd, bf) = (d, f as u32);
+            }
+        }
+        assert_eq!(c.distance, bd.sqrt());
+        assert_eq!(c.face, bf);
+        let t = m.face_corners(c.face as usize);
+        let back = [0, 1, 2].map(|k| (0..3).map(|i| c.bary[i] * t[i][k]).sum::<f64>());
+        assert!(dist(back, c.point) < 1e-12);
+        assert!((c.bary.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+    assert!(bvh.closest_point([f64::NAN, 0.0, 0.0]).is_none());
+    let batch = bvh.closest_points(&[[0.0; 3], [3.0, 0.0, 0.0]]);
+    assert_eq!(batch[1], bvh.closest_point([3.0, 0.0, 0.0]));
+}
+
+/// Closest points, first hits, all-hit counts and `contains` on 10 000 random
+/// queries each, against trimesh.
+fn compare_with_trimesh(m: &TriMesh, seed: u64) {
+    let Some(oracle) = cagecap_testkit::oracle() else {
+        return;
+    };
+    let bvh = TriangleBvh::new(m).unwrap();
+    let (lo, hi, diag) = expanded_box(m, 0.1);
+    let mut rng = Rng(seed);
+    let n = 10_000;
+    let points: Vec<[f64; 3]> = (0..n).map(|_| rng.in_box(lo, hi)).collect();
+    let origins: Vec<[f64; 3]> = (0..n).map(|_| rng.in_box(lo, hi)).collect();
+    let dirs: Vec<[f64; 3]> = (0..n).map(|_| rng.unit()).collect();
+    let input = json!({
+        "mesh": mesh_json(m.positions(), m.triangles()),
+        "points": points, "origins": origins, "dirs": dirs,
+    });
+    let script = r#"
+import trimesh
+mesh = trimesh.Trimesh(np.array(data["mesh"]["V"]), np.array(data["mesh"]["F"]), process=False)
+P = np.array(data["points"]); O = np.array(data["origins"]); D = np.array(data["dirs"])
+cp, dist, tri = trimesh.proximity.closest_point(mesh, P)
+loc, iray, itri = mesh.ray.intersects_location(O, D, multiple_hits=False)
+first_t = np.full(len(O), -1.0); first_face = np.full(len(O), -1)
+first_t[iray] = np.einsum("ij,ij->i", loc - O[iray], D[iray]); first_face[iray] = itri
+loc_all, iray_all, _ = mesh.ray.intersects_location(O, D, multiple_hits=True)
+counts = np.bincount(iray_all, minlength=len(O))
+inside = mesh.contains(P)
+out({"cp": cp, "dist": dist, "tri": tri, "first_t": first_t, "first_face": first_face,
+     "counts": counts, "inside": inside.astype(int)})
+"#;
+    let r = oracle.run(script, &input);
+    let f64s = |k: &str| -> Vec<f64> {
+        r[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let i64s = |k: &str| -> Vec<i64> {
+        r[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_i64().unwrap())
+            .collect()
+    };
+    let (tdist, ttri, first_t, first_face) = (
+        f64s("dist"),
+        i64s("tri"),
+        f64s("first_t"),
+        i64s("first_face"),
+    );
+    let (counts, inside) = (i64s("counts"), i64s("inside"));
+    let tcp: Vec<[f64; 3]> = r["cp"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| [0, 1, 2].map(|k| v[k].as_f64().unwrap()))
+        .collect();
+
+    // Closest points.
+    let ours = bvh.closest_points(&points);
+    let mut face_differs = 0;
+    let mut trimesh_farther = 0;
+    for i in 0..n {
+        let c = ours[i].unwrap();
+        let tol = 1e-9 * tdist[i].max(1e-9 * diag);
+        assert!(
+            c.distance <= tdist[i] + tol,
+            "query {i}: distance {} but trimesh found {}",
+            c.distance,
+            tdist[i]
+        );
+        if c.distance < tdist[i] - tol {
+            // trimesh's candidate search occasionally misses the nearest
+            // face; then ours must be the brute-force minimum.
+            let best = (0..m.face_count())
+                .map(|f| {
+                    dist(
+                        closest_point_on_triangle(points[i], m.face_corners(f)).0,
+                        points[i],
+                    )
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                (best - c.distance).abs() <= tol,
+                "query {i}: {} vs brute {best}",
+                c.distance
+            );
+            trimesh_farther += 1;
+            continue;
+        }
+        if c.face as i64 != ttri[i] {
+            // Then the closest point is not unique: trimesh's face must be
+            // exactly as close, and the two points (nearly) the same or tied.
+            let (q, _) = closest_point_on_triangle(points[i], m.face_corners(ttri[i] as usize));
+            let d = dist(q, points[i]);
+            assert!(
+                (d - c.distance).abs() <= 1e-9 * c.distance.max(1e-9 * diag),
+                "query {i}: face {} at {} but trimesh face {} at {d}",
+                c.face,
+                c.distance,
+                ttri[i]
+            );
+            face_differs += 1;
+        } else {
+            assert!(
+                dist(c.point, tcp[i]) <= 1e-9 * diag,
+                "query {i}: point differs"
+            );
+        }
+    }
+    // Ties (closest point on a shared edge or vertex) are a minority.
+    assert!(face_differs < n / 4, "{face_differs} faces differ");
+    assert!(
+        trimesh_farther < n / 100,
+        "trimesh farther on {trimesh_farther} queries"
+    );
+
+    // Rays: first hits and hit counts.
+    let mut count_mismatch = 0;
+    for i in 0..n {
+        let hit = bvh.ray_cast(origins[i], dirs[i], f64::INFINITY);
+        match hit {
+            None => assert_eq!(first_face[i], -1, "ray {i}: trimesh hits, we miss"),
+            Some(h) => {
+                assert!(
+                    first_face[i] >= 0,
+                    "ray {i}: we hit face {} at {}, trimesh misses",
+                    h.face,
+                    h.t
+                );
+                assert!(
+                    (h.t - first_t[i]).abs() <= 1e-9 * h.t.max(1e-9 * diag),
+                    "ray {i}: t = {} vs trimesh {}",
+                    h.t,
+                    first_t[i]
+                );
+            }
+        }
+        let all = bvh.ray_cast_all(origins[i], dirs[i], f64::INFINITY);
+        assert!(all.windows(2).all(|w| w[0].t <= w[1].t));
+        if all.len() as i64 != counts[i] {
+            count_mismatch += 1;
+        }
+    }
+    assert_eq!(
+        count_mismatch, 0,
+        "all-hit counts differ on {count_mismatch} rays"
+    );
+
+    // Inside/outside, away from the surface.
+    let ours = bvh.contains_many(&points);
+    let mut compared = 0;
+    for i in 0..n {
+        if tdist[i] > 1e-6 * diag {
+            assert_eq!(ours[i], inside[i] == 1, "point {i} {:?}", points[i]);
+            compared += 1;
+        }
+    }
+    assert!(compared > n * 9 / 10);
+    assert!(ours.iter().any(|&b| b) && ours.iter().any(|&b| !b));
+}
+
+#[test]
+fn trimesh_oracle_crane() {
+    if let Some(m) = crane() {
+        compare_with_trimesh(&m, 21);
+    }
+}
+
+#[test]
+fn trimesh_oracle_torus() {
+    compare_with_trimesh(&torus(1.0, 0.3, 60, 30), 22);
+}
