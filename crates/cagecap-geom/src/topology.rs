@@ -5,9 +5,11 @@
 //! [`Topology::new`] makes one pass over the triangles and a counting sort of
 //! the half-edges by their lower vertex (O(m) plus tiny per-vertex sorts), so
 //! it costs about as much as reading the faces once. Everything else is
-//! answered from the arrays it builds.
+//! answered from the arrays it builds; fans (vertex manifoldness) and
+//! connected components are computed on first use and cached.
 
 use crate::TriMesh;
+use std::sync::OnceLock;
 
 /// The connectivity of a [`TriMesh`], built once by [`Topology::new`] and
 /// shared by every frame of an animation (positions change, connectivity does
@@ -42,11 +44,11 @@ pub struct Topology {
     /// Whether each vertex is used by at least one face.
     referenced: Vec<bool>,
     /// Number of fans (face groups connected through edges at the vertex)
-    /// around each vertex; 0 for a vertex no face uses.
-    fans: Vec<u32>,
-    /// Per-vertex component label and the number of components.
-    components: Vec<u32>,
-    component_count: usize,
+    /// around each vertex; 0 for a vertex no face uses. Computed on first use,
+    /// so that Laplacians of a fresh mesh do not pay for it.
+    fans: OnceLock<Vec<u32>>,
+    /// Per-vertex component label and the number of components, on first use.
+    components: OnceLock<(Vec<u32>, usize)>,
 }
 
 impl Topology {
@@ -163,6 +165,27 @@ impl Topology {
             }
         }
 
+        Topology {
+            vertex_count: n,
+            triangles: triangles.to_vec(),
+            edges,
+            edge_face_offsets,
+            edge_face_list,
+            edge_face_forward,
+            face_edges,
+            neighbor_offsets,
+            neighbor_list,
+            neighbor_edges,
+            referenced,
+            fans: OnceLock::new(),
+            components: OnceLock::new(),
+        }
+    }
+
+    fn compute_fans(&self) -> Vec<u32> {
+        let (triangles, edges) = (&self.triangles[..], &self.edges[..]);
+        let (edge_face_offsets, edge_face_list) = (&self.edge_face_offsets, &self.edge_face_list);
+        let (n, m) = (self.vertex_count, triangles.len());
         // Fans: union the corners of faces that share an edge, at both of the
         // edge's endpoints; a vertex is a single fan when all its corners end
         // up in one set.
@@ -198,8 +221,13 @@ impl Topology {
         // (then the root is its first occurrence, counted above), so `fans`
         // counts the distinct sets.
 
+        fans
+    }
+
+    fn compute_components(&self) -> (Vec<u32>, usize) {
+        let (n, edges) = (self.vertex_count, &self.edges[..]);
         let mut vertex_sets = DisjointSets::new(n);
-        for &[a, b] in &edges {
+        for &[a, b] in edges {
             vertex_sets.union(a as usize, b as usize);
         }
         let mut label = vec![u32::MAX; n];
@@ -214,22 +242,7 @@ impl Topology {
             components[v] = label[r];
         }
 
-        Topology {
-            vertex_count: n,
-            triangles: triangles.to_vec(),
-            edges,
-            edge_face_offsets,
-            edge_face_list,
-            edge_face_forward,
-            face_edges,
-            neighbor_offsets,
-            neighbor_list,
-            neighbor_edges,
-            referenced,
-            fans,
-            components,
-            component_count,
-        }
+        (components, component_count)
     }
 
     /// Number of vertices (referenced or not).
@@ -341,7 +354,7 @@ impl Topology {
     /// Number of fans around each vertex: groups of its incident faces
     /// connected through edges at that vertex; 0 for a vertex no face uses.
     pub fn vertex_fan_counts(&self) -> &[u32] {
-        &self.fans
+        self.fans.get_or_init(|| self.compute_fans())
     }
 
     /// Every vertex used by a face has its incident faces in one fan (they
@@ -349,7 +362,7 @@ impl Topology {
     /// cones meet at a vertex. Edge manifoldness is a separate condition,
     /// see [`is_manifold`](Self::is_manifold).
     pub fn is_vertex_manifold(&self) -> bool {
-        self.fans.iter().all(|&c| c <= 1)
+        self.vertex_fan_counts().iter().all(|&c| c <= 1)
     }
 
     /// Both [`is_edge_manifold`](Self::is_edge_manifold) and
@@ -364,18 +377,18 @@ impl Topology {
     /// through edges; a vertex no face uses is a component of its own. This is
     /// trimesh's `body_count` / `vertices_component_label` convention.
     pub fn components(&self) -> &[u32] {
-        &self.components
+        &self.components.get_or_init(|| self.compute_components()).0
     }
 
     /// Number of connected components (see [`components`](Self::components)).
     pub fn component_count(&self) -> usize {
-        self.component_count
+        self.components.get_or_init(|| self.compute_components()).1
     }
 
     /// Number of components that contain at least one face.
     pub fn face_component_count(&self) -> usize {
-        let mut seen = vec![false; self.component_count];
-        for (v, &c) in self.components.iter().enumerate() {
+        let mut seen = vec![false; self.component_count()];
+        for (v, &c) in self.components().iter().enumerate() {
             if self.referenced[v] {
                 seen[c as usize] = true;
             }
