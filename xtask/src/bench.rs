@@ -22,7 +22,7 @@ struct Row {
     id: &'static str,
     /// Peer script in `xtask/peers/`.
     peer: &'static str,
-    /// Inputs: datasets as `dataset:<name>:<frame>` or plain arguments.
+    /// Inputs: `dataset:<name>` (folder), `dataset:<name>:<frame>` or plain arguments.
     inputs: &'static [&'static str],
 }
 
@@ -52,8 +52,7 @@ const ROWS: &[Row] = &[
         target: "io",
         id: "io/sequence_crane",
         peer: "sequence_stream.py",
-        // usize::MAX as the frame selects the dataset folder itself.
-        inputs: &["dataset:crane:18446744073709551615"],
+        inputs: &["dataset:crane"],
     },
 ];
 
@@ -142,23 +141,22 @@ pub fn run(args: &[String]) -> Result<(), String> {
     Ok(())
 }
 
-/// `dataset:<name>:<frame>` → the unpacked frame's path; anything else as is.
+/// `dataset:<name>` → the unpacked dataset folder, `dataset:<name>:<frame>`
+/// → the path of that frame (natural order, from 0); anything else as is.
 fn resolve_input(spec: &str) -> Result<String, String> {
     let Some(rest) = spec.strip_prefix("dataset:") else {
         return Ok(spec.to_string());
     };
-    let (name, frame) = rest
-        .split_once(':')
-        .ok_or_else(|| format!("bad input spec {spec:?}"))?;
-    let frame: usize = frame
-        .parse()
-        .map_err(|_| format!("bad frame in {spec:?}"))?;
-    let path = if frame == usize::MAX {
-        cagecap_testkit::dataset(name)
-    } else {
-        cagecap_testkit::dataset_frame(name, frame)
+    let path = match rest.split_once(':') {
+        None => cagecap_testkit::dataset(rest),
+        Some((name, frame)) => {
+            let frame: usize = frame
+                .parse()
+                .map_err(|_| format!("bad frame in {spec:?}"))?;
+            cagecap_testkit::dataset_frame(name, frame)
+        }
     }
-    .ok_or_else(|| format!("dataset {name} is not available here"))?;
+    .ok_or_else(|| format!("dataset for {spec:?} is not available here"))?;
     Ok(path.display().to_string())
 }
 
