@@ -26,7 +26,35 @@ struct Row {
     inputs: &'static [&'static str],
 }
 
-const ROWS: &[Row] = &[];
+const ROWS: &[Row] = &[
+    Row {
+        name: "closest-point",
+        what: "10 000 closest points on crane frame 0 (one thread) vs trimesh.proximity.closest_point",
+        package: "cagecap-geom",
+        target: "spatial",
+        id: "spatial/closest_point_10k",
+        peer: "closest_point.py",
+        inputs: &["dataset:crane:0"],
+    },
+    Row {
+        name: "contains",
+        what: "10 000 inside tests on crane frame 0 vs trimesh contains",
+        package: "cagecap-geom",
+        target: "spatial",
+        id: "spatial/contains_10k",
+        peer: "contains.py",
+        inputs: &["dataset:crane:0"],
+    },
+    Row {
+        name: "knn",
+        what: "kNN k=10, 20 000 queries vs 10 002 crane vertices vs cKDTree.query(workers=2)",
+        package: "cagecap-geom",
+        target: "spatial",
+        id: "spatial/knn_20k_k10",
+        peer: "knn.py",
+        inputs: &["dataset:crane:0"],
+    },
+];
 
 pub fn run(args: &[String]) -> Result<(), String> {
     if args.iter().any(|a| a == "--list") {

@@ -69,10 +69,12 @@ struct FarField {
 }
 
 /// A node whose centre is farther than `FAR_FIELD_RATIO × radius` from the
-/// query uses the dipole approximation; nearer nodes are opened. Barill et al.
-/// use β = 2 with a second-order expansion; the first-order expansion here
-/// needs a larger ratio for the same accuracy (errors below 1e-3 on the test
-/// shapes, measured in `tests/bvh.rs`).
+/// query uses the second-order far-field expansion; nearer nodes are opened.
+/// Barill et al. use β = 2; the larger ratio here keeps the truncation error
+/// of the whole sum below 0.02 on the test shapes (measured in
+/// `tests/bvh.rs`; the worst case is a point deep inside, e.g. the centre of
+/// a sphere, where every node's error has the same sign) and below 1e-3 for
+/// points farther than twice the bounding diagonal.
 const FAR_FIELD_RATIO: f64 = 4.0;
 
 /// Relative tolerance of the ray–triangle barycentric bounds, so that a ray
@@ -447,10 +449,13 @@ impl TriangleBvh {
     /// triangle's signed solid angle Ω_f by Van Oosterom & Strackee (1983),
     /// see [`triangle_solid_angle`]. Evaluated hierarchically after Barill et
     /// al. 2018, "Fast winding numbers for soups and clouds": a node whose
-    /// area-weighted centre p̃ is farther than 3× its radius contributes its
-    /// dipole term (p̃ − p)·N / (4π |p̃ − p|³), N = Σ a_f n_f; nearer nodes are
-    /// opened down to exact per-triangle sums, so the triangles near `p` are
-    /// always summed exactly.
+    /// area-weighted centre p̃ is farther than 4× its radius contributes its
+    /// second-order expansion about p̃ (dipole r·N/ρ³ with N = Σ a_f n_f, plus
+    /// the first-moment term, see `far_field`); nearer nodes are opened down to
+    /// exact per-triangle sums, so the triangles near `p` are always summed
+    /// exactly and the result is within ~0.02 of the exact sum (1e-3 far
+    /// away), far inside the ½ margin that [`contains`](Self::contains) uses.
+    /// [`winding_number_exact`] is the brute-force reference.
     pub fn winding_number(&self, p: [f64; 3]) -> f64 {
         if !p.iter().all(|c| c.is_finite()) {
             return f64::NAN;

@@ -328,8 +328,11 @@ fn compare_with_trimesh(m: &TriMesh, seed: u64) {
     let mut rng = Rng(seed);
     let n = 10_000;
     let points: Vec<[f64; 3]> = (0..n).map(|_| rng.in_box(lo, hi)).collect();
-    let origins: Vec<[f64; 3]> = (0..n).map(|_| rng.in_box(lo, hi)).collect();
-    let dirs: Vec<[f64; 3]> = (0..n).map(|_| rng.unit()).collect();
+    // trimesh's pure-Python ray engine costs ~10 ms per ray across crane's
+    // box here, so rays are fewer than the other queries.
+    let n_rays = 2_000;
+    let origins: Vec<[f64; 3]> = (0..n_rays).map(|_| rng.in_box(lo, hi)).collect();
+    let dirs: Vec<[f64; 3]> = (0..n_rays).map(|_| rng.unit()).collect();
     let input = json!({
         "mesh": mesh_json(m.positions(), m.triangles()),
         "points": points, "origins": origins, "dirs": dirs,
@@ -339,11 +342,14 @@ import trimesh
 mesh = trimesh.Trimesh(np.array(data["mesh"]["V"]), np.array(data["mesh"]["F"]), process=False)
 P = np.array(data["points"]); O = np.array(data["origins"]); D = np.array(data["dirs"])
 cp, dist, tri = trimesh.proximity.closest_point(mesh, P)
-loc, iray, itri = mesh.ray.intersects_location(O, D, multiple_hits=False)
-first_t = np.full(len(O), -1.0); first_face = np.full(len(O), -1)
-first_t[iray] = np.einsum("ij,ij->i", loc - O[iray], D[iray]); first_face[iray] = itri
-loc_all, iray_all, _ = mesh.ray.intersects_location(O, D, multiple_hits=True)
-counts = np.bincount(iray_all, minlength=len(O))
+# One all-hits call; the first hit of each ray is its nearest location.
+loc, iray, itri = mesh.ray.intersects_location(O, D, multiple_hits=True)
+t = np.einsum("ij,ij->i", loc - O[iray], D[iray])
+first_t = np.full(len(O), np.inf); first_face = np.full(len(O), -1)
+for k in np.argsort(-t):
+    first_t[iray[k]] = t[k]; first_face[iray[k]] = itri[k]
+first_t[first_face < 0] = -1.0
+counts = np.bincount(iray, minlength=len(O))
 inside = mesh.contains(P)
 out({"cp": cp, "dist": dist, "tri": tri, "first_t": first_t, "first_face": first_face,
      "counts": counts, "inside": inside.astype(int)})
@@ -438,7 +444,7 @@ out({"cp": cp, "dist": dist, "tri": tri, "first_t": first_t, "first_face": first
 
     // Rays: first hits and hit counts.
     let mut count_mismatch = 0;
-    for i in 0..n {
+    for i in 0..n_rays {
         let hit = bvh.ray_cast(origins[i], dirs[i], f64::INFINITY);
         match hit {
             None => assert_eq!(first_face[i], -1, "ray {i}: trimesh hits, we miss"),

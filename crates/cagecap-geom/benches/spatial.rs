@@ -1,0 +1,76 @@
+//! Spatial queries on crane frame 0: BVH build, closest points, inside tests,
+//! kd-tree build and kNN. Peers: `xtask/peers/{closest_point,contains,knn}.py`.
+//!
+//! Queries (same rule in the peers): for face f, its centroid moved along the
+//! unit face normal by `0.02 · diag · ((f mod 5) − 2) / 2`. Closest points and
+//! inside tests use the even faces (10 000 points), kNN all 20 000 faces.
+
+use cagecap_geom::TriMesh;
+use cagecap_geom::bvh::TriangleBvh;
+use cagecap_geom::knn::KdTree;
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+fn mesh() -> Option<TriMesh> {
+    let path = match std::env::var("CAGECAP_BENCH_INPUTS") {
+        Ok(s) if !s.trim().is_empty() => s.lines().next().unwrap().into(),
+        _ => cagecap_testkit::dataset_frame("crane", 0)?,
+    };
+    Some(cagecap_geom::io::read_mesh(path).expect("crane frame 0 reads"))
+}
+
+/// Displaced face centroids, the rule shared with the Python peers.
+fn queries(m: &TriMesh) -> Vec<[f64; 3]> {
+    let diag = cagecap_geom::geometry::bounding_box_diagonal(m.positions());
+    (0..m.face_count())
+        .map(|f| {
+            let [a, b, c] = m.face_corners(f);
+            let e1 = [0, 1, 2].map(|k| b[k] - a[k]);
+            let e2 = [0, 1, 2].map(|k| c[k] - a[k]);
+            let n = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-300);
+            let s = 0.02 * diag * ((f % 5) as f64 - 2.0) / 2.0;
+            [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0 + s * n[k] / len)
+        })
+        .collect()
+}
+
+fn spatial(c: &mut Criterion) {
+    let Some(m) = mesh() else {
+        return;
+    };
+    let all = queries(&m);
+    let even: Vec<[f64; 3]> = all.iter().step_by(2).copied().collect();
+    let mut g = c.benchmark_group("spatial");
+    g.bench_function("bvh_build", |b| {
+        b.iter(|| TriangleBvh::new(black_box(&m)).unwrap())
+    });
+    let bvh = TriangleBvh::new(&m).unwrap();
+    g.bench_function("closest_point_10k", |b| {
+        b.iter(|| {
+            let mut s = 0.0;
+            for &q in &even {
+                s += bvh.closest_point(black_box(q)).unwrap().distance;
+            }
+            s
+        })
+    });
+    g.bench_function("contains_10k", |b| {
+        b.iter(|| bvh.contains_many(black_box(&even)))
+    });
+    g.bench_function("kdtree_build", |b| {
+        b.iter(|| KdTree::new(black_box(m.positions())).unwrap())
+    });
+    let tree = KdTree::new(m.positions()).unwrap();
+    g.bench_function("knn_20k_k10", |b| {
+        b.iter(|| tree.knn_many(black_box(&all), 10).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, spatial);
+criterion_main!(benches);
