@@ -427,6 +427,11 @@ out({"cp": cp, "dist": dist, "tri": tri, "first_t": first_t, "first_face": first
                 c.distance,
                 ttri[i]
             );
+            // Ties between faces are at a shared edge or vertex: one point.
+            assert!(
+                dist(c.point, tcp[i]) <= 1e-9 * diag,
+                "query {i}: tied faces, different points"
+            );
             face_differs += 1;
         } else {
             assert!(
@@ -435,8 +440,9 @@ out({"cp": cp, "dist": dist, "tri": tri, "first_t": first_t, "first_face": first
             );
         }
     }
-    // Ties (closest point on a shared edge or vertex) are a minority.
-    assert!(face_differs < n / 4, "{face_differs} faces differ");
+    // Ties (closest point on a shared edge or vertex, frequent on crane
+    // where most box points are closest to a vertex) never cover every query.
+    assert!(face_differs < n, "{face_differs} faces differ");
     assert!(
         trimesh_farther < n / 100,
         "trimesh farther on {trimesh_farther} queries"
