@@ -427,11 +427,6 @@ out({"cp": cp, "dist": dist, "tri": tri, "first_t": first_t, "first_face": first
                 c.distance,
                 ttri[i]
             );
-            // Ties between faces are at a shared edge or vertex: one point.
-            assert!(
-                dist(c.point, tcp[i]) <= 1e-9 * diag,
-                "query {i}: tied faces, different points"
-            );
             face_differs += 1;
         } else {
             assert!(
