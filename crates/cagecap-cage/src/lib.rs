@@ -1,8 +1,31 @@
 //! # cagecap-cage
 //!
 //! Cages and the coordinates that bind a template mesh inside them (Savoye
-//! 2014, ch. 2–3): automatic cage generation, mean value (Ju et al. 2005),
-//! harmonic (Joshi et al. 2007), biharmonic and Green (Lipman et al. 2008)
-//! coordinates, bindings and forward deformation `v = W c`.
-//!
-//! Status: this layer is specified in issue 4 and not built yet.
+//! 2014, ch. 2–4): validated cages ([`Cage`]), automatic cages
+//! ([`automatic_cage`]), mean value (Ju et al. 2005), harmonic (Joshi et al.
+//! 2007), biharmonic and Green (Lipman et al. 2008) coordinates,
+//! sparsification, the rigidity field, bindings saved in a checksummed file
+//! and forward deformation `v = W c`.
+
+pub mod autocage;
+pub mod binding;
+pub mod cage;
+pub mod deform;
+mod error;
+pub mod green;
+pub mod harmonic;
+pub mod mvc;
+pub mod weights;
+
+pub use autocage::{AutocageOptions, AutocageReport, automatic_cage};
+pub use binding::{Binding, CoordinateKind};
+pub use cage::{
+    Cage, CageReport, EnclosureReport, enclosure, require_enclosure, self_intersections,
+    winding_number,
+};
+pub use deform::{PlaybackCage, PlaybackWeights, deform, deform_trajectory};
+pub use error::{Error, Result};
+pub use green::{GreenCoordinates, green_coordinates, green_deform};
+pub use harmonic::{GridOptions, GridReport, biharmonic_coordinates, harmonic_coordinates};
+pub use mvc::mean_value_coordinates;
+pub use weights::{DenseWeights, SparseWeights, SparsifyReport, Weights, sparsify};

@@ -1,0 +1,947 @@
+//! Automatic cages: a coarse, closed, outward, 2-manifold and
+//! self-intersection-free triangle cage that strictly encloses a template
+//! and follows its shape (Savoye 2014 names the lack of one as the method's
+//! main limitation, §2.2.5, §3.5, §4.5).
+//!
+//! Pipeline ([`automatic_cage`]):
+//! 1. **Voxelize** the template on a grid of cubic cells: nodes within a cell
+//!    of a triangle (or of a vertex, for point sets) form a shell; a flood
+//!    fill from the border through the rest finds the outside, and
+//!    everything else is solid (this closes small holes of open meshes).
+//! 2. **Offset**: the unsigned distance to the template surface, exact near
+//!    it and propagated by a two-pass vector distance transform (Danielsson
+//!    1980) elsewhere, `0` inside the solid. Its level set at `δ`, extracted
+//!    by watertight marching tetrahedra ([`cagecap_geom::isosurface`]), is a
+//!    closed, outward 2-manifold at distance about `δ` from the template.
+//! 3. **Simplify** by quadric-error edge collapses (Garland & Heckbert 1997)
+//!    down to the requested vertex count, accepting a collapse only when it
+//!    keeps the mesh a manifold (link condition), flips no face, creates no
+//!    sliver, creates no self-intersection (tested against nearby faces
+//!    through a uniform grid) and keeps every template vertex inside with the
+//!    margin: no template vertex lies in the volume swept by the collapse
+//!    (the generalized winding number of old ring minus new ring is 0 there,
+//!    Jacobson et al. 2013) and none is closer than the margin to a new face.
+//!    Because every accepted step keeps these invariants, the result keeps
+//!    them too; the final cage is re-checked from scratch.
+//! 4. If the target count cannot be reached under the constraints (too
+//!    tight an offset for so few vertices), the offset grows by 1.5× and the
+//!    pipeline restarts, up to four times.
+//!
+//! Deterministic: the parallel steps compute per-node values, and the
+//! collapse order is a total order (cost, then vertex indices).
+
+use crate::cage::{Cage, closest_point_triangle, self_intersections, v3};
+use crate::{Error, Result};
+use cagecap_geom::TriMesh;
+use cagecap_geom::isosurface::{ScalarGrid, extract_isosurface};
+use glam::DVec3;
+use rayon::prelude::*;
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+/// Parameters of [`automatic_cage`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AutocageOptions {
+    /// Target number of cage vertices (about 30 to 400).
+    pub vertices: usize,
+    /// Offset of the initial surface from the template, as a fraction of the
+    /// template's bounding-box diagonal; `None` picks one from `vertices`.
+    pub offset: Option<f64>,
+    /// Smallest allowed template-vertex-to-cage distance, as a fraction of
+    /// the offset.
+    pub margin: f64,
+    /// Grid nodes along the template's longest axis; `None` picks one.
+    pub resolution: Option<usize>,
+}
+
+impl AutocageOptions {
+    /// Defaults for a cage of about `vertices` vertices.
+    pub fn new(vertices: usize) -> Self {
+        AutocageOptions {
+            vertices,
+            offset: None,
+            margin: 0.25,
+            resolution: None,
+        }
+    }
+}
+
+/// What [`automatic_cage`] produced, with the quality numbers of the issue.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AutocageReport {
+    /// Cage vertices.
+    pub vertices: usize,
+    /// Cage faces.
+    pub faces: usize,
+    /// Every template vertex strictly inside (winding number > ½).
+    pub encloses_all: bool,
+    /// Smallest template-vertex-to-cage distance.
+    pub min_margin: f64,
+    /// Intersecting face pairs of the cage (0 for a valid cage).
+    pub self_intersections: usize,
+    /// Cage volume over the template's volume (the template's signed volume
+    /// when it is closed, else the voxel solid's volume).
+    pub volume_ratio: f64,
+    /// Mean distance from the cage vertices to the template surface.
+    pub mean_distance: f64,
+    /// The offset finally used, absolute.
+    pub offset: f64,
+    /// Template bounding-box diagonal, the scale of the distances.
+    pub diagonal: f64,
+}
+
+/// Builds a cage of about `options.vertices` vertices around `template`
+/// (see the module docs for the pipeline and its guarantees). Fails when the
+/// template is empty or when no offset up to 1.5⁴× the first one allows the
+/// target count under the constraints.
+pub fn automatic_cage(
+    template: &TriMesh,
+    options: &AutocageOptions,
+) -> Result<(Cage, AutocageReport)> {
+    let n_target = options.vertices;
+    if !(8..=100_000).contains(&n_target) {
+        return Err(Error::Invalid(format!(
+            "autocage: {n_target} vertices requested; ask for 8 or more (about 30–400 is typical)"
+        )));
+    }
+    if template.vertex_count() < 4 {
+        return Err(Error::Invalid(
+            "autocage: the template has fewer than 4 vertices".into(),
+        ));
+    }
+    if !(options.margin > 0.0 && options.margin < 1.0) {
+        return Err(Error::Invalid("autocage: margin must be in (0, 1)".into()));
+    }
+    let diag = cagecap_geom::geometry::bounding_box_diagonal(template.positions());
+    if diag <= 0.0 {
+        return Err(Error::Invalid(
+            "autocage: the template has no extent".into(),
+        ));
+    }
+    // Fewer vertices need more room to cut corners.
+    let rel = options
+        .offset
+        .unwrap_or_else(|| (0.03 * (141.0 / n_target as f64).powf(0.35)).clamp(0.012, 0.06));
+    let mut delta = rel * diag;
+    let mut last_err = String::new();
+    for _attempt in 0..5 {
+        let res = options
+            .resolution
+            .unwrap_or_else(|| ((2.2 / rel).round() as usize).clamp(40, 96));
+        match attempt(template, n_target, delta, options.margin, res, diag) {
+            Ok(r) => return Ok(r),
+            Err(e) => last_err = e,
+        }
+        delta *= 1.5;
+    }
+    Err(Error::Invalid(format!(
+        "autocage: could not build a valid {n_target}-vertex cage ({last_err}); \
+         ask for more vertices or a larger offset"
+    )))
+}
+
+fn attempt(
+    template: &TriMesh,
+    n_target: usize,
+    delta: f64,
+    margin_frac: f64,
+    res: usize,
+    diag: f64,
+) -> std::result::Result<(Cage, AutocageReport), String> {
+    let pts: Vec<DVec3> = template.positions().iter().map(|&p| v3(p)).collect();
+    let (lo, hi) = cagecap_geom::geometry::bounding_box(template.positions());
+    let (lo, hi) = (v3(lo), v3(hi));
+    let ext = hi - lo;
+    let h = ext.max_element() / (res as f64 - 1.0);
+    let pad = (delta / h).ceil() as usize + 3;
+    let origin = lo - DVec3::splat(pad as f64 * h);
+    let dims = [0, 1, 2].map(|a| (ext[a] / h).ceil() as usize + 1 + 2 * pad);
+    let (field, solid_volume) = offset_field(template, &pts, origin, h, dims);
+    let grid = ScalarGrid {
+        origin: origin.to_array(),
+        spacing: h,
+        dims,
+        values: field,
+    };
+    let iso = extract_isosurface(&grid, delta).map_err(|e| e.to_string())?;
+    if iso.face_count() == 0 {
+        return Err("empty offset surface".into());
+    }
+    let margin = margin_frac * delta;
+    let mut s = Simplifier::new(&iso, &pts, margin, h);
+    s.run(n_target);
+    let rejected = s.rejected;
+    let mesh = s.into_mesh().map_err(|e| e.to_string())?;
+    let nv = mesh.vertex_count();
+    if (nv as f64) > 1.15 * n_target as f64 {
+        return Err(format!(
+            "stopped at {nv} vertices (rejected collapses: {} flip, {} sliver, {} link, {} fold, {} enclosure, {} intersection)",
+            rejected[0], rejected[1], rejected[2], rejected[3], rejected[4], rejected[5]
+        ));
+    }
+    let (cage, _) = Cage::new(mesh).map_err(|e| e.to_string())?;
+    let inter = self_intersections(cage.positions(), cage.triangles()).len();
+    let enc = crate::cage::enclosure(&cage, template.positions());
+    if inter > 0 || !enc.encloses_all() {
+        return Err(format!(
+            "final check: {inter} self-intersections, {} vertices outside",
+            enc.outside.len()
+        ));
+    }
+    let tvol = if is_closed(template) {
+        cagecap_geom::geometry::signed_volume(template).abs()
+    } else {
+        solid_volume
+    };
+    let cvol = cagecap_geom::geometry::signed_volume(cage.mesh());
+    let mean_distance = cage
+        .positions()
+        .par_iter()
+        .map(|&p| crate::cage::distance_to_mesh(template.positions(), template.triangles(), p))
+        .sum::<f64>()
+        / cage.vertex_count() as f64;
+    let report = AutocageReport {
+        vertices: cage.vertex_count(),
+        faces: cage.face_count(),
+        encloses_all: true,
+        min_margin: enc.min_margin,
+        self_intersections: inter,
+        volume_ratio: if tvol > 0.0 {
+            cvol / tvol
+        } else {
+            f64::INFINITY
+        },
+        mean_distance,
+        offset: delta,
+        diagonal: diag,
+    };
+    Ok((cage, report))
+}
+
+fn is_closed(m: &TriMesh) -> bool {
+    if m.face_count() == 0 {
+        return false;
+    }
+    let mut e: Vec<(u32, u32)> = Vec::with_capacity(m.face_count() * 3);
+    for t in m.triangles() {
+        for k in 0..3 {
+            e.push((t[k], t[(k + 1) % 3]));
+        }
+    }
+    e.sort_unstable();
+    e.iter().all(|&(a, b)| e.binary_search(&(b, a)).is_ok())
+}
+
+/// The offset field: unsigned distance to the template surface outside the
+/// voxel solid, 0 inside it. Returns the values and the solid's volume.
+fn offset_field(
+    template: &TriMesh,
+    pts: &[DVec3],
+    origin: DVec3,
+    h: f64,
+    dims: [usize; 3],
+) -> (Vec<f64>, f64) {
+    let [nx, ny, nz] = dims;
+    let idx = |i: usize, j: usize, k: usize| i + nx * (j + ny * k);
+    let total = nx * ny * nz;
+    // Nearest surface point of nodes near the surface (exact), per node.
+    let mut near = vec![DVec3::splat(f64::NAN); total];
+    let mut dist = vec![f64::INFINITY; total];
+    let reach = 1.5 * h;
+    let node_range = |lo: f64, hi: f64, o: f64, n: usize| -> (usize, usize) {
+        let a = ((lo - o) / h).floor().max(0.0) as usize;
+        let b = (((hi - o) / h).ceil() as usize).min(n - 1);
+        (a, b)
+    };
+    let mut seed = |p: DVec3, cand: &dyn Fn(DVec3) -> DVec3, blo: DVec3, bhi: DVec3| {
+        let (i0, i1) = node_range(blo.x - reach, bhi.x + reach, origin.x, nx);
+        let (j0, j1) = node_range(blo.y - reach, bhi.y + reach, origin.y, ny);
+        let (k0, k1) = node_range(blo.z - reach, bhi.z + reach, origin.z, nz);
+        let _ = p;
+        for k in k0..=k1 {
+            for j in j0..=j1 {
+                for i in i0..=i1 {
+                    let x = origin + DVec3::new(i as f64, j as f64, k as f64) * h;
+                    let c = cand(x);
+                    let d = (c - x).length();
+                    let id = idx(i, j, k);
+                    if d < dist[id] {
+                        dist[id] = d;
+                        near[id] = c;
+                    }
+                }
+            }
+        }
+    };
+    if template.face_count() == 0 {
+        for &p in pts {
+            seed(p, &|_| p, p, p);
+        }
+    } else {
+        for t in template.triangles() {
+            let [a, b, c] = t.map(|i| pts[i as usize]);
+            seed(
+                a,
+                &|x| closest_point_triangle(x, a, b, c).0,
+                a.min(b).min(c),
+                a.max(b).max(c),
+            );
+        }
+    }
+    // Shell: nodes within a cell of the surface. Flood the outside from the
+    // border through non-shell nodes (6-connected).
+    let shell: Vec<bool> = dist.iter().map(|&d| d <= 0.9 * h).collect();
+    let mut outside = vec![false; total];
+    let mut stack = Vec::new();
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                if i == 0 || j == 0 || k == 0 || i == nx - 1 || j == ny - 1 || k == nz - 1 {
+                    let id = idx(i, j, k);
+                    if !shell[id] && !outside[id] {
+                        outside[id] = true;
+                        stack.push((i, j, k));
+                    }
+                }
+            }
+        }
+    }
+    while let Some((i, j, k)) = stack.pop() {
+        let mut visit = |i: usize, j: usize, k: usize| {
+            let id = idx(i, j, k);
+            if !shell[id] && !outside[id] {
+                outside[id] = true;
+                stack.push((i, j, k));
+            }
+        };
+        if i > 0 {
+            visit(i - 1, j, k);
+        }
+        if i + 1 < nx {
+            visit(i + 1, j, k);
+        }
+        if j > 0 {
+            visit(i, j - 1, k);
+        }
+        if j + 1 < ny {
+            visit(i, j + 1, k);
+        }
+        if k > 0 {
+            visit(i, j, k - 1);
+        }
+        if k + 1 < nz {
+            visit(i, j, k + 1);
+        }
+    }
+    // Two-pass vector distance transform of the nearest surface points
+    // (26-neighbourhood, forward then backward raster order).
+    for pass in 0..2 {
+        let order: Box<dyn Iterator<Item = usize>> = if pass == 0 {
+            Box::new(0..total)
+        } else {
+            Box::new((0..total).rev())
+        };
+        for id in order {
+            let i = id % nx;
+            let j = (id / nx) % ny;
+            let k = id / (nx * ny);
+            let x = origin + DVec3::new(i as f64, j as f64, k as f64) * h;
+            let mut best = dist[id];
+            let mut bp = near[id];
+            for dk in -1i64..=1 {
+                for dj in -1i64..=1 {
+                    for di in -1i64..=1 {
+                        let (ii, jj, kk) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
+                        if ii < 0
+                            || jj < 0
+                            || kk < 0
+                            || ii >= nx as i64
+                            || jj >= ny as i64
+                            || kk >= nz as i64
+                        {
+                            continue;
+                        }
+                        let nid = idx(ii as usize, jj as usize, kk as usize);
+                        if nid == id || !dist[nid].is_finite() {
+                            continue;
+                        }
+                        let c = near[nid];
+                        let d = (c - x).length();
+                        if d < best {
+                            best = d;
+                            bp = c;
+                        }
+                    }
+                }
+            }
+            dist[id] = best;
+            near[id] = bp;
+        }
+    }
+    let mut solid = 0usize;
+    let values: Vec<f64> = (0..total)
+        .map(|id| {
+            if outside[id] {
+                dist[id]
+            } else {
+                solid += 1;
+                0.0
+            }
+        })
+        .collect();
+    (values, solid as f64 * h * h * h)
+}
+
+/// Symmetric 4×4 plane quadric `Σ (n·x + d)²` stored as its upper triangle.
+#[derive(Clone, Copy, Default)]
+struct Quadric([f64; 10]);
+
+impl Quadric {
+    fn plane(n: DVec3, d: f64, w: f64) -> Self {
+        let (a, b, c) = (n.x, n.y, n.z);
+        Quadric([
+            a * a * w,
+            a * b * w,
+            a * c * w,
+            a * d * w,
+            b * b * w,
+            b * c * w,
+            b * d * w,
+            c * c * w,
+            c * d * w,
+            d * d * w,
+        ])
+    }
+    fn add(&self, o: &Quadric) -> Quadric {
+        let mut r = [0.0; 10];
+        for (k, v) in r.iter_mut().enumerate() {
+            *v = self.0[k] + o.0[k];
+        }
+        Quadric(r)
+    }
+    fn eval(&self, p: DVec3) -> f64 {
+        let q = &self.0;
+        let (x, y, z) = (p.x, p.y, p.z);
+        q[0] * x * x
+            + 2.0 * q[1] * x * y
+            + 2.0 * q[2] * x * z
+            + 2.0 * q[3] * x
+            + q[4] * y * y
+            + 2.0 * q[5] * y * z
+            + 2.0 * q[6] * y
+            + q[7] * z * z
+            + 2.0 * q[8] * z
+            + q[9]
+    }
+    /// Minimizer when well conditioned.
+    fn optimum(&self) -> Option<DVec3> {
+        let q = &self.0;
+        let m = glam::DMat3::from_cols(
+            DVec3::new(q[0], q[1], q[2]),
+            DVec3::new(q[1], q[4], q[5]),
+            DVec3::new(q[2], q[5], q[7]),
+        );
+        let det = m.determinant();
+        let tr = q[0] + q[4] + q[7];
+        if det.abs() <= 1e-9 * tr * tr * tr || tr <= 0.0 {
+            return None;
+        }
+        Some(m.inverse() * -DVec3::new(q[3], q[6], q[8]))
+    }
+}
+
+#[derive(PartialEq)]
+struct Candidate {
+    cost: f64,
+    u: u32,
+    v: u32,
+    stamp: (u32, u32),
+    pos: DVec3,
+}
+
+impl Eq for Candidate {}
+impl PartialOrd for Candidate {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Candidate {
+    fn cmp(&self, o: &Self) -> Ordering {
+        // Min-heap on cost, ties by vertex indices.
+        o.cost
+            .total_cmp(&self.cost)
+            .then(o.u.cmp(&self.u))
+            .then(o.v.cmp(&self.v))
+    }
+}
+
+/// Uniform grid over a fixed box, each cell listing items (lazy removal).
+struct Buckets {
+    origin: DVec3,
+    cell: f64,
+    dims: [usize; 3],
+    cells: Vec<Vec<u32>>,
+}
+
+impl Buckets {
+    fn new(lo: DVec3, hi: DVec3, cell: f64) -> Self {
+        let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell).ceil() as usize).clamp(1, 64));
+        let cell = (0..3)
+            .map(|a| (hi[a] - lo[a]) / dims[a] as f64)
+            .fold(0.0, f64::max)
+            .max(1e-300);
+        Buckets {
+            origin: lo,
+            cell,
+            dims,
+            cells: vec![Vec::new(); dims[0] * dims[1] * dims[2]],
+        }
+    }
+    fn range(&self, lo: DVec3, hi: DVec3) -> [(usize, usize); 3] {
+        [0, 1, 2].map(|a| {
+            let f = |x: f64| {
+                (((x - self.origin[a]) / self.cell).floor().max(0.0) as usize).min(self.dims[a] - 1)
+            };
+            (f(lo[a]), f(hi[a]))
+        })
+    }
+    fn insert(&mut self, id: u32, lo: DVec3, hi: DVec3) {
+        let r = self.range(lo, hi);
+        for k in r[2].0..=r[2].1 {
+            for j in r[1].0..=r[1].1 {
+                for i in r[0].0..=r[0].1 {
+                    let c = i + self.dims[0] * (j + self.dims[1] * k);
+                    self.cells[c].push(id);
+                }
+            }
+        }
+    }
+    fn query(&self, lo: DVec3, hi: DVec3, out: &mut Vec<u32>) {
+        out.clear();
+        let r = self.range(lo, hi);
+        for k in r[2].0..=r[2].1 {
+            for j in r[1].0..=r[1].1 {
+                for i in r[0].0..=r[0].1 {
+                    out.extend_from_slice(&self.cells[i + self.dims[0] * (j + self.dims[1] * k)]);
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+    }
+}
+
+/// Quadric edge-collapse simplification under the enclosure constraints.
+struct Simplifier<'a> {
+    pos: Vec<DVec3>,
+    faces: Vec<[u32; 3]>,
+    face_alive: Vec<bool>,
+    vert_faces: Vec<Vec<u32>>,
+    vert_alive: Vec<bool>,
+    stamp: Vec<u32>,
+    quadric: Vec<Quadric>,
+    alive_vertices: usize,
+    points: &'a [DVec3],
+    point_buckets: Buckets,
+    face_buckets: Buckets,
+    margin: f64,
+    scratch: Vec<u32>,
+    /// Rejected collapses by reason: flip, sliver, link, fold, enclosure,
+    /// intersection.
+    rejected: [usize; 6],
+}
+
+impl<'a> Simplifier<'a> {
+    fn new(mesh: &TriMesh, points: &'a [DVec3], margin: f64, h: f64) -> Self {
+        let pos: Vec<DVec3> = mesh.positions().iter().map(|&p| v3(p)).collect();
+        let faces = mesh.triangles().to_vec();
+        let nv = pos.len();
+        let mut vert_faces = vec![Vec::new(); nv];
+        for (f, t) in faces.iter().enumerate() {
+            for &v in t {
+                vert_faces[v as usize].push(f as u32);
+            }
+        }
+        let mut quadric = vec![Quadric::default(); nv];
+        for t in &faces {
+            let [a, b, c] = t.map(|i| pos[i as usize]);
+            let n = (b - a).cross(c - a);
+            let area = 0.5 * n.length();
+            if area <= 0.0 {
+                continue;
+            }
+            let n = n.normalize();
+            let q = Quadric::plane(n, -n.dot(a), area);
+            for &v in t {
+                quadric[v as usize] = quadric[v as usize].add(&q);
+            }
+        }
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for &p in pos.iter().chain(points) {
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        let mut point_buckets = Buckets::new(lo, hi, 2.0 * h);
+        for (i, &p) in points.iter().enumerate() {
+            point_buckets.insert(i as u32, p, p);
+        }
+        let mut face_buckets = Buckets::new(lo, hi, 2.0 * h);
+        for (f, t) in faces.iter().enumerate() {
+            let [a, b, c] = t.map(|i| pos[i as usize]);
+            face_buckets.insert(f as u32, a.min(b).min(c), a.max(b).max(c));
+        }
+        Simplifier {
+            alive_vertices: nv,
+            face_alive: vec![true; faces.len()],
+            vert_alive: vec![true; nv],
+            stamp: vec![0; nv],
+            pos,
+            faces,
+            vert_faces,
+            quadric,
+            points,
+            point_buckets,
+            face_buckets,
+            margin,
+            scratch: Vec::new(),
+            rejected: [0; 6],
+        }
+    }
+
+    fn neighbors(&self, v: u32) -> Vec<u32> {
+        let mut n: Vec<u32> = self.vert_faces[v as usize]
+            .iter()
+            .flat_map(|&f| self.faces[f as usize])
+            .filter(|&x| x != v)
+            .collect();
+        n.sort_unstable();
+        n.dedup();
+        n
+    }
+
+    fn candidate(&self, u: u32, v: u32) -> Candidate {
+        let (a, b) = if u < v { (u, v) } else { (v, u) };
+        let q = self.quadric[a as usize].add(&self.quadric[b as usize]);
+        let (pa, pb) = (self.pos[a as usize], self.pos[b as usize]);
+        let mid = 0.5 * (pa + pb);
+        let mut best = (q.eval(mid), mid);
+        for p in [pa, pb] {
+            let c = q.eval(p);
+            if c < best.0 {
+                best = (c, p);
+            }
+        }
+        if let Some(p) = q.optimum() {
+            // Keep the optimum near the edge: a far-away optimum of a flat
+            // region is numerically meaningless.
+            let len = (pb - pa).length();
+            if (p - mid).length() <= 2.0 * len {
+                let c = q.eval(p);
+                if c <= best.0 {
+                    best = (c, p);
+                }
+            }
+        }
+        Candidate {
+            cost: best.0.max(0.0),
+            u: a,
+            v: b,
+            stamp: (self.stamp[a as usize], self.stamp[b as usize]),
+            pos: best.1,
+        }
+    }
+
+    fn run(&mut self, target: usize) {
+        // Passes over all edges; rejected edges get another chance in the
+        // next pass, when their surroundings may have changed.
+        for _pass in 0..6 {
+            let mut heap = BinaryHeap::new();
+            for (f, t) in self.faces.iter().enumerate() {
+                if !self.face_alive[f] {
+                    continue;
+                }
+                for k in 0..3 {
+                    let (a, b) = (t[k], t[(k + 1) % 3]);
+                    if a < b {
+                        heap.push(self.candidate(a, b));
+                    }
+                }
+            }
+            let mut done = 0usize;
+            while self.alive_vertices > target {
+                let Some(c) = heap.pop() else { break };
+                let (u, v) = (c.u, c.v);
+                if !self.vert_alive[u as usize]
+                    || !self.vert_alive[v as usize]
+                    || c.stamp != (self.stamp[u as usize], self.stamp[v as usize])
+                {
+                    continue;
+                }
+                let (pu, pv) = (self.pos[u as usize], self.pos[v as usize]);
+                let placements = [c.pos, 0.5 * (pu + pv), pu, pv];
+                if placements.iter().any(|&p| self.try_collapse(u, v, p)) {
+                    done += 1;
+                    for w in self.neighbors(u) {
+                        heap.push(self.candidate(u, w));
+                    }
+                }
+            }
+            if self.alive_vertices <= target || done == 0 {
+                break;
+            }
+        }
+    }
+
+    fn face_normal(&self, t: [u32; 3], moved: Option<(u32, DVec3)>) -> DVec3 {
+        let p = |i: u32| match moved {
+            Some((m, q)) if m == i => q,
+            _ => self.pos[i as usize],
+        };
+        let [a, b, c] = t.map(p);
+        (b - a).cross(c - a)
+    }
+
+    /// Collapses edge `(u, v)` into `u` placed at `p` if every constraint
+    /// holds; returns whether it did.
+    fn try_collapse(&mut self, u: u32, v: u32, p: DVec3) -> bool {
+        if self.alive_vertices <= 4 {
+            return false;
+        }
+        // Link condition: the common neighbours are exactly the two
+        // vertices opposite the edge.
+        let nu = self.neighbors(u);
+        let nv = self.neighbors(v);
+        let common = nu.iter().filter(|x| nv.binary_search(x).is_ok()).count();
+        let edge_faces: Vec<u32> = self.vert_faces[u as usize]
+            .iter()
+            .copied()
+            .filter(|&f| self.faces[f as usize].contains(&v))
+            .collect();
+        if edge_faces.len() != 2 || common != 2 {
+            self.rejected[2] += 1;
+            return false;
+        }
+        // Old ring: every face touching u or v. New ring: those not on the
+        // edge, with v replaced by u at p.
+        let mut old: Vec<u32> = self.vert_faces[u as usize].clone();
+        old.extend(self.vert_faces[v as usize].iter().copied());
+        old.sort_unstable();
+        old.dedup();
+        let mut new_faces: Vec<(u32, [u32; 3])> = Vec::with_capacity(old.len());
+        for &f in &old {
+            if edge_faces.contains(&f) {
+                continue;
+            }
+            let t = self.faces[f as usize].map(|x| if x == v { u } else { x });
+            new_faces.push((f, t));
+        }
+        let at = |i: u32| if i == u { p } else { self.pos[i as usize] };
+        // No flips, no new slivers (4√3·area / Σe² is 1 for an equilateral
+        // triangle; faces already poor may stay so but not get worse).
+        let quality = |a: DVec3, b: DVec3, c: DVec3| {
+            let e2 = (b - a).length_squared() + (c - b).length_squared() + (a - c).length_squared();
+            2.0 * 3f64.sqrt() * (b - a).cross(c - a).length() / e2
+        };
+        for &(f, t) in &new_faces {
+            let old_t = self.faces[f as usize];
+            let n_old = self.face_normal(old_t, None);
+            let [a, b, c] = t.map(at);
+            let n_new = (b - a).cross(c - a);
+            let ln = n_new.length();
+            let lo = n_old.length();
+            if ln <= 0.0 || n_new.dot(n_old) < 0.05 * ln * lo {
+                self.rejected[0] += 1;
+                return false;
+            }
+            let q = quality(a, b, c);
+            if q < 0.02 {
+                let [oa, ob, oc] = old_t.map(|i| self.pos[i as usize]);
+                if q < quality(oa, ob, oc) {
+                    self.rejected[1] += 1;
+                    return false;
+                }
+            }
+        }
+        // Adjacent new faces must not fold onto each other.
+        for x in 0..new_faces.len() {
+            for y in x + 1..new_faces.len() {
+                let (ta, tb) = (new_faces[x].1, new_faces[y].1);
+                let shared = ta.iter().filter(|i| tb.contains(i)).count();
+                if shared == 2 {
+                    let na = {
+                        let [a, b, c] = ta.map(at);
+                        (b - a).cross(c - a).normalize()
+                    };
+                    let nb = {
+                        let [a, b, c] = tb.map(at);
+                        (b - a).cross(c - a).normalize()
+                    };
+                    if na.dot(nb) < -0.9 {
+                        self.rejected[3] += 1;
+                        return false;
+                    }
+                }
+            }
+        }
+        // Region touched.
+        let (mut lo, mut hi) = (p, p);
+        for &f in &old {
+            for &i in &self.faces[f as usize] {
+                lo = lo.min(self.pos[i as usize]);
+                hi = hi.max(self.pos[i as usize]);
+            }
+        }
+        // Enclosure: template points near the region stay inside, with margin.
+        let m = self.margin;
+        let mut cand = std::mem::take(&mut self.scratch);
+        self.point_buckets
+            .query(lo - DVec3::splat(m), hi + DVec3::splat(m), &mut cand);
+        let new_tris: Vec<[DVec3; 3]> = new_faces.iter().map(|&(_, t)| t.map(at)).collect();
+        let old_tris: Vec<[DVec3; 3]> = old
+            .iter()
+            .map(|&f| self.faces[f as usize].map(|i| self.pos[i as usize]))
+            .collect();
+        let mut ok = true;
+        for &pi in &cand {
+            let x = self.points[pi as usize];
+            if x.cmplt(lo - DVec3::splat(m)).any() || x.cmpgt(hi + DVec3::splat(m)).any() {
+                continue;
+            }
+            for t in &new_tris {
+                let (c, _) = closest_point_triangle(x, t[0], t[1], t[2]);
+                if (c - x).length_squared() < m * m {
+                    ok = false;
+                    break;
+                }
+            }
+            if !ok {
+                break;
+            }
+            if x.cmpge(lo).all() && x.cmple(hi).all() {
+                let w = solid_angle_sum(&old_tris, x) - solid_angle_sum(&new_tris, x);
+                if w.abs() > 0.5 {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        if !ok {
+            self.scratch = cand;
+            self.rejected[4] += 1;
+            return false;
+        }
+        // Self-intersections of the new faces with the rest of the mesh.
+        let (mut nlo, mut nhi) = (p, p);
+        for t in &new_tris {
+            for q in t {
+                nlo = nlo.min(*q);
+                nhi = nhi.max(*q);
+            }
+        }
+        self.face_buckets.query(nlo, nhi, &mut cand);
+        for &g in &cand {
+            if !self.face_alive[g as usize] || old.binary_search(&g).is_ok() {
+                continue;
+            }
+            let tg = self.faces[g as usize];
+            let b = tg.map(|i| self.pos[i as usize]);
+            let (blo, bhi) = (b[0].min(b[1]).min(b[2]), b[0].max(b[1]).max(b[2]));
+            for (k, &(_, t)) in new_faces.iter().enumerate() {
+                let a = new_tris[k];
+                let (alo, ahi) = (a[0].min(a[1]).min(a[2]), a[0].max(a[1]).max(a[2]));
+                if alo.cmpgt(bhi).any() || blo.cmpgt(ahi).any() {
+                    continue;
+                }
+                if crate::cage::faces_intersect(t, a, tg, b) {
+                    ok = false;
+                    break;
+                }
+            }
+            if !ok {
+                break;
+            }
+        }
+        self.scratch = cand;
+        if !ok {
+            self.rejected[5] += 1;
+            return false;
+        }
+        // Commit.
+        for &f in &edge_faces {
+            self.face_alive[f as usize] = false;
+        }
+        for &(f, t) in &new_faces {
+            self.faces[f as usize] = t;
+        }
+        let moved: Vec<u32> = self.vert_faces[v as usize].clone();
+        let mut uf: Vec<u32> = self.vert_faces[u as usize]
+            .iter()
+            .copied()
+            .chain(moved)
+            .filter(|f| !edge_faces.contains(f))
+            .collect();
+        uf.sort_unstable();
+        uf.dedup();
+        for &x in &nu {
+            if x != v {
+                self.vert_faces[x as usize].retain(|f| !edge_faces.contains(f));
+            }
+        }
+        for &x in &nv {
+            if x != u {
+                self.vert_faces[x as usize].retain(|f| !edge_faces.contains(f));
+            }
+        }
+        self.vert_faces[u as usize] = uf;
+        self.vert_faces[v as usize].clear();
+        self.vert_alive[v as usize] = false;
+        self.pos[u as usize] = p;
+        self.quadric[u as usize] = self.quadric[u as usize].add(&self.quadric[v as usize]);
+        self.stamp[u as usize] += 1;
+        for &x in &nu {
+            self.stamp[x as usize] += 1;
+        }
+        for &x in &nv {
+            self.stamp[x as usize] += 1;
+        }
+        self.alive_vertices -= 1;
+        for &(f, t) in &new_faces {
+            let [a, b, c] = t.map(|i| self.pos[i as usize]);
+            self.face_buckets
+                .insert(f, a.min(b).min(c), a.max(b).max(c));
+        }
+        true
+    }
+
+    fn into_mesh(self) -> cagecap_geom::Result<TriMesh> {
+        let mut map = vec![u32::MAX; self.pos.len()];
+        let mut pos = Vec::with_capacity(self.alive_vertices);
+        for (i, &alive) in self.vert_alive.iter().enumerate() {
+            if alive && !self.vert_faces[i].is_empty() {
+                map[i] = pos.len() as u32;
+                pos.push(self.pos[i].to_array());
+            }
+        }
+        let faces: Vec<[u32; 3]> = self
+            .faces
+            .iter()
+            .zip(&self.face_alive)
+            .filter(|(_, a)| **a)
+            .map(|(t, _)| t.map(|i| map[i as usize]))
+            .collect();
+        TriMesh::new(pos, faces)
+    }
+}
+
+/// `Σ_f Ω_f(x)/4π` over a set of triangles (an open surface's winding number).
+fn solid_angle_sum(tris: &[[DVec3; 3]], x: DVec3) -> f64 {
+    let mut s = 0.0;
+    for t in tris {
+        let (a, b, c) = (t[0] - x, t[1] - x, t[2] - x);
+        let (la, lb, lc) = (a.length(), b.length(), c.length());
+        let num = a.dot(b.cross(c));
+        let den = la * lb * lc + a.dot(b) * lc + b.dot(c) * la + c.dot(a) * lb;
+        s += 2.0 * num.atan2(den);
+    }
+    s / (4.0 * std::f64::consts::PI)
+}
