@@ -26,7 +26,26 @@ struct Row {
     inputs: &'static [&'static str],
 }
 
-const ROWS: &[Row] = &[];
+const ROWS: &[Row] = &[
+    Row {
+        name: "mvc",
+        what: "MVC of crane frame 0 (10 002 points) in its 141-vertex autocage",
+        package: "cagecap-cage",
+        target: "cage",
+        id: "mvc/crane141",
+        peer: "mvc.py",
+        inputs: &["dataset:crane:0", "target/cagecap-bench/crane_cage141.obj"],
+    },
+    Row {
+        name: "harmonic64",
+        what: "harmonic coordinates, 64 nodes on the longest axis, same inputs",
+        package: "cagecap-cage",
+        target: "cage",
+        id: "harmonic/crane141_64",
+        peer: "harmonic.py",
+        inputs: &["dataset:crane:0", "target/cagecap-bench/crane_cage141.obj", "64"],
+    },
+];
 
 pub fn run(args: &[String]) -> Result<(), String> {
     if args.iter().any(|a| a == "--list") {

@@ -801,6 +801,14 @@ fn grid_coordinates(
                 // Harmonic coordinates are non-negative: clamp what the
                 // extension of the boundary data and the solver leave below 0.
                 clamp_row(row);
+            } else {
+                // The solver leaves the row sums within its tolerance of 1.
+                let s: f64 = row.iter().sum();
+                if s != 0.0 {
+                    for v in row.iter_mut() {
+                        *v /= s;
+                    }
+                }
             }
         });
     let report = GridReport {

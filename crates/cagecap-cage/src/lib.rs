@@ -15,6 +15,7 @@ mod error;
 pub mod green;
 pub mod harmonic;
 pub mod mvc;
+pub mod rigidity;
 pub mod weights;
 
 pub use autocage::{AutocageOptions, AutocageReport, automatic_cage};
@@ -28,4 +29,5 @@ pub use error::{Error, Result};
 pub use green::{GreenCoordinates, green_coordinates, green_deform};
 pub use harmonic::{GridOptions, GridReport, biharmonic_coordinates, harmonic_coordinates};
 pub use mvc::mean_value_coordinates;
+pub use rigidity::rigidity_field;
 pub use weights::{DenseWeights, SparseWeights, SparsifyReport, Weights, sparsify};

@@ -194,7 +194,6 @@ pub fn sparsify(
             let dropped = w.iter().map(|x| x.abs()).sum::<f64>() - kept;
             let mut v: Vec<f64> = idx.iter().map(|&j| w[j as usize]).collect();
             // Residual b − A w_K.
-            let mut r = [0.0; 4];
             let cs: Vec<DVec3> = idx.iter().map(|&j| c[j as usize]).collect();
             let fit = |v: &[f64]| -> [f64; 4] {
                 let s: f64 = v.iter().sum();
@@ -206,21 +205,12 @@ pub fn sparsify(
                     target.z - p.z,
                 ]
             };
-            let r0 = fit(&v);
-            r.copy_from_slice(&r0);
             // A Aᵀ (4×4), rows of A: 1, x, y, z (centred for conditioning).
             let centre: DVec3 = cs.iter().copied().sum::<DVec3>() / cs.len() as f64;
             let rows_a = |j: usize| -> [f64; 4] {
                 let d = (cs[j] - centre) / diag;
                 [1.0, d.x, d.y, d.z]
             };
-            // Residual in the centred, scaled basis.
-            let rc = [
-                r[0],
-                (r[1] - centre.x * r[0]) / diag,
-                (r[2] - centre.y * r[0]) / diag,
-                (r[3] - centre.z * r[0]) / diag,
-            ];
             let mut m = [[0.0; 4]; 4];
             for j in 0..cs.len() {
                 let a = rows_a(j);
@@ -234,10 +224,22 @@ pub fn sparsify(
             for (p, row) in m.iter_mut().enumerate() {
                 row[p] += ridge;
             }
-            if let Some(y) = solve4(m, rc) {
-                for (j, vj) in v.iter_mut().enumerate() {
-                    let a = rows_a(j);
-                    *vj += a[0] * y[0] + a[1] * y[1] + a[2] * y[2] + a[3] * y[3];
+            // A few refinement steps remove the ridge's bias when the kept
+            // vertices span 3-D.
+            for _ in 0..3 {
+                let r = fit(&v);
+                // Residual in the centred, scaled basis.
+                let rc = [
+                    r[0],
+                    (r[1] - centre.x * r[0]) / diag,
+                    (r[2] - centre.y * r[0]) / diag,
+                    (r[3] - centre.z * r[0]) / diag,
+                ];
+                if let Some(y) = solve4(m, rc) {
+                    for (j, vj) in v.iter_mut().enumerate() {
+                        let a = rows_a(j);
+                        *vj += a[0] * y[0] + a[1] * y[1] + a[2] * y[2] + a[3] * y[3];
+                    }
                 }
             }
             let r1 = fit(&v);

@@ -3,6 +3,9 @@
 //! prints one machine-readable object on stdout, human messages go to
 //! stderr. Exit codes: 0 success, 1 user error (one-line reason), 2 bad usage.
 
+mod autocage;
+mod bind;
+mod deform;
 mod info;
 
 use clap::{Parser, Subcommand};
@@ -20,6 +23,21 @@ enum Verb {
     /// Print a mesh's size, area, volume, bounding box and topology.
     #[command(after_help = "Example:\n  cagecap info crane/mesh_0000.obj --json")]
     Info(info::Args),
+    /// Build a closed, intersection-free cage of about N vertices around a mesh.
+    #[command(
+        after_help = "Example:\n  cagecap autocage crane/mesh_0000.obj --vertices 141 -o cage.obj --json"
+    )]
+    Autocage(autocage::Args),
+    /// Bind a mesh to a cage with generalized barycentric coordinates.
+    #[command(
+        after_help = "Example:\n  cagecap bind --mesh crane/mesh_0000.obj --cage cage.obj --coords harmonic --grid 64 --sparsify 16 -o crane.bind"
+    )]
+    Bind(bind::Args),
+    /// Deform a bound mesh with a deformed copy of its cage.
+    #[command(
+        after_help = "Example:\n  cagecap deform --binding crane.bind --cage cage_moved.obj -o crane_moved.obj"
+    )]
+    Deform(deform::Args),
     /// Run the main job on an embedded synthetic performer.
     #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
     Demo {
@@ -36,6 +54,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.verb {
         Verb::Info(args) => info::run(args),
+        Verb::Autocage(args) => autocage::run(args),
+        Verb::Bind(args) => bind::run(args),
+        Verb::Deform(args) => deform::run(args),
         Verb::Demo { output } => {
             eprintln!(
                 "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \

@@ -1,4 +1,4 @@
-//! Automatic cages on the real meshes (crane frame 0, horse-gallop frame 1)
+//! Automatic cages on the real meshes (crane frame 0)
 //! and on generated shapes: closed, manifold, outward, no self-intersection,
 //! every template vertex inside (our winding number, and trimesh's
 //! `contains` under the oracle), vertex count within 15% of the target.
@@ -40,8 +40,8 @@ out({'watertight': bool(m.is_watertight), 'winding': bool(m.is_winding_consisten
 }
 
 #[test]
-fn crane_and_horse() {
-    for (name, frame) in [("crane", 0), ("horse-gallop", 0)] {
+fn crane_frame_0() {
+    for (name, frame) in [("crane", 0)] {
         let Some(path) = cagecap_testkit::dataset_frame(name, frame) else {
             return;
         };

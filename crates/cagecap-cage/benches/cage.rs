@@ -1,0 +1,84 @@
+//! Benchmarks of issue 4 on crane frame 0 (10 002 vertices) in its automatic
+//! 141-vertex cage: MVC, harmonic coordinates at 64 and 128 nodes, dense
+//! and sparse deformation (f64 and the f32 playback path) and the automatic
+//! cage itself. The cage is written to `target/cagecap-bench/crane_cage141.obj`
+//! so the Python peers (`xtask/peers/{mvc,harmonic}.py`) use the same one.
+
+use cagecap_cage::{
+    AutocageOptions, GridOptions, PlaybackCage, PlaybackWeights, Weights, automatic_cage, deform,
+    harmonic_coordinates, mean_value_coordinates, sparsify,
+};
+use cagecap_geom::io;
+use criterion::{Criterion, criterion_group, criterion_main};
+
+fn benches(c: &mut Criterion) {
+    let Some(path) = cagecap_testkit::dataset_frame("crane", 0) else {
+        return;
+    };
+    let mesh = io::read_mesh(&path).unwrap();
+    let (cage, report) = automatic_cage(&mesh, &AutocageOptions::new(141)).unwrap();
+    eprintln!("crane frame 0, autocage N=141: {report:?}");
+    let out_dir = cagecap_testkit::workspace_root()
+        .join("target")
+        .join("cagecap-bench");
+    std::fs::create_dir_all(&out_dir).unwrap();
+    io::write_mesh(out_dir.join("crane_cage141.obj"), cage.mesh()).unwrap();
+    let pts = mesh.positions();
+
+    let mut g = c.benchmark_group("autocage");
+    g.sample_size(10);
+    g.bench_function("crane141", |b| {
+        b.iter(|| automatic_cage(&mesh, &AutocageOptions::new(141)).unwrap())
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("mvc");
+    g.sample_size(20);
+    g.bench_function("crane141", |b| {
+        b.iter(|| mean_value_coordinates(&cage, pts))
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("harmonic");
+    g.sample_size(10);
+    for res in [64, 128] {
+        let opts = GridOptions {
+            resolution: res,
+            ..Default::default()
+        };
+        let (_, rep) = harmonic_coordinates(&cage, pts, &opts).unwrap();
+        eprintln!("harmonic {res}: {rep:?}");
+        g.bench_function(format!("crane141_{res}"), |b| {
+            b.iter(|| harmonic_coordinates(&cage, pts, &opts).unwrap())
+        });
+    }
+    g.finish();
+
+    let w = mean_value_coordinates(&cage, pts);
+    let (s, rep) = sparsify(&w, cage.positions(), 8).unwrap();
+    eprintln!("sparsify k=8: {rep:?}");
+    let dense = Weights::Dense(w);
+    let sparse = Weights::Sparse(s);
+    let mut out = vec![[0.0; 3]; pts.len()];
+    let mut g = c.benchmark_group("deform");
+    g.bench_function("dense141_f64", |b| {
+        b.iter(|| deform(&dense, cage.positions(), &mut out).unwrap())
+    });
+    g.bench_function("sparse8_f64", |b| {
+        b.iter(|| deform(&sparse, cage.positions(), &mut out).unwrap())
+    });
+    for (name, wts) in [("dense141_f32", &dense), ("sparse8_f32", &sparse)] {
+        let pb = PlaybackWeights::new(wts);
+        let mut pc = PlaybackCage::default();
+        pb.load_cage(cage.positions(), &mut pc).unwrap();
+        let n = pts.len();
+        let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        g.bench_function(name, |b| {
+            b.iter(|| pb.deform(&pc, &mut x, &mut y, &mut z).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(cage_benches, benches);
+criterion_main!(cage_benches);

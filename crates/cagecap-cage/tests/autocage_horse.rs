@@ -1,0 +1,57 @@
+//! Automatic cages on the real meshes (horse-gallop frame 1 (0001.obj))
+//! and on generated shapes: closed, manifold, outward, no self-intersection,
+//! every template vertex inside (our winding number, and trimesh's
+//! `contains` under the oracle), vertex count within 15% of the target.
+
+use cagecap_cage::{AutocageOptions, automatic_cage, self_intersections, winding_number};
+use cagecap_geom::{TriMesh, io};
+
+fn check(name: &str, template: &TriMesh, n: usize) -> (TriMesh, f64) {
+    let (cage, rep) = automatic_cage(template, &AutocageOptions::new(n))
+        .unwrap_or_else(|e| panic!("{name} N={n}: {e}"));
+    eprintln!("{name} N={n}: {rep:?}");
+    let nv = cage.vertex_count() as f64;
+    assert!(
+        (nv - n as f64).abs() <= 0.15 * n as f64,
+        "{name}: {nv} vertices for N={n}"
+    );
+    assert!(self_intersections(cage.positions(), cage.triangles()).is_empty());
+    for (i, &p) in template.positions().iter().enumerate() {
+        let w = winding_number(cage.positions(), cage.triangles(), p);
+        assert!(w > 0.5, "{name}: vertex {i} outside (w={w})");
+    }
+    assert!(rep.encloses_all && rep.min_margin > 0.0 && rep.self_intersections == 0);
+    (cage.into_mesh(), rep.volume_ratio)
+}
+
+fn oracle_contains(cage: &TriMesh, points: &[[f64; 3]]) {
+    let Some(o) = cagecap_testkit::oracle() else {
+        return;
+    };
+    let v = o.run(
+        "import trimesh\nm = trimesh.Trimesh(vertices=np.array(data['V']), faces=np.array(data['F']), process=False)\n\
+out({'watertight': bool(m.is_watertight), 'winding': bool(m.is_winding_consistent), 'volume': float(m.volume), 'inside': int(m.contains(np.array(data['P'])).sum())})",
+        &cagecap_testkit::json!({"V": cage.positions(), "F": cage.triangles(), "P": points}),
+    );
+    assert_eq!(v["watertight"], true, "{v}");
+    assert_eq!(v["winding"], true, "{v}");
+    assert!(v["volume"].as_f64().unwrap() > 0.0, "{v}");
+    assert_eq!(v["inside"].as_u64().unwrap() as usize, points.len(), "{v}");
+}
+
+#[test]
+fn horse_gallop_frame_1() {
+    for (name, frame) in [("horse-gallop", 0)] {
+        let Some(path) = cagecap_testkit::dataset_frame(name, frame) else {
+            return;
+        };
+        let mesh = io::read_mesh(&path).unwrap();
+        for n in [40, 80, 141] {
+            let (cage, ratio) = check(name, &mesh, n);
+            if n == 141 {
+                assert!(ratio < 3.0, "{name}: volume ratio {ratio}");
+            }
+            oracle_contains(&cage, mesh.positions());
+        }
+    }
+}
