@@ -1,8 +1,24 @@
 //! # cagecap-vision
 //!
 //! The multi-view capture front end (Savoye 2014, §4.3.1–4.3.2, §3.3.4):
-//! calibrated cameras, silhouettes, a software rasterizer with barycentric
-//! maps, silhouette overlap error, visual hulls by voxel carving, watertight
-//! surfaces and oriented point clouds.
+//! calibrated cameras ([`Camera`], [`read_rig`]), silhouettes ([`Mask`],
+//! chroma keying), a software rasterizer with barycentric maps
+//! ([`rasterize`]), silhouette overlap error, visual hulls by voxel
+//! carving, watertight surfaces and oriented point clouds.
 //!
-//! Status: this layer is specified in issue 5 and not built yet.
+//! Conventions: OpenCV cameras, `x_c = R·X + t`, pixel centres at integer
+//! coordinates (see [`camera`]). File formats: `docs/formats.md`.
+
+pub mod calib;
+pub mod camera;
+pub mod capture;
+mod error;
+pub mod mask;
+pub mod raster;
+
+pub use calib::{read_rig, write_cameras_json};
+pub use camera::Camera;
+pub use capture::Capture;
+pub use error::{Error, Result};
+pub use mask::Mask;
+pub use raster::{NO_FACE, Raster, rasterize, render_silhouette, vertex_visibility};
