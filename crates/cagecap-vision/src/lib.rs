@@ -12,13 +12,21 @@
 pub mod calib;
 pub mod camera;
 pub mod capture;
+pub mod carve;
 mod error;
 pub mod mask;
 pub mod raster;
+pub mod silhouette;
+pub mod surface;
 
 pub use calib::{read_rig, write_cameras_json};
 pub use camera::Camera;
 pub use capture::Capture;
+pub use carve::{VoxelGrid, carve, cone_bounds};
 pub use error::{Error, Result};
 pub use mask::Mask;
 pub use raster::{NO_FACE, Raster, rasterize, render_silhouette, vertex_visibility};
+pub use silhouette::{SilhouetteError, silhouette_error};
+pub use surface::{
+    SmoothingOptions, polygonize, sample_oriented_points, silhouette_aware_smoothing,
+};

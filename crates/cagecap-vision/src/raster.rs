@@ -97,6 +97,9 @@ pub fn rasterize_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
     out.depth.resize(w * h, f32::INFINITY);
     out.face.resize(w * h, NO_FACE);
     out.bary.resize(w * h, [0.0; 2]);
+    if w == 0 || h == 0 {
+        return;
+    }
     let tris = setup(mesh, camera);
     // Bin triangle indices by band (CSR), ascending face order within a band.
     let nb = h.div_ceil(BAND);
@@ -249,6 +252,41 @@ fn push_tri(
     });
 }
 
+/// One edge function `E(p) = flip·((b−a) × (p−a))` with the endpoints in a
+/// canonical (lexicographic) order, so the two triangles sharing an edge
+/// evaluate exactly opposite values: no pixel centre on a shared edge is
+/// lost to rounding (it is covered by both, and the depth test picks one).
+#[derive(Clone, Copy)]
+struct Edge {
+    ax: f64,
+    ay: f64,
+    dx: f64,
+    dy: f64,
+    flip: f64,
+}
+
+impl Edge {
+    fn new(p: [f64; 2], q: [f64; 2], sign: f64) -> Edge {
+        let (a, b, flip) = if (p[0], p[1]) <= (q[0], q[1]) {
+            (p, q, sign)
+        } else {
+            (q, p, -sign)
+        };
+        Edge {
+            ax: a[0],
+            ay: a[1],
+            dx: b[0] - a[0],
+            dy: b[1] - a[1],
+            flip,
+        }
+    }
+    /// `E(x, y)`, positive inside (orientation folded into `flip`).
+    #[inline]
+    fn at(&self, x: f64, y: f64) -> f64 {
+        self.flip * (self.dx * (y - self.ay) - self.dy * (x - self.ax))
+    }
+}
+
 #[inline]
 fn fill_triangle(
     t: &ScreenTri,
@@ -261,67 +299,57 @@ fn fill_triangle(
 ) {
     let [p0, p1, p2] = t.p;
     let area = (p1[0] - p0[0]) * (p2[1] - p0[1]) - (p2[0] - p0[0]) * (p1[1] - p0[1]);
-    let inv = 1.0 / area;
-    // Normalized edge functions: w_k(x, y) = A_k x + B_k y + C_k, the screen
-    // barycentric of corner k (opposite edge (k+1, k+2)).
-    let edge = |a: [f64; 2], b: [f64; 2]| {
-        let ea = -(b[1] - a[1]) * inv;
-        let eb = (b[0] - a[0]) * inv;
-        let ec = -(ea * a[0] + eb * a[1]);
-        (ea, eb, ec)
-    };
-    let e = [edge(p1, p2), edge(p2, p0), edge(p0, p1)];
+    let sign = area.signum();
+    let inv = 1.0 / area.abs();
+    // Edge k is opposite corner k; E_k / |area| is corner k's screen barycentric.
+    let e = [
+        Edge::new(p1, p2, sign),
+        Edge::new(p2, p0, sign),
+        Edge::new(p0, p1, sign),
+    ];
     let ys = t.bb[2].max(band_y0);
     let ye = t.bb[3].min(band_y1);
     let (xs, xe) = (t.bb[0], t.bb[1]);
     for y in ys..=ye {
         let yf = y as f64;
-        // Horizontal span where all three edge functions are ≥ 0.
+        // Horizontal span where all three edge functions are ≥ 0:
+        // E(x) = c − s·x with s = flip·dy.
         let mut lo = xs as f64;
         let mut hi = xe as f64;
-        for &(ea, eb, ec) in &e {
-            let c = eb * yf + ec;
-            if ea > 0.0 {
-                lo = lo.max(-c / ea);
-            } else if ea < 0.0 {
-                hi = hi.min(-c / ea);
+        for ed in &e {
+            let slope = -ed.flip * ed.dy;
+            let c = ed.at(0.0, yf);
+            if slope > 0.0 {
+                lo = lo.max(-c / slope);
+            } else if slope < 0.0 {
+                hi = hi.min(-c / slope);
             } else if c < 0.0 {
                 hi = lo - 1.0;
             }
         }
-        let (mut xa, mut xb) = (lo.ceil() as i32, hi.floor() as i32);
+        if !(lo <= hi + 2.0) {
+            continue;
+        }
+        let inside = |x: i32| e.iter().all(|ed| ed.at(x as f64, yf) >= 0.0);
         // The span bounds are rounded from divisions; settle them exactly.
-        let inside = |x: i32| {
-            e.iter()
-                .all(|&(ea, eb, ec)| ea * x as f64 + eb * yf + ec >= 0.0)
-        };
-        xa = xa.max(xs);
-        xb = xb.min(xe);
+        let mut xa = (lo.ceil() as i32).max(xs);
+        let mut xb = (hi.floor() as i32).min(xe);
+        while xa > xs && inside(xa - 1) {
+            xa -= 1;
+        }
+        while xb < xe && inside(xb + 1) {
+            xb += 1;
+        }
         while xa <= xb && !inside(xa) {
             xa += 1;
         }
         while xb >= xa && !inside(xb) {
             xb -= 1;
         }
-        if xa > xb {
-            continue;
-        }
-        if xa - 1 >= xs && inside(xa - 1) {
-            xa -= 1;
-            while xa - 1 >= xs && inside(xa - 1) {
-                xa -= 1;
-            }
-        }
-        if xb + 1 <= xe && inside(xb + 1) {
-            xb += 1;
-            while xb + 1 <= xe && inside(xb + 1) {
-                xb += 1;
-            }
-        }
         let row = (y - band_y0) as usize * w;
         for x in xa..=xb {
             let xf = x as f64;
-            let l = [0, 1, 2].map(|k| (e[k].0 * xf + e[k].1 * yf + e[k].2).max(0.0));
+            let l = [0, 1, 2].map(|k| e[k].at(xf, yf).max(0.0) * inv);
             let iz = l[0] * t.a[0][0] + l[1] * t.a[1][0] + l[2] * t.a[2][0];
             if !(iz > 0.0) {
                 continue;

@@ -1,0 +1,29 @@
+//! Rasterizing crane frame 0 (20 000 triangles) at 1600×1200, one view of
+//! the 8-camera ring rig. Peer: `xtask/peers/rasterize.py`.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use cagecap_geom::geometry::bounding_box;
+use cagecap_vision::raster::{Raster, rasterize_into};
+use cagecap_vision::rasterize;
+use criterion::{Criterion, criterion_group, criterion_main};
+
+fn bench(c: &mut Criterion) {
+    let Some(path) = cagecap_testkit::dataset_frame("crane", 0) else {
+        return;
+    };
+    let mesh = cagecap_geom::io::read_mesh(&path).unwrap();
+    let (lo, hi) = bounding_box(mesh.positions());
+    let cams = common::ring_rig(lo, hi, 8, 1600, 1200);
+    let mut g = c.benchmark_group("rasterize");
+    g.bench_function("crane_1600x1200", |b| b.iter(|| rasterize(&mesh, &cams[0])));
+    let mut buf = Raster::default();
+    g.bench_function("crane_1600x1200_reuse", |b| {
+        b.iter(|| rasterize_into(&mesh, &cams[0], &mut buf))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

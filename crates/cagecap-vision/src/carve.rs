@@ -1,0 +1,567 @@
+//! Visual hulls by voxel carving (book §4.3.2; Laurentini, "The visual hull
+//! concept for silhouette-based image understanding", PAMI 1994; Szeliski,
+//! "Rapid octree construction from image sequences", CVGIP 1993).
+//!
+//! A voxel survives when its centre projects inside every silhouette (the
+//! pixel whose centre is nearest, [`crate::camera`]; outside the image
+//! counts as background). Carving is coarse-to-fine, octree-style: a block
+//! of voxels is decided at once from the rectangle bounding its centres'
+//! projections, using a summed-area table of each mask (Crow, SIGGRAPH
+//! 1984) — no foreground pixel in the rectangle in some view: the whole
+//! block is empty; only foreground in every view: the whole block is full;
+//! otherwise its eight children are examined, and views where the block was
+//! already full are not looked at again.
+
+use crate::camera::Camera;
+use crate::mask::Mask;
+use crate::{Error, Result};
+use rayon::prelude::*;
+
+/// Carved occupancy on a regular grid of cubic voxels.
+///
+/// Voxel `(i, j, k)` is centred at `origin + spacing·(i, j, k)`; its flag is
+/// `occupied[i + dims[0]·(j + dims[1]·k)]` (x fastest). The outermost layer
+/// of voxels is always empty, so the surface extracted from it is closed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VoxelGrid {
+    pub origin: [f64; 3],
+    pub spacing: f64,
+    pub dims: [usize; 3],
+    pub occupied: Vec<bool>,
+}
+
+impl VoxelGrid {
+    /// Linear index of voxel `(i, j, k)`.
+    #[inline]
+    pub fn index(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.dims[0] * (j + self.dims[1] * k)
+    }
+
+    /// Centre of voxel `(i, j, k)`.
+    #[inline]
+    pub fn centre(&self, i: usize, j: usize, k: usize) -> [f64; 3] {
+        [
+            self.origin[0] + self.spacing * i as f64,
+            self.origin[1] + self.spacing * j as f64,
+            self.origin[2] + self.spacing * k as f64,
+        ]
+    }
+
+    /// Number of occupied voxels.
+    pub fn count(&self) -> usize {
+        self.occupied.iter().filter(|&&o| o).count()
+    }
+
+    /// Whether some occupied voxel's centre lies within `radius` voxels
+    /// (Chebyshev distance, in voxel units) of point `p`.
+    pub fn occupied_near(&self, p: [f64; 3], radius: f64) -> bool {
+        let mut lo = [0usize; 3];
+        let mut hi = [0usize; 3];
+        for a in 0..3 {
+            let g = (p[a] - self.origin[a]) / self.spacing;
+            let l = (g - radius).ceil();
+            let h = (g + radius).floor();
+            if h < 0.0 || l > (self.dims[a] - 1) as f64 {
+                return false;
+            }
+            lo[a] = l.max(0.0) as usize;
+            hi[a] = h.min((self.dims[a] - 1) as f64) as usize;
+        }
+        for k in lo[2]..=hi[2] {
+            for j in lo[1]..=hi[1] {
+                for i in lo[0]..=hi[0] {
+                    if self.occupied[self.index(i, j, k)] {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+/// A summed-area table of a mask: `count` of foreground pixels in any
+/// rectangle in four lookups (Crow 1984).
+#[derive(Debug, Clone)]
+pub struct MaskTable {
+    width: usize,
+    height: usize,
+    /// `(width+1)·(height+1)` prefix sums, row-major.
+    sums: Vec<u32>,
+}
+
+impl MaskTable {
+    /// Builds the table, `S(x, y) = Σ_{x'<x, y'<y} mask(x', y')`.
+    pub fn new(mask: &Mask) -> MaskTable {
+        let (w, h) = (mask.width as usize, mask.height as usize);
+        let mut sums = vec![0u32; (w + 1) * (h + 1)];
+        for y in 0..h {
+            let mut run = 0u32;
+            let row = &mask.data[y * w..(y + 1) * w];
+            let (prev, cur) = sums.split_at_mut((y + 1) * (w + 1));
+            let prev = &prev[y * (w + 1)..];
+            for x in 0..w {
+                run += (row[x] > 127) as u32;
+                cur[x + 1] = prev[x + 1] + run;
+            }
+        }
+        MaskTable {
+            width: w,
+            height: h,
+            sums,
+        }
+    }
+
+    /// Foreground pixels in columns `x0..=x1`, rows `y0..=y1`, clipped to the image.
+    #[inline]
+    pub fn count(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> u64 {
+        let x0 = x0.max(0) as usize;
+        let y0 = y0.max(0) as usize;
+        let x1 = x1.min(self.width as i64 - 1);
+        let y1 = y1.min(self.height as i64 - 1);
+        if x1 < x0 as i64 || y1 < y0 as i64 {
+            return 0;
+        }
+        let (x1, y1) = (x1 as usize + 1, y1 as usize + 1);
+        let s = |x: usize, y: usize| self.sums[y * (self.width + 1) + x] as u64;
+        s(x1, y1) + s(x0, y0) - s(x0, y1) - s(x1, y0)
+    }
+}
+
+/// What a block's test found.
+enum Class {
+    Empty,
+    Full,
+    /// Undecided in the views of this bit set.
+    Mixed(u128),
+}
+
+/// Whether a block's corners are voxel centres (the carving test) or the
+/// corners of its voxels' cells (a conservative test for the bounds).
+#[derive(Clone, Copy, PartialEq)]
+enum Mode {
+    Centres,
+    Cells,
+}
+
+pub(crate) struct Views<'a> {
+    cams: &'a [Camera],
+    masks: &'a [Mask],
+    tables: Vec<MaskTable>,
+}
+
+impl Views<'_> {
+    /// Checks the cameras against their masks and builds the summed-area
+    /// tables (`with_tables`; point tests alone do not need them).
+    pub(crate) fn new<'a>(
+        cams: &'a [Camera],
+        masks: &'a [Mask],
+        with_tables: bool,
+    ) -> Result<Views<'a>> {
+        if cams.len() != masks.len() || cams.is_empty() {
+            return Err(Error::Invalid(format!(
+                "carving needs one mask per camera: {} cameras, {} masks",
+                cams.len(),
+                masks.len()
+            )));
+        }
+        if cams.len() > 128 {
+            return Err(Error::Invalid(format!(
+                "carving supports at most 128 cameras, got {}",
+                cams.len()
+            )));
+        }
+        for (c, m) in cams.iter().zip(masks) {
+            c.validate()?;
+            if (c.width, c.height) != (m.width, m.height)
+                || m.data.len() != (m.width * m.height) as usize
+            {
+                return Err(Error::camera(
+                    &c.name,
+                    format!(
+                        "silhouette is {}x{} but the calibration says {}x{}",
+                        m.width, m.height, c.width, c.height
+                    ),
+                ));
+            }
+        }
+        let empty: Vec<bool> = masks
+            .par_iter()
+            .map(|m| !m.data.iter().any(|&v| v > 127))
+            .collect();
+        if let Some(i) = empty.iter().position(|&e| e) {
+            return Err(Error::camera(
+                &cams[i].name,
+                "the silhouette is empty, so the visual hull is empty",
+            ));
+        }
+        let tables: Vec<MaskTable> = if with_tables {
+            masks.par_iter().map(MaskTable::new).collect()
+        } else {
+            Vec::new()
+        };
+        Ok(Views {
+            cams,
+            masks,
+            tables,
+        })
+    }
+
+    pub(crate) fn all(&self) -> u128 {
+        if self.cams.len() == 128 {
+            u128::MAX
+        } else {
+            (1u128 << self.cams.len()) - 1
+        }
+    }
+
+    /// Tests the box `[lo, hi]` in the views of `pending`.
+    fn classify(&self, lo: [f64; 3], hi: [f64; 3], mut pending: u128) -> Class {
+        let mut bits = pending;
+        while bits != 0 {
+            let v = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let cam = &self.cams[v];
+            let table = &self.tables[v];
+            let (mut umin, mut umax, mut vmin, mut vmax) = (
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            );
+            let mut behind = false;
+            for c in 0..8 {
+                let p = [
+                    if c & 1 == 0 { lo[0] } else { hi[0] },
+                    if c & 2 == 0 { lo[1] } else { hi[1] },
+                    if c & 4 == 0 { lo[2] } else { hi[2] },
+                ];
+                match cam.project(p) {
+                    Some([u, w]) => {
+                        umin = umin.min(u);
+                        umax = umax.max(u);
+                        vmin = vmin.min(w);
+                        vmax = vmax.max(w);
+                    }
+                    None => behind = true,
+                }
+            }
+            if behind
+                || !(umin.is_finite() && umax.is_finite() && vmin.is_finite() && vmax.is_finite())
+            {
+                // Part of the box is behind the camera: only an all-empty
+                // image decides (never, after Views::new); leave it mixed.
+                continue;
+            }
+            // Distortion bends straight edges: widen the rectangle.
+            let m = if cam.distortion.is_some() { 2.0 } else { 0.0 };
+            let x0 = (umin + 0.5 - m).floor() as i64;
+            let x1 = (umax + 0.5 + m).floor() as i64;
+            let y0 = (vmin + 0.5 - m).floor() as i64;
+            let y1 = (vmax + 0.5 + m).floor() as i64;
+            let n = table.count(x0, y0, x1, y1);
+            if n == 0 {
+                return Class::Empty;
+            }
+            let inside = x0 >= 0 && y0 >= 0 && x1 < cam.width as i64 && y1 < cam.height as i64;
+            if inside && n == ((x1 - x0 + 1) * (y1 - y0 + 1)) as u64 {
+                pending &= !(1u128 << v);
+            }
+        }
+        if pending == 0 {
+            Class::Full
+        } else {
+            Class::Mixed(pending)
+        }
+    }
+
+    /// The carving test of one point in the views of `pending`.
+    #[inline]
+    pub(crate) fn point_inside(&self, p: [f64; 3], pending: u128) -> bool {
+        let mut bits = pending;
+        while bits != 0 {
+            let v = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            match self.cams[v].project(p) {
+                Some([u, w]) => {
+                    if !self.masks[v].get((u + 0.5).floor() as i64, (w + 0.5).floor() as i64) {
+                        return false;
+                    }
+                }
+                None => return false,
+            }
+        }
+        true
+    }
+}
+
+/// Grid geometry shared by the recursive carve.
+#[derive(Clone, Copy)]
+struct Lattice {
+    origin: [f64; 3],
+    spacing: f64,
+    dims: [usize; 3],
+}
+
+const TOP_BLOCK: usize = 16;
+
+/// Carves `lat` in `mode`, writing occupancy (x fastest) in parallel over
+/// z-slabs of [`TOP_BLOCK`] layers.
+fn carve_lattice(views: &Views, lat: Lattice, mode: Mode, out: &mut [bool]) {
+    let [nx, ny, _] = lat.dims;
+    out.par_chunks_mut(TOP_BLOCK * nx * ny)
+        .enumerate()
+        .for_each(|(s, slab)| {
+            let k0 = s * TOP_BLOCK;
+            let nz = slab.len() / (nx * ny);
+            for j0 in (0..ny).step_by(TOP_BLOCK) {
+                for i0 in (0..nx).step_by(TOP_BLOCK) {
+                    let size = [TOP_BLOCK.min(nx - i0), TOP_BLOCK.min(ny - j0), nz];
+                    block(views, &lat, mode, [i0, j0, k0], size, k0, views.all(), slab);
+                }
+            }
+        });
+}
+
+#[allow(clippy::too_many_arguments)]
+fn block(
+    views: &Views,
+    lat: &Lattice,
+    mode: Mode,
+    start: [usize; 3],
+    size: [usize; 3],
+    slab_k0: usize,
+    pending: u128,
+    slab: &mut [bool],
+) {
+    let [nx, ny, _] = lat.dims;
+    let s = lat.spacing;
+    let pos = |a: usize, i: usize| lat.origin[a] + s * i as f64;
+    let half = if mode == Mode::Cells { 0.5 * s } else { 0.0 };
+    let lo = [0, 1, 2].map(|a| pos(a, start[a]) - half);
+    let hi = [0, 1, 2].map(|a| pos(a, start[a] + size[a] - 1) + half);
+    let set = |slab: &mut [bool], i: usize, j: usize, k: usize| {
+        slab[i + nx * (j + ny * (k - slab_k0))] = true;
+    };
+    match views.classify(lo, hi, pending) {
+        Class::Empty => {}
+        Class::Full => {
+            for k in start[2]..start[2] + size[2] {
+                for j in start[1]..start[1] + size[1] {
+                    for i in start[0]..start[0] + size[0] {
+                        set(slab, i, j, k);
+                    }
+                }
+            }
+        }
+        Class::Mixed(p) => {
+            let big = size.iter().copied().max().unwrap_or(1);
+            if mode == Mode::Cells && big == 1 {
+                set(slab, start[0], start[1], start[2]);
+            } else if mode == Mode::Centres && big <= 2 {
+                for k in start[2]..start[2] + size[2] {
+                    for j in start[1]..start[1] + size[1] {
+                        for i in start[0]..start[0] + size[0] {
+                            if views.point_inside([pos(0, i), pos(1, j), pos(2, k)], p) {
+                                set(slab, i, j, k);
+                            }
+                        }
+                    }
+                }
+            } else {
+                let h = size.map(|n| n.div_ceil(2));
+                for c in 0..8 {
+                    let mut st = start;
+                    let mut sz = size;
+                    let mut empty = false;
+                    for a in 0..3 {
+                        if c >> a & 1 == 0 {
+                            sz[a] = h[a];
+                        } else {
+                            st[a] = start[a] + h[a];
+                            sz[a] = size[a] - h[a];
+                            empty |= sz[a] == 0;
+                        }
+                    }
+                    if !empty {
+                        block(views, lat, mode, st, sz, slab_k0, p, slab);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Axis-aligned bounds of the intersection of the silhouette cones,
+/// conservatively (every point inside all silhouettes lies inside).
+///
+/// Starts from the cube around the cameras' centroid whose half-size is the
+/// largest centroid-to-camera distance (the subject is surrounded by the
+/// rig), then keeps the cells of a 32³ and a 64³ grid whose projections
+/// meet every silhouette, the box shrinking to their bounds each time.
+pub fn cone_bounds(cameras: &[Camera], masks: &[Mask]) -> Result<([f64; 3], [f64; 3])> {
+    cone_bounds_in(&Views::new(cameras, masks, true)?)
+}
+
+fn cone_bounds_in(views: &Views) -> Result<([f64; 3], [f64; 3])> {
+    let cameras = views.cams;
+    let n = cameras.len() as f64;
+    let mut c = [0.0; 3];
+    for cam in cameras {
+        let p = cam.center();
+        for a in 0..3 {
+            c[a] += p[a] / n;
+        }
+    }
+    let r = cameras
+        .iter()
+        .map(|cam| {
+            let p = cam.center();
+            ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt()
+        })
+        .fold(0.0f64, f64::max);
+    if !(r > 0.0) {
+        return Err(Error::Invalid(
+            "the cameras share one centre, so their cones do not bound a volume; give the carving box explicitly".into(),
+        ));
+    }
+    let mut lo = c.map(|v| v - r);
+    let mut hi = c.map(|v| v + r);
+    for cam in cameras {
+        if !cam.sees_box(lo, hi) {
+            return Err(Error::camera(
+                &cam.name,
+                "sees nothing of the volume around the rig; check its pose",
+            ));
+        }
+    }
+    for res in [32usize, 64] {
+        let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f64, f64::max);
+        let s = ext / res as f64;
+        let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / s).ceil() as usize).max(1));
+        let lat = Lattice {
+            origin: [0, 1, 2].map(|a| lo[a] + 0.5 * s),
+            spacing: s,
+            dims,
+        };
+        let mut occ = vec![false; dims[0] * dims[1] * dims[2]];
+        carve_lattice(views, lat, Mode::Cells, &mut occ);
+        let (mut nlo, mut nhi) = ([usize::MAX; 3], [0usize; 3]);
+        for (idx, _) in occ.iter().enumerate().filter(|(_, o)| **o) {
+            let ijk = [
+                idx % dims[0],
+                (idx / dims[0]) % dims[1],
+                idx / (dims[0] * dims[1]),
+            ];
+            for a in 0..3 {
+                nlo[a] = nlo[a].min(ijk[a]);
+                nhi[a] = nhi[a].max(ijk[a]);
+            }
+        }
+        if nlo[0] == usize::MAX {
+            return Err(Error::Invalid(
+                "the silhouette cones do not intersect: no point projects inside every silhouette (check the calibration and that each mask belongs to its camera)".into(),
+            ));
+        }
+        let (olo, ohi) = (lo, hi);
+        for a in 0..3 {
+            lo[a] = (olo[a] + s * nlo[a] as f64).max(olo[a]);
+            hi[a] = (olo[a] + s * (nhi[a] + 1) as f64).min(ohi[a]);
+        }
+    }
+    Ok((lo, hi))
+}
+
+/// Carves the visual hull of `masks` seen by `cameras` on a grid of
+/// `resolution` voxels along the longest side of `bounds` (default: the
+/// [`cone_bounds`]), plus one empty voxel layer around it.
+///
+/// Errors (naming the camera where there is one): mask/camera count or
+/// size mismatch, an invalid camera, an empty silhouette, a camera that
+/// sees nothing of the box, cones that do not intersect, a resolution
+/// below 4 or above 2048.
+pub fn carve(
+    cameras: &[Camera],
+    masks: &[Mask],
+    resolution: usize,
+    bounds: Option<([f64; 3], [f64; 3])>,
+) -> Result<VoxelGrid> {
+    if !(4..=2048).contains(&resolution) {
+        return Err(Error::Invalid(format!(
+            "carving resolution {resolution} must be within 4..=2048"
+        )));
+    }
+    let views = Views::new(cameras, masks, true)?;
+    let (lo, hi) = match bounds {
+        Some(b) => b,
+        None => cone_bounds_in(&views)?,
+    };
+    if !(0..3).all(|a| lo[a].is_finite() && hi[a].is_finite() && hi[a] > lo[a]) {
+        return Err(Error::Invalid(format!(
+            "carving box {lo:?}..{hi:?} is empty or not finite"
+        )));
+    }
+    for cam in cameras {
+        if !cam.sees_box(lo, hi) {
+            return Err(Error::camera(
+                &cam.name,
+                format!("sees nothing of the carving box {lo:?}..{hi:?}"),
+            ));
+        }
+    }
+    let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f64, f64::max);
+    let s = ext / (resolution - 2) as f64;
+    let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / s - 1e-9).ceil() as usize).max(1) + 2);
+    let origin = [0, 1, 2].map(|a| lo[a] - 0.5 * s);
+    let lat = Lattice {
+        origin,
+        spacing: s,
+        dims,
+    };
+    let mut occupied = vec![false; dims[0] * dims[1] * dims[2]];
+    carve_lattice(&views, lat, Mode::Centres, &mut occupied);
+    if !occupied.par_iter().any(|&o| o) {
+        return Err(Error::Invalid(
+            "the silhouette cones do not intersect at this resolution: no voxel centre projects inside every silhouette (check the calibration, that each mask belongs to its camera, or raise the resolution)".into(),
+        ));
+    }
+    let mut grid = VoxelGrid {
+        origin,
+        spacing: s,
+        dims,
+        occupied,
+    };
+    // Keep the outermost layer empty (closed surfaces).
+    let [nx, ny, nz] = dims;
+    for k in 0..nz {
+        for j in 0..ny {
+            let row = &mut grid.occupied[nx * (j + ny * k)..nx * (j + 1 + ny * k)];
+            if k == 0 || k == nz - 1 || j == 0 || j == ny - 1 {
+                row.fill(false);
+            } else {
+                row[0] = false;
+                row[nx - 1] = false;
+            }
+        }
+    }
+    Ok(grid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summed_area_counts() {
+        let mut m = Mask::new(5, 4);
+        m.set(1, 1, true);
+        m.set(4, 3, true);
+        m.set(2, 1, true);
+        let t = MaskTable::new(&m);
+        assert_eq!(t.count(0, 0, 4, 3), 3);
+        assert_eq!(t.count(1, 1, 2, 1), 2);
+        assert_eq!(t.count(-5, -5, 1, 1), 1);
+        assert_eq!(t.count(3, 0, 10, 10), 1);
+        assert_eq!(t.count(3, 0, 2, 10), 0);
+    }
+}

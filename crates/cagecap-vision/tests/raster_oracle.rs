@@ -1,0 +1,93 @@
+//! The rasterizer against trimesh ray casting through pixel centres
+//! (crane frame 0, and a synthetic sphere when the data is absent).
+
+mod common;
+
+use cagecap_geom::TriMesh;
+use cagecap_geom::geometry::bounding_box;
+use cagecap_geom::io::read_mesh;
+use cagecap_testkit::{json, mesh_json};
+use cagecap_vision::{NO_FACE, rasterize};
+
+fn uv_sphere(n: usize) -> TriMesh {
+    let mut p = Vec::new();
+    let mut t = Vec::new();
+    for i in 0..=n {
+        let th = std::f64::consts::PI * i as f64 / n as f64;
+        for j in 0..2 * n {
+            let ph = std::f64::consts::PI * j as f64 / n as f64;
+            p.push([th.sin() * ph.cos(), th.cos() + 1.0, th.sin() * ph.sin()]);
+        }
+    }
+    let m = 2 * n;
+    for i in 0..n {
+        for j in 0..m {
+            let a = (i * m + j) as u32;
+            let b = (i * m + (j + 1) % m) as u32;
+            let c = ((i + 1) * m + j) as u32;
+            let d = ((i + 1) * m + (j + 1) % m) as u32;
+            t.push([a, c, b]);
+            t.push([b, c, d]);
+        }
+    }
+    TriMesh::new(p, t).unwrap()
+}
+
+const SCRIPT: &str = r#"
+import trimesh
+m = trimesh.Trimesh(np.array(data["V"]), np.array(data["F"]), process=False)
+K = np.array(data["K"]); R = np.array(data["R"]); t = np.array(data["t"])
+w, h = data["w"], data["h"]
+u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+pix = np.stack([u.ravel(), v.ravel(), np.ones(w * h)], axis=1)
+d = (R.T @ np.linalg.solve(K, pix.T)).T
+d /= np.linalg.norm(d, axis=1, keepdims=True)
+o = np.tile(-R.T @ t, (w * h, 1))
+out(m.ray.intersects_first(o, d).tolist())
+"#;
+
+#[test]
+fn face_ids_agree_with_trimesh_ray_casting() {
+    let Some(oracle) = cagecap_testkit::oracle() else {
+        return;
+    };
+    let mesh = match cagecap_testkit::dataset_frame("crane", 0) {
+        Some(p) => read_mesh(p).unwrap(),
+        None => uv_sphere(60),
+    };
+    let (lo, hi) = bounding_box(mesh.positions());
+    for cam in common::ring_rig(lo, hi, 8, 240, 180).into_iter().take(3) {
+        let r = rasterize(&mesh, &cam);
+        let mut input = mesh_json(mesh.positions(), mesh.triangles());
+        input["K"] = json!(cam.k);
+        input["R"] = json!(cam.r);
+        input["t"] = json!(cam.t);
+        input["w"] = json!(cam.width);
+        input["h"] = json!(cam.height);
+        let theirs: Vec<i64> = serde_json::from_value(oracle.run(SCRIPT, &input)).unwrap();
+        let (mut relevant, mut agree) = (0usize, 0usize);
+        for (&ours, &t) in r.face.iter().zip(&theirs) {
+            let ours = if ours == NO_FACE { -1 } else { ours as i64 };
+            if ours >= 0 || t >= 0 {
+                relevant += 1;
+                agree += (ours == t) as usize;
+            }
+        }
+        let rate = agree as f64 / relevant as f64;
+        eprintln!(
+            "{}: {agree}/{relevant} covered pixels agree ({:.4}%)",
+            cam.name,
+            100.0 * rate
+        );
+        assert!(
+            relevant > 1000,
+            "the subject should fill a good part of the view"
+        );
+        assert!(
+            rate >= 0.999,
+            "{}: face ids agree on only {:.4}% of pixels",
+            cam.name,
+            100.0 * rate
+        );
+    }
+}
