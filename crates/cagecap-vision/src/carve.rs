@@ -52,16 +52,18 @@ impl VoxelGrid {
         self.occupied.iter().filter(|&&o| o).count()
     }
 
-    /// Whether some occupied voxel's centre lies within `radius` voxels
-    /// (Chebyshev distance, in voxel units) of point `p`.
+    /// Whether `p` lies in the hull (the union of the occupied voxels'
+    /// cubic cells) or within Euclidean distance `radius · spacing` of it.
     pub fn occupied_near(&self, p: [f64; 3], radius: f64) -> bool {
+        let reach = radius + 0.5;
         let mut lo = [0usize; 3];
         let mut hi = [0usize; 3];
+        let mut g = [0.0; 3];
         for a in 0..3 {
-            let g = (p[a] - self.origin[a]) / self.spacing;
-            let l = (g - radius).ceil();
-            let h = (g + radius).floor();
-            if h < 0.0 || l > (self.dims[a] - 1) as f64 {
+            g[a] = (p[a] - self.origin[a]) / self.spacing;
+            let l = (g[a] - reach).ceil();
+            let h = (g[a] + reach).floor();
+            if !(h >= 0.0 && l <= (self.dims[a] - 1) as f64) {
                 return false;
             }
             lo[a] = l.max(0.0) as usize;
@@ -71,7 +73,15 @@ impl VoxelGrid {
             for j in lo[1]..=hi[1] {
                 for i in lo[0]..=hi[0] {
                     if self.occupied[self.index(i, j, k)] {
-                        return true;
+                        // Distance (in voxels) from p to the cell [c − ½, c + ½]³.
+                        let d2: f64 = [i, j, k]
+                            .iter()
+                            .zip(&g)
+                            .map(|(&c, &x)| ((x - c as f64).abs() - 0.5).max(0.0).powi(2))
+                            .sum();
+                        if d2 <= radius * radius {
+                            return true;
+                        }
                     }
                 }
             }

@@ -194,13 +194,13 @@ fn write_masks_per_camera(dir: &Path, cams: &[Camera]) {
 #[test]
 fn five_forms_of_one_pinhole_rig_agree() {
     let cams = rig(false);
-    let mut got: Vec<(RigSource, Vec<Camera>)> = Vec::new();
+    let mut got: Vec<(Vec<Camera>, RigSource)> = Vec::new();
 
     let d = tmp("json");
     write_cameras_json(d.join("cameras.json"), &cams).unwrap();
     let (c, s) = read_rig_with_source(&d).unwrap();
     assert_eq!(c, cams, "cameras.json must round-trip bit for bit");
-    got.push((s, c));
+    got.push((c, s));
 
     let d = tmp("colmap");
     std::fs::create_dir_all(d.join("sparse/0")).unwrap();
@@ -244,7 +244,7 @@ fn five_forms_of_one_pinhole_rig_agree() {
     assert_eq!(cap.frame_count(), 1);
     assert_eq!(cap.masks(0).unwrap().len(), 4);
 
-    let sources: Vec<RigSource> = got.iter().map(|g| g.0).collect();
+    let sources: Vec<RigSource> = got.iter().map(|g| g.1).collect();
     assert_eq!(
         sources,
         [
@@ -255,7 +255,7 @@ fn five_forms_of_one_pinhole_rig_agree() {
             RigSource::Vlasic
         ]
     );
-    for (src, c) in &got {
+    for (c, src) in &got {
         assert_eq!(c.len(), cams.len(), "{src:?}");
         for (a, b) in c.iter().zip(&cams) {
             close(a, b);

@@ -89,21 +89,32 @@ fn torus_mesh(rr: f64, r: f64, n: usize) -> TriMesh {
 }
 
 /// Carves at each resolution; checks containment of `surface_points` and
-/// returns the mean `|distance|` of the smoothed hull vertices to the shape.
+/// returns the mean `|distance|` to the shape of the raw voxel surface's
+/// vertices and of the smoothed surface's, per resolution.
 fn run(
     cams: &[Camera],
     masks: &[Mask],
     surface_points: &[[f64; 3]],
     dist: impl Fn([f64; 3]) -> f64,
-) -> Vec<f64> {
+) -> Vec<[f64; 2]> {
     [24usize, 48]
         .iter()
         .map(|&res| {
             let grid = carve(cams, masks, res, None).unwrap();
-            let missing = surface_points
+            let bad: Vec<_> = surface_points
                 .iter()
                 .filter(|&&p| !grid.occupied_near(p, 1.0))
-                .count();
+                .collect();
+            let missing = bad.len();
+            if missing > 0 {
+                eprintln!(
+                    "{res}: outside {:?}; grid origin {:?} spacing {} dims {:?}",
+                    &bad[..missing.min(5)],
+                    grid.origin,
+                    grid.spacing,
+                    grid.dims
+                );
+            }
             assert_eq!(missing, 0, "{res}: {missing} shape points outside the hull");
             let raw = polygonize(&grid).unwrap();
             let topo = Topology::new(&raw);
@@ -116,7 +127,15 @@ fn run(
                 &SmoothingOptions::default(),
             )
             .unwrap();
-            s.positions().iter().map(|&p| dist(p).abs()).sum::<f64>() / s.vertex_count() as f64
+            let mean = |m: &TriMesh| {
+                m.positions().iter().map(|&p| dist(p).abs()).sum::<f64>() / m.vertex_count() as f64
+            };
+            let (r, sm) = (mean(&raw), mean(&s));
+            assert!(
+                sm < r,
+                "{res}: smoothing moved the surface away from the shape ({sm} ≥ {r})"
+            );
+            [r, sm]
         })
         .collect()
 }
@@ -137,8 +156,8 @@ fn sphere_box_and_torus_hulls_contain_the_shape_and_converge() {
     let e = run(&cams, &masks, &pts, |p| {
         (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 1.0
     });
-    eprintln!("sphere mean |distance| at 24, 48: {e:?}");
-    assert!(e[1] < e[0] && e[1] < 0.1, "sphere: {e:?}");
+    eprintln!("sphere mean |distance| [raw, smoothed] at 24, 48: {e:?}");
+    assert!(e[1][0] < e[0][0] && e[1][1] < 0.02, "sphere: {e:?}");
 
     // Box with half sizes (0.9, 0.6, 0.4).
     let h = [0.9, 0.6, 0.4];
@@ -160,8 +179,8 @@ fn sphere_box_and_torus_hulls_contain_the_shape_and_converge() {
         outside + q.iter().copied().fold(f64::NEG_INFINITY, f64::max).min(0.0)
     };
     let e = run(&cams, &masks, &pts, box_dist);
-    eprintln!("box mean |distance| at 24, 48: {e:?}");
-    assert!(e[1] < e[0] && e[1] < 0.1, "box: {e:?}");
+    eprintln!("box mean |distance| [raw, smoothed] at 24, 48: {e:?}");
+    assert!(e[1][0] < e[0][0] && e[1][1] < 0.05, "box: {e:?}");
 
     // Torus R = 0.8, r = 0.3, rendered by the rasterizer from a fine mesh.
     let torus = torus_mesh(0.8, 0.3, 96);
@@ -170,8 +189,8 @@ fn sphere_box_and_torus_hulls_contain_the_shape_and_converge() {
         let q = (p[0] * p[0] + p[2] * p[2]).sqrt() - 0.8;
         (q * q + p[1] * p[1]).sqrt() - 0.3
     });
-    eprintln!("torus mean |distance| at 24, 48: {e:?}");
-    assert!(e[1] < e[0], "torus: {e:?}");
+    eprintln!("torus mean |distance| [raw, smoothed] at 24, 48: {e:?}");
+    assert!(e[1][0] < e[0][0], "torus: {e:?}");
 }
 
 #[test]
