@@ -1,7 +1,33 @@
 //! # cagecap-solve
 //!
 //! Stacked weighted linear least squares, the book's `min Σ_e w_e ‖A_e X − B_e‖²`
-//! (Savoye 2014, §2.3.4, §3.3.3, §4.3.4), over faer: cached sparse Cholesky of
-//! the normal equations, a dense path for cage-sized systems, and CG/LSQR.
+//! (Savoye 2014, §2.3.4, §3.3.3, §4.3.4), over faer.
 //!
-//! Status: this layer is specified in issue 3 and not built yet.
+//! - [`Problem`] of [`Energy`]s (sparse rows [`SparseRows`], targets, per-row
+//!   weights γ, energy weight w) and fixed unknowns (eliminated exactly);
+//! - [`factorize`] / [`Factorization`]: Cholesky of the normal equations,
+//!   dense for cage-sized systems (blocked rank-k assembly), sparse with a
+//!   kept symbolic analysis otherwise; [`Factorization::refactorize`] when
+//!   weights change, [`Factorization::solve`] for new targets;
+//!   [`energy_residuals`] per energy;
+//! - [`SymmetricMatrix`] and [`SparseCholesky`] for any SPD system with many
+//!   right-hand sides (harmonic coordinates, [`grid::grid_laplacian`]);
+//! - [`iterative`]: preconditioned CG (Jacobi, IC(0)), matrix-free through
+//!   [`iterative::LinearOperator`], warm starts, and CGLS.
+//!
+//! Diagnostics: [`Error::Unconstrained`] names unknowns no energy touches,
+//! [`Error::Singular`] a rank-deficient stack; no solve returns NaN.
+
+mod error;
+pub mod grid;
+pub mod iterative;
+mod least_squares;
+mod rows;
+mod symmetric;
+
+pub use error::{Error, Result};
+pub use least_squares::{
+    DENSE_LIMIT, Energy, Factorization, Method, Problem, energy_residuals, factorize,
+};
+pub use rows::SparseRows;
+pub use symmetric::{SparseCholesky, SymmetricMatrix};

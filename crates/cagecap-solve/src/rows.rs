@@ -1,0 +1,157 @@
+//! Sparse rows (CSR) of an energy's matrix `A_e`.
+
+use crate::{Error, Result};
+
+/// A sparse matrix stored by rows (CSR): row `i` holds the entries
+/// `cols[offsets[i]..offsets[i+1]]` with values `vals[...]`.
+///
+/// The rows of an energy: one row of cage weights per constrained point,
+/// one Laplacian row per cage vertex, … Duplicate column indices within a
+/// row are allowed and add up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SparseRows {
+    /// Number of columns (unknowns).
+    pub ncols: usize,
+    /// Row starts, `nrows + 1` entries, non-decreasing, starting at 0.
+    pub offsets: Vec<usize>,
+    /// Column of each entry.
+    pub cols: Vec<u32>,
+    /// Value of each entry.
+    pub vals: Vec<f64>,
+}
+
+impl SparseRows {
+    /// Checked constructor: offsets monotone and consistent, columns in
+    /// range, values finite.
+    pub fn new(ncols: usize, offsets: Vec<usize>, cols: Vec<u32>, vals: Vec<f64>) -> Result<Self> {
+        let rows = SparseRows {
+            ncols,
+            offsets,
+            cols,
+            vals,
+        };
+        rows.validate()?;
+        Ok(rows)
+    }
+
+    /// Rows from a dense row-major `nrows × ncols` matrix; exact zeros are
+    /// dropped.
+    pub fn from_dense(nrows: usize, ncols: usize, dense: &[f64]) -> Result<Self> {
+        if dense.len() != nrows * ncols {
+            return Err(Error::Invalid(format!(
+                "dense matrix has {} values, expected {nrows} × {ncols}",
+                dense.len()
+            )));
+        }
+        let mut offsets = Vec::with_capacity(nrows + 1);
+        offsets.push(0);
+        let mut cols = Vec::new();
+        let mut vals = Vec::new();
+        for r in 0..nrows {
+            for (c, &v) in dense[r * ncols..(r + 1) * ncols].iter().enumerate() {
+                if v != 0.0 {
+                    cols.push(c as u32);
+                    vals.push(v);
+                }
+            }
+            offsets.push(cols.len());
+        }
+        Self::new(ncols, offsets, cols, vals)
+    }
+
+    /// Rows given as lists of `(column, value)`.
+    pub fn from_rows<R: AsRef<[(usize, f64)]>>(ncols: usize, rows: &[R]) -> Result<Self> {
+        let mut offsets = Vec::with_capacity(rows.len() + 1);
+        offsets.push(0);
+        let mut cols = Vec::new();
+        let mut vals = Vec::new();
+        for row in rows {
+            for &(c, v) in row.as_ref() {
+                if c >= ncols || c > u32::MAX as usize {
+                    return Err(Error::Invalid(format!(
+                        "column {c} out of range (ncols {ncols})"
+                    )));
+                }
+                cols.push(c as u32);
+                vals.push(v);
+            }
+            offsets.push(cols.len());
+        }
+        Self::new(ncols, offsets, cols, vals)
+    }
+
+    /// The identity rows `I_n` (e.g. a Tikhonov regularization energy).
+    pub fn identity(n: usize) -> Self {
+        SparseRows {
+            ncols: n,
+            offsets: (0..=n).collect(),
+            cols: (0..n as u32).collect(),
+            vals: vec![1.0; n],
+        }
+    }
+
+    /// Number of rows.
+    pub fn nrows(&self) -> usize {
+        self.offsets.len().saturating_sub(1)
+    }
+
+    /// Number of stored entries.
+    pub fn nnz(&self) -> usize {
+        self.cols.len()
+    }
+
+    /// Columns and values of row `i`.
+    pub fn row(&self, i: usize) -> (&[u32], &[f64]) {
+        let (a, b) = (self.offsets[i], self.offsets[i + 1]);
+        (&self.cols[a..b], &self.vals[a..b])
+    }
+
+    /// `out = A x` for `x` of `ncols × r` and `out` of `nrows × r`, both
+    /// row-major.
+    pub fn mul(&self, x: &[f64], r: usize, out: &mut [f64]) {
+        assert_eq!(x.len(), self.ncols * r, "x has the wrong size");
+        assert_eq!(out.len(), self.nrows() * r, "out has the wrong size");
+        for i in 0..self.nrows() {
+            let o = &mut out[i * r..(i + 1) * r];
+            o.fill(0.0);
+            let (cs, vs) = self.row(i);
+            for (&c, &v) in cs.iter().zip(vs) {
+                let xc = &x[c as usize * r..(c as usize + 1) * r];
+                for k in 0..r {
+                    o[k] += v * xc[k];
+                }
+            }
+        }
+    }
+
+    /// Checks the invariants listed on [`SparseRows::new`].
+    pub fn validate(&self) -> Result<()> {
+        if self.offsets.first() != Some(&0) {
+            return Err(Error::Invalid("row offsets must start at 0".into()));
+        }
+        if self.offsets.windows(2).any(|w| w[0] > w[1]) {
+            return Err(Error::Invalid("row offsets must be non-decreasing".into()));
+        }
+        let nnz = *self.offsets.last().unwrap();
+        if nnz != self.cols.len() || nnz != self.vals.len() {
+            return Err(Error::Invalid(format!(
+                "row offsets end at {nnz} but there are {} columns and {} values",
+                self.cols.len(),
+                self.vals.len()
+            )));
+        }
+        if let Some(p) = self.cols.iter().position(|&c| c as usize >= self.ncols) {
+            return Err(Error::Invalid(format!(
+                "entry {p} has column {} but there are {} columns",
+                self.cols[p], self.ncols
+            )));
+        }
+        if let Some(p) = self.vals.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite(format!(
+                "matrix entry {p} is {}",
+                self.vals[p]
+            )));
+        }
+        Ok(())
+    }
+}
