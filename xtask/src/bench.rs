@@ -26,7 +26,53 @@ struct Row {
     inputs: &'static [&'static str],
 }
 
-const ROWS: &[Row] = &[];
+const ROWS: &[Row] = &[
+    Row {
+        name: "cage_dense",
+        what: "141 unknowns, 4000 dense weight rows + Laplacian: assemble AᵀWA + Cholesky",
+        package: "cagecap-solve",
+        target: "solve",
+        id: "cage/dense_assemble_factor",
+        peer: "solve_cage.py",
+        inputs: &["dense"],
+    },
+    Row {
+        name: "cage_top16",
+        what: "same with top-16 sparse weights per row: assemble + Cholesky",
+        package: "cagecap-solve",
+        target: "solve",
+        id: "cage/top16_assemble_factor",
+        peer: "solve_cage.py",
+        inputs: &["top16"],
+    },
+    Row {
+        name: "cage_top16_sparse",
+        what: "top-16 system through the sparse path (ours: sparse Cholesky; SciPy: splu)",
+        package: "cagecap-solve",
+        target: "solve",
+        id: "cage/top16_sparse_path",
+        peer: "scipy_sparse.py",
+        inputs: &[],
+    },
+    Row {
+        name: "cage_resolve",
+        what: "dense system, new targets with kept factorization: AᵀWB + two triangular solves",
+        package: "cagecap-solve",
+        target: "solve",
+        id: "cage/resolve_dense_full",
+        peer: "solve_cage.py",
+        inputs: &["resolve"],
+    },
+    Row {
+        name: "harmonic_128",
+        what: "grid Laplacian of a ball in 60³ (≈97k unknowns), 141 RHS: factor + solve",
+        package: "cagecap-solve",
+        target: "solve",
+        id: "harmonic/factor_solve_141",
+        peer: "harmonic_system.py",
+        inputs: &["60"],
+    },
+];
 
 pub fn run(args: &[String]) -> Result<(), String> {
     if args.iter().any(|a| a == "--list") {
