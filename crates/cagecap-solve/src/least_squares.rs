@@ -608,8 +608,46 @@ impl Factorization {
     /// free unknowns (`n_free × r` row-major), from `problem`'s current
     /// targets and fixed values.
     pub fn normal_rhs(&self, problem: &Problem) -> Result<Vec<f64>> {
+        if problem.energies.len() != self.columns.len() || problem.n_rhs != self.n_rhs {
+            return Err(Error::PatternChanged);
+        }
+        let targets: Vec<&[f64]> = problem.energies.iter().map(|e| &e.rhs[..]).collect();
+        self.normal_rhs_with(&targets, &problem.fixed)
+    }
+
+    /// [`Factorization::normal_rhs`] from targets given per energy
+    /// (`nrows_e × r` row-major each) and fixed values, without a
+    /// [`Problem`]: what per-frame solves in parallel call.
+    pub fn normal_rhs_with(
+        &self,
+        targets: &[&[f64]],
+        fixed: &[(usize, Vec<f64>)],
+    ) -> Result<Vec<f64>> {
         let r = self.n_rhs;
-        if problem.energies.len() != self.columns.len() || problem.n_rhs != r {
+        if targets.len() != self.columns.len() {
+            return Err(Error::Invalid(format!(
+                "{} target arrays for {} energies",
+                targets.len(),
+                self.columns.len()
+            )));
+        }
+        for (i, (t, s)) in targets.iter().zip(&self.shape).enumerate() {
+            if t.len() != s.0 * r {
+                return Err(Error::Invalid(format!(
+                    "energy {i} has {} target values, expected {} rows × {r}",
+                    t.len(),
+                    s.0
+                )));
+            }
+            if let Some(p) = t.iter().position(|v| !v.is_finite()) {
+                return Err(Error::NonFinite(format!(
+                    "energy {i} target {} is {}",
+                    p / r,
+                    t[p]
+                )));
+            }
+        }
+        if fixed.len() != self.n_unknowns - self.free.len() {
             return Err(Error::PatternChanged);
         }
         let mut fixed_value = vec![
@@ -620,8 +658,11 @@ impl Factorization {
                 0
             }
         ];
-        for (u, v) in &problem.fixed {
-            if self.slot.get(*u) != Some(&u32::MAX) || v.len() != r {
+        for (u, v) in fixed {
+            if self.slot.get(*u) != Some(&u32::MAX)
+                || v.len() != r
+                || v.iter().any(|x| !x.is_finite())
+            {
                 return Err(Error::PatternChanged);
             }
             if !fixed_value.is_empty() {
@@ -629,38 +670,31 @@ impl Factorization {
             }
         }
         // Targets corrected for fixed unknowns, only where there are any.
-        let corrected: Vec<Option<Vec<f64>>> = problem
-            .energies
+        let corrected: Vec<Option<Vec<f64>>> = targets
             .iter()
             .zip(&self.columns)
-            .map(|(e, cs)| {
-                if e.rhs.len() != e.rows.nrows() * r {
-                    return Err(Error::Invalid(
-                        "targets changed size since factorization".into(),
-                    ));
-                }
+            .map(|(t, cs)| {
                 if cs.fixed.is_empty() {
-                    return Ok(None);
+                    return None;
                 }
-                let mut b = e.rhs.clone();
+                let mut b = t.to_vec();
                 for &(k, u, v) in &cs.fixed {
                     for c in 0..r {
                         b[k as usize * r + c] -= v * fixed_value[u as usize * r + c];
                     }
                 }
-                Ok(Some(b))
+                Some(b)
             })
-            .collect::<Result<_>>()?;
+            .collect();
         let nf = self.free.len();
         let mut out = vec![0.0; nf * r];
         let fill = |j: usize, o: &mut [f64]| {
-            for ((e, cs), (w, cb)) in problem
-                .energies
+            for ((t, cs), (w, cb)) in targets
                 .iter()
                 .zip(&self.columns)
                 .zip(self.weights.iter().zip(&corrected))
             {
-                let b = cb.as_deref().unwrap_or(&e.rhs);
+                let b = cb.as_deref().unwrap_or(t);
                 for p in cs.ptr[j]..cs.ptr[j + 1] {
                     let k = cs.row[p] as usize;
                     let wv = w[k] * cs.val[p];
@@ -749,14 +783,25 @@ impl Factorization {
     /// their values) with `problem`'s current targets and fixed values and
     /// the weights of the last (re)factorization.
     pub fn solve(&self, problem: &Problem) -> Result<Vec<f64>> {
+        let y = self.normal_rhs(problem)?;
+        self.finish_solve(y, &problem.fixed)
+    }
+
+    /// [`Factorization::solve`] from targets per energy and fixed values,
+    /// without a [`Problem`] (see [`Factorization::normal_rhs_with`]).
+    pub fn solve_with(&self, targets: &[&[f64]], fixed: &[(usize, Vec<f64>)]) -> Result<Vec<f64>> {
+        let y = self.normal_rhs_with(targets, fixed)?;
+        self.finish_solve(y, fixed)
+    }
+
+    fn finish_solve(&self, mut y: Vec<f64>, fixed: &[(usize, Vec<f64>)]) -> Result<Vec<f64>> {
         let r = self.n_rhs;
-        let mut y = self.normal_rhs(problem)?;
         self.solve_normal_in_place(&mut y)?;
         let mut x = vec![0.0; self.n_unknowns * r];
         for (i, &u) in self.free.iter().enumerate() {
             x[u * r..(u + 1) * r].copy_from_slice(&y[i * r..(i + 1) * r]);
         }
-        for (u, v) in &problem.fixed {
+        for (u, v) in fixed {
             x[u * r..(u + 1) * r].copy_from_slice(v);
         }
         Ok(x)

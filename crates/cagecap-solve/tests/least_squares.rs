@@ -93,7 +93,15 @@ fn new_targets_and_fixed_values_need_no_refactorization() {
     for (_, v) in p.fixed.iter_mut() {
         v[0] += 1.0;
     }
-    assert!(rel_diff(&f.solve(&p).unwrap(), &qr_reference(&p)) < 1e-9);
+    let x = f.solve(&p).unwrap();
+    assert!(rel_diff(&x, &qr_reference(&p)) < 1e-9);
+    // The problem-free entry point gives the same numbers.
+    let targets: Vec<&[f64]> = p.energies.iter().map(|e| &e.rhs[..]).collect();
+    assert_eq!(f.solve_with(&targets, &p.fixed).unwrap(), x);
+    assert!(matches!(
+        f.solve_with(&targets[..1], &p.fixed),
+        Err(Error::Invalid(_))
+    ));
 }
 
 #[test]
