@@ -1,7 +1,23 @@
 //! # cagecap-register
 //!
-//! Inverse cage fitting (Savoye 2014, §2.3, §3.3, §4.3): the cage Laplacian
+//! Inverse cage fitting (Savoye 2014, §2.3, §3.3): the cage Laplacian
 //! energy, CageIK, conversion of mesh animations into cage animations,
-//! ICP-like registration to silhouettes, fidelity metrics and compression.
+//! fidelity metrics and compression.
 //!
-//! Status: this layer is specified in issue 7 and not built yet.
+//! - [`fit`]: `min Σ γ_k ‖w_k·C − p_k‖² + α‖L_C C − δ‖²` factorized once per
+//!   constraint set ([`fit::CageFit`]), solved per frame or per drag;
+//!   [`fit::convert_frames`] over frames in parallel;
+//! - [`selection`]: all / random / farthest-point / edge-deviation constraints;
+//! - [`metrics`]: E_RMS (Kavan et al. 2010) and the other fidelity numbers;
+//! - [`compress`]: quantized cage trajectories and sparsified weights.
+//!
+//! ICP-like registration to silhouettes (§4.3) and screen-space drags wait
+//! for cagecap-vision's rasterizer.
+
+pub mod compress;
+mod error;
+pub mod fit;
+pub mod metrics;
+pub mod selection;
+
+pub use error::{Error, Result};

@@ -1,0 +1,271 @@
+//! The cage fit shared by CageIK (§2.3) and animation conversion (§3.3):
+//!
+//! `min_C  Σ_k γ_k ‖w_k · C − p_k‖² + α ‖L_C C − δ‖²`
+//!
+//! with `w_k` the binding's weights of constraint `k` (a template vertex, or
+//! a barycentric anchor `Σ_j b_j w_{v_j}` on a face, §2.3.3), `p_k` its
+//! target, `L_C` the cage Laplacian (uniform row-normalized or cotangent,
+//! §2.3.1) and `δ = L_C C_rest` the rest cage's differential coordinates
+//! (Sorkine et al. 2004, "Laplacian surface editing"). The normal matrix
+//! depends only on the constraint set and the weights, so one
+//! factorization serves every frame and every drag.
+
+use crate::{Error, Result};
+use cagecap_cage::Weights;
+use cagecap_geom::TriMesh;
+use cagecap_geom::laplacian::{cotangent_laplacian, normalized_uniform_laplacian};
+use cagecap_geom::topology::Topology;
+use cagecap_solve::{Energy, Factorization, Method, Problem, SparseRows};
+use rayon::prelude::*;
+
+/// Which cage Laplacian regularizes the fit (§2.3.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CageLaplacian {
+    /// Row-normalized umbrella operator `I − D⁻¹A`.
+    Uniform,
+    /// Cotangent Laplacian (Pinkall & Polthier 1993), book Fig. 2.11.
+    Cotangent,
+}
+
+/// The rows of the cage Laplacian `L_C` of `cage`.
+pub fn cage_laplacian(cage: &TriMesh, kind: CageLaplacian) -> Result<SparseRows> {
+    let m = match kind {
+        CageLaplacian::Uniform => normalized_uniform_laplacian(&Topology::new(cage)),
+        CageLaplacian::Cotangent => cotangent_laplacian(cage),
+    };
+    // CSC → CSR.
+    let n = cage.vertex_count();
+    let (sym, vals) = m.parts();
+    let (ptr, idx) = (sym.col_ptr(), sym.row_idx());
+    let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    for j in 0..n {
+        for p in ptr[j]..ptr[j + 1] {
+            rows[idx[p]].push((j, vals[p]));
+        }
+    }
+    Ok(SparseRows::from_rows(n, &rows)?)
+}
+
+/// The regularization energy `α ‖L_C C − δ‖²` with `δ = L_C reference`
+/// (the rest cage, or the current pose).
+pub fn laplacian_energy(rows: SparseRows, reference: &[[f64; 3]], alpha: f64) -> Result<Energy> {
+    if reference.len() != rows.ncols {
+        return Err(Error::Invalid(format!(
+            "reference cage has {} vertices, the Laplacian {}",
+            reference.len(),
+            rows.ncols
+        )));
+    }
+    let flat: Vec<f64> = reference.iter().flatten().copied().collect();
+    let mut delta = vec![0.0; rows.nrows() * 3];
+    rows.mul(&flat, 3, &mut delta);
+    Ok(Energy::new(rows, delta).with_weight(alpha))
+}
+
+/// The binding's weight rows of the given template vertices.
+pub fn vertex_rows(weights: &Weights, vertices: &[usize]) -> Result<SparseRows> {
+    let n = weights.rows();
+    let m = weights.cols();
+    let mut rows = Vec::with_capacity(vertices.len());
+    for &v in vertices {
+        if v >= n {
+            return Err(Error::Invalid(format!(
+                "constraint vertex {v} out of range ({n} vertices)"
+            )));
+        }
+        rows.push(weight_row(weights, v));
+    }
+    Ok(SparseRows::from_rows(m, &rows)?)
+}
+
+fn weight_row(weights: &Weights, v: usize) -> Vec<(usize, f64)> {
+    match weights {
+        Weights::Dense(d) => d
+            .row(v)
+            .iter()
+            .enumerate()
+            .filter(|e| *e.1 != 0.0)
+            .map(|(j, &w)| (j, w))
+            .collect(),
+        Weights::Sparse(s) => {
+            let (c, w) = s.row(v);
+            c.iter().zip(w).map(|(&j, &w)| (j as usize, w)).collect()
+        }
+    }
+}
+
+/// A point on the template: face `face` at barycentric coordinates `bary`
+/// (§2.3.3's anchors).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Anchor {
+    /// Face index.
+    pub face: u32,
+    /// Barycentric coordinates on the face (summing to 1).
+    pub bary: [f64; 3],
+}
+
+/// The weight rows of anchors: `Σ_j b_j w_{v_j}` over the face's corners.
+pub fn anchor_rows(
+    weights: &Weights,
+    triangles: &[[u32; 3]],
+    anchors: &[Anchor],
+) -> Result<SparseRows> {
+    let m = weights.cols();
+    let mut rows = Vec::with_capacity(anchors.len());
+    for (i, a) in anchors.iter().enumerate() {
+        let t = triangles.get(a.face as usize).ok_or_else(|| {
+            Error::Invalid(format!(
+                "anchor {i}: face {} out of range ({} faces)",
+                a.face,
+                triangles.len()
+            ))
+        })?;
+        if a.bary.iter().any(|b| !b.is_finite()) || (a.bary.iter().sum::<f64>() - 1.0).abs() > 1e-6
+        {
+            return Err(Error::Invalid(format!(
+                "anchor {i}: barycentric coordinates {:?} must sum to 1",
+                a.bary
+            )));
+        }
+        let mut acc = vec![0.0; m];
+        for (c, &b) in t.iter().zip(&a.bary) {
+            for (j, w) in weight_row(weights, *c as usize) {
+                acc[j] += b * w;
+            }
+        }
+        rows.push(
+            acc.into_iter()
+                .enumerate()
+                .filter(|e| e.1 != 0.0)
+                .collect::<Vec<_>>(),
+        );
+    }
+    Ok(SparseRows::from_rows(m, &rows)?)
+}
+
+/// Options of a cage fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitOptions {
+    /// Weight α of the cage Laplacian energy (0: data only).
+    pub alpha: f64,
+    /// Which Laplacian.
+    pub laplacian: CageLaplacian,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions {
+            alpha: 0.01,
+            laplacian: CageLaplacian::Uniform,
+        }
+    }
+}
+
+/// A factorized cage fit for one constraint set: solve it for any targets.
+#[derive(Debug)]
+pub struct CageFit {
+    factorization: Factorization,
+    delta: Vec<f64>,
+    n_cage: usize,
+    n_constraints: usize,
+}
+
+impl CageFit {
+    /// Factorizes the fit for constraint rows `rows` (one per constraint,
+    /// over the cage vertices; see [`vertex_rows`], [`anchor_rows`]) with
+    /// per-constraint weights `gammas` (empty: all 1) around `rest_cage`.
+    ///
+    /// A constraint set that leaves cage vertices undetermined is
+    /// [`Error::Solve`] naming them (add constraints or raise α).
+    pub fn new(
+        rows: SparseRows,
+        gammas: Vec<f64>,
+        rest_cage: &TriMesh,
+        options: FitOptions,
+    ) -> Result<Self> {
+        let n_cage = rest_cage.vertex_count();
+        if rows.ncols != n_cage {
+            return Err(Error::Invalid(format!(
+                "constraint rows span {} cage vertices, the cage has {n_cage}",
+                rows.ncols
+            )));
+        }
+        let n_constraints = rows.nrows();
+        let mut problem = Problem::new(n_cage, 3)
+            .with_energy(Energy::new(rows, vec![0.0; n_constraints * 3]).with_row_weights(gammas));
+        let mut delta = Vec::new();
+        if options.alpha > 0.0 {
+            let lap = laplacian_energy(
+                cage_laplacian(rest_cage, options.laplacian)?,
+                rest_cage.positions(),
+                options.alpha,
+            )?;
+            delta = lap.rhs.clone();
+            problem.energies.push(lap);
+        } else if options.alpha < 0.0 || !options.alpha.is_finite() {
+            return Err(Error::Invalid(format!(
+                "alpha {} must be finite and ≥ 0",
+                options.alpha
+            )));
+        }
+        let factorization = Factorization::new(&problem, Method::Auto)?;
+        Ok(CageFit {
+            factorization,
+            delta,
+            n_cage,
+            n_constraints,
+        })
+    }
+
+    /// Number of constraints.
+    pub fn constraint_count(&self) -> usize {
+        self.n_constraints
+    }
+
+    /// The cage that best meets `targets` (one per constraint).
+    pub fn solve(&self, targets: &[[f64; 3]]) -> Result<Vec<[f64; 3]>> {
+        if targets.len() != self.n_constraints {
+            return Err(Error::Invalid(format!(
+                "{} targets for {} constraints",
+                targets.len(),
+                self.n_constraints
+            )));
+        }
+        let flat = targets.as_flattened();
+        let x = if self.delta.is_empty() {
+            self.factorization.solve_with(&[flat], &[])?
+        } else {
+            self.factorization.solve_with(&[flat, &self.delta], &[])?
+        };
+        debug_assert_eq!(x.len(), self.n_cage * 3);
+        Ok(x.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+    }
+}
+
+/// Converts frames to cages (§3.3): for each frame, the targets are the
+/// frame's positions at `constraints`; frames are solved in parallel and
+/// the result does not depend on the thread count.
+pub fn convert_frames(
+    fit: &CageFit,
+    constraints: &[usize],
+    frames: &[Vec<[f64; 3]>],
+) -> Result<Vec<Vec<[f64; 3]>>> {
+    frames
+        .par_iter()
+        .enumerate()
+        .map(|(f, frame)| {
+            let targets: Vec<[f64; 3]> = constraints
+                .iter()
+                .map(|&v| {
+                    frame.get(v).copied().ok_or_else(|| {
+                        Error::Invalid(format!(
+                            "frame {f} has {} vertices; constraint {v} is missing",
+                            frame.len()
+                        ))
+                    })
+                })
+                .collect::<Result<_>>()?;
+            fit.solve(&targets)
+        })
+        .collect()
+}

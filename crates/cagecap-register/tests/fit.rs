@@ -1,0 +1,376 @@
+use cagecap_cage::{Cage, Weights, deform, mean_value_coordinates};
+use cagecap_geom::TriMesh;
+use cagecap_register::compress::{decode, encode};
+use cagecap_register::fit::{
+    Anchor, CageFit, CageLaplacian, FitOptions, anchor_rows, convert_frames, vertex_rows,
+};
+use cagecap_register::metrics::{FidelityAccumulator, fidelity};
+use cagecap_register::selection::{Selection, select_constraints};
+
+/// Icosahedron of circumradius `r` (12 vertices, 20 outward faces).
+fn icosahedron(r: f64) -> TriMesh {
+    let t = (1.0 + 5f64.sqrt()) / 2.0;
+    let mut v = vec![
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ];
+    let s = r / (1.0 + t * t).sqrt();
+    for p in &mut v {
+        for c in p.iter_mut() {
+            *c *= s;
+        }
+    }
+    let f = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    TriMesh::new(v, f).unwrap()
+}
+
+/// Loop-free midpoint subdivision projected to the sphere: a template mesh.
+fn sphere(r: f64, levels: usize) -> TriMesh {
+    let base = icosahedron(1.0);
+    let (mut v, mut f) = (base.positions().to_vec(), base.triangles().to_vec());
+    for _ in 0..levels {
+        let mut mid = std::collections::HashMap::new();
+        let mut nf = Vec::new();
+        let mut m = |a: u32, b: u32, v: &mut Vec<[f64; 3]>| {
+            *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                let (p, q) = (v[a as usize], v[b as usize]);
+                v.push([
+                    (p[0] + q[0]) / 2.0,
+                    (p[1] + q[1]) / 2.0,
+                    (p[2] + q[2]) / 2.0,
+                ]);
+                (v.len() - 1) as u32
+            })
+        };
+        for t in &f {
+            let (a, b, c) = (
+                m(t[0], t[1], &mut v),
+                m(t[1], t[2], &mut v),
+                m(t[2], t[0], &mut v),
+            );
+            nf.extend([[t[0], a, c], [t[1], b, a], [t[2], c, b], [a, b, c]]);
+        }
+        f = nf;
+    }
+    for p in &mut v {
+        let l = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        for c in p.iter_mut() {
+            *c *= r / l;
+        }
+    }
+    // Squash it a little so it is not symmetric.
+    for p in &mut v {
+        p[1] *= 0.7;
+        p[2] += 0.1 * p[0];
+    }
+    TriMesh::new(v, f).unwrap()
+}
+
+fn setup() -> (Cage, TriMesh, Weights) {
+    let (cage, _) = Cage::new(icosahedron(2.0)).unwrap();
+    let template = sphere(1.0, 2);
+    let w = Weights::Dense(mean_value_coordinates(&cage, template.positions()));
+    (cage, template, w)
+}
+
+fn deformed_cage(rest: &[[f64; 3]], f: usize) -> Vec<[f64; 3]> {
+    let t = f as f64 * 0.3;
+    rest.iter()
+        .map(|p| {
+            [
+                p[0] + 0.2 * (t + p[1]).sin(),
+                p[1] * (1.0 + 0.1 * t.cos()),
+                p[2] + 0.15 * (2.0 * t + p[0]).cos(),
+            ]
+        })
+        .collect()
+}
+
+fn rel(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(p, q)| (0..3).map(|c| (p[c] - q[c]).powi(2)).sum::<f64>())
+        .sum();
+    let den: f64 = b.iter().map(|q| q.iter().map(|x| x * x).sum::<f64>()).sum();
+    (num / den).sqrt()
+}
+
+#[test]
+fn round_trip_recovers_the_deforming_cage_exactly() {
+    let (cage, template, w) = setup();
+    let frames_cage: Vec<Vec<[f64; 3]>> =
+        (0..8).map(|f| deformed_cage(cage.positions(), f)).collect();
+    let frames: Vec<Vec<[f64; 3]>> = frames_cage
+        .iter()
+        .map(|c| {
+            let mut out = vec![[0.0; 3]; template.vertex_count()];
+            deform(&w, c, &mut out).unwrap();
+            out
+        })
+        .collect();
+    let all: Vec<usize> = (0..template.vertex_count()).collect();
+    let fit = CageFit::new(
+        vertex_rows(&w, &all).unwrap(),
+        Vec::new(),
+        cage.mesh(),
+        FitOptions {
+            alpha: 0.0,
+            laplacian: CageLaplacian::Uniform,
+        },
+    )
+    .unwrap();
+    let got = convert_frames(&fit, &all, &frames).unwrap();
+    let mut recon = Vec::new();
+    for (g, truth) in got.iter().zip(&frames_cage) {
+        assert!(rel(g, truth) < 1e-9, "{}", rel(g, truth));
+        let mut out = vec![[0.0; 3]; template.vertex_count()];
+        deform(&w, g, &mut out).unwrap();
+        recon.push(out);
+    }
+    let fid = fidelity(&template, &frames, &recon).unwrap();
+    assert!(fid.e_rms < 1e-6 && fid.max_rel < 1e-9, "{fid:?}");
+    // With the cotangent Laplacian as a (weak) regularizer the answer stays close.
+    let fit = CageFit::new(
+        vertex_rows(&w, &all).unwrap(),
+        Vec::new(),
+        cage.mesh(),
+        FitOptions {
+            alpha: 1e-4,
+            laplacian: CageLaplacian::Cotangent,
+        },
+    )
+    .unwrap();
+    let got = convert_frames(&fit, &all, &frames).unwrap();
+    assert!(rel(&got[3], &frames_cage[3]) < 1e-2);
+}
+
+#[test]
+fn one_anchor_drag_translates_the_cage_coherently() {
+    let (cage, template, w) = setup();
+    let anchor = Anchor {
+        face: 17,
+        bary: [0.2, 0.3, 0.5],
+    };
+    let rows = anchor_rows(&w, template.triangles(), &[anchor]).unwrap();
+    let fit = CageFit::new(rows, Vec::new(), cage.mesh(), FitOptions::default()).unwrap();
+    let t = template.triangles()[17];
+    let mut p = [0.0; 3];
+    for (c, b) in t.iter().zip(anchor.bary) {
+        for d in 0..3 {
+            p[d] += b * template.positions()[*c as usize][d];
+        }
+    }
+    let target = [p[0] + 0.3, p[1] - 0.1, p[2] + 0.05];
+    let moved = fit.solve(&[target]).unwrap();
+    let mut mesh = vec![[0.0; 3]; template.vertex_count()];
+    deform(&w, &moved, &mut mesh).unwrap();
+    let mut q = [0.0; 3];
+    for (c, b) in t.iter().zip(anchor.bary) {
+        for d in 0..3 {
+            q[d] += b * mesh[*c as usize][d];
+        }
+    }
+    for d in 0..3 {
+        assert!((q[d] - target[d]).abs() < 1e-9, "anchor reaches its target");
+    }
+    // One constraint plus the Laplacian: the cage moves rigidly by the drag.
+    for (a, b) in moved.iter().zip(cage.positions()) {
+        for d in 0..3 {
+            assert!((a[d] - b[d] - (target[d] - p[d])).abs() < 1e-9);
+        }
+    }
+    // Without the regularizer one anchor cannot determine 12 cage vertices.
+    let rows = anchor_rows(&w, template.triangles(), &[anchor]).unwrap();
+    let err = CageFit::new(
+        rows,
+        Vec::new(),
+        cage.mesh(),
+        FitOptions {
+            alpha: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string().contains("singular") || err.to_string().contains("no constraint"),
+        "{err}"
+    );
+    // Bad anchors are errors, not panics.
+    assert!(
+        anchor_rows(
+            &w,
+            template.triangles(),
+            &[Anchor {
+                face: 99_999,
+                bary: [1.0, 0.0, 0.0]
+            }]
+        )
+        .is_err()
+    );
+    assert!(
+        anchor_rows(
+            &w,
+            template.triangles(),
+            &[Anchor {
+                face: 0,
+                bary: [1.0, 1.0, 0.0]
+            }]
+        )
+        .is_err()
+    );
+}
+
+#[test]
+fn selections_are_deterministic_and_sized() {
+    let template = sphere(1.0, 3);
+    let p = template.positions();
+    let n = p.len();
+    for sel in [Selection::Random, Selection::Farthest, Selection::Deviation] {
+        let dev: Vec<f64> = (0..n)
+            .map(|i| if i % 10 == 0 { 5.0 } else { 0.01 })
+            .collect();
+        let a = select_constraints(p, 0.05, sel, 7, Some(&dev)).unwrap();
+        let b = select_constraints(p, 0.05, sel, 7, Some(&dev)).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.len(), (0.05 * n as f64).ceil() as usize);
+        assert!(a.windows(2).all(|w| w[0] < w[1]));
+        if sel == Selection::Deviation {
+            let hot = a.iter().filter(|&&i| i % 10 == 0).count();
+            assert!(
+                hot * 2 > a.len(),
+                "deviation favours stretching vertices: {hot}/{}",
+                a.len()
+            );
+        }
+    }
+    assert_eq!(
+        select_constraints(p, 1.0, Selection::Random, 0, None)
+            .unwrap()
+            .len(),
+        n
+    );
+    assert!(select_constraints(p, 0.0, Selection::Random, 0, None).is_err());
+    assert!(select_constraints(p, 0.1, Selection::Deviation, 0, None).is_err());
+    // Farthest-point samples spread out more than random ones.
+    let min_gap = |s: &[usize]| {
+        let mut m = f64::INFINITY;
+        for (i, &a) in s.iter().enumerate() {
+            for &b in &s[i + 1..] {
+                m = m.min((0..3).map(|c| (p[a][c] - p[b][c]).powi(2)).sum::<f64>());
+            }
+        }
+        m
+    };
+    let far = select_constraints(p, 0.03, Selection::Farthest, 1, None).unwrap();
+    let rnd = select_constraints(p, 0.03, Selection::Random, 1, None).unwrap();
+    assert!(min_gap(&far) > min_gap(&rnd));
+}
+
+#[test]
+fn metrics_match_their_definitions() {
+    let template = sphere(1.0, 2);
+    let p = template.positions().to_vec();
+    let mut acc = FidelityAccumulator::new(&template).unwrap();
+    acc.add_frame(&p, &p).unwrap();
+    let f = acc.finish();
+    assert_eq!(
+        (
+            f.e_rms,
+            f.max_rel,
+            f.edge_length_variation,
+            f.volume_change_rms
+        ),
+        (0.0, 0.0, 0.0, 0.0)
+    );
+    // A uniform shift by t: E_RMS = 1000 · t/√3 · 2/diag, every distance t/diag.
+    let t = 0.01;
+    let shifted: Vec<[f64; 3]> = p.iter().map(|q| [q[0] + t, q[1], q[2]]).collect();
+    let diag = cagecap_geom::geometry::bounding_box_diagonal(&p);
+    let f = fidelity(
+        &template,
+        &[p.clone(), p.clone()],
+        &[shifted.clone(), shifted],
+    )
+    .unwrap();
+    assert!((f.e_rms - 1000.0 * t / 3f64.sqrt() * 2.0 / diag).abs() < 1e-9);
+    assert!((f.mean_rel - t / diag).abs() < 1e-12 && (f.max_rel - t / diag).abs() < 1e-12);
+    assert!(f.edge_length_variation < 1e-12 && f.volume_change_rms < 1e-12);
+    // Scaling by s changes every edge by |s − 1| and the volume by s³ − 1.
+    let s = 1.1;
+    let scaled: Vec<[f64; 3]> = p.iter().map(|q| [q[0] * s, q[1] * s, q[2] * s]).collect();
+    let f = fidelity(&template, &[p.clone()], &[scaled]).unwrap();
+    assert!((f.edge_length_variation - 0.1).abs() < 1e-9);
+    assert!((f.volume_change_rms - (s * s * s - 1.0)).abs() < 1e-9);
+    assert!(acc.add_frame(&p[1..], &p).is_err());
+}
+
+#[test]
+fn compressed_container_round_trips_within_quantization() {
+    let (cage, template, w) = setup();
+    let cages: Vec<Vec<[f64; 3]>> = (0..5).map(|f| deformed_cage(cage.positions(), f)).collect();
+    let bytes = encode(&cages, &w, 12).unwrap();
+    let d = decode(&bytes).unwrap();
+    assert_eq!(d.cages.len(), 5);
+    let span = 4.0 + 0.5;
+    for (a, b) in d.cages.iter().zip(&cages) {
+        for (p, q) in a.iter().zip(b) {
+            for c in 0..3 {
+                assert!((p[c] - q[c]).abs() <= span / 65535.0);
+            }
+        }
+    }
+    // All 12 weights kept: the deformation is reproduced to quantization error.
+    let mut exact = vec![[0.0; 3]; template.vertex_count()];
+    deform(&w, &cages[2], &mut exact).unwrap();
+    let mut approx = exact.clone();
+    deform(
+        &Weights::Sparse(d.weights.clone()),
+        &d.cages[2],
+        &mut approx,
+    )
+    .unwrap();
+    assert!(rel(&approx, &exact) < 1e-3);
+    // Sparser containers are smaller.
+    assert!(encode(&cages, &w, 4).unwrap().len() < bytes.len());
+    // Malformed input is an error with an offset, never a panic.
+    assert!(decode(&bytes[..10]).is_err());
+    let mut bad = bytes.clone();
+    bad[0] = b'X';
+    assert!(decode(&bad).is_err());
+    assert!(decode(&bytes[..bytes.len() - 1]).is_err());
+    for cut in (0..bytes.len()).step_by(97) {
+        let _ = decode(&bytes[..cut]);
+    }
+}
