@@ -3,6 +3,7 @@
 //! prints one machine-readable object on stdout, human messages go to
 //! stderr. Exit codes: 0 success, 1 user error (one-line reason), 2 bad usage.
 
+mod convert;
 mod info;
 
 use clap::{Parser, Subcommand};
@@ -20,6 +21,11 @@ enum Verb {
     /// Print a mesh's size, area, volume, bounding box and topology.
     #[command(after_help = "Example:\n  cagecap info crane/mesh_0000.obj --json")]
     Info(info::Args),
+    /// Convert a mesh animation into a cage animation (Savoye 2014, §3.3).
+    #[command(
+        after_help = "Example:\n  cagecap convert crane/ --cage-vertices 141 --constraints 5% -o out/crane"
+    )]
+    Convert(convert::Args),
     /// Run the main job on an embedded synthetic performer.
     #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
     Demo {
@@ -36,6 +42,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.verb {
         Verb::Info(args) => info::run(args),
+        Verb::Convert(args) => convert::run(args),
         Verb::Demo { output } => {
             eprintln!(
                 "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \

@@ -1,0 +1,154 @@
+//! `cagecap convert` end to end: a sequence made by deforming a known cage
+//! is converted back with that cage and every vertex constrained; the
+//! report's E_RMS is ~0 and every output is written. Bad inputs give exit 1.
+
+use cagecap::cage::{Cage, Weights, deform, mean_value_coordinates};
+use cagecap::geom::{TriMesh, io};
+use std::process::Command;
+
+fn icosahedron(r: f64) -> TriMesh {
+    let t = (1.0 + 5f64.sqrt()) / 2.0;
+    let s = r / (1.0 + t * t).sqrt();
+    let v: Vec<[f64; 3]> = [
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ]
+    .iter()
+    .map(|p| [p[0] * s, p[1] * s, p[2] * s])
+    .collect();
+    let f = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    TriMesh::new(v, f).unwrap()
+}
+
+#[test]
+fn convert_recovers_a_cage_made_sequence() {
+    let dir = std::env::temp_dir().join(format!("cagecap-convert-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let seq = dir.join("seq");
+    std::fs::create_dir_all(&seq).unwrap();
+    let cage_mesh = icosahedron(2.0);
+    io::write_mesh(dir.join("cage.obj"), &cage_mesh).unwrap();
+    let (cage, _) = Cage::new(cage_mesh).unwrap();
+    // Template: a squashed icosahedron inside the cage.
+    let small: Vec<[f64; 3]> = icosahedron(1.0)
+        .positions()
+        .iter()
+        .map(|p| [p[0], 0.6 * p[1], p[2] + 0.1 * p[0]])
+        .collect();
+    let template = TriMesh::new(small, icosahedron(1.0).triangles().to_vec()).unwrap();
+    let w = Weights::Dense(mean_value_coordinates(&cage, template.positions()));
+    for f in 0..6 {
+        let t = f as f64 * 0.4;
+        let c: Vec<[f64; 3]> = cage
+            .positions()
+            .iter()
+            .map(|p| {
+                [
+                    p[0] + 0.2 * (t + p[1]).sin(),
+                    p[1] * (1.0 + 0.1 * t.cos()),
+                    p[2],
+                ]
+            })
+            .collect();
+        let mut out = vec![[0.0; 3]; template.vertex_count()];
+        deform(&w, &c, &mut out).unwrap();
+        io::write_mesh(
+            seq.join(format!("frame_{f:03}.obj")),
+            &TriMesh::new(out, template.triangles().to_vec()).unwrap(),
+        )
+        .unwrap();
+    }
+    let out_dir = dir.join("out");
+    let out = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "convert",
+            seq.to_str().unwrap(),
+            "--cage",
+            dir.join("cage.obj").to_str().unwrap(),
+            "-o",
+        ])
+        .arg(&out_dir)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["frames"], 6);
+    assert_eq!(report["cage_vertices"], 12);
+    // OBJ output keeps ~1e-6 relative precision? The fit itself is exact:
+    assert!(report["e_rms"].as_f64().unwrap() < 1e-3, "{report}");
+    for k in [
+        "e_rms",
+        "mean_rel",
+        "max_rel",
+        "edge_length_variation",
+        "volume_change_rms",
+        "seconds",
+        "bytes_raw",
+        "bytes_compressed",
+        "compression_ratio",
+        "per_frame_floats",
+        "vertices",
+    ] {
+        assert!(report[k].is_number(), "{k} missing: {report}");
+    }
+    let on_disk: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(on_disk["frames"], 6);
+    assert_eq!(
+        std::fs::read_dir(out_dir.join("meshes")).unwrap().count(),
+        6
+    );
+    assert_eq!(std::fs::read_dir(out_dir.join("cages")).unwrap().count(), 6);
+    let traj = io::npy::read_npy::<f32>(out_dir.join("trajectories.npy")).unwrap();
+    assert_eq!(traj.shape, vec![6, 12, 3]);
+    assert!(out_dir.join("binding.ccb").is_file() && out_dir.join("animation.ccq").is_file());
+    // A missing sequence is a one-line user error with exit code 1.
+    let bad = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "convert",
+            dir.join("nope").to_str().unwrap(),
+            "-o",
+            out_dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(1));
+    let _ = std::fs::remove_dir_all(&dir);
+}
