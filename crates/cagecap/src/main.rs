@@ -4,6 +4,7 @@
 //! stderr. Exit codes: 0 success, 1 user error (one-line reason), 2 bad usage.
 
 mod convert;
+mod ik;
 mod info;
 
 use clap::{Parser, Subcommand};
@@ -26,6 +27,11 @@ enum Verb {
         after_help = "Example:\n  cagecap convert crane/ --cage-vertices 141 --constraints 5% -o out/crane"
     )]
     Convert(convert::Args),
+    /// CageIK: the cage that brings template anchors to 3D targets (§2.3).
+    #[command(
+        after_help = "Example:\n  cagecap ik --binding out/crane/binding.ccb --constraints drag.json -o posed.obj --cage-out cage.obj"
+    )]
+    Ik(ik::Args),
     /// Run the main job on an embedded synthetic performer.
     #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
     Demo {
@@ -43,6 +49,7 @@ fn main() -> ExitCode {
     let result = match cli.verb {
         Verb::Info(args) => info::run(args),
         Verb::Convert(args) => convert::run(args),
+        Verb::Ik(args) => ik::run(args),
         Verb::Demo { output } => {
             eprintln!(
                 "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \

@@ -139,6 +139,81 @@ fn convert_recovers_a_cage_made_sequence() {
     let traj = io::npy::read_npy::<f32>(out_dir.join("trajectories.npy")).unwrap();
     assert_eq!(traj.shape, vec![6, 12, 3]);
     assert!(out_dir.join("binding.ccb").is_file() && out_dir.join("animation.ccq").is_file());
+    // CageIK on the binding convert wrote: drag one anchor, the mesh follows.
+    let target = {
+        let t = template.triangles()[3];
+        let p = template.positions();
+        let mut q = [0.0; 3];
+        for c in 0..3 {
+            for d in 0..3 {
+                q[d] += p[t[c] as usize][d] / 3.0;
+            }
+        }
+        [q[0] + 0.2, q[1], q[2] - 0.1]
+    };
+    let cons = dir.join("drag.json");
+    std::fs::write(
+        &cons,
+        serde_json::json!({"alpha": 1, "beta": 0.1, "anchors": [{"face": 3, "bary": [1.0/3.0, 1.0/3.0, 1.0/3.0], "target": target}]})
+            .to_string(),
+    )
+    .unwrap();
+    let ik = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "ik",
+            "--binding",
+            out_dir.join("binding.ccb").to_str().unwrap(),
+            "--constraints",
+            cons.to_str().unwrap(),
+        ])
+        .args([
+            "-o",
+            dir.join("posed.obj").to_str().unwrap(),
+            "--cage-out",
+            dir.join("posed_cage.obj").to_str().unwrap(),
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        ik.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ik.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&ik.stdout).unwrap();
+    assert!(
+        summary["max_anchor_error"].as_f64().unwrap() < 1e-6,
+        "{summary}"
+    );
+    assert_eq!(
+        io::read_mesh(dir.join("posed.obj")).unwrap().vertex_count(),
+        template.vertex_count()
+    );
+    assert_eq!(
+        io::read_mesh(dir.join("posed_cage.obj"))
+            .unwrap()
+            .vertex_count(),
+        12
+    );
+    // Malformed constraints: exit 1 with the file named.
+    std::fs::write(
+        &cons,
+        r#"{"anchors": [{"face": 3, "bary": [1, 0], "target": [0, 0, 0]}]}"#,
+    )
+    .unwrap();
+    let bad = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "ik",
+            "--binding",
+            out_dir.join("binding.ccb").to_str().unwrap(),
+            "--constraints",
+            cons.to_str().unwrap(),
+        ])
+        .args(["-o", dir.join("x.obj").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("drag.json"));
     // A missing sequence is a one-line user error with exit code 1.
     let bad = Command::new(env!("CARGO_BIN_EXE_cagecap"))
         .args([
