@@ -6,6 +6,8 @@
 mod autocage;
 mod bind;
 mod deform;
+mod convert;
+mod ik;
 mod info;
 
 use clap::{Parser, Subcommand};
@@ -38,6 +40,16 @@ enum Verb {
         after_help = "Example:\n  cagecap deform --binding crane.bind --cage cage_moved.obj -o crane_moved.obj"
     )]
     Deform(deform::Args),
+    /// Convert a mesh animation into a cage animation (Savoye 2014, §3.3).
+    #[command(
+        after_help = "Example:\n  cagecap convert crane/ --cage-vertices 141 --constraints 5% -o out/crane"
+    )]
+    Convert(convert::Args),
+    /// CageIK: the cage that brings template anchors to 3D targets (§2.3).
+    #[command(
+        after_help = "Example:\n  cagecap ik --binding out/crane/binding.ccb --constraints drag.json -o posed.obj --cage-out cage.obj"
+    )]
+    Ik(ik::Args),
     /// Run the main job on an embedded synthetic performer.
     #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
     Demo {
@@ -57,6 +69,8 @@ fn main() -> ExitCode {
         Verb::Autocage(args) => autocage::run(args),
         Verb::Bind(args) => bind::run(args),
         Verb::Deform(args) => deform::run(args),
+        Verb::Convert(args) => convert::run(args),
+        Verb::Ik(args) => ik::run(args),
         Verb::Demo { output } => {
             eprintln!(
                 "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \
