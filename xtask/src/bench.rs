@@ -57,7 +57,15 @@ pub fn run(args: &[String]) -> Result<(), String> {
         eprintln!("xtask bench: {} (ours)", row.name);
         run_cmd(
             cargo()
-                .args(["bench", "-p", row.package, "--bench", row.target, "--", row.id])
+                .args([
+                    "bench",
+                    "-p",
+                    row.package,
+                    "--bench",
+                    row.target,
+                    "--",
+                    row.id,
+                ])
                 .env("CAGECAP_BENCH_INPUTS", inputs.join("\n")),
         )?;
         let ours = criterion_median(row.id)?;
@@ -76,7 +84,11 @@ pub fn run(args: &[String]) -> Result<(), String> {
             ));
         }
         let text = String::from_utf8_lossy(&out.stdout);
-        let last = text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+        let last = text
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("");
         let v: serde_json::Value = serde_json::from_str(last)
             .map_err(|e| format!("peer {} printed no JSON ({e}): {text}", row.peer))?;
         let peer = v["median_s"]
@@ -109,7 +121,9 @@ fn resolve_input(spec: &str) -> Result<String, String> {
     let (name, frame) = rest
         .split_once(':')
         .ok_or_else(|| format!("bad input spec {spec:?}"))?;
-    let frame: usize = frame.parse().map_err(|_| format!("bad frame in {spec:?}"))?;
+    let frame: usize = frame
+        .parse()
+        .map_err(|_| format!("bad frame in {spec:?}"))?;
     let path = if frame == usize::MAX {
         cagecap_testkit::dataset(name)
     } else {
@@ -126,8 +140,7 @@ fn criterion_median(id: &str) -> Result<f64, String> {
         .join(id)
         .join("new")
         .join("estimates.json");
-    let text =
-        std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let v: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     v["median"]["point_estimate"]

@@ -8,6 +8,7 @@
 //! - `fixtures [--check]`: regenerates `fixtures/` (see docs/architecture.md).
 
 mod bench;
+mod fixtures;
 mod oracle;
 
 use std::path::{Path, PathBuf};
@@ -18,10 +19,12 @@ fn main() -> ExitCode {
     let result = match args.first().map(String::as_str) {
         Some("test") => test(&args[1..]),
         Some("bench") => bench::run(&args[1..]),
+        Some("fixtures") => fixtures::run(&args[1..]),
         Some("oracle") => oracle::ensure().map(|p| println!("{}", p.display())),
-        _ => Err("usage: cargo xtask <test|bench|oracle> [args]\n  \
+        _ => Err("usage: cargo xtask <test|bench|fixtures|oracle> [args]\n  \
                   test [args]   install the oracle and run every test (args go to cargo test)\n  \
                   bench [rows]  run Rust benchmarks beside their Python peers (`bench --list`)\n  \
+                  fixtures [--check]  regenerate fixtures/ (--check: compare only), fail on drift\n  \
                   oracle        install the oracle and print its Python"
             .to_string()),
     };

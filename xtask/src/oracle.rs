@@ -26,7 +26,14 @@ pub fn ensure() -> Result<PathBuf, String> {
     eprintln!("xtask: installing the oracle ({})", requirements.display());
     run_cmd(
         Command::new(&python)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "-r",
+            ])
             .arg(&requirements),
     )?;
     run_cmd(Command::new(&python).args([

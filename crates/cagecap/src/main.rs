@@ -4,6 +4,7 @@
 //! stderr. Exit codes: 0 success, 1 user error (one-line reason), 2 bad usage.
 
 mod info;
+mod synth;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -20,6 +21,12 @@ enum Verb {
     /// Print a mesh's size, area, volume, bounding box and topology.
     #[command(after_help = "Example:\n  cagecap info crane/mesh_0000.obj --json")]
     Info(info::Args),
+    /// Synthesize a multi-view capture with ground truth (performer or mesh sequence).
+    #[command(
+        after_help = "Examples:\n  cagecap synth -o out/performer --preset tiny\n  \
+                            cagecap synth --from-sequence crane/ -o out/crane --frames 0..20 --cameras 8"
+    )]
+    Synth(synth::Args),
     /// Run the main job on an embedded synthetic performer.
     #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
     Demo {
@@ -36,6 +43,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.verb {
         Verb::Info(args) => info::run(args),
+        Verb::Synth(args) => synth::run(args),
         Verb::Demo { output } => {
             eprintln!(
                 "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \
