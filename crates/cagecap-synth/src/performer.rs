@@ -701,15 +701,16 @@ pub fn performer(target_vertices: usize, seed: u64) -> Result<Performer> {
     let prop = Proportions::from_seed(seed);
     let skeleton = performer_skeleton(&prop);
     let mut rest_pose = skeleton.rest_pose();
-    // Hips above the floor: leg length plus the foot's radius.
+    // Hips above the floor: hip joint drop, legs, and the foot below the
+    // ankle (its tip 5 cm lower, radius 3.2 cm), so the soles touch y = 0.
     rest_pose.root_translation = [
         0.0,
-        (0.05 + 0.83 * 3f64.to_radians().cos() + 0.045) * prop.scale,
+        (0.05 + 0.83 * 3f64.to_radians().cos() + 0.082) * prop.scale,
         0.0,
     ];
     let base_field = BodyField::new(&skeleton, &rest_pose, &prop);
-    // Surface area of the nominal performer ≈ 2.1 m²; marching-cubes-type
-    // extraction gives ≈ 1 vertex per spacing² of area.
+    // Surface area of the nominal performer ≈ 2.1 m²; the first guess
+    // assumes ≈ 1 vertex per spacing² of area, the resampling corrects it.
     let area = 2.1 * prop.scale * prop.scale;
     let mut spacing = (area / target_vertices as f64).sqrt();
     let mut field = base_field.with_min_radius(0.75 * spacing);
