@@ -22,11 +22,39 @@ struct Row {
     id: &'static str,
     /// Peer script in `xtask/peers/`.
     peer: &'static str,
-    /// Inputs: datasets as `dataset:<name>:<frame>` or plain arguments.
+    /// Inputs: `dataset:<name>` (folder), `dataset:<name>:<frame>` or plain arguments.
     inputs: &'static [&'static str],
 }
 
-const ROWS: &[Row] = &[];
+const ROWS: &[Row] = &[
+    Row {
+        name: "cotmatrix",
+        what: "cotangent Laplacian, crane frame 0 (vs igl.cotmatrix)",
+        package: "cagecap-geom",
+        target: "laplacian",
+        id: "laplacian/cotangent_crane",
+        peer: "cotmatrix.py",
+        inputs: &["dataset:crane:0"],
+    },
+    Row {
+        name: "obj-parse",
+        what: "OBJ parse of crane frame 0 from memory (vs trimesh.load)",
+        package: "cagecap-geom",
+        target: "io",
+        id: "io/obj_parse_crane0",
+        peer: "obj_parse.py",
+        inputs: &["dataset:crane:0"],
+    },
+    Row {
+        name: "sequence-stream",
+        what: "stream the 175 crane OBJ frames from disk (vs trimesh.load per frame)",
+        package: "cagecap-geom",
+        target: "io",
+        id: "io/sequence_crane",
+        peer: "sequence_stream.py",
+        inputs: &["dataset:crane"],
+    },
+];
 
 pub fn run(args: &[String]) -> Result<(), String> {
     if args.iter().any(|a| a == "--list") {
@@ -113,23 +141,22 @@ pub fn run(args: &[String]) -> Result<(), String> {
     Ok(())
 }
 
-/// `dataset:<name>:<frame>` → the unpacked frame's path; anything else as is.
+/// `dataset:<name>` → the unpacked dataset folder, `dataset:<name>:<frame>`
+/// → the path of that frame (natural order, from 0); anything else as is.
 fn resolve_input(spec: &str) -> Result<String, String> {
     let Some(rest) = spec.strip_prefix("dataset:") else {
         return Ok(spec.to_string());
     };
-    let (name, frame) = rest
-        .split_once(':')
-        .ok_or_else(|| format!("bad input spec {spec:?}"))?;
-    let frame: usize = frame
-        .parse()
-        .map_err(|_| format!("bad frame in {spec:?}"))?;
-    let path = if frame == usize::MAX {
-        cagecap_testkit::dataset(name)
-    } else {
-        cagecap_testkit::dataset_frame(name, frame)
+    let path = match rest.split_once(':') {
+        None => cagecap_testkit::dataset(rest),
+        Some((name, frame)) => {
+            let frame: usize = frame
+                .parse()
+                .map_err(|_| format!("bad frame in {spec:?}"))?;
+            cagecap_testkit::dataset_frame(name, frame)
+        }
     }
-    .ok_or_else(|| format!("dataset {name} is not available here"))?;
+    .ok_or_else(|| format!("dataset for {spec:?} is not available here"))?;
     Ok(path.display().to_string())
 }
 
