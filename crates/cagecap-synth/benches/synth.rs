@@ -14,20 +14,45 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("synth");
     g.sample_size(10);
     g.bench_function("tiny_capture", |b| {
-        b.iter(|| synth_performer(&dir.join("tiny"), &PerformerOptions::new(Preset::Tiny), &|_, _| {}).unwrap())
+        b.iter(|| {
+            synth_performer(
+                &dir.join("tiny"),
+                &PerformerOptions::new(Preset::Tiny),
+                &|_, _| {},
+            )
+            .unwrap()
+        })
     });
-    g.bench_function("default_performer", |b| b.iter(|| performer(Preset::Default.vertices(), 0).unwrap()));
+    g.bench_function("default_performer", |b| {
+        b.iter(|| performer(Preset::Default.vertices(), 0).unwrap())
+    });
     let p = performer(Preset::Default.vertices(), 0).unwrap();
     let poses = animate(
         Motion::Medley,
-        &MotionParams { hip_height: p.rest_pose.root_translation[1], fps: 30.0, frames: 60, amplitude: 1.0 },
+        &MotionParams {
+            hip_height: p.rest_pose.root_translation[1],
+            fps: 30.0,
+            frames: 60,
+            amplitude: 1.0,
+        },
     );
     let states = secondary_dynamics(&poses, 30.0);
     let frame = vec![(30usize, p.deform(&poses[30], &states[30]))];
     let opts = PerformerOptions::new(Preset::Default);
     let cams = fit_ring_rig(&[frame[0].1.clone()], &opts.capture.rig).unwrap();
     g.bench_function("default_frame_8_views", |b| {
-        b.iter(|| write_capture(&dir.join("frame"), &p.template, &frame, &p.colours, &cams, true, &|_, _| {}).unwrap())
+        b.iter(|| {
+            write_capture(
+                &dir.join("frame"),
+                &p.template,
+                &frame,
+                &p.colours,
+                &cams,
+                true,
+                &|_, _| {},
+            )
+            .unwrap()
+        })
     });
     g.finish();
     let _ = std::fs::remove_dir_all(&dir);

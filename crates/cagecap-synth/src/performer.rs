@@ -10,7 +10,8 @@
 //! back to Blinn, "A generalization of algebraic surface drawing", ACM TOG
 //! 1982). The field is sampled on a grid and polygonized by
 //! [`cagecap_geom::isosurface::extract_isosurface`], which makes the template
-//! closed and 2-manifold by construction.
+//! closed and 2-manifold by construction, then evened out by
+//! [`taubin_smooth`].
 //!
 //! **Skinning.** Linear blend skinning (Magnenat-Thalmann et al., "Joint-
 //! dependent local deformations for hand animation and object grasping",
@@ -469,6 +470,41 @@ impl BodyField {
     }
 }
 
+/// Taubin's λ|μ smoothing (Taubin, "A signal processing approach to fair
+/// surface design", SIGGRAPH 1995): `iterations` pairs of steps
+/// `x ← x + λ·Δx` then `x ← x + μ·Δx` (μ < −λ < 0) with the uniform
+/// Laplacian `Δx_i = mean_{j∈N(i)} x_j − x_i`, a low-pass filter that, unlike
+/// plain Laplacian smoothing, does not shrink the surface. Connectivity is
+/// untouched, so a closed manifold stays one.
+pub fn taubin_smooth(mesh: &mut TriMesh, iterations: usize, lambda: f64, mu: f64) {
+    let topo = cagecap_geom::topology::Topology::new(mesh);
+    let (offsets, neighbours) = topo.neighbor_csr();
+    let mut x: Vec<DVec3> = mesh
+        .positions()
+        .iter()
+        .map(|&p| DVec3::from_array(p))
+        .collect();
+    for _ in 0..iterations {
+        for step in [lambda, mu] {
+            x = (0..x.len())
+                .into_par_iter()
+                .map(|i| {
+                    let ring = &neighbours[offsets[i] as usize..offsets[i + 1] as usize];
+                    if ring.is_empty() {
+                        return x[i];
+                    }
+                    let mean =
+                        ring.iter().map(|&j| x[j as usize]).sum::<DVec3>() / ring.len() as f64;
+                    x[i] + step * (mean - x[i])
+                })
+                .collect();
+        }
+    }
+    for (p, q) in mesh.positions_mut().iter_mut().zip(&x) {
+        *p = q.to_array();
+    }
+}
+
 /// Up to four bone influences per vertex, weights summing to one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SkinWeights {
@@ -726,6 +762,8 @@ pub fn performer(target_vertices: usize, seed: u64) -> Result<Performer> {
             "the performer's field has no surface".into(),
         ));
     }
+    // Even out the polygonization's terracing without shrinking the body.
+    taubin_smooth(&mut mesh, 3, 0.5, -0.53);
     let rest = mesh.positions().to_vec();
     let colour_seed = seed;
     let per_vertex: Vec<_> = rest
