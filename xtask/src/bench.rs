@@ -97,7 +97,11 @@ const ROWS: &[Row] = &[
         target: "cage",
         id: "harmonic/crane141_64",
         peer: "harmonic.py",
-        inputs: &["dataset:crane:0", "target/cagecap-bench/crane_cage141.obj", "64"],
+        inputs: &[
+            "dataset:crane:0",
+            "target/cagecap-bench/crane_cage141.obj",
+            "64",
+        ],
     },
     Row {
         name: "cage_dense",

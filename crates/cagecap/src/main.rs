@@ -5,10 +5,11 @@
 
 mod autocage;
 mod bind;
-mod deform;
 mod convert;
+mod deform;
 mod ik;
 mod info;
+mod synth;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -50,6 +51,12 @@ enum Verb {
         after_help = "Example:\n  cagecap ik --binding out/crane/binding.ccb --constraints drag.json -o posed.obj --cage-out cage.obj"
     )]
     Ik(ik::Args),
+    /// Synthesize a multi-view capture with ground truth (performer or mesh sequence).
+    #[command(
+        after_help = "Examples:\n  cagecap synth -o out/performer --preset tiny\n  \
+                            cagecap synth --from-sequence crane/ -o out/crane --frames 0..20 --cameras 8"
+    )]
+    Synth(synth::Args),
     /// Run the main job on an embedded synthetic performer.
     #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
     Demo {
@@ -71,6 +78,7 @@ fn main() -> ExitCode {
         Verb::Deform(args) => deform::run(args),
         Verb::Convert(args) => convert::run(args),
         Verb::Ik(args) => ik::run(args),
+        Verb::Synth(args) => synth::run(args),
         Verb::Demo { output } => {
             eprintln!(
                 "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \
