@@ -162,12 +162,26 @@ impl Default for FitOptions {
 }
 
 /// A factorized cage fit for one constraint set: solve it for any targets.
-#[derive(Debug)]
 pub struct CageFit {
     factorization: Factorization,
     delta: Vec<f64>,
     n_cage: usize,
     n_constraints: usize,
+    /// `(ΓA)ᵀ` (cage × constraints) when the rows are dense enough for
+    /// many frames to be served by one matrix product.
+    dense_t: Option<faer::Mat<f64>>,
+    /// `α L_Cᵀ δ`, the frame-independent part of the right-hand side.
+    base: Vec<f64>,
+}
+
+impl std::fmt::Debug for CageFit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CageFit")
+            .field("n_cage", &self.n_cage)
+            .field("n_constraints", &self.n_constraints)
+            .field("batched", &self.dense_t.is_some())
+            .finish()
+    }
 }
 
 impl CageFit {
@@ -191,6 +205,19 @@ impl CageFit {
             )));
         }
         let n_constraints = rows.nrows();
+        let dense_t = (rows.nnz() * 4 >= n_constraints * n_cage
+            && n_constraints * n_cage <= 50_000_000)
+            .then(|| {
+                let mut t = faer::Mat::<f64>::zeros(n_cage, n_constraints);
+                for k in 0..n_constraints {
+                    let g = if gammas.is_empty() { 1.0 } else { gammas[k] };
+                    let (cs, vs) = rows.row(k);
+                    for (&c, &v) in cs.iter().zip(vs) {
+                        t[(c as usize, k)] += g * v;
+                    }
+                }
+                t
+            });
         let mut problem = Problem::new(n_cage, 3)
             .with_energy(Energy::new(rows, vec![0.0; n_constraints * 3]).with_row_weights(gammas));
         let mut delta = Vec::new();
@@ -209,11 +236,19 @@ impl CageFit {
             )));
         }
         let factorization = Factorization::new(&problem, Method::Auto)?;
+        let zeros = vec![0.0; n_constraints * 3];
+        let base = if delta.is_empty() {
+            vec![0.0; n_cage * 3]
+        } else {
+            factorization.normal_rhs_with(&[&zeros, &delta], &[])?
+        };
         Ok(CageFit {
             factorization,
             delta,
             n_cage,
             n_constraints,
+            dense_t,
+            base,
         })
     }
 
@@ -242,15 +277,78 @@ impl CageFit {
     }
 }
 
+impl CageFit {
+    /// Cages for many target sets at once (`targets[f]` one per
+    /// constraint): with dense constraint rows, the right-hand sides of a
+    /// batch are one product `(ΓA)ᵀ [P_1 … P_B]` and the triangular solves
+    /// take all `3B` columns together. Batches run in parallel, each
+    /// sequentially, so results do not depend on the thread count.
+    pub fn solve_many(&self, targets: &[&[[f64; 3]]]) -> Result<Vec<Vec<[f64; 3]>>> {
+        let Some(at) = &self.dense_t else {
+            return targets.par_iter().map(|t| self.solve(t)).collect();
+        };
+        let (n, m) = (self.n_cage, self.n_constraints);
+        for (f, t) in targets.iter().enumerate() {
+            if t.len() != m {
+                return Err(Error::Invalid(format!(
+                    "target set {f} has {} targets for {m} constraints",
+                    t.len()
+                )));
+            }
+            if t.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "target set {f} has a non-finite coordinate"
+                )));
+            }
+        }
+        const BATCH: usize = 16;
+        let parts: Vec<Vec<Vec<[f64; 3]>>> = targets
+            .par_chunks(BATCH)
+            .map(|batch| {
+                let b = batch.len();
+                let p = faer::Mat::<f64>::from_fn(m, 3 * b, |k, j| batch[j / 3][k][j % 3]);
+                let mut rhs = faer::Mat::<f64>::zeros(n, 3 * b);
+                faer::linalg::matmul::matmul(
+                    rhs.as_mut(),
+                    faer::Accum::Replace,
+                    at.as_ref(),
+                    p.as_ref(),
+                    1.0,
+                    faer::Par::Seq,
+                );
+                let mut y = vec![0.0; n * 3 * b];
+                for i in 0..n {
+                    for j in 0..3 * b {
+                        y[i * 3 * b + j] = rhs[(i, j)] + self.base[i * 3 + j % 3];
+                    }
+                }
+                self.factorization.solve_normal_in_place(&mut y)?;
+                Ok((0..b)
+                    .map(|f| {
+                        (0..n)
+                            .map(|i| {
+                                let o = i * 3 * b + 3 * f;
+                                [y[o], y[o + 1], y[o + 2]]
+                            })
+                            .collect()
+                    })
+                    .collect())
+            })
+            .collect::<Result<_>>()?;
+        Ok(parts.into_iter().flatten().collect())
+    }
+}
+
 /// Converts frames to cages (§3.3): for each frame, the targets are the
-/// frame's positions at `constraints`; frames are solved in parallel and
-/// the result does not depend on the thread count.
+/// frame's positions at `constraints`; frames are solved in batches
+/// ([`CageFit::solve_many`]) and the result does not depend on the thread
+/// count.
 pub fn convert_frames(
     fit: &CageFit,
     constraints: &[usize],
     frames: &[Vec<[f64; 3]>],
 ) -> Result<Vec<Vec<[f64; 3]>>> {
-    frames
+    let targets: Vec<Vec<[f64; 3]>> = frames
         .par_iter()
         .enumerate()
         .map(|(f, frame)| {
@@ -265,7 +363,9 @@ pub fn convert_frames(
                     })
                 })
                 .collect::<Result<_>>()?;
-            fit.solve(&targets)
+            Ok(targets)
         })
-        .collect()
+        .collect::<Result<_>>()?;
+    let refs: Vec<&[[f64; 3]]> = targets.iter().map(|t| &t[..]).collect();
+    fit.solve_many(&refs)
 }

@@ -152,6 +152,10 @@ fn round_trip_recovers_the_deforming_cage_exactly() {
     )
     .unwrap();
     let got = convert_frames(&fit, &all, &frames).unwrap();
+    // The batched path equals frame-by-frame solves.
+    for (g, f) in got.iter().zip(&frames) {
+        assert!(rel(g, &fit.solve(f).unwrap()) < 1e-12);
+    }
     let mut recon = Vec::new();
     for (g, truth) in got.iter().zip(&frames_cage) {
         assert!(rel(g, truth) < 1e-9, "{}", rel(g, truth));
@@ -174,6 +178,7 @@ fn round_trip_recovers_the_deforming_cage_exactly() {
     .unwrap();
     let got = convert_frames(&fit, &all, &frames).unwrap();
     assert!(rel(&got[3], &frames_cage[3]) < 1e-2);
+    assert!(rel(&got[5], &fit.solve(&frames[5]).unwrap()) < 1e-12);
 }
 
 #[test]
