@@ -46,8 +46,26 @@ fn benches(c: &mut Criterion) {
             resolution: res,
             ..Default::default()
         };
-        let (_, rep) = harmonic_coordinates(&cage, pts, &opts).unwrap();
-        eprintln!("harmonic {res}: {rep:?}");
+        let (w, rep) = harmonic_coordinates(&cage, pts, &opts).unwrap();
+        let diag = cagecap_geom::geometry::bounding_box_diagonal(pts);
+        let worst = (0..pts.len())
+            .map(|i| {
+                let mut p = [0.0; 3];
+                for (j, &v) in w.row(i).iter().enumerate() {
+                    for k in 0..3 {
+                        p[k] += v * cage.positions()[j][k];
+                    }
+                }
+                ((p[0] - pts[i][0]).powi(2)
+                    + (p[1] - pts[i][1]).powi(2)
+                    + (p[2] - pts[i][2]).powi(2))
+                .sqrt()
+            })
+            .fold(0.0, f64::max);
+        eprintln!(
+            "harmonic {res}: {rep:?}, linear precision {:.2e} of diag",
+            worst / diag
+        );
         g.bench_function(format!("crane141_{res}"), |b| {
             b.iter(|| harmonic_coordinates(&cage, pts, &opts).unwrap())
         });

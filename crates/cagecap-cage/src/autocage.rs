@@ -170,6 +170,8 @@ fn attempt(
     let margin = margin_frac * delta;
     let mut s = Simplifier::new(&iso, &pts, margin, h);
     s.run(n_target);
+    // Tighten: pull vertices inwards while the constraints hold.
+    s.shrink(delta, 6);
     let rejected = s.rejected;
     let mesh = s.into_mesh().map_err(|e| e.to_string())?;
     let nv = mesh.vertex_count();
@@ -735,6 +737,61 @@ impl<'a> Simplifier<'a> {
             let t = self.faces[f as usize].map(|x| if x == v { u } else { x });
             new_faces.push((f, t));
         }
+        if !self.ring_ok(&old, &new_faces, u, p) {
+            return false;
+        }
+        // Commit.
+        for &f in &edge_faces {
+            self.face_alive[f as usize] = false;
+        }
+        for &(f, t) in &new_faces {
+            self.faces[f as usize] = t;
+        }
+        let moved: Vec<u32> = self.vert_faces[v as usize].clone();
+        let mut uf: Vec<u32> = self.vert_faces[u as usize]
+            .iter()
+            .copied()
+            .chain(moved)
+            .filter(|f| !edge_faces.contains(f))
+            .collect();
+        uf.sort_unstable();
+        uf.dedup();
+        for &x in &nu {
+            if x != v {
+                self.vert_faces[x as usize].retain(|f| !edge_faces.contains(f));
+            }
+        }
+        for &x in &nv {
+            if x != u {
+                self.vert_faces[x as usize].retain(|f| !edge_faces.contains(f));
+            }
+        }
+        self.vert_faces[u as usize] = uf;
+        self.vert_faces[v as usize].clear();
+        self.vert_alive[v as usize] = false;
+        self.pos[u as usize] = p;
+        self.quadric[u as usize] = self.quadric[u as usize].add(&self.quadric[v as usize]);
+        self.stamp[u as usize] += 1;
+        for &x in &nu {
+            self.stamp[x as usize] += 1;
+        }
+        for &x in &nv {
+            self.stamp[x as usize] += 1;
+        }
+        self.alive_vertices -= 1;
+        for &(f, t) in &new_faces {
+            let [a, b, c] = t.map(|i| self.pos[i as usize]);
+            self.face_buckets
+                .insert(f, a.min(b).min(c), a.max(b).max(c));
+        }
+        true
+    }
+
+    /// The collapse and move constraints: replacing the faces `old` (the
+    /// ring touched) by `new_faces` (vertex `u` at `p`) flips no face,
+    /// creates no sliver or fold, keeps every template point inside with the
+    /// margin and intersects no other face.
+    fn ring_ok(&mut self, old: &[u32], new_faces: &[(u32, [u32; 3])], u: u32, p: DVec3) -> bool {
         let at = |i: u32| if i == u { p } else { self.pos[i as usize] };
         // No flips, no new slivers (4√3·area / Σe² is 1 for an equilateral
         // triangle; faces already poor may stay so but not get worse).
@@ -742,7 +799,7 @@ impl<'a> Simplifier<'a> {
             let e2 = (b - a).length_squared() + (c - b).length_squared() + (a - c).length_squared();
             2.0 * 3f64.sqrt() * (b - a).cross(c - a).length() / e2
         };
-        for &(f, t) in &new_faces {
+        for &(f, t) in new_faces {
             let old_t = self.faces[f as usize];
             let n_old = self.face_normal(old_t, None);
             let [a, b, c] = t.map(at);
@@ -785,7 +842,7 @@ impl<'a> Simplifier<'a> {
         }
         // Region touched.
         let (mut lo, mut hi) = (p, p);
-        for &f in &old {
+        for &f in old {
             for &i in &self.faces[f as usize] {
                 lo = lo.min(self.pos[i as usize]);
                 hi = hi.max(self.pos[i as usize]);
@@ -866,51 +923,48 @@ impl<'a> Simplifier<'a> {
             self.rejected[5] += 1;
             return false;
         }
-        // Commit.
-        for &f in &edge_faces {
-            self.face_alive[f as usize] = false;
+        true
+    }
+
+    /// Moves vertex `u` to `p` if the constraints allow it.
+    fn try_move(&mut self, u: u32, p: DVec3) -> bool {
+        let mut old = self.vert_faces[u as usize].clone();
+        old.sort_unstable();
+        let new_faces: Vec<(u32, [u32; 3])> =
+            old.iter().map(|&f| (f, self.faces[f as usize])).collect();
+        if !self.ring_ok(&old, &new_faces, u, p) {
+            return false;
         }
-        for &(f, t) in &new_faces {
-            self.faces[f as usize] = t;
-        }
-        let moved: Vec<u32> = self.vert_faces[v as usize].clone();
-        let mut uf: Vec<u32> = self.vert_faces[u as usize]
-            .iter()
-            .copied()
-            .chain(moved)
-            .filter(|f| !edge_faces.contains(f))
-            .collect();
-        uf.sort_unstable();
-        uf.dedup();
-        for &x in &nu {
-            if x != v {
-                self.vert_faces[x as usize].retain(|f| !edge_faces.contains(f));
-            }
-        }
-        for &x in &nv {
-            if x != u {
-                self.vert_faces[x as usize].retain(|f| !edge_faces.contains(f));
-            }
-        }
-        self.vert_faces[u as usize] = uf;
-        self.vert_faces[v as usize].clear();
-        self.vert_alive[v as usize] = false;
         self.pos[u as usize] = p;
-        self.quadric[u as usize] = self.quadric[u as usize].add(&self.quadric[v as usize]);
-        self.stamp[u as usize] += 1;
-        for &x in &nu {
-            self.stamp[x as usize] += 1;
-        }
-        for &x in &nv {
-            self.stamp[x as usize] += 1;
-        }
-        self.alive_vertices -= 1;
         for &(f, t) in &new_faces {
             let [a, b, c] = t.map(|i| self.pos[i as usize]);
             self.face_buckets
                 .insert(f, a.min(b).min(c), a.max(b).max(c));
         }
         true
+    }
+
+    /// Tightens the cage: every vertex in turn tries to move inwards along
+    /// its area-weighted normal by `step`, halving the step after each pass.
+    fn shrink(&mut self, mut step: f64, passes: usize) {
+        for _ in 0..passes {
+            for u in 0..self.pos.len() as u32 {
+                if !self.vert_alive[u as usize] {
+                    continue;
+                }
+                let mut n = DVec3::ZERO;
+                for &f in &self.vert_faces[u as usize] {
+                    n += self.face_normal(self.faces[f as usize], None);
+                }
+                let l = n.length();
+                if l == 0.0 {
+                    continue;
+                }
+                let target = self.pos[u as usize] - n / l * step;
+                self.try_move(u, target);
+            }
+            step *= 0.5;
+        }
     }
 
     fn into_mesh(self) -> cagecap_geom::Result<TriMesh> {

@@ -49,7 +49,7 @@ fn horse_gallop_frame_1() {
         for n in [40, 80, 141] {
             let (cage, ratio) = check(name, &mesh, n);
             if n == 141 {
-                assert!(ratio < 3.0, "{name}: volume ratio {ratio}");
+                assert!(ratio < 2.5, "{name}: volume ratio {ratio}");
             }
             oracle_contains(&cage, mesh.positions());
         }
