@@ -50,13 +50,34 @@ pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [
     let cp: Vec<DVec3> = cage.positions().iter().map(|&p| v3(p)).collect();
     let tris = cage.triangles();
     let diag = cagecap_geom::geometry::bounding_box_diagonal(cage.positions());
+    // Each arc (cage edge seen from the point) is shared by two faces:
+    // compute its sine, cosine and angle once per point.
+    let mut edges: Vec<(u32, u32)> = tris
+        .iter()
+        .flat_map(|t| (0..3).map(move |k| (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]))))
+        .collect();
+    edges.sort_unstable();
+    edges.dedup();
+    let edge_of = |a: u32, b: u32| edges.binary_search(&(a.min(b), a.max(b))).unwrap() as u32;
+    // Per face, the arc opposite each corner k: edge (k+1, k+2).
+    let face_arcs: Vec<[u32; 3]> = tris
+        .iter()
+        .map(|t| {
+            [
+                edge_of(t[1], t[2]),
+                edge_of(t[2], t[0]),
+                edge_of(t[0], t[1]),
+            ]
+        })
+        .collect();
+    let ne = edges.len();
     out.par_chunks_mut(m * 64)
         .zip(points.par_chunks(64))
         .for_each_init(
-            || (vec![DVec3::ZERO; m], vec![0.0f64; m]),
-            |(u, d), (rows, pts)| {
+            || (vec![DVec3::ZERO; m], vec![0.0f64; m], vec![[0.0f64; 3]; ne]),
+            |(u, d, arcs), (rows, pts)| {
                 for (row, &x) in rows.chunks_mut(m).zip(pts) {
-                    mvc_point(&cp, tris, v3(x), diag, u, d, row);
+                    mvc_point(&cp, tris, &edges, &face_arcs, v3(x), diag, u, d, arcs, row);
                 }
             },
         );
@@ -64,13 +85,17 @@ pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [
 
 /// Mean value coordinates of one point into `row` (see
 /// [`mean_value_coordinates`]).
+#[allow(clippy::too_many_arguments)]
 fn mvc_point(
     cp: &[DVec3],
     tris: &[[u32; 3]],
+    edges: &[(u32, u32)],
+    face_arcs: &[[u32; 3]],
     x: DVec3,
     diag: f64,
     u: &mut [DVec3],
     d: &mut [f64],
+    arcs: &mut [[f64; 3]],
     row: &mut [f64],
 ) {
     let eps_vertex = 1e-12 * diag;
@@ -86,19 +111,26 @@ fn mvc_point(
         u[j] = dv / dj;
     }
     row.fill(0.0);
-    for t in tris {
+    // (sin, cos, angle) of every arc; the sine from the cross product stays
+    // accurate for arcs near 0 and near π.
+    for (arc, &(a, b)) in arcs.iter_mut().zip(edges) {
+        let (ua, ub) = (u[a as usize], u[b as usize]);
+        let sn = ua.cross(ub).length();
+        let cs = ua.dot(ub);
+        *arc = [sn, cs, sn.atan2(cs)];
+    }
+    for (t, fa) in tris.iter().zip(face_arcs) {
         let i = [t[0] as usize, t[1] as usize, t[2] as usize];
         let uu = [u[i[0]], u[i[1]], u[i[2]]];
-        // Arc opposite vertex k: between u_{k+1} and u_{k-1}. The sine from
-        // the cross product stays accurate for arcs near 0 and near π.
+        // Arc opposite vertex k: between u_{k+1} and u_{k-1}.
         let mut th = [0.0; 3];
         let mut sn = [0.0; 3];
         let mut cs = [0.0; 3];
         for k in 0..3 {
-            let (a, b) = (uu[(k + 1) % 3], uu[(k + 2) % 3]);
-            sn[k] = a.cross(b).length();
-            cs[k] = a.dot(b);
-            th[k] = sn[k].atan2(cs[k]);
+            let [s_, c_, t_] = arcs[fa[k] as usize];
+            sn[k] = s_;
+            cs[k] = c_;
+            th[k] = t_;
         }
         let det = uu[0].dot(uu[1].cross(uu[2]));
         let h = 0.5 * (th[0] + th[1] + th[2]);
