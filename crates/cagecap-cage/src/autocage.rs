@@ -60,7 +60,7 @@ impl AutocageOptions {
         AutocageOptions {
             vertices,
             offset: None,
-            margin: 0.25,
+            margin: 0.12,
             resolution: None,
         }
     }
