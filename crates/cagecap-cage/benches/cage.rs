@@ -16,8 +16,12 @@ fn benches(c: &mut Criterion) {
         return;
     };
     let mesh = io::read_mesh(&path).unwrap();
+    let t = std::time::Instant::now();
     let (cage, report) = automatic_cage(&mesh, &AutocageOptions::new(141)).unwrap();
-    eprintln!("crane frame 0, autocage N=141: {report:?}");
+    eprintln!(
+        "crane frame 0, autocage N=141 in {:.2} s: {report:?}",
+        t.elapsed().as_secs_f64()
+    );
     let out_dir = cagecap_testkit::workspace_root()
         .join("target")
         .join("cagecap-bench");
