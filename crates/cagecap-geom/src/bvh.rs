@@ -14,7 +14,12 @@
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
 
 use crate::{Error, Result, TriMesh};
-use obvhs::{BvhBuildParams, aabb::Aabb, bvh2::builder::build_bvh2};
+use obvhs::{
+    BvhBuildParams,
+    aabb::Aabb,
+    bvh2::builder::build_bvh2,
+    ploc::{PlocSearchDistance, SortPrecision},
+};
 use rayon::prelude::*;
 use std::f64::consts::PI;
 
@@ -54,28 +59,49 @@ struct Node {
     count: u32,
 }
 
-/// Far-field data of a node for the fast winding number (Barill et al. 2018).
+/// The ball a query must stay out of for a node's far field to be used.
 #[derive(Debug, Clone, Copy)]
-struct FarField {
-    /// Σ area·normal of the node's triangles (half the sum of cross products).
-    area_normal: [f64; 3],
-    /// Area-weighted centroid of the node's triangles (the expansion centre p̃).
+struct FarBall {
+    /// Area-weighted centroid p̃ of the node's triangles (the expansion centre).
     center: [f64; 3],
-    /// Radius of a ball around `center` holding the node's box.
-    radius: f64,
-    /// First moment M = Σ a_f (c_f − p̃) ⊗ n_f (c_f the face centroid): the
-    /// second-order term of the expansion.
-    moment: [[f64; 3]; 3],
+    /// (β·r)², r the largest distance from p̃ to a corner of the node's
+    /// triangles and β = [`FAR_FIELD_RATIO`].
+    limit2: f64,
 }
 
-/// A node whose centre is farther than `FAR_FIELD_RATIO × radius` from the
-/// query uses the second-order far-field expansion; nearer nodes are opened.
-/// Barill et al. use β = 2; the larger ratio here keeps the truncation error
-/// of the whole sum below 0.02 on the test shapes (measured in
-/// `tests/bvh.rs`; the worst case is a point deep inside, e.g. the centre of
-/// a sphere, where every node's error has the same sign) and below 1e-3 for
-/// points farther than twice the bounding diagonal.
-const FAR_FIELD_RATIO: f64 = 4.0;
+/// Far-field moments of a node about its centre p̃ (Barill et al. 2018 §3.2),
+/// with N_f = a_f n_f the area vector of triangle f and δ = x − p̃:
+#[derive(Debug, Clone, Copy, Default)]
+struct Expansion {
+    /// Order 0: N = Σ_f N_f.
+    area_normal: [f64; 3],
+    /// Order 1: `first[k][j]` = Σ_f (c_f − p̃)_k N_f,j, c_f the centroid
+    /// (exact: ∫_f δ dA = a_f (c_f − p̃)).
+    first: [[f64; 3]; 3],
+    /// Order 2: `second[i]` = Σ_f N_f,i (1/a_f)∫_f δ δᵀ dA as the symmetric
+    /// (xx, yy, zz, xy, xz, yz), exact for flat triangles.
+    second: [[f64; 6]; 3],
+    /// w = 2u + v with u_k = Σ_i second[i]_(i,k) and v_i = tr second[i], the
+    /// vector that the order-2 term contracts with r.
+    w: [f64; 3],
+}
+
+/// β of Barill et al. 2018: a node whose centre p̃ is farther than β·r from
+/// the query contributes its order-2 expansion; nearer nodes are opened down
+/// to exact per-triangle sums. With β = 2 the relative truncation error of one
+/// node is below (1/β)³ = 1/8 of its own solid angle and in practice far
+/// smaller: the sum is within 2e-3 of the exact one on the test shapes (the
+/// worst cases are points deep inside, where many equally sized nodes are
+/// expanded; measured in `tests/bvh.rs`).
+const FAR_FIELD_RATIO: f64 = 2.0;
+
+/// Largest number of triangles obvhs may collapse into one leaf: small leaves
+/// keep the closest-point and near-field winding-number work local.
+const MAX_LEAF_TRIANGLES: u32 = 4;
+
+/// Traversal stacks live in a fixed array when the tree is at most this deep
+/// (always so in practice: PLOC trees over n triangles are O(log n) deep).
+const INLINE_STACK: usize = 64;
 
 /// Relative tolerance of the ray–triangle barycentric bounds, so that a ray
 /// through an edge shared by two triangles hits at least one of them.
@@ -91,13 +117,47 @@ const RAY_EDGE_TOLERANCE: f64 = 1e-12;
 #[derive(Debug, Clone)]
 pub struct TriangleBvh {
     nodes: Vec<Node>,
-    far: Vec<FarField>,
+    balls: Vec<FarBall>,
+    expansions: Vec<Expansion>,
     /// Triangle corners in leaf order.
     tris: Vec<[[f64; 3]; 3]>,
     /// Original face index of each entry of `tris`.
     faces: Vec<u32>,
     /// Depth of the tree (root = 1), bounding traversal stacks.
     depth: usize,
+}
+
+/// Per-triangle data of the far-field build, in leaf order.
+#[derive(Clone, Copy)]
+struct TriangleMoments {
+    area: f64,
+    centroid: [f64; 3],
+    /// N_f = ½ (b − a) × (c − a).
+    area_normal: [f64; 3],
+    /// (1/a_f)∫_f (x − c_f)(x − c_f)ᵀ dA = (1/12) Σ_i (v_i − c_f)(v_i − c_f)ᵀ
+    /// as (xx, yy, zz, xy, xz, yz).
+    covariance: [f64; 6],
+}
+
+impl TriangleMoments {
+    fn of(t: &[[f64; 3]; 3]) -> Self {
+        let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
+        let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
+        let mut cov = [0.0; 6];
+        for v in t {
+            let d = sub(*v, c);
+            let o = outer_sym(d, d);
+            for q in 0..6 {
+                cov[q] += o[q] / 12.0;
+            }
+        }
+        TriangleMoments {
+            area: 0.5 * norm(n),
+            centroid: c,
+            area_normal: scale3(n, 0.5),
+            covariance: cov,
+        }
+    }
 }
 
 impl TriangleBvh {
@@ -112,64 +172,77 @@ impl TriangleBvh {
                 "cannot build a triangle BVH over a mesh with no faces".into(),
             ));
         }
-        let corners: Vec<[[f64; 3]; 3]> = (0..m).map(|f| mesh.face_corners(f)).collect();
-        let boxes: Vec<Aabb> = corners.par_iter().map(|t| outward_f32_box(t)).collect();
-        let bvh2 = build_bvh2(
-            &boxes,
-            BvhBuildParams::fast_build(),
-            &mut std::time::Duration::default(),
-        );
-
-        // Re-lay the tree out depth first with siblings adjacent, gathering the
-        // triangles of each leaf contiguously, then refit in f64.
-        let mut out = TriangleBvh {
-            nodes: Vec::with_capacity(bvh2.nodes.len()),
-            far: Vec::new(),
-            tris: Vec::with_capacity(m),
-            faces: Vec::with_capacity(m),
-            depth: 0,
+        if m > u32::MAX as usize / 2 {
+            return Err(Error::Invalid(format!(
+                "{m} faces exceed the BVH's u32 node range"
+            )));
+        }
+        let boxes: Vec<Aabb> = (0..m)
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|f| outward_f32_box(&mesh.face_corners(f)))
+            .collect();
+        // Minimal PLOC search and a light reinsertion pass: the tree only has
+        // to prune well, the f64 refit below makes it exact.
+        let params = BvhBuildParams {
+            pre_split: false,
+            ploc_search_distance: PlocSearchDistance::Minimum,
+            search_depth_threshold: 0,
+            reinsertion_batch_ratio: 0.01,
+            post_collapse_reinsertion_batch_ratio_multiplier: 0.0,
+            sort_precision: SortPrecision::U64,
+            max_prims_per_leaf: MAX_LEAF_TRIANGLES,
+            collapse_traversal_cost: 1.0,
         };
-        out.nodes.push(Node {
+        let bvh2 = build_bvh2(&boxes, params, &mut std::time::Duration::default());
+
+        // Re-lay the tree out depth first with siblings adjacent (children
+        // after their parent), gathering the triangles of each leaf
+        // contiguously, so every subtree owns a contiguous range of `tris`.
+        let mut nodes: Vec<Node> = Vec::with_capacity(bvh2.nodes.len());
+        let mut tris: Vec<[[f64; 3]; 3]> = Vec::with_capacity(m);
+        let mut faces: Vec<u32> = Vec::with_capacity(m);
+        let mut depth = 0;
+        let blank = Node {
             min: [0.0; 3],
             max: [0.0; 3],
             first: 0,
             count: 0,
-        });
+        };
+        nodes.push(blank);
         // (obvhs node, our node, depth)
         let mut stack = vec![(0usize, 0usize, 1usize)];
-        while let Some((src, dst, depth)) = stack.pop() {
-            out.depth = out.depth.max(depth);
+        while let Some((src, dst, d)) = stack.pop() {
+            depth = depth.max(d);
             let n = &bvh2.nodes[src];
             if n.is_leaf() {
-                let start = out.tris.len();
+                let start = tris.len();
                 for k in n.first_index..n.first_index + n.prim_count {
                     let face = bvh2.primitive_indices[k as usize];
-                    out.tris.push(corners[face as usize]);
-                    out.faces.push(face);
+                    tris.push(mesh.face_corners(face as usize));
+                    faces.push(face);
                 }
-                out.nodes[dst].first = start as u32;
-                out.nodes[dst].count = n.prim_count;
+                nodes[dst].first = start as u32;
+                nodes[dst].count = n.prim_count;
             } else {
-                let child = out.nodes.len();
-                out.nodes[dst].first = child as u32;
-                let blank = out.nodes[dst];
-                out.nodes.push(blank);
-                out.nodes.push(blank);
-                stack.push((n.first_index as usize, child, depth + 1));
-                stack.push((n.first_index as usize + 1, child + 1, depth + 1));
+                let child = nodes.len();
+                nodes[dst].first = child as u32;
+                nodes.push(blank);
+                nodes.push(blank);
+                stack.push((n.first_index as usize + 1, child + 1, d + 1));
+                stack.push((n.first_index as usize, child, d + 1));
             }
         }
-        debug_assert_eq!(out.tris.len(), m, "every face in exactly one leaf");
-        out.far = vec![
-            FarField {
-                area_normal: [0.0; 3],
-                center: [0.0; 3],
-                radius: 0.0,
-                moment: [[0.0; 3]; 3],
-            };
-            out.nodes.len()
-        ];
-        out.refit(0);
+        debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
+        let mut out = TriangleBvh {
+            nodes,
+            balls: Vec::new(),
+            expansions: Vec::new(),
+            tris,
+            faces,
+            depth,
+        };
+        out.refit();
         Ok(out)
     }
 
@@ -178,102 +251,142 @@ impl TriangleBvh {
         self.tris.len()
     }
 
-    /// Refits node `i` from its triangles or children: exact `f64` box, area
-    /// vector, area-weighted centroid; returns the node's total area.
-    fn refit(&mut self, i: usize) -> f64 {
-        let node = self.nodes[i];
-        let (min, max, area_normal, weighted, area);
-        // Σ c_f ⊗ a_f n_f about the origin; centred below.
-        let mut s = [[0.0; 3]; 3];
-        if node.count > 0 {
-            let mut lo = [f64::INFINITY; 3];
-            let mut hi = [f64::NEG_INFINITY; 3];
-            let mut an = [0.0; 3];
-            let mut wc = [0.0; 3];
-            let mut a = 0.0;
-            for t in &self.tris[node.first as usize..(node.first + node.count) as usize] {
-                for c in t {
+    /// Refits every node bottom-up (children come after their parent): exact
+    /// `f64` boxes, then the far-field centres, moments and radii.
+    fn refit(&mut self) {
+        let count = self.nodes.len();
+        let moments: Vec<TriangleMoments> = self
+            .tris
+            .par_iter()
+            .with_min_len(1024)
+            .map(TriangleMoments::of)
+            .collect();
+        let mut expansions = vec![Expansion::default(); count];
+        let mut centers = vec![[0.0; 3]; count];
+        let mut areas = vec![0.0; count];
+        // Triangle range [lo, hi) of each node's subtree.
+        let mut ranges = vec![(0u32, 0u32); count];
+        for i in (0..count).rev() {
+            let node = self.nodes[i];
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            let mut area = 0.0;
+            let mut weighted = [0.0; 3];
+            if node.count > 0 {
+                let range = node.first as usize..(node.first + node.count) as usize;
+                ranges[i] = (node.first, node.first + node.count);
+                for t in &self.tris[range.clone()] {
+                    for c in t {
+                        for k in 0..3 {
+                            lo[k] = lo[k].min(c[k]);
+                            hi[k] = hi[k].max(c[k]);
+                        }
+                    }
+                }
+                for tm in &moments[range.clone()] {
+                    area += tm.area;
                     for k in 0..3 {
-                        lo[k] = lo[k].min(c[k]);
-                        hi[k] = hi[k].max(c[k]);
+                        weighted[k] += tm.area * tm.centroid[k];
                     }
                 }
-                let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
-                let ta = 0.5 * norm(n);
-                let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
+                let center = node_center(area, weighted, lo, hi);
+                let e = &mut expansions[i];
+                for tm in &moments[range] {
+                    let dc = sub(tm.centroid, center);
+                    let mut q = outer_sym(dc, dc);
+                    for (qv, cv) in q.iter_mut().zip(tm.covariance) {
+                        *qv += cv;
+                    }
+                    let nf = tm.area_normal;
+                    for a in 0..3 {
+                        e.area_normal[a] += nf[a];
+                        for b in 0..3 {
+                            e.first[a][b] += dc[a] * nf[b];
+                        }
+                        for s in 0..6 {
+                            e.second[a][s] += nf[a] * q[s];
+                        }
+                    }
+                }
+                centers[i] = center;
+            } else {
+                let l = node.first as usize;
+                ranges[i] = (
+                    ranges[l].0.min(ranges[l + 1].0),
+                    ranges[l].1.max(ranges[l + 1].1),
+                );
+                for c in [l, l + 1] {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(self.nodes[c].min[k]);
+                        hi[k] = hi[k].max(self.nodes[c].max[k]);
+                        weighted[k] += areas[c] * centers[c][k];
+                    }
+                    area += areas[c];
+                }
+                let center = node_center(area, weighted, lo, hi);
+                // Shift each child's moments from its centre q to p̃
+                // (s = q − p̃, δ' = δ + s):
+                //   first'[k][j]  = first[k][j] + s_k N_j,
+                //   second'[i]_jk = second[i]_jk + first[j][i] s_k + s_j first[k][i] + s_j s_k N_i.
+                let mut e = Expansion::default();
+                for c in [l, l + 1] {
+                    let ce = &expansions[c];
+                    let s = sub(centers[c], center);
+                    for a in 0..3 {
+                        e.area_normal[a] += ce.area_normal[a];
+                        for b in 0..3 {
+                            e.first[a][b] += ce.first[a][b] + s[a] * ce.area_normal[b];
+                        }
+                        for (q, (j, k)) in SYM.iter().enumerate() {
+                            e.second[a][q] += ce.second[a][q]
+                                + ce.first[*j][a] * s[*k]
+                                + s[*j] * ce.first[*k][a]
+                                + s[*j] * s[*k] * ce.area_normal[a];
+                        }
+                    }
+                }
+                expansions[i] = e;
+                centers[i] = center;
+            }
+            self.nodes[i].min = lo;
+            self.nodes[i].max = hi;
+            areas[i] = area;
+        }
+        for e in &mut expansions {
+            let mut w = [0.0; 3];
+            for a in 0..3 {
                 for k in 0..3 {
-                    an[k] += 0.5 * n[k];
-                    wc[k] += ta * c[k];
-                    for j in 0..3 {
-                        s[k][j] += c[k] * 0.5 * n[j];
-                    }
+                    // u_k = Σ_i second[i]_(i,k), v_i = Σ_j second[i]_(j,j).
+                    w[k] += 2.0 * e.second[a][sym_index(a, k)];
                 }
-                a += ta;
+                w[a] += e.second[a][0] + e.second[a][1] + e.second[a][2];
             }
-            (min, max, area_normal, weighted, area) = (lo, hi, an, wc, a);
-        } else {
-            let l = node.first as usize;
-            let al = self.refit(l);
-            let ar = self.refit(l + 1);
-            let (a, b) = (self.nodes[l], self.nodes[l + 1]);
-            let (fa, fb) = (self.far[l], self.far[l + 1]);
-            let mut lo = [0.0; 3];
-            let mut hi = [0.0; 3];
-            let mut an = [0.0; 3];
-            let mut wc = [0.0; 3];
-            for k in 0..3 {
-                lo[k] = a.min[k].min(b.min[k]);
-                hi[k] = a.max[k].max(b.max[k]);
-                an[k] = fa.area_normal[k] + fb.area_normal[k];
-                wc[k] = al * fa.center[k] + ar * fb.center[k];
-                for j in 0..3 {
-                    s[k][j] = fa.moment[k][j]
-                        + fa.center[k] * fa.area_normal[j]
-                        + fb.moment[k][j]
-                        + fb.center[k] * fb.area_normal[j];
+            e.w = w;
+        }
+        // Radii: the farthest corner of the subtree's triangles from p̃, over
+        // each node's contiguous triangle range (the max is order-free, so the
+        // parallel pass is deterministic).
+        let tris = &self.tris;
+        self.balls = (0..count)
+            .into_par_iter()
+            .with_min_len(64)
+            .map(|i| {
+                let c = centers[i];
+                let (a, b) = ranges[i];
+                let r2 = tris[a as usize..b as usize]
+                    .iter()
+                    .flatten()
+                    .map(|&v| {
+                        let d = sub(v, c);
+                        dot(d, d)
+                    })
+                    .fold(0.0, f64::max);
+                FarBall {
+                    center: c,
+                    limit2: FAR_FIELD_RATIO * FAR_FIELD_RATIO * r2,
                 }
-            }
-            (min, max, area_normal, weighted, area) = (lo, hi, an, wc, al + ar);
-        }
-        let center = if area > 0.0 {
-            weighted.map(|w| w / area)
-        } else {
-            [0, 1, 2].map(|k| 0.5 * (min[k] + max[k]))
-        };
-        // Radius: the farthest corner for a leaf; for an inner node the
-        // smaller of the farthest box corner and the children's spheres.
-        let radius = if node.count > 0 {
-            let tris = &self.tris[node.first as usize..(node.first + node.count) as usize];
-            tris.iter()
-                .flat_map(|t| t.iter())
-                .map(|&c| norm(sub(c, center)))
-                .fold(0.0, f64::max)
-        } else {
-            let mut r2 = 0.0;
-            for k in 0..3 {
-                let d = (center[k] - min[k]).abs().max((max[k] - center[k]).abs());
-                r2 += d * d;
-            }
-            let l = node.first as usize;
-            let spheres =
-                [l, l + 1].map(|c| norm(sub(self.far[c].center, center)) + self.far[c].radius);
-            r2.sqrt().min(spheres[0].max(spheres[1]))
-        };
-        self.nodes[i].min = min;
-        self.nodes[i].max = max;
-        let mut moment = s;
-        for k in 0..3 {
-            for j in 0..3 {
-                moment[k][j] -= center[k] * area_normal[j];
-            }
-        }
-        self.far[i] = FarField {
-            area_normal,
-            center,
-            radius,
-            moment,
-        };
-        area
+            })
+            .collect();
+        self.expansions = expansions;
     }
 
     /// The point of the surface closest to `p`, with its face and barycentric
@@ -282,50 +395,74 @@ impl TriangleBvh {
     /// Exact point–triangle distance by the Voronoi-region method of Ericson,
     /// *Real-Time Collision Detection* (2005) §5.1.5, in `f64`, with a
     /// nearest-child-first traversal pruned by the exact squared distance to
-    /// each node's box. Among equally close faces the smallest index wins.
-    /// Used for the closest-point constraints of §2.3.3 and the ICP-like
-    /// registration of §4.3.
+    /// each node's box (a node is skipped only when strictly farther than the
+    /// best so far, so every tie is seen). Among equally close faces the
+    /// smallest index wins. Used for the closest-point constraints of §2.3.3
+    /// and the ICP-like registration of §4.3.
     pub fn closest_point(&self, p: [f64; 3]) -> Option<ClosestPoint> {
         if !p.iter().all(|c| c.is_finite()) {
             return None;
         }
+        if self.depth <= INLINE_STACK {
+            self.closest_point_with(p, &mut [(0, 0.0); INLINE_STACK])
+        } else {
+            self.closest_point_with(p, &mut vec![(0, 0.0); self.depth])
+        }
+    }
+
+    /// [`closest_point`](Self::closest_point) with a traversal stack of at
+    /// least `depth` entries (one pending sibling per level).
+    fn closest_point_with(&self, p: [f64; 3], stack: &mut [(u32, f64)]) -> Option<ClosestPoint> {
         let mut best_d2 = f64::INFINITY;
         let mut best: Option<(u32, [f64; 3], [f64; 3])> = None;
-        let mut stack: Vec<(u32, f64)> = Vec::with_capacity(self.depth + 2);
-        stack.push((0, box_distance2(&self.nodes[0], p)));
-        while let Some((i, d2)) = stack.pop() {
-            if d2 > best_d2 {
-                continue;
-            }
-            let node = &self.nodes[i as usize];
+        let mut sp = 0usize;
+        let mut cur = 0u32;
+        'walk: loop {
+            let node = &self.nodes[cur as usize];
             if node.count > 0 {
                 for k in node.first..node.first + node.count {
                     let (q, bary) = closest_point_on_triangle(p, self.tris[k as usize]);
                     let e = sub(q, p);
                     let qd2 = dot(e, e);
-                    let face = self.faces[k as usize];
-                    let better = match best {
-                        None => true,
-                        Some((bf, _, _)) => qd2 < best_d2 || (qd2 == best_d2 && face < bf),
-                    };
-                    if better {
-                        best_d2 = qd2;
-                        best = Some((face, q, bary));
+                    if qd2 <= best_d2 {
+                        let face = self.faces[k as usize];
+                        let better = match best {
+                            None => true,
+                            Some((bf, _, _)) => qd2 < best_d2 || face < bf,
+                        };
+                        if better {
+                            best_d2 = qd2;
+                            best = Some((face, q, bary));
+                        }
                     }
                 }
             } else {
                 let l = node.first;
                 let dl = box_distance2(&self.nodes[l as usize], p);
                 let dr = box_distance2(&self.nodes[l as usize + 1], p);
-                // Push the farther child first so the nearer one is popped next.
-                if dl <= dr {
-                    stack.push((l + 1, dr));
-                    stack.push((l, dl));
+                let (near, dn, far, df) = if dl <= dr {
+                    (l, dl, l + 1, dr)
                 } else {
-                    stack.push((l, dl));
-                    stack.push((l + 1, dr));
+                    (l + 1, dr, l, dl)
+                };
+                if dn <= best_d2 {
+                    if df <= best_d2 {
+                        stack[sp] = (far, df);
+                        sp += 1;
+                    }
+                    cur = near;
+                    continue 'walk;
                 }
             }
+            while sp > 0 {
+                sp -= 1;
+                let (i, d2) = stack[sp];
+                if d2 <= best_d2 {
+                    cur = i;
+                    continue 'walk;
+                }
+            }
+            break;
         }
         best.map(|(face, point, bary)| ClosestPoint {
             distance: best_d2.sqrt(),
@@ -338,7 +475,11 @@ impl TriangleBvh {
     /// [`closest_point`](Self::closest_point) for many points, in parallel
     /// (rayon); the result does not depend on the thread count.
     pub fn closest_points(&self, points: &[[f64; 3]]) -> Vec<Option<ClosestPoint>> {
-        points.par_iter().map(|&p| self.closest_point(p)).collect()
+        points
+            .par_iter()
+            .with_min_len(64)
+            .map(|&p| self.closest_point(p))
+            .collect()
     }
 
     /// The first face hit by the ray `origin + t·dir`, `0 ≤ t ≤ t_max`;
@@ -448,40 +589,59 @@ impl TriangleBvh {
     /// inside-outside segmentation using generalized winding numbers"), each
     /// triangle's signed solid angle Ω_f by Van Oosterom & Strackee (1983),
     /// see [`triangle_solid_angle`]. Evaluated hierarchically after Barill et
-    /// al. 2018, "Fast winding numbers for soups and clouds": a node whose
-    /// area-weighted centre p̃ is farther than 4× its radius contributes its
-    /// second-order expansion about p̃ (dipole r·N/ρ³ with N = Σ a_f n_f, plus
-    /// the first-moment term, see `far_field`); nearer nodes are opened down to
-    /// exact per-triangle sums, so the triangles near `p` are always summed
-    /// exactly and the result is within ~0.02 of the exact sum (1e-3 far
-    /// away), far inside the ½ margin that [`contains`](Self::contains) uses.
-    /// [`winding_number_exact`] is the brute-force reference.
+    /// al. 2018, "Fast winding numbers for soups and clouds", §3.2: a node
+    /// whose area-weighted centre p̃ is farther from `p` than β = 2 times its
+    /// radius r (the largest distance from p̃ to a corner of its triangles)
+    /// contributes its order-2 Taylor expansion about p̃ (see `far_field`);
+    /// every nearer node is opened, down to the exact Van Oosterom–Strackee
+    /// sum over its triangles. So the result is **exact near the surface**:
+    /// every triangle within 2r of `p` for the r of each of its enclosing
+    /// nodes, in particular every triangle of every leaf within twice its own
+    /// radius, is summed exactly; the far-field truncation error is at most
+    /// 2e-3 on the test shapes (`tests/bvh.rs`), far inside the ½ margin that
+    /// [`contains`](Self::contains) uses. [`winding_number_exact`] is the
+    /// brute-force reference.
     pub fn winding_number(&self, p: [f64; 3]) -> f64 {
         if !p.iter().all(|c| c.is_finite()) {
             return f64::NAN;
         }
+        let sum = if self.depth <= INLINE_STACK {
+            self.solid_angle_with(p, &mut [0; INLINE_STACK])
+        } else {
+            self.solid_angle_with(p, &mut vec![0; self.depth])
+        };
+        sum / (4.0 * PI)
+    }
+
+    /// Σ_f Ω_f(p) by the hierarchical evaluation, with a traversal stack of
+    /// at least `depth` entries.
+    fn solid_angle_with(&self, p: [f64; 3], stack: &mut [u32]) -> f64 {
         let mut sum = 0.0;
-        let mut stack: Vec<u32> = Vec::with_capacity(self.depth + 2);
-        stack.push(0);
-        while let Some(i) = stack.pop() {
-            let node = &self.nodes[i as usize];
-            let far = &self.far[i as usize];
-            let d = sub(far.center, p);
+        let mut sp = 0usize;
+        let mut cur = 0u32;
+        loop {
+            let ball = &self.balls[cur as usize];
+            let d = sub(ball.center, p);
             let dist2 = dot(d, d);
-            if dist2 > (FAR_FIELD_RATIO * far.radius).powi(2) {
-                sum += far_field(far, d, dist2);
-                continue;
-            }
-            if node.count > 0 {
-                for k in node.first..node.first + node.count {
-                    sum += triangle_solid_angle(p, self.tris[k as usize]);
+            let node = &self.nodes[cur as usize];
+            if dist2 > ball.limit2 {
+                sum += far_field(&self.expansions[cur as usize], d, dist2);
+            } else if node.count > 0 {
+                for t in &self.tris[node.first as usize..(node.first + node.count) as usize] {
+                    sum += triangle_solid_angle(p, *t);
                 }
             } else {
-                stack.push(node.first + 1);
-                stack.push(node.first);
+                stack[sp] = node.first + 1;
+                sp += 1;
+                cur = node.first;
+                continue;
             }
+            if sp == 0 {
+                return sum;
+            }
+            sp -= 1;
+            cur = stack[sp];
         }
-        sum / (4.0 * PI)
     }
 
     /// Whether `p` is inside the surface: [`winding_number`](Self::winding_number)
@@ -495,24 +655,71 @@ impl TriangleBvh {
     /// [`contains`](Self::contains) for many points, in parallel (rayon); the
     /// result does not depend on the thread count.
     pub fn contains_many(&self, points: &[[f64; 3]]) -> Vec<bool> {
-        points.par_iter().map(|&p| self.contains(p)).collect()
+        points
+            .par_iter()
+            .with_min_len(64)
+            .map(|&p| self.contains(p))
+            .collect()
     }
 }
 
-/// Second-order far-field solid angle of a node seen from p, with
-/// r = p̃ − p (`d`) and ρ = |r|: the Taylor expansion of
-/// Σ_f a_f n_f · (x − p)/|x − p|³ about p̃ (Barill et al. 2018 §3.2),
-/// Ω ≈ r·N/ρ³ + tr(M)/ρ³ − 3 rᵀM r/ρ⁵.
+/// Order-2 far-field solid angle of a node seen from p, with r = p̃ − p
+/// (`d`), ρ = |r|: the Taylor expansion of Σ_f ∫_f n_f·(x − p)/|x − p|³ dA
+/// about p̃ (Barill et al. 2018 §3.2), i.e. of −∇(1/|y|) at y = r + δ:
+///
+/// Ω ≈ r·N/ρ³ + (tr M − 3 rᵀMr/ρ²)/ρ³ − (3/2)(w·r)/ρ⁵ + (15/2) C[r,r,r]/ρ⁷
+///
+/// with N, M = `first`, C = `second` and w the moments of [`Expansion`]
+/// (the last two terms are −½ Σ_ijk ∂³(1/ρ)/∂r_i∂r_j∂r_k C_ijk).
 #[inline]
-fn far_field(far: &FarField, d: [f64; 3], dist2: f64) -> f64 {
-    let inv3 = 1.0 / (dist2 * dist2.sqrt());
-    let m = &far.moment;
+fn far_field(e: &Expansion, d: [f64; 3], dist2: f64) -> f64 {
+    let inv2 = 1.0 / dist2;
+    let inv3 = inv2 * inv2.sqrt();
+    let m = &e.first;
     let trace = m[0][0] + m[1][1] + m[2][2];
-    let mut rmr = 0.0;
-    for k in 0..3 {
-        rmr += d[k] * dot(m[k], d);
+    let rmr = d[0] * dot(m[0], d) + d[1] * dot(m[1], d) + d[2] * dot(m[2], d);
+    let mut crrr = 0.0;
+    for (i, c) in e.second.iter().enumerate() {
+        let q = c[0] * d[0] * d[0]
+            + c[1] * d[1] * d[1]
+            + c[2] * d[2] * d[2]
+            + 2.0 * (c[3] * d[0] * d[1] + c[4] * d[0] * d[2] + c[5] * d[1] * d[2]);
+        crrr += d[i] * q;
     }
-    inv3 * (dot(d, far.area_normal) + trace - 3.0 * rmr / dist2)
+    inv3 * (dot(d, e.area_normal) + trace - 3.0 * rmr * inv2
+        + inv2 * (-1.5 * dot(e.w, d) + 7.5 * crrr * inv2))
+}
+
+/// The pairs (j, k) of the symmetric 3×3 storage (xx, yy, zz, xy, xz, yz).
+const SYM: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)];
+
+/// Index of the pair (j, k) in [`SYM`].
+#[inline]
+fn sym_index(j: usize, k: usize) -> usize {
+    match (j.min(k), j.max(k)) {
+        (0, 0) => 0,
+        (1, 1) => 1,
+        (2, 2) => 2,
+        (0, 1) => 3,
+        (0, 2) => 4,
+        _ => 5,
+    }
+}
+
+/// a bᵀ in the symmetric storage of [`SYM`] (callers pass a = b).
+#[inline]
+fn outer_sym(a: [f64; 3], b: [f64; 3]) -> [f64; 6] {
+    SYM.map(|(j, k)| a[j] * b[k])
+}
+
+/// Expansion centre of a node: the area-weighted centroid, or the box centre
+/// when the node has no area.
+fn node_center(area: f64, weighted: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> [f64; 3] {
+    if area > 0.0 {
+        weighted.map(|w| w / area)
+    } else {
+        [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]))
+    }
 }
 
 /// Generalized winding number of `mesh` at `p` by the exact sum over every

@@ -189,7 +189,7 @@ impl KdTree {
             return Vec::new();
         }
         let mut heap = Vec::with_capacity(k.min(self.len()) + 1);
-        self.search_knn(0, q, k, &mut heap);
+        self.search_knn(q, k, &mut heap);
         heap.into_iter().map(|(d2, i)| (i, d2.sqrt())).collect()
     }
 
@@ -226,7 +226,7 @@ impl KdTree {
                 || Vec::with_capacity(k + 1),
                 |heap, ((idx, dist), &q)| {
                     heap.clear();
-                    self.search_knn(0, q, k, heap);
+                    self.search_knn(q, k, heap);
                     for (j, &(d2, i)) in heap.iter().enumerate() {
                         idx[j] = i;
                         dist[j] = d2.sqrt();
@@ -273,35 +273,69 @@ impl KdTree {
         out.into_iter().map(|(d2, i)| (i, d2.sqrt())).collect()
     }
 
-    /// Recursive k-nearest search keeping `heap` sorted by `(d², index)`.
-    fn search_knn(&self, n: u32, q: [f64; 3], k: usize, heap: &mut Vec<(f64, u32)>) {
+    /// k-nearest search from the root, leaving in `best` the k smallest
+    /// `(d², index)` pairs in ascending order.
+    fn search_knn(&self, q: [f64; 3], k: usize, best: &mut Vec<(f64, u32)>) {
+        self.descend(0, q, k, &mut [0.0; 3], best);
+    }
+
+    /// Depth-first search of node `n`, whose cell lies at least `off[a]`
+    /// from `q` along each axis a. The far child is visited only when its
+    /// lower bound `Σ off²` (Arya & Mount 1993, "Algorithms for fast vector
+    /// quantization": the distance to the cell, updated one axis at a time)
+    /// does not exceed the current k-th distance. The bound is rounded the
+    /// same way as [`dist2`] (same terms, same order; rounding is monotone), so
+    /// it never exceeds the computed distance of a point in the cell and no
+    /// tie is ever pruned.
+    fn descend(
+        &self,
+        n: u32,
+        q: [f64; 3],
+        k: usize,
+        off: &mut [f64; 3],
+        best: &mut Vec<(f64, u32)>,
+    ) {
         let node = &self.nodes[n as usize];
         if node.axis == LEAF {
-            for j in node.lo..node.hi {
-                let d2 = dist2(self.points[j as usize], q);
-                let key = (d2, self.index[j as usize]);
-                if heap.len() == k {
-                    let last = heap[k - 1];
+            let points = &self.points[node.lo as usize..node.hi as usize];
+            let index = &self.index[node.lo as usize..node.hi as usize];
+            for (p, &i) in points.iter().zip(index) {
+                let key = (dist2(*p, q), i);
+                if best.len() == k {
+                    let last = best[k - 1];
                     if !(key.0 < last.0 || (key.0 == last.0 && key.1 < last.1)) {
                         continue;
                     }
-                    heap.pop();
+                    best.pop();
                 }
-                let pos = heap.partition_point(|e| e.0 < key.0 || (e.0 == key.0 && e.1 < key.1));
-                heap.insert(pos, key);
+                // Insertion from the back: the list is short (k).
+                let mut pos = best.len();
+                while pos > 0 {
+                    let e = best[pos - 1];
+                    if e.0 < key.0 || (e.0 == key.0 && e.1 < key.1) {
+                        break;
+                    }
+                    pos -= 1;
+                }
+                best.insert(pos, key);
             }
             return;
         }
-        let diff = q[node.axis as usize] - node.split;
+        let axis = node.axis as usize;
+        let diff = q[axis] - node.split;
         let (near, far) = if diff < 0.0 {
             (node.left, node.left + 1)
         } else {
             (node.left + 1, node.left)
         };
-        self.search_knn(near, q, k, heap);
-        if heap.len() < k || diff * diff <= heap[k - 1].0 {
-            self.search_knn(far, q, k, heap);
+        self.descend(near, q, k, off, best);
+        let old = off[axis];
+        off[axis] = diff;
+        let bound = off[0] * off[0] + off[1] * off[1] + off[2] * off[2];
+        if best.len() < k || bound <= best[k - 1].0 {
+            self.descend(far, q, k, off, best);
         }
+        off[axis] = old;
     }
 }
 

@@ -123,9 +123,93 @@ fn half_cotangents(p: [[f64; 3]; 3]) -> Option<[f64; 3]> {
 /// differential-geometry operators for triangulated 2-manifolds"; book §2.3.1.
 /// Obtuse triangles give negative weights (as they should); degenerate ones
 /// nothing (module docs).
+///
+/// Built straight from the triangles, without a [`Topology`]: the 6 directed
+/// sides of every face are bucketed by column (a counting sort), each
+/// column's entries sorted by `(row, side)` so that equal rows are adjacent
+/// and in face order, and every stored entry is the sum of its sides'
+/// half-cotangents in face order. The matrix (pattern and every bit of every
+/// value) is the same as [`cotangent_laplacian_with`] on `Topology::new(mesh)`.
 pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
-    let topology = Topology::new(mesh);
-    cotangent_from_parts(&topology, mesh.positions())
+    let n = mesh.vertex_count();
+    let triangles = mesh.triangles();
+    let positions = mesh.positions();
+    // ½ cot of each corner, i.e. of the side opposite it; 0 when degenerate.
+    let half_cot: Vec<[f64; 3]> = triangles
+        .iter()
+        .map(|t| half_cotangents(t.map(|i| positions[i as usize])).unwrap_or([0.0; 3]))
+        .collect();
+    // Side s = 3f + i joins corners i+1 and i+2 of face f; it is stored at
+    // (row a, column b) and (row b, column a). Key: row << 32 | s.
+    let side = |t: &[u32; 3], i: usize| (t[(i + 1) % 3], t[(i + 2) % 3]);
+    let mut start = vec![0usize; n + 1];
+    for t in triangles {
+        for i in 0..3 {
+            let (a, b) = side(t, i);
+            if a != b {
+                start[a as usize + 1] += 1;
+                start[b as usize + 1] += 1;
+            }
+        }
+    }
+    for v in 0..n {
+        start[v + 1] += start[v];
+    }
+    let mut keys = vec![0u64; start[n]];
+    let mut fill = start.clone();
+    for (f, t) in triangles.iter().enumerate() {
+        for i in 0..3 {
+            let (a, b) = side(t, i);
+            if a != b {
+                let s = (3 * f + i) as u64;
+                keys[fill[b as usize]] = (a as u64) << 32 | s;
+                fill[b as usize] += 1;
+                keys[fill[a as usize]] = (b as u64) << 32 | s;
+                fill[a as usize] += 1;
+            }
+        }
+    }
+    drop(fill);
+    let mut col_ptr = Vec::with_capacity(n + 1);
+    let mut row_idx = Vec::with_capacity(start[n] / 2 + n);
+    let mut values = Vec::with_capacity(start[n] / 2 + n);
+    col_ptr.push(0usize);
+    for j in 0..n {
+        let column = &mut keys[start[j]..start[j + 1]];
+        column.sort_unstable();
+        let mut diag_slot = None;
+        let mut sum = 0.0;
+        let mut k = 0;
+        while k < column.len() {
+            let row = (column[k] >> 32) as usize;
+            if diag_slot.is_none() && row > j {
+                diag_slot = Some(values.len());
+                row_idx.push(j);
+                values.push(0.0);
+            }
+            let mut v = 0.0;
+            while k < column.len() && (column[k] >> 32) as usize == row {
+                let s = (column[k] & 0xffff_ffff) as usize;
+                v += half_cot[s / 3][s % 3];
+                k += 1;
+            }
+            sum += v;
+            row_idx.push(row);
+            values.push(v);
+        }
+        let slot = match diag_slot {
+            Some(s) => s,
+            None => {
+                row_idx.push(j);
+                values.push(0.0);
+                values.len() - 1
+            }
+        };
+        values[slot] = -sum;
+        col_ptr.push(row_idx.len());
+    }
+    let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+    SparseColMat::new(symbolic, values)
 }
 
 /// [`cotangent_laplacian`] for another frame of an animation: the
