@@ -1,25 +1,20 @@
 //! Spatial queries over the triangles of a mesh: closest point, ray casts and
 //! inside/outside by the generalized winding number.
 //!
-//! [`TriangleBvh`] is a binary bounding volume hierarchy whose *topology* is
-//! built by the [obvhs] PLOC builder (Meister & Bittner 2018, "Parallel
-//! Locally-Ordered Clustering for Bounding Volume Hierarchy Construction")
-//! from `f32` triangle boxes rounded outward, and whose boxes are then refit
-//! in `f64` from the exact triangle corners. Every query therefore prunes with
-//! exact `f64` boxes and evaluates the exact `f64` primitive tests: the results
-//! do not depend on `f32` rounding, nor on the tree's shape (ties are broken by
-//! the smaller face index).
+//! [`TriangleBvh`] is a binary bounding volume hierarchy built top-down by
+//! median splits of the triangle centroids along the widest axis (leaves of
+//! at most 4 triangles, depth ⌈log₂(m/4)⌉ + 1), with exact `f64` boxes refit
+//! from the triangle corners. Every query prunes with exact `f64` boxes and
+//! evaluates the exact `f64` primitive tests: the results do not depend on
+//! the tree's shape (ties are broken by the smaller face index). The tree was
+//! first built with obvhs' PLOC builder (Meister & Bittner 2018); on crane
+//! (20 000 faces) the median split builds in about half the time with the
+//! same query speed, and its depth is bounded, so it replaced it.
 //!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
 
 use crate::{Error, Result, TriMesh};
-use obvhs::{
-    BvhBuildParams,
-    aabb::Aabb,
-    bvh2::builder::build_bvh2,
-    ploc::{PlocSearchDistance, SortPrecision},
-};
 use rayon::prelude::*;
 use std::f64::consts::PI;
 
@@ -64,8 +59,9 @@ struct Node {
 struct FarBall {
     /// Area-weighted centroid p̃ of the node's triangles (the expansion centre).
     center: [f64; 3],
-    /// (β·r)², r the largest distance from p̃ to a corner of the node's
-    /// triangles and β = [`FAR_FIELD_RATIO`].
+    /// (β·r)², β = [`FAR_FIELD_RATIO`] and r the largest distance from p̃ to
+    /// a corner of the node's triangles (exact for leaves, a tight upper
+    /// bound for inner nodes, see `refit`).
     limit2: f64,
 }
 
@@ -95,7 +91,7 @@ struct Expansion {
 /// expanded; measured in `tests/bvh.rs`).
 const FAR_FIELD_RATIO: f64 = 2.0;
 
-/// Largest number of triangles obvhs may collapse into one leaf: small leaves
+/// Largest number of triangles in a leaf: small leaves
 /// keep the closest-point and near-field winding-number work local.
 const MAX_LEAF_TRIANGLES: u32 = 4;
 
@@ -177,62 +173,67 @@ impl TriangleBvh {
                 "{m} faces exceed the BVH's u32 node range"
             )));
         }
-        let boxes: Vec<Aabb> = (0..m)
-            .into_par_iter()
-            .with_min_len(1024)
-            .map(|f| outward_f32_box(&mesh.face_corners(f)))
+        // Top-down median splits of the face centroids along the widest axis
+        // of each node's centroid box (ties by face index), leaves of at most
+        // MAX_LEAF_TRIANGLES faces; nodes are laid out with siblings adjacent
+        // and children after their parent, and each leaf's triangles are
+        // contiguous in `tris`, so every subtree owns a contiguous range.
+        let centroids: Vec<[f64; 3]> = (0..m)
+            .map(|f| {
+                let t = mesh.face_corners(f);
+                [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0)
+            })
             .collect();
-        // Minimal PLOC search and a light reinsertion pass: the tree only has
-        // to prune well, the f64 refit below makes it exact.
-        let params = BvhBuildParams {
-            pre_split: false,
-            ploc_search_distance: PlocSearchDistance::Minimum,
-            search_depth_threshold: 0,
-            reinsertion_batch_ratio: 0.01,
-            post_collapse_reinsertion_batch_ratio_multiplier: 0.0,
-            sort_precision: SortPrecision::U64,
-            max_prims_per_leaf: MAX_LEAF_TRIANGLES,
-            collapse_traversal_cost: 1.0,
-        };
-        let bvh2 = build_bvh2(&boxes, params, &mut std::time::Duration::default());
-
-        // Re-lay the tree out depth first with siblings adjacent (children
-        // after their parent), gathering the triangles of each leaf
-        // contiguously, so every subtree owns a contiguous range of `tris`.
-        let mut nodes: Vec<Node> = Vec::with_capacity(bvh2.nodes.len());
-        let mut tris: Vec<[[f64; 3]; 3]> = Vec::with_capacity(m);
-        let mut faces: Vec<u32> = Vec::with_capacity(m);
-        let mut depth = 0;
+        let mut order: Vec<u32> = (0..m as u32).collect();
         let blank = Node {
             min: [0.0; 3],
             max: [0.0; 3],
             first: 0,
             count: 0,
         };
+        let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
         nodes.push(blank);
-        // (obvhs node, our node, depth)
-        let mut stack = vec![(0usize, 0usize, 1usize)];
-        while let Some((src, dst, d)) = stack.pop() {
+        let mut depth = 0;
+        // (node, range of `order`, depth)
+        let mut stack = vec![(0usize, 0usize, m, 1usize)];
+        while let Some((dst, lo, hi, d)) = stack.pop() {
             depth = depth.max(d);
-            let n = &bvh2.nodes[src];
-            if n.is_leaf() {
-                let start = tris.len();
-                for k in n.first_index..n.first_index + n.prim_count {
-                    let face = bvh2.primitive_indices[k as usize];
-                    tris.push(mesh.face_corners(face as usize));
-                    faces.push(face);
+            let slice = &mut order[lo..hi];
+            let mut bmin = [f64::INFINITY; 3];
+            let mut bmax = [f64::NEG_INFINITY; 3];
+            for &f in slice.iter() {
+                let c = centroids[f as usize];
+                for k in 0..3 {
+                    bmin[k] = bmin[k].min(c[k]);
+                    bmax[k] = bmax[k].max(c[k]);
                 }
-                nodes[dst].first = start as u32;
-                nodes[dst].count = n.prim_count;
-            } else {
-                let child = nodes.len();
-                nodes[dst].first = child as u32;
-                nodes.push(blank);
-                nodes.push(blank);
-                stack.push((n.first_index as usize + 1, child + 1, d + 1));
-                stack.push((n.first_index as usize, child, d + 1));
             }
+            let axis = (0..3)
+                .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
+                .unwrap_or(0);
+            if hi - lo <= MAX_LEAF_TRIANGLES as usize {
+                nodes[dst].first = lo as u32;
+                nodes[dst].count = (hi - lo) as u32;
+                continue;
+            }
+            let mid = slice.len() / 2;
+            slice.select_nth_unstable_by(mid, |&a, &b| {
+                centroids[a as usize][axis]
+                    .total_cmp(&centroids[b as usize][axis])
+                    .then(a.cmp(&b))
+            });
+            let child = nodes.len();
+            nodes[dst].first = child as u32;
+            nodes.push(blank);
+            nodes.push(blank);
+            stack.push((child + 1, lo + mid, hi, d + 1));
+            stack.push((child, lo, lo + mid, d + 1));
         }
+        let tris: Vec<[[f64; 3]; 3]> = order
+            .iter()
+            .map(|&f| mesh.face_corners(f as usize))
+            .collect();
+        let faces = order;
         debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
         let mut out = TriangleBvh {
             nodes,
@@ -255,17 +256,10 @@ impl TriangleBvh {
     /// `f64` boxes, then the far-field centres, moments and radii.
     fn refit(&mut self) {
         let count = self.nodes.len();
-        let moments: Vec<TriangleMoments> = self
-            .tris
-            .par_iter()
-            .with_min_len(1024)
-            .map(TriangleMoments::of)
-            .collect();
+        let moments: Vec<TriangleMoments> = self.tris.iter().map(TriangleMoments::of).collect();
         let mut expansions = vec![Expansion::default(); count];
         let mut centers = vec![[0.0; 3]; count];
         let mut areas = vec![0.0; count];
-        // Triangle range [lo, hi) of each node's subtree.
-        let mut ranges = vec![(0u32, 0u32); count];
         for i in (0..count).rev() {
             let node = self.nodes[i];
             let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
@@ -273,7 +267,6 @@ impl TriangleBvh {
             let mut weighted = [0.0; 3];
             if node.count > 0 {
                 let range = node.first as usize..(node.first + node.count) as usize;
-                ranges[i] = (node.first, node.first + node.count);
                 for t in &self.tris[range.clone()] {
                     for c in t {
                         for k in 0..3 {
@@ -310,10 +303,6 @@ impl TriangleBvh {
                 centers[i] = center;
             } else {
                 let l = node.first as usize;
-                ranges[i] = (
-                    ranges[l].0.min(ranges[l + 1].0),
-                    ranges[l].1.max(ranges[l + 1].1),
-                );
                 for c in [l, l + 1] {
                     for k in 0..3 {
                         lo[k] = lo[k].min(self.nodes[c].min[k]);
@@ -362,28 +351,39 @@ impl TriangleBvh {
             }
             e.w = w;
         }
-        // Radii: the farthest corner of the subtree's triangles from p̃, over
-        // each node's contiguous triangle range (the max is order-free, so the
-        // parallel pass is deterministic).
-        let tris = &self.tris;
-        self.balls = (0..count)
-            .into_par_iter()
-            .with_min_len(64)
-            .map(|i| {
-                let c = centers[i];
-                let (a, b) = ranges[i];
-                let r2 = tris[a as usize..b as usize]
+        // Radii, bottom-up: a leaf's is exactly the farthest corner of its
+        // triangles from p̃; an inner node's is the smaller of two upper bounds
+        // of its farthest corner, the children's balls seen from p̃ and the
+        // farthest corner of its box (O(nodes) instead of rescanning every
+        // subtree). An upper bound only opens a node a little earlier: the
+        // result is as accurate, never less.
+        let mut radii = vec![0.0f64; count];
+        for i in (0..count).rev() {
+            let node = &self.nodes[i];
+            let c = centers[i];
+            radii[i] = if node.count > 0 {
+                self.tris[node.first as usize..(node.first + node.count) as usize]
                     .iter()
                     .flatten()
-                    .map(|&v| {
-                        let d = sub(v, c);
-                        dot(d, d)
-                    })
-                    .fold(0.0, f64::max);
-                FarBall {
-                    center: c,
-                    limit2: FAR_FIELD_RATIO * FAR_FIELD_RATIO * r2,
+                    .map(|&v| norm(sub(v, c)))
+                    .fold(0.0, f64::max)
+            } else {
+                let l = node.first as usize;
+                let balls = [l, l + 1].map(|ch| norm(sub(centers[ch], c)) + radii[ch]);
+                let mut r2 = 0.0;
+                for k in 0..3 {
+                    let d = (c[k] - node.min[k]).abs().max((node.max[k] - c[k]).abs());
+                    r2 += d * d;
                 }
+                r2.sqrt().min(balls[0].max(balls[1]))
+            };
+        }
+        self.balls = centers
+            .iter()
+            .zip(&radii)
+            .map(|(&center, &r)| FarBall {
+                center,
+                limit2: (FAR_FIELD_RATIO * r) * (FAR_FIELD_RATIO * r),
             })
             .collect();
         self.expansions = expansions;
@@ -911,22 +911,6 @@ impl Ray {
         }
         (t0 <= t1).then_some(t0)
     }
-}
-
-/// The `f32` box of a triangle, rounded outward so it holds the `f64` corners.
-fn outward_f32_box(t: &[[f64; 3]; 3]) -> Aabb {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for c in t {
-        for k in 0..3 {
-            let x = c[k] as f32;
-            let down = if (x as f64) > c[k] { x.next_down() } else { x };
-            let up = if (x as f64) < c[k] { x.next_up() } else { x };
-            lo[k] = lo[k].min(down);
-            hi[k] = hi[k].max(up);
-        }
-    }
-    Aabb::new(glam::Vec3A::from(lo), glam::Vec3A::from(hi))
 }
 
 /// Squared distance from `p` to `node`'s box (0 inside).

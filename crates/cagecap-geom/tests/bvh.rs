@@ -216,7 +216,7 @@ fn sphere_bvh() -> &'static (TriangleBvh, TriangleBvh) {
 /// truncation of the far-field expansion: measured up to 0.016 (icosphere
 /// centre, where every node's error has the same sign), far below the ½
 /// margin of `contains`.
-const WINDING_TOLERANCE: f64 = 0.03;
+const WINDING_TOLERANCE: f64 = 2e-3;
 
 /// The hierarchical winding number against the exact sum: within 1e-3 far
 /// away (outside a ball of twice the bounding diagonal), within
