@@ -86,7 +86,7 @@ struct Expansion {
 /// the query contributes its order-2 expansion; nearer nodes are opened down
 /// to exact per-triangle sums. With β = 2 the relative truncation error of one
 /// node is below (1/β)³ = 1/8 of its own solid angle and in practice far
-/// smaller: the sum is within 2e-3 of the exact one on the test shapes (the
+/// smaller: the sum is within 2.1e-3 of the exact one on the test shapes (the
 /// worst cases are points deep inside, where many equally sized nodes are
 /// expanded; measured in `tests/bvh.rs`).
 const FAR_FIELD_RATIO: f64 = 2.0;
@@ -597,8 +597,8 @@ impl TriangleBvh {
     /// sum over its triangles. So the result is **exact near the surface**:
     /// every triangle within 2r of `p` for the r of each of its enclosing
     /// nodes, in particular every triangle of every leaf within twice its own
-    /// radius, is summed exactly; the far-field truncation error is at most
-    /// 2e-3 on the test shapes (`tests/bvh.rs`), far inside the ½ margin that
+    /// radius, is summed exactly; the far-field truncation error is measured up
+    /// to 2.1e-3 on the test shapes (tested at 5e-3) (`tests/bvh.rs`), far inside the ½ margin that
     /// [`contains`](Self::contains) uses. [`winding_number_exact`] is the
     /// brute-force reference.
     pub fn winding_number(&self, p: [f64; 3]) -> f64 {

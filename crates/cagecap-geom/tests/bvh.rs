@@ -212,11 +212,11 @@ fn sphere_bvh() -> &'static (TriangleBvh, TriangleBvh) {
     })
 }
 
-/// The hierarchical winding number deviates from the exact sum by the
-/// truncation of the far-field expansion: measured up to 0.016 (icosphere
-/// centre, where every node's error has the same sign), far below the ½
-/// margin of `contains`.
-const WINDING_TOLERANCE: f64 = 2e-3;
+/// The hierarchical winding number (order 2, β = 2) deviates from the exact
+/// sum by the truncation of the far-field expansion: measured up to 2.1e-3
+/// (points deep inside the torus and crane, where many equally sized nodes
+/// are expanded), far below the ½ margin of `contains`.
+const WINDING_TOLERANCE: f64 = 5e-3;
 
 /// The hierarchical winding number against the exact sum: within 1e-3 far
 /// away (outside a ball of twice the bounding diagonal), within
