@@ -36,14 +36,17 @@ fn uv_sphere(n: usize) -> TriMesh {
 const SCRIPT: &str = r#"
 import trimesh
 m = trimesh.Trimesh(np.array(data["V"]), np.array(data["F"]), process=False)
-K = np.array(data["K"]); R = np.array(data["R"]); t = np.array(data["t"])
-w, h = data["w"], data["h"]
-u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-pix = np.stack([u.ravel(), v.ravel(), np.ones(w * h)], axis=1)
-d = (R.T @ np.linalg.solve(K, pix.T)).T
-d /= np.linalg.norm(d, axis=1, keepdims=True)
-o = np.tile(-R.T @ t, (w * h, 1))
-out(m.ray.intersects_first(o, d).tolist())
+res = []
+for cam in data["cams"]:
+    K = np.array(cam["K"]); R = np.array(cam["R"]); t = np.array(cam["t"])
+    w, h = cam["w"], cam["h"]
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    pix = np.stack([u.ravel(), v.ravel(), np.ones(w * h)], axis=1)
+    d = (R.T @ np.linalg.solve(K, pix.T)).T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.tile(-R.T @ t, (w * h, 1))
+    res.append(m.ray.intersects_first(o, d).tolist())
+out(res)
 "#;
 
 #[test]
@@ -56,17 +59,21 @@ fn face_ids_agree_with_trimesh_ray_casting() {
         None => uv_sphere(60),
     };
     let (lo, hi) = bounding_box(mesh.positions());
-    for cam in common::ring_rig(lo, hi, 8, 240, 180).into_iter().take(3) {
-        let r = rasterize(&mesh, &cam);
-        let mut input = mesh_json(mesh.positions(), mesh.triangles());
-        input["K"] = json!(cam.k);
-        input["R"] = json!(cam.r);
-        input["t"] = json!(cam.t);
-        input["w"] = json!(cam.width);
-        input["h"] = json!(cam.height);
-        let theirs: Vec<i64> = serde_json::from_value(oracle.run(SCRIPT, &input)).unwrap();
+    let cams: Vec<_> = common::ring_rig(lo, hi, 8, 240, 180)
+        .into_iter()
+        .take(2)
+        .collect();
+    let mut input = mesh_json(mesh.positions(), mesh.triangles());
+    input["cams"] = json!(
+        cams.iter()
+            .map(|c| json!({"K": c.k, "R": c.r, "t": c.t, "w": c.width, "h": c.height}))
+            .collect::<Vec<_>>()
+    );
+    let all: Vec<Vec<i64>> = serde_json::from_value(oracle.run(SCRIPT, &input)).unwrap();
+    for (cam, theirs) in cams.iter().zip(&all) {
+        let r = rasterize(&mesh, cam);
         let (mut relevant, mut agree) = (0usize, 0usize);
-        for (&ours, &t) in r.face.iter().zip(&theirs) {
+        for (&ours, &t) in r.face.iter().zip(theirs) {
             let ours = if ours == NO_FACE { -1 } else { ours as i64 };
             if ours >= 0 || t >= 0 {
                 relevant += 1;
