@@ -34,6 +34,33 @@ const ROWS: &[Row] = &[Row {
     id: "laplacian/cotangent_crane",
     peer: "cotmatrix.py",
     inputs: &["dataset:crane:0"],
+},
+Row {
+    name: "rasterize",
+    what: "rasterize crane frame 0 (20k triangles) at 1600×1200 (vs vectorized NumPy z-buffer)",
+    package: "cagecap-vision",
+    target: "rasterize",
+    id: "rasterize/crane_1600x1200",
+    peer: "rasterize.py",
+    inputs: &["dataset:crane:0"],
+},
+Row {
+    name: "carve128",
+    what: "visual hull, 8 views 1600×1200, 128³, crane frame 0 (vs vectorized NumPy carve)",
+    package: "cagecap-vision",
+    target: "carve",
+    id: "carve/crane_8x1600x1200_128",
+    peer: "carve.py",
+    inputs: &["dataset:crane:0", "128"],
+},
+Row {
+    name: "carve256",
+    what: "visual hull, 8 views 1600×1200, 256³, crane frame 0 (vs vectorized NumPy carve)",
+    package: "cagecap-vision",
+    target: "carve",
+    id: "carve/crane_8x1600x1200_256",
+    peer: "carve.py",
+    inputs: &["dataset:crane:0", "256"],
 }];
 
 pub fn run(args: &[String]) -> Result<(), String> {
