@@ -14,47 +14,9 @@ use crate::mask::{
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
 use rayon::prelude::*;
-use std::cmp::Ordering;
 use std::path::{Path, PathBuf};
 
-/// Natural order: digit runs compare by value (`frame2 < frame10`), the
-/// rest byte-wise.
-pub fn natural_cmp(a: &str, b: &str) -> Ordering {
-    let (a, b) = (a.as_bytes(), b.as_bytes());
-    let (mut i, mut j) = (0, 0);
-    while i < a.len() && j < b.len() {
-        if a[i].is_ascii_digit() && b[j].is_ascii_digit() {
-            let (si, sj) = (i, j);
-            while i < a.len() && a[i].is_ascii_digit() {
-                i += 1;
-            }
-            while j < b.len() && b[j].is_ascii_digit() {
-                j += 1;
-            }
-            let da = std::str::from_utf8(&a[si..i])
-                .unwrap_or("")
-                .trim_start_matches('0');
-            let db = std::str::from_utf8(&b[sj..j])
-                .unwrap_or("")
-                .trim_start_matches('0');
-            let o = da
-                .len()
-                .cmp(&db.len())
-                .then_with(|| da.cmp(db))
-                .then((i - si).cmp(&(j - sj)));
-            if o != Ordering::Equal {
-                return o;
-            }
-        } else {
-            if a[i] != b[j] {
-                return a[i].cmp(&b[j]);
-            }
-            i += 1;
-            j += 1;
-        }
-    }
-    (a.len() - i).cmp(&(b.len() - j))
-}
+pub(crate) use cagecap_geom::io::natural_cmp;
 
 /// Image files of a folder whose names start with `prefix`, in natural order.
 fn images_in(dir: &Path, prefix: &str) -> Vec<PathBuf> {
@@ -301,16 +263,4 @@ pub fn write_capture_masks(
         write_mask(d.join(format!("{frame:06}.png")), m)?;
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn natural_order() {
-        let mut v = vec!["f10.png", "f2.png", "f1.png", "f02.png", "g.png"];
-        v.sort_by(|a, b| natural_cmp(a, b));
-        assert_eq!(v, ["f1.png", "f2.png", "f02.png", "f10.png", "g.png"]);
-    }
 }

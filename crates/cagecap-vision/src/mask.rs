@@ -404,6 +404,42 @@ mod tests {
     }
 
     #[test]
+    fn masks_from_jpeg_and_exr() {
+        let dir = std::env::temp_dir().join(format!("cagecap-mask-fmt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (w, h) = (40u32, 30u32);
+        let on = |x: u32, y: u32| (10..30).contains(&x) && (8..22).contains(&y);
+        let grey =
+            image::GrayImage::from_fn(w, h, |x, y| image::Luma([if on(x, y) { 255 } else { 0 }]));
+        let jpg = dir.join("m.jpg");
+        grey.save(&jpg).unwrap();
+        let m = read_mask(&jpg).unwrap();
+        assert_eq!((m.width, m.height), (w, h));
+        // JPEG ringing may flip a pixel right at the edge, never deep inside.
+        assert!(m.get(20, 15) && !m.get(2, 2));
+        let wrong = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .filter(|&(x, y)| m.get(x as i64, y as i64) != on(x, y))
+            .count();
+        assert!(wrong < 10, "{wrong}");
+        let exr_path = dir.join("m.exr");
+        exr::prelude::write_rgba_file(&exr_path, w as usize, h as usize, |x, y| {
+            let a = if on(x as u32, y as u32) { 1.0f32 } else { 0.0 };
+            (0.2f32, 0.3f32, 0.4f32, a)
+        })
+        .unwrap();
+        let m = read_mask(&exr_path).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(m.get(x as i64, y as i64), on(x, y), "({x}, {y})");
+            }
+        }
+        let bad = dir.join("bad.exr");
+        std::fs::write(&bad, b"v/1\x01 not exr").unwrap();
+        assert!(read_mask(&bad).unwrap_err().to_string().contains("bad.exr"));
+    }
+
+    #[test]
     fn mask_png_round_trip_and_bad_file() {
         let dir = std::env::temp_dir().join(format!("cagecap-mask-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
