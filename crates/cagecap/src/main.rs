@@ -5,8 +5,10 @@
 
 mod autocage;
 mod bind;
+mod carve;
 mod convert;
 mod deform;
+mod eval;
 mod ik;
 mod info;
 mod synth;
@@ -57,6 +59,14 @@ enum Verb {
                             cagecap synth --from-sequence crane/ -o out/crane --frames 0..20 --cameras 8"
     )]
     Synth(synth::Args),
+    /// Carve the visual hull of one capture frame into a watertight, smoothed mesh.
+    #[command(
+        after_help = "Example:\n  cagecap carve capture/ --frame 0 --resolution 256 -o hull.obj --points points.ply --json"
+    )]
+    Carve(carve::Args),
+    /// Silhouette XOR error of a mesh against one capture frame.
+    #[command(after_help = "Example:\n  cagecap eval capture/ --frame 0 --mesh hull.obj --json")]
+    Eval(eval::Args),
     /// Run the main job on an embedded synthetic performer.
     #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
     Demo {
@@ -79,6 +89,8 @@ fn main() -> ExitCode {
         Verb::Convert(args) => convert::run(args),
         Verb::Ik(args) => ik::run(args),
         Verb::Synth(args) => synth::run(args),
+        Verb::Carve(args) => carve::run(args),
+        Verb::Eval(args) => eval::run(args),
         Verb::Demo { output } => {
             eprintln!(
                 "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \
