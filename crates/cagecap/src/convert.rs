@@ -2,7 +2,8 @@
 //! [--coords mvc|harmonic|biharmonic] [--constraints 100%|5%|1%]
 //! [--selection random|farthest|deviation] [--alpha A] -o <out>`
 //!
-//! Converts a mesh animation into a cage animation (Savoye 2014, §3.3): one
+//! Converts a mesh animation into a cage animation (Savoye 2014, §3.3) with
+//! [`convert_to_folder`], shared with `cagecap demo`: one
 //! factorization for the constraint set, frames streamed in chunks solved in
 //! parallel. Writes `meshes/<input names>` (reconstruction), `cages/<input
 //! names>`, `trajectories.npy` (F×n×3 float32), `binding.ccb`,
@@ -18,7 +19,7 @@ use cagecap_geom::io::{self, MeshSequence};
 use cagecap_geom::topology::Topology;
 use cagecap_register::compress;
 use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames, vertex_rows};
-use cagecap_register::metrics::FidelityAccumulator;
+use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
 use cagecap_register::selection::{Selection, select_constraints};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -63,7 +64,7 @@ pub struct Args {
     json: bool,
 }
 
-fn parse_percent(s: &str) -> Result<f64, String> {
+pub(crate) fn parse_percent(s: &str) -> Result<f64, String> {
     let v: f64 = s
         .trim_end_matches('%')
         .parse()
@@ -99,13 +100,135 @@ pub fn run(args: Args) -> crate::CliResult {
         template.vertex_count(),
         cage.vertex_count()
     );
-    let (weights, kind, grid) = bind(&cage, &template, &args.coords)?;
-    let deviation = if selection == Selection::Deviation {
-        let topo = Topology::new(&template);
+    let names: Vec<PathBuf> = (0..seq.len()).map(|i| file_name(seq.path(i))).collect();
+    let frame = |i: usize| {
+        seq.frame(i)
+            .map(|m| m.positions().to_vec())
+            .map_err(|e| e.to_string())
+    };
+    let settings = Settings {
+        coords: args.coords.clone(),
+        fraction,
+        selection,
+        seed: args.seed,
+        alpha: args.alpha,
+        cotangent: args.cotangent,
+        keep_weights: args.keep_weights,
+    };
+    let done = convert_to_folder(
+        &template,
+        &cage,
+        &names,
+        &frame,
+        &settings,
+        &args.output,
+        start,
+    )?;
+    if args.json {
+        println!("{}", done.report);
+    } else {
+        eprintln!(
+            "cagecap convert: E_RMS {:.3}, max distance {:.4} of the diagonal, {} → {} bytes ({:.1}×), {:.2} s; written to {}",
+            done.fidelity.e_rms,
+            done.fidelity.max_rel,
+            done.bytes_raw,
+            done.bytes_compressed,
+            done.bytes_raw as f64 / done.bytes_compressed as f64,
+            start.elapsed().as_secs_f64(),
+            args.output.display()
+        );
+    }
+    Ok(())
+}
+
+/// How [`convert_to_folder`] binds, selects constraints and fits.
+pub(crate) struct Settings {
+    /// `mvc`, `harmonic` or `biharmonic`.
+    pub coords: String,
+    /// Share of template vertices constrained, in (0, 1].
+    pub fraction: f64,
+    /// How constrained vertices are chosen.
+    pub selection: Selection,
+    /// Seed of the random and farthest-point selections.
+    pub seed: u64,
+    /// α of the cage Laplacian (default: 0 at 100 %, 0.01 otherwise).
+    pub alpha: Option<f64>,
+    /// Cotangent instead of uniform cage Laplacian.
+    pub cotangent: bool,
+    /// Weights kept per vertex in the compressed container.
+    pub keep_weights: usize,
+}
+
+/// What [`convert_to_folder`] wrote and measured.
+pub(crate) struct Converted {
+    /// The `report.json` object (also written to disk).
+    pub report: serde_json::Value,
+    /// Fidelity of the reconstruction against the input frames.
+    pub fidelity: Fidelity,
+    /// Constrained template vertices.
+    pub constraints: usize,
+    /// Size of the input as raw float32 positions.
+    pub bytes_raw: usize,
+    /// Size of `animation.ccq`.
+    pub bytes_compressed: usize,
+    /// Seconds spent binding (weights and `binding.ccb`).
+    pub seconds_bind: f64,
+    /// Seconds spent selecting constraints and factorizing the fit.
+    pub seconds_factorize: f64,
+    /// Seconds spent solving, reconstructing and writing the frames.
+    pub seconds_frames: f64,
+    /// Seconds spent writing `trajectories.npy` and `animation.ccq`.
+    pub seconds_compress: f64,
+}
+
+/// The animation conversion of Savoye 2014, §3.3, into an output folder:
+/// binds `template` to `cage` (weights `w_ij`, so `v_i = Σ_j w_ij c_j`),
+/// selects the constrained vertices, factorizes the least squares
+/// `min_C Σ_k ‖Σ_j w_kj c_j − v_k‖² + α ‖L_C C − δ‖²` (§2.3.1) once, then
+/// solves and reconstructs the frames in parallel chunks of 32, streaming
+/// them through `frame(i)` (positions of frame `i`, template connectivity).
+/// Writes `meshes/<names>`, `cages/<names>`, `trajectories.npy`,
+/// `binding.ccb`, `animation.ccq` and `report.json` (its `seconds` counted
+/// from `start`) under `output`.
+pub(crate) fn convert_to_folder(
+    template: &TriMesh,
+    cage: &Cage,
+    names: &[PathBuf],
+    frame: &(dyn Fn(usize) -> Result<Vec<[f64; 3]>, String> + Sync),
+    settings: &Settings,
+    output: &Path,
+    start: std::time::Instant,
+) -> Result<Converted, String> {
+    let frame_count = names.len();
+    if frame_count == 0 {
+        return Err("the animation has no frames".into());
+    }
+    let stage = std::time::Instant::now();
+    let (weights, kind, grid) = bind(cage, template, &settings.coords)?;
+    for sub in ["meshes", "cages"] {
+        std::fs::create_dir_all(output.join(sub))
+            .map_err(|e| format!("{}: {e}", output.join(sub).display()))?;
+    }
+    let binding = Binding {
+        rest_cage: cage.clone(),
+        template: template.clone(),
+        weights: weights.clone(),
+        face_weights: None,
+        kind,
+        grid,
+        sparsify: 0,
+    };
+    binding
+        .save(output.join("binding.ccb"))
+        .map_err(|e| e.to_string())?;
+    let seconds_bind = stage.elapsed().as_secs_f64();
+
+    let stage = std::time::Instant::now();
+    let deviation = if settings.selection == Selection::Deviation {
+        let topo = Topology::new(template);
         let mut dev = EdgeLengthDeviation::new(&topo);
-        for f in seq.iter() {
-            let f = f.map_err(|e| e.to_string())?;
-            dev.add_frame(f.positions()).map_err(|e| e.to_string())?;
+        for i in 0..frame_count {
+            dev.add_frame(&frame(i)?).map_err(|e| e.to_string())?;
         }
         Some(dev.finish().1)
     } else {
@@ -113,16 +236,16 @@ pub fn run(args: Args) -> crate::CliResult {
     };
     let constraints = select_constraints(
         template.positions(),
-        fraction,
-        selection,
-        args.seed,
+        settings.fraction,
+        settings.selection,
+        settings.seed,
         deviation.as_deref(),
     )
     .map_err(|e| e.to_string())?;
-    let alpha = args
+    let alpha = settings
         .alpha
-        .unwrap_or(if fraction >= 1.0 { 0.0 } else { 0.01 });
-    let laplacian = if args.cotangent {
+        .unwrap_or(if settings.fraction >= 1.0 { 0.0 } else { 0.01 });
+    let laplacian = if settings.cotangent {
         CageLaplacian::Cotangent
     } else {
         CageLaplacian::Uniform
@@ -135,36 +258,20 @@ pub fn run(args: Args) -> crate::CliResult {
         FitOptions { alpha, laplacian },
     )
     .map_err(|e| e.to_string())?;
+    let seconds_factorize = stage.elapsed().as_secs_f64();
 
-    for sub in ["meshes", "cages"] {
-        std::fs::create_dir_all(args.output.join(sub))
-            .map_err(|e| format!("{}: {e}", args.output.join(sub).display()))?;
-    }
-    let binding = Binding {
-        rest_cage: cage.clone(),
-        template: template.clone(),
-        weights: weights.clone(),
-        face_weights: None,
-        kind,
-        grid,
-        sparsify: 0,
-    };
-    binding
-        .save(args.output.join("binding.ccb"))
-        .map_err(|e| e.to_string())?;
-
-    let bar = indicatif::ProgressBar::new(seq.len() as u64);
-    let mut acc = FidelityAccumulator::new(&template).map_err(|e| e.to_string())?;
-    let mut trajectory: Vec<f32> = Vec::with_capacity(seq.len() * cage.vertex_count() * 3);
-    let mut cages_all: Vec<Vec<[f64; 3]>> = Vec::with_capacity(seq.len());
+    let stage = std::time::Instant::now();
+    let bar = indicatif::ProgressBar::new(frame_count as u64);
+    let mut acc = FidelityAccumulator::new(template).map_err(|e| e.to_string())?;
+    let mut trajectory: Vec<f32> = Vec::with_capacity(frame_count * cage.vertex_count() * 3);
+    let mut cages_all: Vec<Vec<[f64; 3]>> = Vec::with_capacity(frame_count);
     let chunk = 32;
-    for first in (0..seq.len()).step_by(chunk) {
-        let idx: Vec<usize> = (first..(first + chunk).min(seq.len())).collect();
+    for first in (0..frame_count).step_by(chunk) {
+        let idx: Vec<usize> = (first..(first + chunk).min(frame_count)).collect();
         let frames: Vec<Vec<[f64; 3]>> = idx
             .par_iter()
-            .map(|&i| seq.frame(i).map(|m| m.positions().to_vec()))
-            .collect::<Result<_, _>>()
-            .map_err(|e| e.to_string())?;
+            .map(|&i| frame(i))
+            .collect::<Result<_, _>>()?;
         let cages = convert_frames(&fit, &constraints, &frames).map_err(|e| e.to_string())?;
         let recon: Vec<Vec<[f64; 3]>> = cages
             .par_iter()
@@ -177,14 +284,13 @@ pub fn run(args: Args) -> crate::CliResult {
         for (k, &i) in idx.iter().enumerate() {
             acc.add_frame(&frames[k], &recon[k])
                 .map_err(|e| e.to_string())?;
-            let name = file_name(seq.path(i));
             write_obj(
-                &args.output.join("meshes").join(&name),
+                &output.join("meshes").join(&names[i]),
                 recon[k].clone(),
                 template.triangles(),
             )?;
             write_obj(
-                &args.output.join("cages").join(&name),
+                &output.join("cages").join(&names[i]),
                 cages[k].clone(),
                 cage.triangles(),
             )?;
@@ -194,24 +300,28 @@ pub fn run(args: Args) -> crate::CliResult {
         bar.inc(idx.len() as u64);
     }
     bar.finish_and_clear();
+    let seconds_frames = stage.elapsed().as_secs_f64();
+
+    let stage = std::time::Instant::now();
     io::npy::write_npy(
-        args.output.join("trajectories.npy"),
-        &[seq.len(), cage.vertex_count(), 3],
+        output.join("trajectories.npy"),
+        &[frame_count, cage.vertex_count(), 3],
         &trajectory,
     )
     .map_err(|e| e.to_string())?;
     let packed =
-        compress::encode(&cages_all, &weights, args.keep_weights).map_err(|e| e.to_string())?;
-    let packed_path = args.output.join("animation.ccq");
+        compress::encode(&cages_all, &weights, settings.keep_weights).map_err(|e| e.to_string())?;
+    let packed_path = output.join("animation.ccq");
     io::write_atomic(&packed_path, |w| w.write_all(&packed)).map_err(|e| e.to_string())?;
+    let seconds_compress = stage.elapsed().as_secs_f64();
     let fid = acc.finish();
-    let bytes_raw = seq.len() * template.vertex_count() * 3 * 4;
+    let bytes_raw = frame_count * template.vertex_count() * 3 * 4;
     let report = serde_json::json!({
         "frames": fid.frames,
         "vertices": fid.vertices,
         "cage_vertices": cage.vertex_count(),
         "constraints": constraints.len(),
-        "coords": args.coords,
+        "coords": settings.coords,
         "alpha": alpha,
         "per_frame_floats": cage.vertex_count() * 3,
         "e_rms": fid.e_rms,
@@ -220,30 +330,30 @@ pub fn run(args: Args) -> crate::CliResult {
         "edge_length_variation": fid.edge_length_variation,
         "volume_change_rms": fid.volume_change_rms,
         "seconds": start.elapsed().as_secs_f64(),
+        "stage_seconds": {
+            "bind": seconds_bind,
+            "factorize": seconds_factorize,
+            "frames": seconds_frames,
+            "compress": seconds_compress,
+        },
         "bytes_raw": bytes_raw,
         "bytes_compressed": packed.len(),
         "compression_ratio": bytes_raw as f64 / packed.len() as f64,
     });
     let text = serde_json::to_string_pretty(&report).expect("JSON of numbers");
-    io::write_atomic(args.output.join("report.json"), |w| {
-        w.write_all(text.as_bytes())
+    io::write_atomic(output.join("report.json"), |w| w.write_all(text.as_bytes()))
+        .map_err(|e| e.to_string())?;
+    Ok(Converted {
+        report,
+        fidelity: fid,
+        constraints: constraints.len(),
+        bytes_raw,
+        bytes_compressed: packed.len(),
+        seconds_bind,
+        seconds_factorize,
+        seconds_frames,
+        seconds_compress,
     })
-    .map_err(|e| e.to_string())?;
-    if args.json {
-        println!("{report}");
-    } else {
-        eprintln!(
-            "cagecap convert: E_RMS {:.3}, max distance {:.4} of the diagonal, {} → {} bytes ({:.1}×), {:.2} s; written to {}",
-            fid.e_rms,
-            fid.max_rel,
-            bytes_raw,
-            packed.len(),
-            bytes_raw as f64 / packed.len() as f64,
-            start.elapsed().as_secs_f64(),
-            args.output.display()
-        );
-    }
-    Ok(())
 }
 
 fn bind(

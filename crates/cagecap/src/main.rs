@@ -7,6 +7,7 @@ mod autocage;
 mod bind;
 mod convert;
 mod deform;
+mod demo;
 mod ik;
 mod info;
 mod synth;
@@ -57,13 +58,12 @@ enum Verb {
                             cagecap synth --from-sequence crane/ -o out/crane --frames 0..20 --cameras 8"
     )]
     Synth(synth::Args),
-    /// Run the main job on an embedded synthetic performer.
-    #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
-    Demo {
-        /// Output folder.
-        #[arg(short, long, default_value = "out/demo")]
-        output: std::path::PathBuf,
-    },
+    /// Run the main job on the embedded synthetic performer: animate, cage,
+    /// bind (MVC) and convert its whole animation into a cage animation.
+    #[command(
+        after_help = "Examples:\n  cagecap demo -o out/demo\n  cagecap demo -o out/demo --frames 8 --constraints 5% --json"
+    )]
+    Demo(demo::Args),
 }
 
 /// A user error: printed as one line, exit code 1.
@@ -79,14 +79,7 @@ fn main() -> ExitCode {
         Verb::Convert(args) => convert::run(args),
         Verb::Ik(args) => ik::run(args),
         Verb::Synth(args) => synth::run(args),
-        Verb::Demo { output } => {
-            eprintln!(
-                "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \
-                 arrives with the capture pipeline; today `cagecap info <mesh>` works.",
-                output.display()
-            );
-            Ok(())
-        }
+        Verb::Demo(args) => demo::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
