@@ -8,6 +8,7 @@ mod bind;
 mod carve;
 mod convert;
 mod deform;
+mod demo;
 mod eval;
 mod ik;
 mod info;
@@ -67,13 +68,12 @@ enum Verb {
     /// Silhouette XOR error of a mesh against one capture frame.
     #[command(after_help = "Example:\n  cagecap eval capture/ --frame 0 --mesh hull.obj --json")]
     Eval(eval::Args),
-    /// Run the main job on an embedded synthetic performer.
-    #[command(after_help = "Example:\n  cagecap demo -o out/demo")]
-    Demo {
-        /// Output folder.
-        #[arg(short, long, default_value = "out/demo")]
-        output: std::path::PathBuf,
-    },
+    /// Run the main job on the embedded synthetic performer: animate, cage,
+    /// bind (MVC) and convert its whole animation into a cage animation.
+    #[command(
+        after_help = "Examples:\n  cagecap demo -o out/demo\n  cagecap demo -o out/demo --frames 8 --constraints 5% --json"
+    )]
+    Demo(demo::Args),
 }
 
 /// A user error: printed as one line, exit code 1.
@@ -91,14 +91,7 @@ fn main() -> ExitCode {
         Verb::Synth(args) => synth::run(args),
         Verb::Carve(args) => carve::run(args),
         Verb::Eval(args) => eval::run(args),
-        Verb::Demo { output } => {
-            eprintln!(
-                "cagecap demo: the demo (synthetic performer → cage → conversion, written under {}) \
-                 arrives with the capture pipeline; today `cagecap info <mesh>` works.",
-                output.display()
-            );
-            Ok(())
-        }
+        Verb::Demo(args) => demo::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
