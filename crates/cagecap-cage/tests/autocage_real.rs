@@ -1,4 +1,4 @@
-//! Automatic cages on the real meshes (horse-gallop frame 1 (0001.obj))
+//! Automatic cages on the real meshes (crane frame 0, horse-gallop frame 1 (0001.obj))
 //! and on generated shapes: closed, manifold, outward, no self-intersection,
 //! every template vertex inside (our winding number, and trimesh's
 //! `contains` under the oracle), vertex count within 15% of the target.
@@ -40,8 +40,17 @@ out({'watertight': bool(m.is_watertight), 'winding': bool(m.is_winding_consisten
 }
 
 #[test]
+fn crane_frame_0() {
+    real_mesh("crane", 0);
+}
+
+#[test]
 fn horse_gallop_frame_1() {
-    for (name, frame) in [("horse-gallop", 0)] {
+    real_mesh("horse-gallop", 0);
+}
+
+fn real_mesh(name: &str, frame: usize) {
+    {
         let Some(path) = cagecap_testkit::dataset_frame(name, frame) else {
             return;
         };

@@ -75,3 +75,8 @@ fn convert(name: &str, cage_vertices: usize, bounds: [f64; 3]) {
 fn crane_141() {
     convert("crane", 141, [12.0, 14.0, 25.0]);
 }
+
+#[test]
+fn horse_gallop_141() {
+    convert("horse-gallop", 141, [8.0, 10.0, 22.0]);
+}
