@@ -6,6 +6,16 @@ use cagecap_geom::bvh::{TriangleBvh, closest_point_on_triangle, winding_number_e
 use cagecap_geom::geometry::bounding_box;
 use cagecap_testkit::{json, mesh_json};
 use proptest::prelude::*;
+
+fn icosphere(levels: usize) -> TriMesh {
+    let (p, f) = cagecap_testkit::shapes::icosphere(levels, 1.0);
+    TriMesh::new(p, f).unwrap()
+}
+
+fn torus(big: f64, r: f64, nu: u32, nv: u32) -> TriMesh {
+    let (p, f) = cagecap_testkit::shapes::torus(big, r, nu, nv);
+    TriMesh::new(p, f).unwrap()
+}
 use std::f64::consts::PI;
 
 /// A small deterministic generator (SplitMix64), so the tests need no RNG crate.
@@ -27,93 +37,6 @@ impl Rng {
         let s = (1.0 - z * z).sqrt();
         [s * a.cos(), s * a.sin(), z]
     }
-}
-
-/// Outward-oriented icosphere of radius 1 (`subdiv` 4-to-1 refinements).
-fn icosphere(subdiv: usize) -> TriMesh {
-    let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let mut v: Vec<[f64; 3]> = vec![
-        [-1.0, t, 0.0],
-        [1.0, t, 0.0],
-        [-1.0, -t, 0.0],
-        [1.0, -t, 0.0],
-        [0.0, -1.0, t],
-        [0.0, 1.0, t],
-        [0.0, -1.0, -t],
-        [0.0, 1.0, -t],
-        [t, 0.0, -1.0],
-        [t, 0.0, 1.0],
-        [-t, 0.0, -1.0],
-        [-t, 0.0, 1.0],
-    ];
-    let mut f: Vec<[u32; 3]> = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    for _ in 0..subdiv {
-        let mut mid = std::collections::HashMap::new();
-        let mut nf = Vec::new();
-        for [a, b, c] in f {
-            let mut m = |i: u32, j: u32| {
-                *mid.entry((i.min(j), i.max(j))).or_insert_with(|| {
-                    let p = [0, 1, 2].map(|k| 0.5 * (v[i as usize][k] + v[j as usize][k]));
-                    v.push(p);
-                    (v.len() - 1) as u32
-                })
-            };
-            let (ab, bc, ca) = (m(a, b), m(b, c), m(c, a));
-            nf.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
-        }
-        f = nf;
-    }
-    for p in &mut v {
-        let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-        *p = p.map(|c| c / n);
-    }
-    TriMesh::new(v, f).unwrap()
-}
-
-/// Outward-oriented torus around z: tube radius `r` around a circle of radius `big`.
-fn torus(big: f64, r: f64, nu: usize, nv: usize) -> TriMesh {
-    let mut v = Vec::new();
-    for i in 0..nu {
-        let u = 2.0 * PI * i as f64 / nu as f64;
-        for j in 0..nv {
-            let w = 2.0 * PI * j as f64 / nv as f64;
-            v.push([
-                (big + r * w.cos()) * u.cos(),
-                (big + r * w.cos()) * u.sin(),
-                r * w.sin(),
-            ]);
-        }
-    }
-    let id = |i: usize, j: usize| ((i % nu) * nv + (j % nv)) as u32;
-    let mut f = Vec::new();
-    for i in 0..nu {
-        for j in 0..nv {
-            f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-            f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-        }
-    }
-    TriMesh::new(v, f).unwrap()
 }
 
 fn flipped(m: &TriMesh) -> TriMesh {

@@ -7,89 +7,14 @@ use cagecap_register::fit::{
 use cagecap_register::metrics::{FidelityAccumulator, fidelity};
 use cagecap_register::selection::{Selection, select_constraints};
 
-/// Icosahedron of circumradius `r` (12 vertices, 20 outward faces).
 fn icosahedron(r: f64) -> TriMesh {
-    let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let mut v = vec![
-        [-1.0, t, 0.0],
-        [1.0, t, 0.0],
-        [-1.0, -t, 0.0],
-        [1.0, -t, 0.0],
-        [0.0, -1.0, t],
-        [0.0, 1.0, t],
-        [0.0, -1.0, -t],
-        [0.0, 1.0, -t],
-        [t, 0.0, -1.0],
-        [t, 0.0, 1.0],
-        [-t, 0.0, -1.0],
-        [-t, 0.0, 1.0],
-    ];
-    let s = r / (1.0 + t * t).sqrt();
-    for p in &mut v {
-        for c in p.iter_mut() {
-            *c *= s;
-        }
-    }
-    let f = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    TriMesh::new(v, f).unwrap()
+    let (p, f) = cagecap_testkit::shapes::icosahedron(r);
+    TriMesh::new(p, f).unwrap()
 }
 
-/// Loop-free midpoint subdivision projected to the sphere: a template mesh.
+/// A squashed icosphere: a template mesh that is not symmetric.
 fn sphere(r: f64, levels: usize) -> TriMesh {
-    let base = icosahedron(1.0);
-    let (mut v, mut f) = (base.positions().to_vec(), base.triangles().to_vec());
-    for _ in 0..levels {
-        let mut mid = std::collections::HashMap::new();
-        let mut nf = Vec::new();
-        let mut m = |a: u32, b: u32, v: &mut Vec<[f64; 3]>| {
-            *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                let (p, q) = (v[a as usize], v[b as usize]);
-                v.push([
-                    (p[0] + q[0]) / 2.0,
-                    (p[1] + q[1]) / 2.0,
-                    (p[2] + q[2]) / 2.0,
-                ]);
-                (v.len() - 1) as u32
-            })
-        };
-        for t in &f {
-            let (a, b, c) = (
-                m(t[0], t[1], &mut v),
-                m(t[1], t[2], &mut v),
-                m(t[2], t[0], &mut v),
-            );
-            nf.extend([[t[0], a, c], [t[1], b, a], [t[2], c, b], [a, b, c]]);
-        }
-        f = nf;
-    }
-    for p in &mut v {
-        let l = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-        for c in p.iter_mut() {
-            *c *= r / l;
-        }
-    }
-    // Squash it a little so it is not symmetric.
+    let (mut v, f) = cagecap_testkit::shapes::icosphere(levels, r);
     for p in &mut v {
         p[1] *= 0.7;
         p[2] += 0.1 * p[0];

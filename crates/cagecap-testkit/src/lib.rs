@@ -17,12 +17,18 @@
 //! `cargo test`) it prints a skip line and returns `None`.
 //! [`Oracle::run`] sends a JSON value to a Python script (on stdin, as the
 //! variable `data`) and returns the JSON the script prints as its last line.
+//!
+//! ## Shapes
+//! [`shapes`] generates closed test meshes (icosahedron, icosphere, torus)
+//! as plain arrays.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 pub use serde_json::{Value, json};
+
+pub mod shapes;
 
 /// The workspace root (the folder holding the top-level `Cargo.toml`).
 pub fn workspace_root() -> PathBuf {
