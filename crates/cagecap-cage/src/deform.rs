@@ -14,6 +14,10 @@ use rayon::prelude::*;
 /// enough that two threads share the work evenly.
 const BLOCK: usize = 256;
 
+/// Rows per group of [`deform_trajectory`]: 1024 rows of 141 `f64` weights
+/// are 1.1 MiB, within one core's L2 cache here.
+const TRAJECTORY_ROWS: usize = 1024;
+
 fn check_sizes(rows: usize, cols: usize, cage: usize, out: usize) -> Result<()> {
     if cage != cols {
         return Err(Error::Invalid(format!(
@@ -68,17 +72,27 @@ pub fn deform_trajectory(
     if n == 0 {
         return Ok(());
     }
-    out.par_chunks_mut(n)
-        .zip(cages.par_chunks(m))
-        .for_each(|(o, c)| {
-            let (cx, cy, cz) = soa(c);
-            for (b, ob) in o.chunks_mut(BLOCK).enumerate() {
-                match weights {
-                    Weights::Dense(d) => dense_rows_f64(d, b * BLOCK, &cx, &cy, &cz, ob),
-                    Weights::Sparse(s) => sparse_rows_f64(s, b * BLOCK, &cx, &cy, &cz, ob),
+    // Rows in groups whose weights stay in a core's cache while every frame
+    // is multiplied with them: the weights are read from memory once, not
+    // once per frame.
+    let cage_soa: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = cages.par_chunks(m).map(soa).collect();
+    let mut frames_out: Vec<&mut [[f64; 3]]> = out.chunks_mut(n).collect();
+    for g0 in (0..n).step_by(TRAJECTORY_ROWS) {
+        let g1 = (g0 + TRAJECTORY_ROWS).min(n);
+        frames_out
+            .par_iter_mut()
+            .zip(cage_soa.par_iter())
+            .for_each(|(o, (cx, cy, cz))| {
+                for b0 in (g0..g1).step_by(BLOCK) {
+                    let b1 = (b0 + BLOCK).min(g1);
+                    let ob = &mut o[b0..b1];
+                    match weights {
+                        Weights::Dense(d) => dense_rows_f64(d, b0, cx, cy, cz, ob),
+                        Weights::Sparse(s) => sparse_rows_f64(s, b0, cx, cy, cz, ob),
+                    }
                 }
-            }
-        });
+            });
+    }
     Ok(())
 }
 
@@ -113,10 +127,10 @@ fn dense_rows_f64(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports the features the function is compiled for.
-        unsafe { kernels::dense_rows_f64_avx2(d, first, cx, cy, cz, out) };
+        unsafe { kernels::dense_rows_f64_avx2(d, first, [cx, cy, cz], out) };
         return;
     }
-    kernels::dense_rows_f64(d, first, cx, cy, cz, out)
+    kernels::dense_rows_f64(d, first, [cx, cy, cz], out)
 }
 
 fn sparse_rows_f64(
@@ -143,48 +157,67 @@ fn sparse_rows_f64(
 mod kernels {
     use super::DenseWeights;
 
-    /// Lanes of the independent partial sums: lets the compiler vectorize
-    /// the dot products without reassociating a single sum.
-    const LANES: usize = 8;
+    /// Lanes of the independent partial sums of one dot product (one AVX2
+    /// register of `f64`): the compiler vectorizes them without
+    /// reassociating a single sum.
+    const LANES: usize = 4;
+    /// Rows sharing each load of the cage coordinates (register blocking:
+    /// per step, 3 cage loads and `R` weight loads feed `3R` FMAs).
+    const R: usize = 4;
+
+    /// `R` rows at once; row `r` of the block is `w[r*m..(r+1)*m]`. Every
+    /// row's arithmetic (lane partial sums, fixed-order lane reduction,
+    /// then the tail) is the same whatever `RR` is, so results do not depend
+    /// on how rows are grouped.
+    #[inline(always)]
+    fn dense_block_f64<const RR: usize>(w: &[f64], m: usize, c: [&[f64]; 3], out: &mut [[f64; 3]]) {
+        let full = m / LANES * LANES;
+        let mut acc = [[[0.0f64; LANES]; 3]; RR];
+        for k in (0..full).step_by(LANES) {
+            let xk: [f64; LANES] = c[0][k..k + LANES].try_into().unwrap();
+            let yk: [f64; LANES] = c[1][k..k + LANES].try_into().unwrap();
+            let zk: [f64; LANES] = c[2][k..k + LANES].try_into().unwrap();
+            for r in 0..RR {
+                let wk: [f64; LANES] = w[r * m + k..r * m + k + LANES].try_into().unwrap();
+                for l in 0..LANES {
+                    acc[r][0][l] = wk[l].mul_add(xk[l], acc[r][0][l]);
+                    acc[r][1][l] = wk[l].mul_add(yk[l], acc[r][1][l]);
+                    acc[r][2][l] = wk[l].mul_add(zk[l], acc[r][2][l]);
+                }
+            }
+        }
+        for r in 0..RR {
+            let row = &w[r * m..(r + 1) * m];
+            let mut o = [0.0; 3];
+            for d in 0..3 {
+                let a = acc[r][d];
+                let mut s = (a[0] + a[1]) + (a[2] + a[3]);
+                for k in full..m {
+                    s = row[k].mul_add(c[d][k], s);
+                }
+                o[d] = s;
+            }
+            out[r] = o;
+        }
+    }
 
     #[inline(always)]
     pub(super) fn dense_rows_f64(
         d: &DenseWeights,
         first: usize,
-        cx: &[f64],
-        cy: &[f64],
-        cz: &[f64],
+        c: [&[f64]; 3],
         out: &mut [[f64; 3]],
     ) {
         let m = d.cols;
-        let full = m / LANES * LANES;
-        for (r, o) in out.iter_mut().enumerate() {
+        let n = out.len();
+        let blocks = n / R * R;
+        for r in (0..blocks).step_by(R) {
+            let w = &d.values[(first + r) * m..(first + r + R) * m];
+            dense_block_f64::<R>(w, m, c, &mut out[r..r + R]);
+        }
+        for r in blocks..n {
             let w = &d.values[(first + r) * m..(first + r + 1) * m];
-            let mut ax = [0.0f64; LANES];
-            let mut ay = [0.0f64; LANES];
-            let mut az = [0.0f64; LANES];
-            for k in (0..full).step_by(LANES) {
-                let wk = &w[k..k + LANES];
-                let xk = &cx[k..k + LANES];
-                let yk = &cy[k..k + LANES];
-                let zk = &cz[k..k + LANES];
-                for l in 0..LANES {
-                    ax[l] = wk[l].mul_add(xk[l], ax[l]);
-                    ay[l] = wk[l].mul_add(yk[l], ay[l]);
-                    az[l] = wk[l].mul_add(zk[l], az[l]);
-                }
-            }
-            let mut s = [
-                ax.iter().sum::<f64>(),
-                ay.iter().sum::<f64>(),
-                az.iter().sum::<f64>(),
-            ];
-            for k in full..m {
-                s[0] = w[k].mul_add(cx[k], s[0]);
-                s[1] = w[k].mul_add(cy[k], s[1]);
-                s[2] = w[k].mul_add(cz[k], s[2]);
-            }
-            *o = s;
+            dense_block_f64::<1>(w, m, c, &mut out[r..r + 1]);
         }
     }
 
@@ -193,16 +226,49 @@ mod kernels {
     pub(super) unsafe fn dense_rows_f64_avx2(
         d: &DenseWeights,
         first: usize,
-        cx: &[f64],
-        cy: &[f64],
-        cz: &[f64],
+        c: [&[f64]; 3],
         out: &mut [[f64; 3]],
     ) {
-        dense_rows_f64(d, first, cx, cy, cz, out)
+        dense_rows_f64(d, first, c, out)
     }
 
-    /// `f32` lanes for the playback kernel.
-    pub(super) const LANES32: usize = 16;
+    /// `f32` lanes for the playback kernel (one AVX2 register); rows are
+    /// padded to a multiple of this.
+    pub(super) const LANES32: usize = 8;
+
+    #[inline(always)]
+    fn dense_block_f32<const RR: usize>(
+        w: &[f32],
+        stride: usize,
+        c: [&[f32]; 3],
+        out: [&mut [f32]; 3],
+    ) {
+        let mut acc = [[[0.0f32; LANES32]; 3]; RR];
+        for k in (0..stride).step_by(LANES32) {
+            let xk: [f32; LANES32] = c[0][k..k + LANES32].try_into().unwrap();
+            let yk: [f32; LANES32] = c[1][k..k + LANES32].try_into().unwrap();
+            let zk: [f32; LANES32] = c[2][k..k + LANES32].try_into().unwrap();
+            for r in 0..RR {
+                let wk: [f32; LANES32] = w[r * stride + k..r * stride + k + LANES32]
+                    .try_into()
+                    .unwrap();
+                for l in 0..LANES32 {
+                    acc[r][0][l] = wk[l].mul_add(xk[l], acc[r][0][l]);
+                    acc[r][1][l] = wk[l].mul_add(yk[l], acc[r][1][l]);
+                    acc[r][2][l] = wk[l].mul_add(zk[l], acc[r][2][l]);
+                }
+            }
+        }
+        let [ox, oy, oz] = out;
+        for r in 0..RR {
+            let red = |a: [f32; LANES32]| {
+                ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+            };
+            ox[r] = red(acc[r][0]);
+            oy[r] = red(acc[r][1]);
+            oz[r] = red(acc[r][2]);
+        }
+    }
 
     #[inline(always)]
     pub(super) fn dense_rows_f32(
@@ -213,25 +279,25 @@ mod kernels {
         out: [&mut [f32]; 3],
     ) {
         let [ox, oy, oz] = out;
-        for r in 0..ox.len() {
-            let row = &w[(first + r) * stride..(first + r + 1) * stride];
-            let mut ax = [0.0f32; LANES32];
-            let mut ay = [0.0f32; LANES32];
-            let mut az = [0.0f32; LANES32];
-            for k in (0..stride).step_by(LANES32) {
-                let wk = &row[k..k + LANES32];
-                let xk = &c[0][k..k + LANES32];
-                let yk = &c[1][k..k + LANES32];
-                let zk = &c[2][k..k + LANES32];
-                for l in 0..LANES32 {
-                    ax[l] = wk[l].mul_add(xk[l], ax[l]);
-                    ay[l] = wk[l].mul_add(yk[l], ay[l]);
-                    az[l] = wk[l].mul_add(zk[l], az[l]);
-                }
-            }
-            ox[r] = ax.iter().sum();
-            oy[r] = ay.iter().sum();
-            oz[r] = az.iter().sum();
+        let n = ox.len();
+        let blocks = n / R * R;
+        for r in (0..blocks).step_by(R) {
+            let wr = &w[(first + r) * stride..(first + r + R) * stride];
+            dense_block_f32::<R>(
+                wr,
+                stride,
+                c,
+                [&mut ox[r..r + R], &mut oy[r..r + R], &mut oz[r..r + R]],
+            );
+        }
+        for r in blocks..n {
+            let wr = &w[(first + r) * stride..(first + r + 1) * stride];
+            dense_block_f32::<1>(
+                wr,
+                stride,
+                c,
+                [&mut ox[r..r + 1], &mut oy[r..r + 1], &mut oz[r..r + 1]],
+            );
         }
     }
 
@@ -263,9 +329,12 @@ mod kernels {
             let (mut sx, mut sy, mut sz) = (0.0f32, 0.0f32, 0.0f32);
             for l in 0..K {
                 let j = ix[l] as usize;
-                sx = wk[l].mul_add(c[0][j], sx);
-                sy = wk[l].mul_add(c[1][j], sy);
-                sz = wk[l].mul_add(c[2][j], sz);
+                // Plain multiply-add: `mul_add` outside an FMA-enabled
+                // function is a libm call, which made this path slower
+                // than the f64 one.
+                sx += wk[l] * c[0][j];
+                sy += wk[l] * c[1][j];
+                sz += wk[l] * c[2][j];
             }
             ox[r] = sx;
             oy[r] = sy;
@@ -476,7 +545,7 @@ mod tests {
 
     #[test]
     fn dense_and_sparse_match_reference() {
-        let (n, m) = (1000, 37);
+        let (n, m) = (1003, 37);
         let d = random_weights(n, m);
         let cage: Vec<[f64; 3]> = (0..m)
             .map(|j| [j as f64, (j * j) as f64 * 0.1, -(j as f64)])

@@ -44,108 +44,393 @@ pub fn mean_value_coordinates(cage: &Cage, points: &[[f64; 3]]) -> DenseWeights 
 /// [`mean_value_coordinates`] into a caller buffer of `points.len() ×
 /// cage.vertex_count()` values (row-major). Panics if the buffer has the
 /// wrong length (a programming error, not user input).
+///
+/// Per point the work is three flat passes over structure-of-arrays data
+/// prepared once per cage: unit vectors and distances to the cage vertices,
+/// the arc of every cage edge (each shared by two faces, computed once,
+/// with [`atan2_nonneg`] instead of libm's `atan2`), then the faces.
 pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [f64]) {
     let m = cage.vertex_count();
     assert_eq!(out.len(), points.len() * m, "output buffer size");
-    let cp: Vec<DVec3> = cage.positions().iter().map(|&p| v3(p)).collect();
-    let tris = cage.triangles();
-    let diag = cagecap_geom::geometry::bounding_box_diagonal(cage.positions());
-    // Each arc (cage edge seen from the point) is shared by two faces:
-    // compute its sine, cosine and angle once per point.
-    let mut edges: Vec<(u32, u32)> = tris
-        .iter()
-        .flat_map(|t| (0..3).map(move |k| (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]))))
-        .collect();
-    edges.sort_unstable();
-    edges.dedup();
-    let edge_of = |a: u32, b: u32| edges.binary_search(&(a.min(b), a.max(b))).unwrap() as u32;
-    // Per face, the arc opposite each corner k: edge (k+1, k+2).
-    let face_arcs: Vec<[u32; 3]> = tris
-        .iter()
-        .map(|t| {
-            [
-                edge_of(t[1], t[2]),
-                edge_of(t[2], t[0]),
-                edge_of(t[0], t[1]),
-            ]
-        })
-        .collect();
-    let ne = edges.len();
+    if points.is_empty() {
+        return;
+    }
+    let prep = Prepared::new(cage);
     out.par_chunks_mut(m * 64)
         .zip(points.par_chunks(64))
         .for_each_init(
-            || (vec![DVec3::ZERO; m], vec![0.0f64; m], vec![[0.0f64; 3]; ne]),
-            |(u, d, arcs), (rows, pts)| {
-                for (row, &x) in rows.chunks_mut(m).zip(pts) {
-                    mvc_point(&cp, tris, &edges, &face_arcs, v3(x), diag, u, d, arcs, row);
+            || (Scratch::new(m, prep.ea.len()), Lanes::new(m, prep.ea.len())),
+            |(scratch, lanes), (rows, pts)| {
+                for (rows4, pts4) in rows.chunks_mut(m * LANES).zip(pts.chunks(LANES)) {
+                    if pts4.len() == LANES {
+                        let xs: [[f64; 3]; LANES] = pts4.try_into().unwrap();
+                        let regular = mvc_lanes_dispatch(&prep, xs, lanes, rows4);
+                        for (l, ok) in regular.into_iter().enumerate() {
+                            if !ok {
+                                let row = &mut rows4[l * m..(l + 1) * m];
+                                mvc_point(&prep, v3(xs[l]), scratch, row);
+                            }
+                        }
+                    } else {
+                        for (row, &x) in rows4.chunks_mut(m).zip(pts4) {
+                            mvc_point(&prep, v3(x), scratch, row);
+                        }
+                    }
                 }
             },
         );
 }
 
+/// [`mvc_lanes`] compiled for AVX2 when the CPU has it (four `f64` lanes
+/// per instruction), else for the baseline target. Both compile the same
+/// operations (no FMA contraction), so the results are identical.
+fn mvc_lanes_dispatch(
+    prep: &Prepared,
+    xs: [[f64; 3]; LANES],
+    s: &mut Lanes,
+    rows: &mut [f64],
+) -> [bool; LANES] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(
+            prep: &Prepared,
+            xs: [[f64; 3]; LANES],
+            s: &mut Lanes,
+            rows: &mut [f64],
+        ) -> [bool; LANES] {
+            mvc_lanes(prep, xs, s, rows)
+        }
+        // SAFETY: the CPU supports the feature the function is compiled for.
+        return unsafe { avx2(prep, xs, s, rows) };
+    }
+    mvc_lanes(prep, xs, s, rows)
+}
+
+/// Points evaluated together by [`mvc_lanes`].
+const LANES: usize = 4;
+
+/// Per-thread buffers of [`mvc_lanes`]: one `[f64; LANES]` per cage vertex
+/// or edge, the lanes being points.
+struct Lanes {
+    ux: Vec<[f64; LANES]>,
+    uy: Vec<[f64; LANES]>,
+    uz: Vec<[f64; LANES]>,
+    inv_d: Vec<[f64; LANES]>,
+    sn: Vec<[f64; LANES]>,
+    cs: Vec<[f64; LANES]>,
+    th: Vec<[f64; LANES]>,
+    acc: Vec<[f64; LANES]>,
+}
+
+impl Lanes {
+    fn new(m: usize, ne: usize) -> Self {
+        let z = [0.0; LANES];
+        Lanes {
+            ux: vec![z; m],
+            uy: vec![z; m],
+            uz: vec![z; m],
+            inv_d: vec![z; m],
+            sn: vec![z; ne],
+            cs: vec![z; ne],
+            th: vec![z; ne],
+            acc: vec![z; m],
+        }
+    }
+}
+
+/// [`mvc_point`]'s regular case for `LANES` points at once, the lanes of
+/// every array being the points (so every loop is straight-line SIMD
+/// without gathers across lanes), with one division per face: with
+/// `P = sin θ₀ sin θ₁ sin θ₂` and `C_k = cos θ_k − cos θ_{k+1} cos θ_{k−1}`
+/// (so `c_k = C_k sin θ_k / P`), face `f` adds to vertex `k`
+/// `(θ_k P − C_{k+1} sin θ_{k+1} θ_{k−1} − C_{k−1} sin θ_{k−1} θ_{k+1}) ·
+/// sin θ_k / (d_k · P · D)`. Returns, per lane, whether the point was
+/// regular (no cage vertex within `1e-12·diag`, no face seen edge-on, no
+/// vanishing arc); irregular lanes are left for [`mvc_point`].
+#[inline(always)]
+fn mvc_lanes(
+    prep: &Prepared,
+    xs: [[f64; 3]; LANES],
+    s: &mut Lanes,
+    rows: &mut [f64],
+) -> [bool; LANES] {
+    let m = prep.px.len();
+    let mut ok = [true; LANES];
+    for j in 0..m {
+        let mut ux = [0.0; LANES];
+        let mut uy = [0.0; LANES];
+        let mut uz = [0.0; LANES];
+        let mut inv_d = [0.0; LANES];
+        for l in 0..LANES {
+            let (dx, dy, dz) = (
+                prep.px[j] - xs[l][0],
+                prep.py[j] - xs[l][1],
+                prep.pz[j] - xs[l][2],
+            );
+            let d = (dx * dx + dy * dy + dz * dz).sqrt();
+            ok[l] &= d >= prep.eps_vertex;
+            let inv = 1.0 / d;
+            inv_d[l] = inv;
+            ux[l] = dx * inv;
+            uy[l] = dy * inv;
+            uz[l] = dz * inv;
+        }
+        s.ux[j] = ux;
+        s.uy[j] = uy;
+        s.uz[j] = uz;
+        s.inv_d[j] = inv_d;
+    }
+    for e in 0..prep.ea.len() {
+        let (a, b) = (prep.ea[e] as usize, prep.eb[e] as usize);
+        let (ax, ay, az) = (s.ux[a], s.uy[a], s.uz[a]);
+        let (bx, by, bz) = (s.ux[b], s.uy[b], s.uz[b]);
+        let mut sn = [0.0; LANES];
+        let mut cs = [0.0; LANES];
+        let mut th = [0.0; LANES];
+        for l in 0..LANES {
+            let cx = ay[l] * bz[l] - az[l] * by[l];
+            let cy = az[l] * bx[l] - ax[l] * bz[l];
+            let cz = ax[l] * by[l] - ay[l] * bx[l];
+            sn[l] = (cx * cx + cy * cy + cz * cz).sqrt();
+            cs[l] = ax[l] * bx[l] + ay[l] * by[l] + az[l] * bz[l];
+            th[l] = atan2_nonneg(sn[l], cs[l]);
+        }
+        s.sn[e] = sn;
+        s.cs[e] = cs;
+        s.th[e] = th;
+    }
+    s.acc.fill([0.0; LANES]);
+    for (t, fa) in prep.tri.iter().zip(&prep.arc) {
+        let i = [t[0] as usize, t[1] as usize, t[2] as usize];
+        let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
+        let mut contrib = [[0.0; LANES]; 3];
+        for l in 0..LANES {
+            let sn = [s.sn[e[0]][l], s.sn[e[1]][l], s.sn[e[2]][l]];
+            let cs = [s.cs[e[0]][l], s.cs[e[1]][l], s.cs[e[2]][l]];
+            let th = [s.th[e[0]][l], s.th[e[1]][l], s.th[e[2]][l]];
+            let u = |k: usize| DVec3::new(s.ux[i[k]][l], s.uy[i[k]][l], s.uz[i[k]][l]);
+            let det = u(0).dot(u(1).cross(u(2)));
+            let pp = sn[0] * sn[1] * sn[2];
+            ok[l] &= det.abs() >= 1e-14 && sn[0] > 1e-300 && sn[1] > 1e-300 && sn[2] > 1e-300;
+            let r = 1.0 / (pp * det);
+            let cc = [
+                (cs[0] - cs[1] * cs[2]) * sn[0],
+                (cs[1] - cs[2] * cs[0]) * sn[1],
+                (cs[2] - cs[0] * cs[1]) * sn[2],
+            ];
+            for k in 0..3 {
+                let kp = (k + 1) % 3;
+                let km = (k + 2) % 3;
+                let num = th[k] * pp - cc[kp] * th[km] - cc[km] * th[kp];
+                contrib[k][l] = num * sn[k] * r * s.inv_d[i[k]][l];
+            }
+        }
+        for k in 0..3 {
+            let a = &mut s.acc[i[k]];
+            for l in 0..LANES {
+                a[l] += contrib[k][l];
+            }
+        }
+    }
+    let mut sum = [0.0; LANES];
+    for a in &s.acc {
+        for l in 0..LANES {
+            sum[l] += a[l];
+        }
+    }
+    for l in 0..LANES {
+        ok[l] &= sum[l] != 0.0 && sum[l].is_finite();
+        if !ok[l] {
+            continue;
+        }
+        let inv = 1.0 / sum[l];
+        for (w, a) in rows[l * m..(l + 1) * m].iter_mut().zip(&s.acc) {
+            *w = a[l] * inv;
+        }
+    }
+    ok
+}
+
+/// Per-cage data shared by every point, as flat arrays.
+struct Prepared {
+    px: Vec<f64>,
+    py: Vec<f64>,
+    pz: Vec<f64>,
+    /// Endpoints of each cage edge.
+    ea: Vec<u32>,
+    eb: Vec<u32>,
+    /// Corners of each face and the edge (arc) opposite each corner.
+    tri: Vec<[u32; 3]>,
+    arc: Vec<[u32; 3]>,
+    eps_vertex: f64,
+}
+
+impl Prepared {
+    fn new(cage: &Cage) -> Self {
+        let tris = cage.triangles();
+        let mut edges: Vec<(u32, u32)> = tris
+            .iter()
+            .flat_map(|t| (0..3).map(move |k| (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]))))
+            .collect();
+        edges.sort_unstable();
+        edges.dedup();
+        // Every face edge is in `edges` by construction.
+        let edge_of = |a: u32, b: u32| {
+            edges
+                .binary_search(&(a.min(b), a.max(b)))
+                .expect("edge of a face") as u32
+        };
+        let arc = tris
+            .iter()
+            .map(|t| {
+                [
+                    edge_of(t[1], t[2]),
+                    edge_of(t[2], t[0]),
+                    edge_of(t[0], t[1]),
+                ]
+            })
+            .collect();
+        let pos = cage.positions();
+        Prepared {
+            px: pos.iter().map(|p| p[0]).collect(),
+            py: pos.iter().map(|p| p[1]).collect(),
+            pz: pos.iter().map(|p| p[2]).collect(),
+            ea: edges.iter().map(|e| e.0).collect(),
+            eb: edges.iter().map(|e| e.1).collect(),
+            tri: tris.to_vec(),
+            arc,
+            eps_vertex: 1e-12 * cagecap_geom::geometry::bounding_box_diagonal(pos),
+        }
+    }
+}
+
+/// Per-thread buffers of [`mvc_point`].
+struct Scratch {
+    ux: Vec<f64>,
+    uy: Vec<f64>,
+    uz: Vec<f64>,
+    d: Vec<f64>,
+    sn: Vec<f64>,
+    cs: Vec<f64>,
+    th: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(m: usize, ne: usize) -> Self {
+        Scratch {
+            ux: vec![0.0; m],
+            uy: vec![0.0; m],
+            uz: vec![0.0; m],
+            d: vec![0.0; m],
+            sn: vec![0.0; ne],
+            cs: vec![0.0; ne],
+            th: vec![0.0; ne],
+        }
+    }
+}
+
+/// `atan2(y, x)` for `y ≥ 0` (the result is in `[0, π]`), to within a few
+/// ulp: reduction to `atan(z)` with `z ∈ [−0.21, 0.66]`, then Cephes' rational
+/// minimax approximation of `atan` (Moshier 1989, `atan.c`: `P₄/Q₅` in
+/// `z²`, relative error below 2e-16 on `|z| ≤ 0.66`). Branch-free apart
+/// from selects, so the edge loop vectorizes.
+#[inline(always)]
+pub(crate) fn atan2_nonneg(y: f64, x: f64) -> f64 {
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    let ax = x.abs();
+    let (num, den) = if y > ax { (ax, y) } else { (y, ax) };
+    // a = num / den ∈ [0, 1]; above 0.66 (Cephes' threshold) use
+    // atan a = π/4 + atan((a − 1)/(a + 1)).
+    let big = num > 0.66 * den;
+    let (zn, zd, off) = if big {
+        (num - den, num + den, FRAC_PI_4)
+    } else {
+        (num, den, 0.0)
+    };
+    let z = if zd > 0.0 { zn / zd } else { 0.0 };
+    let z2 = z * z;
+    const P: [f64; 5] = [
+        -8.750_608_600_031_904_122_785e-1,
+        -1.615_753_718_733_365_076_637e1,
+        -7.500_855_792_314_704_667_340e1,
+        -1.228_866_684_490_136_173_410e2,
+        -6.485_021_904_942_025_371_773e1,
+    ];
+    const Q: [f64; 5] = [
+        2.485_846_490_142_306_297_962e1,
+        1.650_270_098_316_988_542_046e2,
+        4.328_810_604_912_902_668_951e2,
+        4.853_903_996_359_136_964_868e2,
+        1.945_506_571_482_613_964_425e2,
+    ];
+    let p = (((P[0] * z2 + P[1]) * z2 + P[2]) * z2 + P[3]) * z2 + P[4];
+    let q = ((((z2 + Q[0]) * z2 + Q[1]) * z2 + Q[2]) * z2 + Q[3]) * z2 + Q[4];
+    let r = off + z + z * z2 * p / q;
+    let r = if y > ax { FRAC_PI_2 - r } else { r };
+    if x < 0.0 { PI - r } else { r }
+}
+
 /// Mean value coordinates of one point into `row` (see
 /// [`mean_value_coordinates`]).
-#[allow(clippy::too_many_arguments)]
-fn mvc_point(
-    cp: &[DVec3],
-    tris: &[[u32; 3]],
-    edges: &[(u32, u32)],
-    face_arcs: &[[u32; 3]],
-    x: DVec3,
-    diag: f64,
-    u: &mut [DVec3],
-    d: &mut [f64],
-    arcs: &mut [[f64; 3]],
-    row: &mut [f64],
-) {
-    let eps_vertex = 1e-12 * diag;
-    for j in 0..cp.len() {
-        let dv = cp[j] - x;
-        let dj = dv.length();
-        if dj < eps_vertex {
-            row.fill(0.0);
-            row[j] = 1.0;
-            return;
+fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
+    let m = prep.px.len();
+    let mut nearest = (f64::INFINITY, 0usize);
+    for j in 0..m {
+        let (dx, dy, dz) = (prep.px[j] - x.x, prep.py[j] - x.y, prep.pz[j] - x.z);
+        let dj = (dx * dx + dy * dy + dz * dz).sqrt();
+        if dj < nearest.0 {
+            nearest = (dj, j);
         }
-        d[j] = dj;
-        u[j] = dv / dj;
+        s.d[j] = dj;
+        let inv = 1.0 / dj;
+        s.ux[j] = dx * inv;
+        s.uy[j] = dy * inv;
+        s.uz[j] = dz * inv;
     }
-    row.fill(0.0);
+    if nearest.0 < prep.eps_vertex {
+        row.fill(0.0);
+        row[nearest.1] = 1.0;
+        return;
+    }
     // (sin, cos, angle) of every arc; the sine from the cross product stays
     // accurate for arcs near 0 and near π.
-    for (arc, &(a, b)) in arcs.iter_mut().zip(edges) {
-        let (ua, ub) = (u[a as usize], u[b as usize]);
-        let sn = ua.cross(ub).length();
-        let cs = ua.dot(ub);
-        *arc = [sn, cs, sn.atan2(cs)];
+    for e in 0..prep.ea.len() {
+        let (a, b) = (prep.ea[e] as usize, prep.eb[e] as usize);
+        let (ax, ay, az) = (s.ux[a], s.uy[a], s.uz[a]);
+        let (bx, by, bz) = (s.ux[b], s.uy[b], s.uz[b]);
+        let cx = ay * bz - az * by;
+        let cy = az * bx - ax * bz;
+        let cz = ax * by - ay * bx;
+        let sn = (cx * cx + cy * cy + cz * cz).sqrt();
+        let cs = ax * bx + ay * by + az * bz;
+        s.sn[e] = sn;
+        s.cs[e] = cs;
+        s.th[e] = atan2_nonneg(sn, cs);
     }
-    for (t, fa) in tris.iter().zip(face_arcs) {
+    row.fill(0.0);
+    for (t, fa) in prep.tri.iter().zip(&prep.arc) {
         let i = [t[0] as usize, t[1] as usize, t[2] as usize];
-        let uu = [u[i[0]], u[i[1]], u[i[2]]];
+        let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
         // Arc opposite vertex k: between u_{k+1} and u_{k-1}.
-        let mut th = [0.0; 3];
-        let mut sn = [0.0; 3];
-        let mut cs = [0.0; 3];
-        for k in 0..3 {
-            let [s_, c_, t_] = arcs[fa[k] as usize];
-            sn[k] = s_;
-            cs[k] = c_;
-            th[k] = t_;
-        }
-        let det = uu[0].dot(uu[1].cross(uu[2]));
-        let h = 0.5 * (th[0] + th[1] + th[2]);
+        let sn = [s.sn[e[0]], s.sn[e[1]], s.sn[e[2]]];
+        let cs = [s.cs[e[0]], s.cs[e[1]], s.cs[e[2]]];
+        let th = [s.th[e[0]], s.th[e[1]], s.th[e[2]]];
+        let u = |k: usize| DVec3::new(s.ux[i[k]], s.uy[i[k]], s.uz[i[k]]);
+        let det = u(0).dot(u(1).cross(u(2)));
         if det.abs() < 1e-14 {
+            let h = 0.5 * (th[0] + th[1] + th[2]);
             if PI - h < 1e-7 {
                 // x lies on this face: barycentric coordinates.
                 row.fill(0.0);
                 let b = [
-                    sn[0] * d[i[2]] * d[i[1]],
-                    sn[1] * d[i[0]] * d[i[2]],
-                    sn[2] * d[i[1]] * d[i[0]],
+                    sn[0] * s.d[i[2]] * s.d[i[1]],
+                    sn[1] * s.d[i[0]] * s.d[i[2]],
+                    sn[2] * s.d[i[1]] * s.d[i[0]],
                 ];
-                let s = b[0] + b[1] + b[2];
+                let sum = b[0] + b[1] + b[2];
                 for k in 0..3 {
-                    row[i[k]] = b[k] / s;
+                    row[i[k]] = b[k] / sum;
                 }
                 return;
             }
@@ -161,16 +446,17 @@ fn mvc_point(
             (cs[1] - cs[2] * cs[0]) / (sn[2] * sn[0]),
             (cs[2] - cs[0] * cs[1]) / (sn[0] * sn[1]),
         ];
+        let inv_det = 1.0 / det;
         for k in 0..3 {
             let kp = (k + 1) % 3;
             let km = (k + 2) % 3;
             let num = th[k] - c[kp] * th[km] - c[km] * th[kp];
-            row[i[k]] += num * sn[k] / (d[i[k]] * det);
+            row[i[k]] += num * sn[k] * inv_det / s.d[i[k]];
         }
     }
-    let s: f64 = row.iter().sum();
-    if s != 0.0 && s.is_finite() {
-        let inv = 1.0 / s;
+    let sum: f64 = row.iter().sum();
+    if sum != 0.0 && sum.is_finite() {
+        let inv = 1.0 / sum;
         for w in row.iter_mut() {
             *w *= inv;
         }
@@ -219,6 +505,31 @@ mod tests {
         // On a face the weights are the face's barycentric coordinates: only
         // its corners are non-zero.
         assert_eq!(w.row(1).iter().filter(|&&v| v != 0.0).count(), 3);
+    }
+
+    #[test]
+    fn fast_atan2_matches_libm() {
+        // Every octant, both signs of x, the reduction thresholds and zeros.
+        let mut worst = 0.0f64;
+        for i in 0..=20_000 {
+            let a = std::f64::consts::PI * i as f64 / 20_000.0;
+            for r in [1e-300, 1e-12, 0.37, 1.0, 3.0e7] {
+                let (y, x) = (r * a.sin().abs(), r * a.cos());
+                let e = (atan2_nonneg(y, x) - y.atan2(x)).abs();
+                worst = worst.max(e);
+            }
+        }
+        for (y, x) in [
+            (0.0, 0.0),
+            (0.0, 1.0),
+            (0.0, -1.0),
+            (1.0, 0.0),
+            (0.66, 1.0),
+            (1.0, 0.66),
+        ] {
+            worst = worst.max((atan2_nonneg(y, x) - f64::atan2(y, x)).abs());
+        }
+        assert!(worst < 2e-15, "worst error {worst:e}");
     }
 
     #[test]

@@ -1,0 +1,99 @@
+//! Mean value coordinates against an independent implementation: Ju,
+//! Schaefer & Warren's (2005) pseudo-code as printed (arc lengths from
+//! `2·asin(‖u_i − u_j‖/2)`, angles from the half-perimeter `h`, signs from
+//! `det`), in NumPy, on a non-convex cage with points inside and outside.
+//! Ours uses a different but equivalent form (arcs by `atan2`, spherical law
+//! of cosines, a polynomial `atan`), so agreement to 1e-10 checks both.
+
+use cagecap_cage::{Cage, mean_value_coordinates};
+use cagecap_geom::TriMesh;
+
+/// A non-convex cage: an L-shaped prism whose top is lifted unevenly.
+fn l_prism() -> TriMesh {
+    let outline = [
+        [0.0, 0.0],
+        [2.0, 0.0],
+        [2.0, 1.0],
+        [1.0, 1.0],
+        [1.0, 2.0],
+        [0.0, 2.0],
+    ];
+    let mut p = Vec::new();
+    for (z, lift) in [(0.0, 0.0), (1.0, 0.3)] {
+        for o in outline {
+            p.push([o[0], o[1], z + lift * o[0] * o[1] / 4.0]);
+        }
+    }
+    let mut f: Vec<[u32; 3]> = Vec::new();
+    for t in [[0u32, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]] {
+        f.push([t[0], t[2], t[1]]);
+        f.push([t[0] + 6, t[1] + 6, t[2] + 6]);
+    }
+    for a in 0..6u32 {
+        let b = (a + 1) % 6;
+        f.push([a, b, b + 6]);
+        f.push([a, b + 6, a + 6]);
+    }
+    TriMesh::new(p, f).unwrap()
+}
+
+#[test]
+fn mvc_matches_ju_2005_pseudocode() {
+    let (cage, _) = Cage::new(l_prism()).unwrap();
+    // 240 points in the L (both arms, near faces and the re-entrant edge)
+    // and 60 outside, from a fixed low-discrepancy sequence.
+    let mut pts = Vec::new();
+    for i in 0..300 {
+        let t = [
+            (i as f64 * 0.618_033_988_75).fract(),
+            (i as f64 * 0.754_877_666_2).fract(),
+            (i as f64 * 0.569_840_290_9).fract(),
+        ];
+        if i < 240 {
+            let (x, y) = if i % 2 == 0 {
+                (0.02 + 1.96 * t[0], 0.02 + 0.96 * t[1])
+            } else {
+                (0.02 + 0.96 * t[0], 0.02 + 1.96 * t[1])
+            };
+            pts.push([x, y, 0.02 + 0.96 * t[2]]);
+        } else {
+            pts.push([3.0 * t[0] - 0.5, 3.0 * t[1] - 0.5, 2.0 + t[2]]);
+        }
+    }
+    let w = mean_value_coordinates(&cage, &pts);
+    let Some(o) = cagecap_testkit::oracle() else {
+        return;
+    };
+    let theirs = o.run(
+        r#"
+V = np.array(data['V']); F = np.array(data['F']); P = np.array(data['P'])
+W = np.zeros((len(P), len(V)))
+for p, x in enumerate(P):
+    d = np.linalg.norm(V - x, axis=1); u = (V - x) / d[:, None]
+    for t in F:
+        l = [np.linalg.norm(u[t[(k + 1) % 3]] - u[t[(k + 2) % 3]]) for k in range(3)]
+        th = [2 * np.arcsin(l[k] / 2) for k in range(3)]
+        h = sum(th) / 2
+        c = [2 * np.sin(h) * np.sin(h - th[k]) / (np.sin(th[(k + 1) % 3]) * np.sin(th[(k + 2) % 3])) - 1 for k in range(3)]
+        sg = np.sign(np.linalg.det(np.array([u[t[0]], u[t[1]], u[t[2]]])))
+        s = [sg * np.sqrt(max(0.0, 1 - c[k] ** 2)) for k in range(3)]
+        for k in range(3):
+            kp, km = (k + 1) % 3, (k + 2) % 3
+            W[p, t[k]] += (th[k] - c[kp] * th[km] - c[km] * th[kp]) / (d[t[k]] * np.sin(th[kp]) * s[km])
+    W[p] /= W[p].sum()
+out({'W': W.tolist()})
+"#,
+        &cagecap_testkit::json!({"V": cage.positions(), "F": cage.triangles(), "P": pts}),
+    );
+    let theirs = theirs["W"].as_array().unwrap();
+    let mut worst = 0.0f64;
+    for (i, row) in theirs.iter().enumerate() {
+        for (j, v) in row.as_array().unwrap().iter().enumerate() {
+            worst = worst.max((v.as_f64().unwrap() - w.row(i)[j]).abs());
+        }
+    }
+    assert!(
+        worst < 1e-10,
+        "largest difference from Ju et al.'s pseudo-code: {worst:e}"
+    );
+}
