@@ -15,10 +15,11 @@ use std::f64::consts::PI;
 ///
 /// `w_i += (θ_i − c_{i+1} θ_{i−1} − c_{i−1} θ_{i+1}) · sin θ_i / (d_i · D)`
 ///
-/// where `θ_i = atan2(‖u_{i+1} × u_{i−1}‖, u_{i+1}·u_{i−1})` are the arc lengths of the
-/// spherical triangle, `c_i = (cos θ_i − cos θ_{i−1} cos θ_{i+1}) /
-/// (sin θ_{i−1} sin θ_{i+1})` the cosines of its angles (spherical law of
-/// cosines) and `D = det[u₀ u₁ u₂]`. This is Ju et al.'s formula with
+/// where `θ_i = 2·atan2(‖u_{i+1} − u_{i−1}‖, ‖u_{i+1} + u_{i−1}‖)` are the arc
+/// lengths of the spherical triangle, `c_i = 2 sin h sin(h − θ_i) /
+/// (sin θ_{i−1} sin θ_{i+1}) − 1` (`h = Σθ/2`) the cosines of its angles, as
+/// in Ju et al. (the spherical law of cosines loses precision on far, small
+/// faces), and `D = det[u₀ u₁ u₂]`. This is Ju et al.'s formula with
 /// `s_i = D / (sin θ_{i−1} sin θ_{i+1})` substituted, which needs no
 /// `sqrt(1 − c²)` and stays accurate where the face is seen edge-on. The
 /// weights are then normalized to sum to one.
@@ -118,7 +119,8 @@ struct Lanes {
     uz: Vec<[f64; LANES]>,
     inv_d: Vec<[f64; LANES]>,
     sn: Vec<[f64; LANES]>,
-    cs: Vec<[f64; LANES]>,
+    hs: Vec<[f64; LANES]>,
+    hc: Vec<[f64; LANES]>,
     th: Vec<[f64; LANES]>,
     acc: Vec<[f64; LANES]>,
 }
@@ -132,7 +134,8 @@ impl Lanes {
             uz: vec![z; m],
             inv_d: vec![z; m],
             sn: vec![z; ne],
-            cs: vec![z; ne],
+            hs: vec![z; ne],
+            hc: vec![z; ne],
             th: vec![z; ne],
             acc: vec![z; m],
         }
@@ -186,18 +189,19 @@ fn mvc_lanes(
         let (ax, ay, az) = (s.ux[a], s.uy[a], s.uz[a]);
         let (bx, by, bz) = (s.ux[b], s.uy[b], s.uz[b]);
         let mut sn = [0.0; LANES];
-        let mut cs = [0.0; LANES];
+        let mut hs = [0.0; LANES];
+        let mut hc = [0.0; LANES];
         let mut th = [0.0; LANES];
         for l in 0..LANES {
-            let cx = ay[l] * bz[l] - az[l] * by[l];
-            let cy = az[l] * bx[l] - ax[l] * bz[l];
-            let cz = ax[l] * by[l] - ay[l] * bx[l];
-            sn[l] = (cx * cx + cy * cy + cz * cz).sqrt();
-            cs[l] = ax[l] * bx[l] + ay[l] * by[l] + az[l] * bz[l];
-            th[l] = atan2_nonneg(sn[l], cs[l]);
+            let [half_sin, half_cos, theta, sine] = arc(ax[l], ay[l], az[l], bx[l], by[l], bz[l]);
+            hs[l] = half_sin;
+            hc[l] = half_cos;
+            th[l] = theta;
+            sn[l] = sine;
         }
         s.sn[e] = sn;
-        s.cs[e] = cs;
+        s.hs[e] = hs;
+        s.hc[e] = hc;
         s.th[e] = th;
     }
     s.acc.fill([0.0; LANES]);
@@ -207,18 +211,16 @@ fn mvc_lanes(
         let mut contrib = [[0.0; LANES]; 3];
         for l in 0..LANES {
             let sn = [s.sn[e[0]][l], s.sn[e[1]][l], s.sn[e[2]][l]];
-            let cs = [s.cs[e[0]][l], s.cs[e[1]][l], s.cs[e[2]][l]];
+            let hs = [s.hs[e[0]][l], s.hs[e[1]][l], s.hs[e[2]][l]];
+            let hc = [s.hc[e[0]][l], s.hc[e[1]][l], s.hc[e[2]][l]];
             let th = [s.th[e[0]][l], s.th[e[1]][l], s.th[e[2]][l]];
             let u = |k: usize| DVec3::new(s.ux[i[k]][l], s.uy[i[k]][l], s.uz[i[k]][l]);
             let det = u(0).dot(u(1).cross(u(2)));
             let pp = sn[0] * sn[1] * sn[2];
             ok[l] &= det.abs() >= 1e-14 && sn[0] > 1e-300 && sn[1] > 1e-300 && sn[2] > 1e-300;
             let r = 1.0 / (pp * det);
-            let cc = [
-                (cs[0] - cs[1] * cs[2]) * sn[0],
-                (cs[1] - cs[2] * cs[0]) * sn[1],
-                (cs[2] - cs[0] * cs[1]) * sn[2],
-            ];
+            let cn = angle_cosine_numerators(hs, hc, sn);
+            let cc = [cn[0] * sn[0], cn[1] * sn[1], cn[2] * sn[2]];
             for k in 0..3 {
                 let kp = (k + 1) % 3;
                 let km = (k + 2) % 3;
@@ -312,7 +314,8 @@ struct Scratch {
     uz: Vec<f64>,
     d: Vec<f64>,
     sn: Vec<f64>,
-    cs: Vec<f64>,
+    hs: Vec<f64>,
+    hc: Vec<f64>,
     th: Vec<f64>,
 }
 
@@ -324,7 +327,8 @@ impl Scratch {
             uz: vec![0.0; m],
             d: vec![0.0; m],
             sn: vec![0.0; ne],
-            cs: vec![0.0; ne],
+            hs: vec![0.0; ne],
+            hc: vec![0.0; ne],
             th: vec![0.0; ne],
         }
     }
@@ -371,6 +375,44 @@ pub(crate) fn atan2_nonneg(y: f64, x: f64) -> f64 {
     if x < 0.0 { PI - r } else { r }
 }
 
+/// The arc between unit vectors `a` and `b` as `[sin θ/2, cos θ/2, θ, sin θ]`,
+/// from `‖a − b‖/2` and `‖a + b‖/2`: accurate for every `θ ∈ [0, π]`, and the
+/// half-angles feed [`angle_cosine_numerators`] without cancellation.
+#[inline(always)]
+fn arc(ax: f64, ay: f64, az: f64, bx: f64, by: f64, bz: f64) -> [f64; 4] {
+    let (dx, dy, dz) = (ax - bx, ay - by, az - bz);
+    let (sx, sy, sz) = (ax + bx, ay + by, az + bz);
+    let hs = 0.5 * (dx * dx + dy * dy + dz * dz).sqrt();
+    let hc = 0.5 * (sx * sx + sy * sy + sz * sz).sqrt();
+    [hs, hc, 2.0 * atan2_nonneg(hs, hc), 2.0 * hs * hc]
+}
+
+/// `c_k · sin θ_{k+1} sin θ_{k−1}` for the cosines `c_k` of a spherical
+/// triangle's angles, by Ju et al.'s half-perimeter form
+/// `c_k = 2 sin h sin(h − θ_k) / (sin θ_{k+1} sin θ_{k−1}) − 1`,
+/// `h = (θ₀+θ₁+θ₂)/2`, with `sin h` and `sin(h − θ_k)` expanded from the
+/// half-angles' sines `hs` and cosines `hc`. The spherical law of cosines
+/// (`cos θ_k − cos θ_{k+1} cos θ_{k−1}`) loses `1/θ²` of its precision on
+/// small (far) faces: it cost up to 6e-5·diag of linear precision on
+/// horse-gallop in its 141-vertex cage; this form keeps 1e-13.
+#[inline(always)]
+fn angle_cosine_numerators(hs: [f64; 3], hc: [f64; 3], sn: [f64; 3]) -> [f64; 3] {
+    let mut out = [0.0; 3];
+    // sin h = sin(a₀ + a₁ + a₂), a_k = θ_k / 2.
+    let s01 = hs[0] * hc[1] + hc[0] * hs[1];
+    let c01 = hc[0] * hc[1] - hs[0] * hs[1];
+    let sin_h = s01 * hc[2] + c01 * hs[2];
+    for k in 0..3 {
+        let (kp, km) = ((k + 1) % 3, (k + 2) % 3);
+        // sin(h − θ_k) = sin((a_{k+1} + a_{k−1}) − a_k).
+        let s = hs[kp] * hc[km] + hc[kp] * hs[km];
+        let c = hc[kp] * hc[km] - hs[kp] * hs[km];
+        let sin_hk = s * hc[k] - c * hs[k];
+        out[k] = 2.0 * sin_h * sin_hk - sn[kp] * sn[km];
+    }
+    out
+}
+
 /// Mean value coordinates of one point into `row` (see
 /// [`mean_value_coordinates`]).
 fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
@@ -393,20 +435,13 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
         row[nearest.1] = 1.0;
         return;
     }
-    // (sin, cos, angle) of every arc; the sine from the cross product stays
-    // accurate for arcs near 0 and near π.
     for e in 0..prep.ea.len() {
         let (a, b) = (prep.ea[e] as usize, prep.eb[e] as usize);
-        let (ax, ay, az) = (s.ux[a], s.uy[a], s.uz[a]);
-        let (bx, by, bz) = (s.ux[b], s.uy[b], s.uz[b]);
-        let cx = ay * bz - az * by;
-        let cy = az * bx - ax * bz;
-        let cz = ax * by - ay * bx;
-        let sn = (cx * cx + cy * cy + cz * cz).sqrt();
-        let cs = ax * bx + ay * by + az * bz;
+        let [hs, hc, th, sn] = arc(s.ux[a], s.uy[a], s.uz[a], s.ux[b], s.uy[b], s.uz[b]);
+        s.hs[e] = hs;
+        s.hc[e] = hc;
+        s.th[e] = th;
         s.sn[e] = sn;
-        s.cs[e] = cs;
-        s.th[e] = atan2_nonneg(sn, cs);
     }
     row.fill(0.0);
     for (t, fa) in prep.tri.iter().zip(&prep.arc) {
@@ -414,7 +449,8 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
         let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
         // Arc opposite vertex k: between u_{k+1} and u_{k-1}.
         let sn = [s.sn[e[0]], s.sn[e[1]], s.sn[e[2]]];
-        let cs = [s.cs[e[0]], s.cs[e[1]], s.cs[e[2]]];
+        let hs = [s.hs[e[0]], s.hs[e[1]], s.hs[e[2]]];
+        let hc = [s.hc[e[0]], s.hc[e[1]], s.hc[e[2]]];
         let th = [s.th[e[0]], s.th[e[1]], s.th[e[2]]];
         let u = |k: usize| DVec3::new(s.ux[i[k]], s.uy[i[k]], s.uz[i[k]]);
         let det = u(0).dot(u(1).cross(u(2)));
@@ -441,10 +477,11 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
             continue;
         }
         // Cosines of the spherical triangle's angles.
+        let cn = angle_cosine_numerators(hs, hc, sn);
         let c = [
-            (cs[0] - cs[1] * cs[2]) / (sn[1] * sn[2]),
-            (cs[1] - cs[2] * cs[0]) / (sn[2] * sn[0]),
-            (cs[2] - cs[0] * cs[1]) / (sn[0] * sn[1]),
+            cn[0] / (sn[1] * sn[2]),
+            cn[1] / (sn[2] * sn[0]),
+            cn[2] / (sn[0] * sn[1]),
         ];
         let inv_det = 1.0 / det;
         for k in 0..3 {
