@@ -220,26 +220,44 @@ pub fn sparsify(
                     }
                 }
             }
-            let ridge = 1e-10 * (m[0][0] + m[1][1] + m[2][2] + m[3][3]);
-            for (p, row) in m.iter_mut().enumerate() {
-                row[p] += ridge;
-            }
-            // A few refinement steps remove the ridge's bias when the kept
-            // vertices span 3-D.
-            for _ in 0..3 {
-                let r = fit(&v);
-                // Residual in the centred, scaled basis.
-                let rc = [
-                    r[0],
-                    (r[1] - centre.x * r[0]) / diag,
-                    (r[2] - centre.y * r[0]) / diag,
-                    (r[3] - centre.z * r[0]) / diag,
-                ];
-                if let Some(y) = solve4(m, rc) {
-                    for (j, vj) in v.iter_mut().enumerate() {
-                        let a = rows_a(j);
-                        *vj += a[0] * y[0] + a[1] * y[1] + a[2] * y[2] + a[3] * y[3];
+            // Ridge relative to the trace, smallest first: 1e-10 gives exact
+            // linear precision when the kept vertices span 3-D; when they
+            // are nearly coplanar (k = 4 around a face) that exact fix needs
+            // weights in the thousands (|Δw|₁ up to 2 228 on horse-gallop
+            // at k = 4, E_RMS 165 at 5% constraints), so a larger ridge
+            // (1e-4, then 1e-2) is taken when the correction would move the
+            // weights by more than 8 times their whole mass; the precision
+            // then lost is in the report.
+            let w_kept = v.clone();
+            for (attempt, rel) in [1e-10, 1e-4, 1e-2].into_iter().enumerate() {
+                let mut mr = m;
+                let ridge = rel * (m[0][0] + m[1][1] + m[2][2] + m[3][3]);
+                for (p, row) in mr.iter_mut().enumerate() {
+                    row[p] += ridge;
+                }
+                v.clone_from(&w_kept);
+                // A few refinement steps remove the ridge's bias along the
+                // directions the kept vertices span.
+                for _ in 0..8 {
+                    let r = fit(&v);
+                    // Residual in the centred, scaled basis.
+                    let rc = [
+                        r[0],
+                        (r[1] - centre.x * r[0]) / diag,
+                        (r[2] - centre.y * r[0]) / diag,
+                        (r[3] - centre.z * r[0]) / diag,
+                    ];
+                    if let Some(y) = solve4(mr, rc) {
+                        for (j, vj) in v.iter_mut().enumerate() {
+                            let a = rows_a(j);
+                            *vj += a[0] * y[0] + a[1] * y[1] + a[2] * y[2] + a[3] * y[3];
+                        }
                     }
+                }
+                let moved: f64 = v.iter().zip(&w_kept).map(|(x, y)| (x - y).abs()).sum();
+                let mass: f64 = w_kept.iter().map(|x| x.abs()).sum::<f64>() + dropped;
+                if moved <= 8.0 * mass || attempt == 2 {
+                    break;
                 }
             }
             let r1 = fit(&v);
@@ -313,4 +331,45 @@ fn solve4(mut m: [[f64; 4]; 4], mut b: [f64; 4]) -> Option<[f64; 4]> {
         x[r] = s / m[r][r];
     }
     Some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cage::{Cage, tests::box_cage};
+    use crate::mvc::mean_value_coordinates;
+
+    /// Points just inside a box's faces keep the face's four (coplanar)
+    /// corners at k = 4: linear precision along the normal cannot be kept
+    /// exactly, and the exact re-fit used to return weights in the
+    /// thousands. The correction must stay bounded; at k = 6 the kept
+    /// vertices span 3-D and precision stays exact.
+    #[test]
+    fn coplanar_kept_vertices_give_bounded_weights() {
+        // The top face's corners lifted unevenly: nearly, not exactly,
+        // coplanar (exactly coplanar ones are caught as singular).
+        let b = box_cage([-1.0; 3], [1.0; 3]);
+        let pos: Vec<[f64; 3]> = b
+            .positions()
+            .iter()
+            .map(|p| {
+                let lift = if p[2] > 0.0 { 2e-4 * p[0] * p[1] } else { 0.0 };
+                [p[0], p[1], p[2] + lift]
+            })
+            .collect();
+        let (cage, _) =
+            Cage::new(cagecap_geom::TriMesh::new(pos, b.triangles().to_vec()).unwrap()).unwrap();
+        let pts: Vec<[f64; 3]> = (0..50)
+            .map(|i| {
+                let t = i as f64 / 50.0;
+                [0.9 * (2.0 * t - 1.0), 0.5 * (7.0 * t).sin(), 0.97]
+            })
+            .collect();
+        let w = mean_value_coordinates(&cage, &pts);
+        let (s, rep) = sparsify(&w, cage.positions(), 4).unwrap();
+        assert!(rep.max_weight_change < 10.0, "{rep:?}");
+        assert!(s.values.iter().all(|v| v.abs() < 10.0), "{rep:?}");
+        let (_, rep6) = sparsify(&w, cage.positions(), 6).unwrap();
+        assert!(rep6.max_precision_loss < 1e-9, "{rep6:?}");
+    }
 }
