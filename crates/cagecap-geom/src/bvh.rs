@@ -17,6 +17,7 @@
 use crate::{Error, Result, TriMesh};
 use rayon::prelude::*;
 use std::f64::consts::PI;
+use std::sync::OnceLock;
 
 /// A point of the surface closest to a query: see [`TriangleBvh::closest_point`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,14 +114,24 @@ const RAY_EDGE_TOLERANCE: f64 = 1e-12;
 #[derive(Debug, Clone)]
 pub struct TriangleBvh {
     nodes: Vec<Node>,
-    balls: Vec<FarBall>,
-    expansions: Vec<Expansion>,
+    /// Winding-number far field, on first use.
+    far_field: OnceLock<FarField>,
     /// Triangle corners in leaf order.
     tris: Vec<[[f64; 3]; 3]>,
     /// Original face index of each entry of `tris`.
     faces: Vec<u32>,
     /// Depth of the tree (root = 1), bounding traversal stacks.
     depth: usize,
+    /// The triangles form a closed 2-cycle (see [`is_closed_cycle`]): inside
+    /// tests may count signed ray crossings instead of summing solid angles.
+    closed: bool,
+}
+
+/// The far field of every node, for [`TriangleBvh::winding_number`].
+#[derive(Debug, Clone)]
+struct FarField {
+    balls: Vec<FarBall>,
+    expansions: Vec<Expansion>,
 }
 
 /// Per-triangle data of the far-field build, in leaf order.
@@ -237,13 +248,13 @@ impl TriangleBvh {
         debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
         let mut out = TriangleBvh {
             nodes,
-            balls: Vec::new(),
-            expansions: Vec::new(),
+            far_field: OnceLock::new(),
             tris,
             faces,
             depth,
+            closed: is_closed_cycle(mesh.vertex_count(), mesh.triangles()),
         };
-        out.refit();
+        out.refit_boxes();
         Ok(out)
     }
 
@@ -252,9 +263,44 @@ impl TriangleBvh {
         self.tris.len()
     }
 
-    /// Refits every node bottom-up (children come after their parent): exact
-    /// `f64` boxes, then the far-field centres, moments and radii.
-    fn refit(&mut self) {
+    /// Refits every node's exact `f64` box bottom-up (children come after
+    /// their parent).
+    fn refit_boxes(&mut self) {
+        for i in (0..self.nodes.len()).rev() {
+            let node = self.nodes[i];
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            if node.count > 0 {
+                let range = node.first as usize..(node.first + node.count) as usize;
+                for c in self.tris[range].iter().flatten() {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(c[k]);
+                        hi[k] = hi[k].max(c[k]);
+                    }
+                }
+            } else {
+                let l = node.first as usize;
+                for c in [l, l + 1] {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(self.nodes[c].min[k]);
+                        hi[k] = hi[k].max(self.nodes[c].max[k]);
+                    }
+                }
+            }
+            self.nodes[i].min = lo;
+            self.nodes[i].max = hi;
+        }
+    }
+
+    /// The far-field data of the winding number, built on first use: only
+    /// open surfaces and ambiguous inside tests need it, so a tree built
+    /// for closest points or closed-mesh inside tests never pays for it.
+    fn far_field(&self) -> &FarField {
+        self.far_field.get_or_init(|| self.compute_far_field())
+    }
+
+    /// The far-field centres, moments and radii of every node, bottom-up
+    /// (boxes already refit).
+    fn compute_far_field(&self) -> FarField {
         let count = self.nodes.len();
         let moments: Vec<TriangleMoments> = self.tris.iter().map(TriangleMoments::of).collect();
         let mut expansions = vec![Expansion::default(); count];
@@ -262,19 +308,11 @@ impl TriangleBvh {
         let mut areas = vec![0.0; count];
         for i in (0..count).rev() {
             let node = self.nodes[i];
-            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            let (lo, hi) = (node.min, node.max);
             let mut area = 0.0;
             let mut weighted = [0.0; 3];
             if node.count > 0 {
                 let range = node.first as usize..(node.first + node.count) as usize;
-                for t in &self.tris[range.clone()] {
-                    for c in t {
-                        for k in 0..3 {
-                            lo[k] = lo[k].min(c[k]);
-                            hi[k] = hi[k].max(c[k]);
-                        }
-                    }
-                }
                 for tm in &moments[range.clone()] {
                     area += tm.area;
                     for k in 0..3 {
@@ -305,8 +343,6 @@ impl TriangleBvh {
                 let l = node.first as usize;
                 for c in [l, l + 1] {
                     for k in 0..3 {
-                        lo[k] = lo[k].min(self.nodes[c].min[k]);
-                        hi[k] = hi[k].max(self.nodes[c].max[k]);
                         weighted[k] += areas[c] * centers[c][k];
                     }
                     area += areas[c];
@@ -336,8 +372,6 @@ impl TriangleBvh {
                 expansions[i] = e;
                 centers[i] = center;
             }
-            self.nodes[i].min = lo;
-            self.nodes[i].max = hi;
             areas[i] = area;
         }
         for e in &mut expansions {
@@ -378,7 +412,7 @@ impl TriangleBvh {
                 r2.sqrt().min(balls[0].max(balls[1]))
             };
         }
-        self.balls = centers
+        let balls = centers
             .iter()
             .zip(&radii)
             .map(|(&center, &r)| FarBall {
@@ -386,7 +420,7 @@ impl TriangleBvh {
                 limit2: (FAR_FIELD_RATIO * r) * (FAR_FIELD_RATIO * r),
             })
             .collect();
-        self.expansions = expansions;
+        FarField { balls, expansions }
     }
 
     /// The point of the surface closest to `p`, with its face and barycentric
@@ -616,16 +650,17 @@ impl TriangleBvh {
     /// Σ_f Ω_f(p) by the hierarchical evaluation, with a traversal stack of
     /// at least `depth` entries.
     fn solid_angle_with(&self, p: [f64; 3], stack: &mut [u32]) -> f64 {
+        let far = self.far_field();
         let mut sum = 0.0;
         let mut sp = 0usize;
         let mut cur = 0u32;
         loop {
-            let ball = &self.balls[cur as usize];
+            let ball = &far.balls[cur as usize];
             let d = sub(ball.center, p);
             let dist2 = dot(d, d);
             let node = &self.nodes[cur as usize];
             if dist2 > ball.limit2 {
-                sum += far_field(&self.expansions[cur as usize], d, dist2);
+                sum += far_field(&far.expansions[cur as usize], d, dist2);
             } else if node.count > 0 {
                 for t in &self.tris[node.first as usize..(node.first + node.count) as usize] {
                     sum += triangle_solid_angle(p, *t);
@@ -644,12 +679,127 @@ impl TriangleBvh {
         }
     }
 
-    /// Whether `p` is inside the surface: [`winding_number`](Self::winding_number)
+    /// Whether `p` is inside the surface: its generalized winding number is
     /// ≥ ½ (Jacobson et al. 2013). `false` for a non-finite `p`. Robust to
     /// small holes and self-intersections; for an inward-oriented surface
     /// nothing is inside.
+    ///
+    /// For a **closed** surface (every edge run as often in each direction,
+    /// [`is_closed_cycle`]) the winding number at a point off the surface is
+    /// an integer, and it equals the signed number of crossings of any ray
+    /// from the point (+1 leaving through a face, −1 entering; the degree of
+    /// the surface around the point). So a closed mesh is tested by one ray
+    /// walk through the tree instead of a solid-angle sum: that gives the
+    /// exact winding number at the cost of a ray cast (≈ 30× less work than
+    /// the hierarchical sum on crane). The crossing predicate is the
+    /// orientation of the ray's line against each triangle edge, a triple
+    /// product whose sign flips exactly between the two faces of a shared
+    /// edge (no crack, no double count). Whenever a crossing is ambiguous —
+    /// the line passes within a relative 1e-10 of an edge or vertex, or the
+    /// point lies within that of a crossed face's plane — another direction
+    /// is tried (three in all), and after that the point is decided by the
+    /// hierarchical [`winding_number`](Self::winding_number), which is exact
+    /// near the surface. Open surfaces always use the winding number.
     pub fn contains(&self, p: [f64; 3]) -> bool {
+        if !p.iter().all(|c| c.is_finite()) {
+            return false;
+        }
+        if self.closed {
+            for dir in self.ray_directions(p).into_iter().take(3) {
+                if let Some(w) = self.signed_crossings(p, dir) {
+                    return w >= 1;
+                }
+            }
+        }
         self.winding_number(p) >= 0.5
+    }
+
+    /// The six axis directions, each slightly tilted off its axis (so that
+    /// the ray does not run along the grid lines of axis-aligned meshes),
+    /// nearest exit of the root box first: shorter rays open fewer nodes.
+    fn ray_directions(&self, p: [f64; 3]) -> [[f64; 3]; 6] {
+        let root = &self.nodes[0];
+        let mut exits = [(0.0f64, 0usize); 6];
+        for k in 0..3 {
+            exits[2 * k] = (root.max[k] - p[k], 2 * k);
+            exits[2 * k + 1] = (p[k] - root.min[k], 2 * k + 1);
+        }
+        exits.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Tilts with no simple ratio between them.
+        const TILT: [f64; 2] = [0.013_547_291_8, 0.021_861_503_7];
+        exits.map(|(_, i)| {
+            let (axis, sign) = (i / 2, if i % 2 == 0 { 1.0 } else { -1.0 });
+            let mut d = [0.0; 3];
+            d[axis] = sign;
+            d[(axis + 1) % 3] = TILT[0];
+            d[(axis + 2) % 3] = TILT[1];
+            d
+        })
+    }
+
+    /// Signed number of crossings of the ray `p + t·dir`, t > 0, with the
+    /// triangles (+1 where the ray leaves through the front of a face), or
+    /// `None` when a crossing is ambiguous (see [`contains`](Self::contains)).
+    fn signed_crossings(&self, p: [f64; 3], dir: [f64; 3]) -> Option<i64> {
+        let ray = Ray::new(p, dir, f64::INFINITY)?;
+        let mut count = 0i64;
+        let mut stack = [0u32; INLINE_STACK];
+        let mut heap_stack: Vec<u32> = Vec::new();
+        let deep = self.depth > INLINE_STACK;
+        let mut sp = 0usize;
+        let mut cur = 0u32;
+        if ray.box_entry(&self.nodes[0], f64::INFINITY).is_none() {
+            return Some(0);
+        }
+        loop {
+            let node = &self.nodes[cur as usize];
+            if node.count > 0 {
+                for t in &self.tris[node.first as usize..(node.first + node.count) as usize] {
+                    count += line_crossing(p, dir, t)? as i64;
+                }
+            } else {
+                let l = node.first;
+                let hit_l = ray
+                    .box_entry(&self.nodes[l as usize], f64::INFINITY)
+                    .is_some();
+                let hit_r = ray
+                    .box_entry(&self.nodes[l as usize + 1], f64::INFINITY)
+                    .is_some();
+                match (hit_l, hit_r) {
+                    (true, true) => {
+                        if deep {
+                            heap_stack.push(l + 1);
+                        } else {
+                            stack[sp] = l + 1;
+                            sp += 1;
+                        }
+                        cur = l;
+                        continue;
+                    }
+                    (true, false) => {
+                        cur = l;
+                        continue;
+                    }
+                    (false, true) => {
+                        cur = l + 1;
+                        continue;
+                    }
+                    (false, false) => {}
+                }
+            }
+            if deep {
+                match heap_stack.pop() {
+                    Some(n) => cur = n,
+                    None => return Some(count),
+                }
+            } else {
+                if sp == 0 {
+                    return Some(count);
+                }
+                sp -= 1;
+                cur = stack[sp];
+            }
+        }
     }
 
     /// [`contains`](Self::contains) for many points, in parallel (rayon); the
@@ -661,6 +811,115 @@ impl TriangleBvh {
             .map(|&p| self.contains(p))
             .collect()
     }
+}
+
+/// Relative size below which a crossing predicate counts as ambiguous.
+const CROSSING_TOLERANCE: f64 = 1e-10;
+
+/// How the ray `p + t·dir` (t > 0) meets triangle `t`: +1 when it crosses
+/// the face towards its front (`dir · n > 0`), −1 towards its back, 0 when
+/// it misses, `None` when that is ambiguous.
+///
+/// With a, b, c the corners relative to `p`, the ray's line passes through
+/// the triangle when the three edge orientations `dir · (a × b)`,
+/// `dir · (b × c)`, `dir · (c × a)` have one sign (their sum is `dir · n`,
+/// n = (b − a) × (c − a)), and the crossing is ahead of `p` when
+/// `a · (b × c)` (six times the signed volume of p and the face) has that
+/// sign too. A shared edge gets exactly opposite orientations in its two
+/// faces (the cross product of swapped floats is negated exactly), so a ray
+/// near an edge crosses exactly one of them; orientations within a relative
+/// [`CROSSING_TOLERANCE`] of 0 (the line grazes an edge or vertex), and a
+/// crossing with `p` that close to the face's plane, are reported as
+/// ambiguous instead.
+#[inline]
+fn line_crossing(p: [f64; 3], dir: [f64; 3], t: &[[f64; 3]; 3]) -> Option<i8> {
+    const TOL2: f64 = CROSSING_TOLERANCE * CROSSING_TOLERANCE;
+    let a = sub(t[0], p);
+    let b = sub(t[1], p);
+    let c = sub(t[2], p);
+    let bc = cross(b, c);
+    let s = [dot(dir, cross(a, b)), dot(dir, bc), dot(dir, cross(c, a))];
+    let (la2, lb2, lc2) = (dot(a, a), dot(b, b), dot(c, c));
+    let ld2 = dot(dir, dir);
+    // |s_i| > tol·|dir|·|u|·|v|, compared squared.
+    let bound = [la2 * lb2, lb2 * lc2, lc2 * la2].map(|x| TOL2 * ld2 * x);
+    let clear = [0, 1, 2].map(|i| s[i] * s[i] > bound[i]);
+    let clear_pos = (0..3).any(|i| clear[i] && s[i] > 0.0);
+    let clear_neg = (0..3).any(|i| clear[i] && s[i] < 0.0);
+    if clear_pos && clear_neg {
+        return Some(0);
+    }
+    if !(clear[0] && clear[1] && clear[2]) {
+        return None;
+    }
+    // The line crosses the triangle's interior, towards its front when
+    // dir · n = Σ s_i > 0.
+    let vol = dot(a, bc);
+    if vol * vol <= TOL2 * la2 * lb2 * lc2 {
+        return None;
+    }
+    let front = s[0] > 0.0;
+    Some(match (front, vol > 0.0) {
+        (true, true) => 1,
+        (false, false) => -1,
+        _ => 0,
+    })
+}
+
+/// Whether `triangles` form a closed 2-cycle: every undirected edge is run
+/// as many times from a to b as from b to a (a closed, consistently oriented
+/// surface satisfies this; so do several such surfaces, touching or
+/// intersecting). Sides joining a vertex to itself are ignored. Then the
+/// winding number is an integer off the surface and equals the signed ray
+/// crossing count (used by [`TriangleBvh::contains`]).
+pub fn is_closed_cycle(vertex_count: usize, triangles: &[[u32; 3]]) -> bool {
+    if triangles.is_empty() {
+        return false;
+    }
+    // Counting sort of the directed sides by their lower vertex, then the
+    // signed multiplicity of each edge within its bucket.
+    let mut start = vec![0u32; vertex_count + 1];
+    for t in triangles {
+        for i in 0..3 {
+            let (a, b) = (t[i], t[(i + 1) % 3]);
+            if a != b {
+                start[a.min(b) as usize + 1] += 1;
+            }
+        }
+    }
+    for v in 0..vertex_count {
+        start[v + 1] += start[v];
+    }
+    let mut fill = start.clone();
+    let mut sides = vec![0u64; start[vertex_count] as usize];
+    for t in triangles {
+        for i in 0..3 {
+            let (a, b) = (t[i], t[(i + 1) % 3]);
+            if a != b {
+                let lo = a.min(b) as usize;
+                // Upper vertex and direction in one key.
+                sides[fill[lo] as usize] = (a.max(b) as u64) << 1 | (a < b) as u64;
+                fill[lo] += 1;
+            }
+        }
+    }
+    for v in 0..vertex_count {
+        let bucket = &mut sides[start[v] as usize..start[v + 1] as usize];
+        bucket.sort_unstable();
+        let mut k = 0;
+        while k < bucket.len() {
+            let hi = bucket[k] >> 1;
+            let mut balance = 0i64;
+            while k < bucket.len() && bucket[k] >> 1 == hi {
+                balance += if bucket[k] & 1 == 1 { 1 } else { -1 };
+                k += 1;
+            }
+            if balance != 0 {
+                return false;
+            }
+        }
+    }
+    true
 }
 
 /// Order-2 far-field solid angle of a node seen from p, with r = p̃ − p
@@ -1011,6 +1270,44 @@ mod tests {
         assert_eq!(back, q);
         let (q, _) = closest_point_on_triangle([0.0, 5.0, 0.0], [[1.0; 3]; 3]);
         assert_eq!(q, [1.0; 3]);
+    }
+
+    #[test]
+    fn crossing_through_a_vertex_is_ambiguous_and_falls_back() {
+        // A tetrahedron whose apex is not a corner of its box, so a ray
+        // through the apex meets the box.
+        let m = TriMesh::new(
+            vec![
+                [0.0, 0.0, 0.0],
+                [2.0, 0.0, 0.0],
+                [0.0, 2.0, 0.0],
+                [0.5, 0.5, 2.0],
+            ],
+            tetra().triangles().to_vec(),
+        )
+        .unwrap();
+        let bvh = TriangleBvh::new(&m).unwrap();
+        assert!(bvh.closed);
+        // An inside point whose ray along a tried direction runs exactly
+        // through the apex: ambiguous, so another direction decides.
+        let d = bvh.ray_directions([1.5, 0.5, 1.9])[0];
+        let p = [0, 1, 2].map(|k| m.positions()[3][k] - d[k]);
+        assert_eq!(bvh.signed_crossings(p, d), None);
+        assert!((winding_number_exact(&m, p) - 1.0).abs() < 1e-9);
+        assert!(bvh.contains(p));
+        // Inside: +1 crossing; outside through the middle of two faces: 0.
+        assert_eq!(
+            bvh.signed_crossings([0.1, 0.2, 0.3], [1.0, 0.01, 0.02]),
+            Some(1)
+        );
+        assert_eq!(
+            bvh.signed_crossings([-1.0, 0.2, 0.3], [1.0, 0.01, 0.02]),
+            Some(0)
+        );
+        // An open mesh is not a closed cycle.
+        let open = TriMesh::new(m.positions().to_vec(), m.triangles()[1..].to_vec()).unwrap();
+        assert!(!is_closed_cycle(4, open.triangles()));
+        assert!(!TriangleBvh::new(&open).unwrap().closed);
     }
 
     #[test]

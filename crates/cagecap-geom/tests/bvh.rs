@@ -499,3 +499,114 @@ fn trimesh_oracle_crane() {
 fn trimesh_oracle_torus() {
     compare_with_trimesh(&torus(1.0, 0.3, 60, 30), 22);
 }
+
+/// Outward-oriented surface of the cube [0, 1]³, each side an n×n grid of
+/// squares split into two triangles: axis-aligned edges and vertices on a
+/// regular grid, where rays through grid points meet edges exactly.
+fn grid_cube(n: usize) -> TriMesh {
+    let mut v: Vec<[f64; 3]> = Vec::new();
+    let mut f = Vec::new();
+    let mut index = std::collections::HashMap::new();
+    let mut id = |p: [f64; 3], v: &mut Vec<[f64; 3]>| {
+        let key = p.map(|c| (c * n as f64).round() as i64);
+        *index.entry(key).or_insert_with(|| {
+            v.push(p);
+            (v.len() - 1) as u32
+        })
+    };
+    for axis in 0..3 {
+        for side in [0.0, 1.0] {
+            let (u, w) = ((axis + 1) % 3, (axis + 2) % 3);
+            for i in 0..n {
+                for j in 0..n {
+                    let corner = |di: usize, dj: usize| {
+                        let mut p = [0.0; 3];
+                        p[axis] = side;
+                        p[u] = (i + di) as f64 / n as f64;
+                        p[w] = (j + dj) as f64 / n as f64;
+                        p
+                    };
+                    let q = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)]
+                        .map(|p| id(p, &mut v));
+                    // (u, w, axis) is right-handed: counter-clockwise in
+                    // (u, w) faces +axis, so flip on the low side.
+                    if side == 1.0 {
+                        f.push([q[0], q[1], q[2]]);
+                        f.push([q[0], q[2], q[3]]);
+                    } else {
+                        f.push([q[0], q[2], q[1]]);
+                        f.push([q[0], q[3], q[2]]);
+                    }
+                }
+            }
+        }
+    }
+    TriMesh::new(v, f).unwrap()
+}
+
+/// `contains` of closed meshes (signed ray crossings, falling back to the
+/// winding number when ambiguous) against the exact winding number, on
+/// random points, grid points of an axis-aligned cube (rays through its
+/// edges and vertices), points on the surface and near it; plus an open
+/// mesh and two overlapping closed spheres (winding number 2).
+#[test]
+fn contains_matches_exact_winding_number() {
+    let cube = grid_cube(6);
+    let vol = cagecap_geom::geometry::signed_volume(&cube);
+    assert!((vol - 1.0).abs() < 1e-12, "grid cube volume {vol}");
+    let torus = torus(1.0, 0.3, 40, 20);
+    let sphere = icosphere(2);
+    // Two spheres overlapping in a lens, as one (self-intersecting) mesh.
+    let mut pos = sphere.positions().to_vec();
+    pos.extend(sphere.positions().iter().map(|p| [p[0] + 0.8, p[1], p[2]]));
+    let nv = sphere.vertex_count() as u32;
+    let mut tris = sphere.triangles().to_vec();
+    tris.extend(sphere.triangles().iter().map(|t| t.map(|i| i + nv)));
+    let two = TriMesh::new(pos, tris).unwrap();
+    // The torus with 10 faces removed: open, decided by the winding number.
+    let open = TriMesh::new(torus.positions().to_vec(), torus.triangles()[10..].to_vec()).unwrap();
+    let mut rng = Rng(31);
+    for (name, m) in [
+        ("cube", &cube),
+        ("torus", &torus),
+        ("two spheres", &two),
+        ("open torus", &open),
+    ] {
+        let bvh = TriangleBvh::new(m).unwrap();
+        let (lo, hi, _) = expanded_box(m, 0.2);
+        let mut points: Vec<[f64; 3]> = (0..1500).map(|_| rng.in_box(lo, hi)).collect();
+        // Grid points (on and off the surface) and vertices.
+        for i in 0..=12 {
+            for j in 0..=12 {
+                points.push([i as f64 / 12.0, j as f64 / 12.0, 0.5]);
+                points.push([0.5, i as f64 / 6.0 - 0.5, j as f64 / 6.0 - 0.5]);
+            }
+        }
+        points.extend(m.positions().iter().step_by(7));
+        let got = bvh.contains_many(&points);
+        let mut inside = 0;
+        for (p, &g) in points.iter().zip(&got) {
+            let e = winding_number_exact(m, *p);
+            let d = bvh.closest_point(*p).unwrap().distance;
+            if d > 1e-9 {
+                assert_eq!(g, e >= 0.5, "{name} {p:?}: exact w = {e}");
+            } else {
+                // On the surface the answer is the hierarchical winding number's.
+                assert_eq!(g, bvh.winding_number(*p) >= 0.5, "{name} {p:?}");
+            }
+            inside += g as usize;
+        }
+        assert!(
+            inside > 50 && inside < points.len() - 50,
+            "{name}: {inside}"
+        );
+        assert_eq!(bvh.contains(p_nan()), false);
+    }
+    let b = TriangleBvh::new(&two).unwrap();
+    assert!(b.contains([0.4, 0.0, 0.0]));
+    assert!((winding_number_exact(&two, [0.4, 0.0, 0.0]) - 2.0).abs() < 1e-9);
+}
+
+fn p_nan() -> [f64; 3] {
+    [f64::NAN, 0.0, 0.0]
+}
