@@ -1,15 +1,26 @@
 //! Spatial queries over the triangles of a mesh: closest point, ray casts and
 //! inside/outside by the generalized winding number.
 //!
-//! [`TriangleBvh`] is a binary bounding volume hierarchy built top-down by
-//! median splits of the triangle centroids along the widest axis (leaves of
-//! at most 4 triangles, depth ⌈log₂(m/4)⌉ + 1), with exact `f64` boxes refit
-//! from the triangle corners. Every query prunes with exact `f64` boxes and
-//! evaluates the exact `f64` primitive tests: the results do not depend on
-//! the tree's shape (ties are broken by the smaller face index). The tree was
-//! first built with obvhs' PLOC builder (Meister & Bittner 2018); on crane
-//! (20 000 faces) the median split builds in about half the time with the
-//! same query speed, and its depth is bounded, so it replaced it.
+//! [`TriangleBvh`] is a binary bounding volume hierarchy built top-down:
+//! binned surface-area-heuristic splits (16 bins along the widest centroid
+//! axis) for nodes of more than 256 triangles, median splits of the
+//! centroids below, leaves of at most 4 triangles, subtrees of more than
+//! 2048 triangles built in parallel (the tree does not depend on the thread
+//! count), exact `f64` boxes refit from the triangle corners. Every query
+//! prunes with exact `f64` boxes and evaluates the exact `f64` primitive
+//! tests: the results do not depend on the tree's shape (ties are broken by
+//! the smaller face index).
+//!
+//! Measured on crane frame 0 (20 000 faces, CPU time of one thread, medians
+//! under the shared machine's load; session 2): the SAH top levels cut the
+//! triangles tested per closest-point query from 29 to 25 (16 with the
+//! per-triangle box test) and the closest-point and ray-crossing times by
+//! 15–18 % against pure median splits, for about 2 ms more build. obvhs'
+//! PLOC builder (Meister & Bittner 2018, minimum search distance, the
+//! configuration session 1 used) took 3.2–7.7 ms for the `f32` tree alone,
+//! against 5.9–8.0 ms for our whole median-split build with `f64` boxes, and
+//! would still need the conversion and `f64` refit; so the tree is our own,
+//! not obvhs'.
 //!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
@@ -85,12 +96,14 @@ struct Expansion {
 
 /// β of Barill et al. 2018: a node whose centre p̃ is farther than β·r from
 /// the query contributes its order-2 expansion; nearer nodes are opened down
-/// to exact per-triangle sums. With β = 2 the relative truncation error of one
-/// node is below (1/β)³ = 1/8 of its own solid angle and in practice far
-/// smaller: the sum is within 2.1e-3 of the exact one on the test shapes (the
-/// worst cases are points deep inside, where many equally sized nodes are
-/// expanded; measured in `tests/bvh.rs`).
-const FAR_FIELD_RATIO: f64 = 2.0;
+/// to exact per-triangle sums. With β = 2.5 the relative truncation error of
+/// one node is below (1/β)³ = 1/16 of its own solid angle and in practice far
+/// smaller (the worst cases are points deep inside, where many equally sized
+/// nodes are expanded; measured in `tests/bvh.rs`). β = 2 left errors up to
+/// 5.3e-3 with the SAH tree; the winding number is no longer on the hot path
+/// of closed-mesh inside tests (see [`TriangleBvh::contains`]), so accuracy
+/// won.
+const FAR_FIELD_RATIO: f64 = 2.5;
 
 /// Largest number of triangles in a leaf: small leaves
 /// keep the closest-point and near-field winding-number work local.
@@ -184,62 +197,28 @@ impl TriangleBvh {
                 "{m} faces exceed the BVH's u32 node range"
             )));
         }
-        // Top-down median splits of the face centroids along the widest axis
-        // of each node's centroid box (ties by face index), leaves of at most
-        // MAX_LEAF_TRIANGLES faces; nodes are laid out with siblings adjacent
-        // and children after their parent, and each leaf's triangles are
-        // contiguous in `tris`, so every subtree owns a contiguous range.
-        let centroids: Vec<[f64; 3]> = (0..m)
+        // Top-down binned SAH splits (see `sah_partition`) along the widest
+        // axis of each node's centroid box, median splits where SAH finds no
+        // split, leaves of at most MAX_LEAF_TRIANGLES faces; nodes are laid
+        // out with siblings adjacent and children after their parent, and
+        // each leaf's triangles are contiguous in `tris`, so every subtree
+        // owns a contiguous range.
+        let (boxes, centroids): (Vec<([f64; 3], [f64; 3])>, Vec<[f64; 3]>) = (0..m)
+            .into_par_iter()
+            .with_min_len(4096)
             .map(|f| {
                 let t = mesh.face_corners(f);
-                [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0)
+                let lo = [0, 1, 2].map(|k| t[0][k].min(t[1][k]).min(t[2][k]));
+                let hi = [0, 1, 2].map(|k| t[0][k].max(t[1][k]).max(t[2][k]));
+                let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
+                ((lo, hi), c)
             })
-            .collect();
+            .unzip();
         let mut order: Vec<u32> = (0..m as u32).collect();
-        let blank = Node {
-            min: [0.0; 3],
-            max: [0.0; 3],
-            first: 0,
-            count: 0,
-        };
-        let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
-        nodes.push(blank);
-        let mut depth = 0;
-        // (node, range of `order`, depth)
-        let mut stack = vec![(0usize, 0usize, m, 1usize)];
-        while let Some((dst, lo, hi, d)) = stack.pop() {
-            depth = depth.max(d);
-            let slice = &mut order[lo..hi];
-            let mut bmin = [f64::INFINITY; 3];
-            let mut bmax = [f64::NEG_INFINITY; 3];
-            for &f in slice.iter() {
-                let c = centroids[f as usize];
-                for k in 0..3 {
-                    bmin[k] = bmin[k].min(c[k]);
-                    bmax[k] = bmax[k].max(c[k]);
-                }
-            }
-            let axis = (0..3)
-                .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
-                .unwrap_or(0);
-            if hi - lo <= MAX_LEAF_TRIANGLES as usize {
-                nodes[dst].first = lo as u32;
-                nodes[dst].count = (hi - lo) as u32;
-                continue;
-            }
-            let mid = slice.len() / 2;
-            slice.select_nth_unstable_by(mid, |&a, &b| {
-                centroids[a as usize][axis]
-                    .total_cmp(&centroids[b as usize][axis])
-                    .then(a.cmp(&b))
-            });
-            let child = nodes.len();
-            nodes[dst].first = child as u32;
-            nodes.push(blank);
-            nodes.push(blank);
-            stack.push((child + 1, lo + mid, hi, d + 1));
-            stack.push((child, lo, lo + mid, d + 1));
-        }
+        let ((nodes, depth), closed) = rayon::join(
+            || build_subtree(&mut order, 0, &centroids, &boxes),
+            || is_closed_cycle(mesh.vertex_count(), mesh.triangles()),
+        );
         let tris: Vec<[[f64; 3]; 3]> = order
             .iter()
             .map(|&f| mesh.face_corners(f as usize))
@@ -252,7 +231,7 @@ impl TriangleBvh {
             tris,
             faces,
             depth,
-            closed: is_closed_cycle(mesh.vertex_count(), mesh.triangles()),
+            closed,
         };
         out.refit_boxes();
         Ok(out)
@@ -455,7 +434,12 @@ impl TriangleBvh {
             let node = &self.nodes[cur as usize];
             if node.count > 0 {
                 for k in node.first..node.first + node.count {
-                    let (q, bary) = closest_point_on_triangle(p, self.tris[k as usize]);
+                    let t = &self.tris[k as usize];
+                    // The triangle's own box bounds its distance from below.
+                    if triangle_box_distance2(t, p) > best_d2 {
+                        continue;
+                    }
+                    let (q, bary) = closest_point_on_triangle(p, *t);
                     let e = sub(q, p);
                     let qd2 = dot(e, e);
                     if qd2 <= best_d2 {
@@ -624,15 +608,15 @@ impl TriangleBvh {
     /// triangle's signed solid angle Ω_f by Van Oosterom & Strackee (1983),
     /// see [`triangle_solid_angle`]. Evaluated hierarchically after Barill et
     /// al. 2018, "Fast winding numbers for soups and clouds", §3.2: a node
-    /// whose area-weighted centre p̃ is farther from `p` than β = 2 times its
+    /// whose area-weighted centre p̃ is farther from `p` than β = 2.5 times its
     /// radius r (the largest distance from p̃ to a corner of its triangles)
     /// contributes its order-2 Taylor expansion about p̃ (see `far_field`);
     /// every nearer node is opened, down to the exact Van Oosterom–Strackee
     /// sum over its triangles. So the result is **exact near the surface**:
-    /// every triangle within 2r of `p` for the r of each of its enclosing
-    /// nodes, in particular every triangle of every leaf within twice its own
+    /// every triangle within 2.5r of `p` for the r of each of its enclosing
+    /// nodes, in particular every triangle of every leaf within 2.5 times its own
     /// radius, is summed exactly; the far-field truncation error is measured up
-    /// to 2.1e-3 on the test shapes (tested at 5e-3) (`tests/bvh.rs`), far inside the ½ margin that
+    /// to 1.0e-3 on the test shapes (tested at 5e-3) (`tests/bvh.rs`), far inside the ½ margin that
     /// [`contains`](Self::contains) uses. [`winding_number_exact`] is the
     /// brute-force reference.
     pub fn winding_number(&self, p: [f64; 3]) -> f64 {
@@ -811,6 +795,206 @@ impl TriangleBvh {
             .map(|&p| self.contains(p))
             .collect()
     }
+}
+
+/// Subtrees with more faces than this are built in parallel (rayon::join).
+const PARALLEL_BUILD: usize = 2048;
+
+const BLANK: Node = Node {
+    min: [0.0; 3],
+    max: [0.0; 3],
+    first: 0,
+    count: 0,
+};
+
+/// Splits `order` (a node's faces) in two: binned SAH along the widest axis
+/// of the centroid box, or a median split where SAH finds no split.
+/// Returns the size of the left part.
+fn split_node(order: &mut [u32], centroids: &[[f64; 3]], boxes: &[([f64; 3], [f64; 3])]) -> usize {
+    let mut bmin = [f64::INFINITY; 3];
+    let mut bmax = [f64::NEG_INFINITY; 3];
+    for &f in order.iter() {
+        let c = centroids[f as usize];
+        for k in 0..3 {
+            bmin[k] = bmin[k].min(c[k]);
+            bmax[k] = bmax[k].max(c[k]);
+        }
+    }
+    let axis = (0..3)
+        .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
+        .unwrap_or(0);
+    let sah = if order.len() > SAH_MIN_FACES {
+        sah_partition(order, centroids, boxes, axis, bmin[axis], bmax[axis])
+    } else {
+        None
+    };
+    match sah {
+        Some(mid) => mid,
+        None => {
+            let mid = order.len() / 2;
+            order.select_nth_unstable_by(mid, |&a, &b| {
+                centroids[a as usize][axis]
+                    .total_cmp(&centroids[b as usize][axis])
+                    .then(a.cmp(&b))
+            });
+            mid
+        }
+    }
+}
+
+/// Builds the subtree over `order` (faces `offset..offset + order.len()` of
+/// the final leaf order), reordering `order` in place. Returns its nodes
+/// (root first, siblings adjacent, children after their parent; inner
+/// nodes' `first` local to this vector, leaves' `first` global) and its
+/// depth. Large subtrees build their two halves in parallel; the tree is the
+/// same whatever the thread count.
+fn build_subtree(
+    order: &mut [u32],
+    offset: usize,
+    centroids: &[[f64; 3]],
+    boxes: &[([f64; 3], [f64; 3])],
+) -> (Vec<Node>, usize) {
+    let m = order.len();
+    if m > PARALLEL_BUILD {
+        let mid = split_node(order, centroids, boxes);
+        let (left, right) = order.split_at_mut(mid);
+        let ((l, dl), (r, dr)) = rayon::join(
+            || build_subtree(left, offset, centroids, boxes),
+            || build_subtree(right, offset + mid, centroids, boxes),
+        );
+        // [root, left root, right root, left descendants, right descendants]
+        let mut nodes = Vec::with_capacity(l.len() + r.len() + 1);
+        let shift = |n: Node, base: usize| {
+            if n.count > 0 {
+                n
+            } else {
+                Node {
+                    first: (n.first as usize - 1 + base) as u32,
+                    ..n
+                }
+            }
+        };
+        let (lb, rb) = (3, 3 + l.len() - 1);
+        nodes.push(Node { first: 1, ..BLANK });
+        nodes.push(shift(l[0], lb));
+        nodes.push(shift(r[0], rb));
+        nodes.extend(l[1..].iter().map(|&n| shift(n, lb)));
+        nodes.extend(r[1..].iter().map(|&n| shift(n, rb)));
+        return (nodes, 1 + dl.max(dr));
+    }
+    let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
+    nodes.push(BLANK);
+    let mut depth = 0;
+    // (node, range of `order`, depth)
+    let mut stack = vec![(0usize, 0usize, m, 1usize)];
+    while let Some((dst, lo, hi, d)) = stack.pop() {
+        depth = depth.max(d);
+        if hi - lo <= MAX_LEAF_TRIANGLES as usize {
+            nodes[dst].first = (offset + lo) as u32;
+            nodes[dst].count = (hi - lo) as u32;
+            continue;
+        }
+        let mid = split_node(&mut order[lo..hi], centroids, boxes);
+        let child = nodes.len();
+        nodes[dst].first = child as u32;
+        nodes.push(BLANK);
+        nodes.push(BLANK);
+        stack.push((child + 1, lo + mid, hi, d + 1));
+        stack.push((child, lo, lo + mid, d + 1));
+    }
+    (nodes, depth)
+}
+
+/// Nodes of at most this many faces are split at the median.
+const SAH_MIN_FACES: usize = 256;
+
+/// Bins of the SAH split search.
+const SAH_BINS: usize = 16;
+
+/// Surface-area-heuristic split of `slice` (face indices) along `axis`,
+/// whose centroid coordinates span `[cmin, cmax]`: the centroids are put in
+/// [`SAH_BINS`] equal bins, and the plane between two bins that minimizes
+/// `A(left)·N(left) + A(right)·N(right)` (A the half surface area of each
+/// side's triangle boxes, N its face count) is chosen (MacDonald & Booth
+/// 1990, "Heuristics for ray tracing using space subdivision"; binned after
+/// Wald 2007, "On fast construction of SAH-based bounding volume
+/// hierarchies"). Partitions `slice` in place (left first, order
+/// deterministic) and returns the size of the left part, or `None` when
+/// every centroid falls in one bin.
+fn sah_partition(
+    slice: &mut [u32],
+    centroids: &[[f64; 3]],
+    boxes: &[([f64; 3], [f64; 3])],
+    axis: usize,
+    cmin: f64,
+    cmax: f64,
+) -> Option<usize> {
+    let extent = cmax - cmin;
+    if !(extent > 0.0) {
+        return None;
+    }
+    let scale = SAH_BINS as f64 / extent;
+    let bin_of =
+        |f: u32| (((centroids[f as usize][axis] - cmin) * scale) as usize).min(SAH_BINS - 1);
+    let mut count = [0usize; SAH_BINS];
+    let mut lo = [[f64::INFINITY; 3]; SAH_BINS];
+    let mut hi = [[f64::NEG_INFINITY; 3]; SAH_BINS];
+    for &f in slice.iter() {
+        let b = bin_of(f);
+        count[b] += 1;
+        let (bl, bh) = &boxes[f as usize];
+        for k in 0..3 {
+            lo[b][k] = lo[b][k].min(bl[k]);
+            hi[b][k] = hi[b][k].max(bh[k]);
+        }
+    }
+    let half_area = |l: &[f64; 3], h: &[f64; 3]| {
+        let d = [0, 1, 2].map(|k| (h[k] - l[k]).max(0.0));
+        d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+    };
+    // Right sweep: cost of bins i.. for every i.
+    let mut right = [0.0f64; SAH_BINS];
+    let (mut rl, mut rh, mut rn) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3], 0usize);
+    for i in (1..SAH_BINS).rev() {
+        for k in 0..3 {
+            rl[k] = rl[k].min(lo[i][k]);
+            rh[k] = rh[k].max(hi[i][k]);
+        }
+        rn += count[i];
+        right[i] = if rn > 0 {
+            half_area(&rl, &rh) * rn as f64
+        } else {
+            0.0
+        };
+    }
+    let (mut ll, mut lh, mut ln) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3], 0usize);
+    let mut best: Option<(f64, usize)> = None;
+    for i in 0..SAH_BINS - 1 {
+        for k in 0..3 {
+            ll[k] = ll[k].min(lo[i][k]);
+            lh[k] = lh[k].max(hi[i][k]);
+        }
+        ln += count[i];
+        if ln == 0 || ln == slice.len() {
+            continue;
+        }
+        let cost = half_area(&ll, &lh) * ln as f64 + right[i + 1];
+        if best.is_none_or(|(c, _)| cost < c) {
+            best = Some((cost, i));
+        }
+    }
+    let (_, split) = best?;
+    // In-place partition: bins 0..=split first.
+    let (mut a, mut b) = (0usize, slice.len());
+    while a < b {
+        if bin_of(slice[a]) <= split {
+            a += 1;
+        } else {
+            b -= 1;
+            slice.swap(a, b);
+        }
+    }
+    Some(a)
 }
 
 /// Relative size below which a crossing predicate counts as ambiguous.
@@ -1170,6 +1354,20 @@ impl Ray {
         }
         (t0 <= t1).then_some(t0)
     }
+}
+
+/// Squared distance from `p` to the bounding box of triangle `t` (0 inside),
+/// a lower bound of its squared distance to the triangle.
+#[inline]
+fn triangle_box_distance2(t: &[[f64; 3]; 3], p: [f64; 3]) -> f64 {
+    let mut d2 = 0.0;
+    for k in 0..3 {
+        let lo = t[0][k].min(t[1][k]).min(t[2][k]);
+        let hi = t[0][k].max(t[1][k]).max(t[2][k]);
+        let d = (lo - p[k]).max(p[k] - hi).max(0.0);
+        d2 += d * d;
+    }
+    d2
 }
 
 /// Squared distance from `p` to `node`'s box (0 inside).

@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 /// Points per leaf: small enough to prune well, large enough to amortize
 /// the descent.
-const LEAF_SIZE: usize = 8;
+const LEAF_SIZE: usize = 16;
 
 /// One node: a leaf holds `[lo, hi)` of the reordered points; an inner node
 /// splits at `split` along `axis`, children `left` (coordinates ≤ split) and

@@ -20,6 +20,7 @@ use crate::geometry::v3;
 use crate::topology::Topology;
 use crate::{Error, Result, TriMesh};
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};
+use rayon::prelude::*;
 
 /// Sparse matrix type returned by this module.
 pub type SparseMatrix = SparseColMat<usize, f64>;
@@ -136,7 +137,8 @@ pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
     let positions = mesh.positions();
     // ½ cot of each corner, i.e. of the side opposite it; 0 when degenerate.
     let half_cot: Vec<[f64; 3]> = triangles
-        .iter()
+        .par_iter()
+        .with_min_len(2048)
         .map(|t| half_cotangents(t.map(|i| positions[i as usize])).unwrap_or([0.0; 3]))
         .collect();
     // Side s = 3f + i joins corners i+1 and i+2 of face f; it is stored at
@@ -170,43 +172,74 @@ pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
         }
     }
     drop(fill);
+    // Columns in fixed blocks (independent of the thread count), each block
+    // sorted and summed in parallel into its own buffers, then concatenated.
+    const BLOCK: usize = 1024;
+    let mut blocks: Vec<(usize, &mut [u64])> = Vec::with_capacity(n / BLOCK + 1);
+    let mut rest: &mut [u64] = &mut keys;
+    for j0 in (0..n).step_by(BLOCK) {
+        let j1 = (j0 + BLOCK).min(n);
+        let (head, tail) = rest.split_at_mut(start[j1] - start[j0]);
+        blocks.push((j0, head));
+        rest = tail;
+    }
+    let built: Vec<(Vec<usize>, Vec<usize>, Vec<f64>)> = blocks
+        .into_par_iter()
+        .map(|(j0, block_keys)| {
+            let j1 = (j0 + BLOCK).min(n);
+            let base = start[j0];
+            let mut counts = Vec::with_capacity(j1 - j0);
+            let mut rows = Vec::with_capacity(block_keys.len() / 2 + (j1 - j0));
+            let mut values = Vec::with_capacity(block_keys.len() / 2 + (j1 - j0));
+            for j in j0..j1 {
+                let column = &mut block_keys[start[j] - base..start[j + 1] - base];
+                column.sort_unstable();
+                let first = rows.len();
+                let mut diag_slot = None;
+                let mut sum = 0.0;
+                let mut k = 0;
+                while k < column.len() {
+                    let row = (column[k] >> 32) as usize;
+                    if diag_slot.is_none() && row > j {
+                        diag_slot = Some(values.len());
+                        rows.push(j);
+                        values.push(0.0);
+                    }
+                    let mut v = 0.0;
+                    while k < column.len() && (column[k] >> 32) as usize == row {
+                        let s = (column[k] & 0xffff_ffff) as usize;
+                        v += half_cot[s / 3][s % 3];
+                        k += 1;
+                    }
+                    sum += v;
+                    rows.push(row);
+                    values.push(v);
+                }
+                let slot = match diag_slot {
+                    Some(s) => s,
+                    None => {
+                        rows.push(j);
+                        values.push(0.0);
+                        values.len() - 1
+                    }
+                };
+                values[slot] = -sum;
+                counts.push(rows.len() - first);
+            }
+            (counts, rows, values)
+        })
+        .collect();
+    let nnz: usize = built.iter().map(|b| b.1.len()).sum();
     let mut col_ptr = Vec::with_capacity(n + 1);
-    let mut row_idx = Vec::with_capacity(start[n] / 2 + n);
-    let mut values = Vec::with_capacity(start[n] / 2 + n);
+    let mut row_idx = Vec::with_capacity(nnz);
+    let mut values = Vec::with_capacity(nnz);
     col_ptr.push(0usize);
-    for j in 0..n {
-        let column = &mut keys[start[j]..start[j + 1]];
-        column.sort_unstable();
-        let mut diag_slot = None;
-        let mut sum = 0.0;
-        let mut k = 0;
-        while k < column.len() {
-            let row = (column[k] >> 32) as usize;
-            if diag_slot.is_none() && row > j {
-                diag_slot = Some(values.len());
-                row_idx.push(j);
-                values.push(0.0);
-            }
-            let mut v = 0.0;
-            while k < column.len() && (column[k] >> 32) as usize == row {
-                let s = (column[k] & 0xffff_ffff) as usize;
-                v += half_cot[s / 3][s % 3];
-                k += 1;
-            }
-            sum += v;
-            row_idx.push(row);
-            values.push(v);
+    for (counts, rows, vals) in built {
+        for c in counts {
+            col_ptr.push(col_ptr.last().unwrap() + c);
         }
-        let slot = match diag_slot {
-            Some(s) => s,
-            None => {
-                row_idx.push(j);
-                values.push(0.0);
-                values.len() - 1
-            }
-        };
-        values[slot] = -sum;
-        col_ptr.push(row_idx.len());
+        row_idx.extend_from_slice(&rows);
+        values.extend_from_slice(&vals);
     }
     let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
     SparseColMat::new(symbolic, values)

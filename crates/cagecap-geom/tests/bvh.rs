@@ -212,8 +212,9 @@ fn sphere_bvh() -> &'static (TriangleBvh, TriangleBvh) {
     })
 }
 
-/// The hierarchical winding number (order 2, β = 2) deviates from the exact
-/// sum by the truncation of the far-field expansion: measured up to 2.1e-3
+/// The hierarchical winding number (order 2, β = 2.5) deviates from the exact
+/// sum by the truncation of the far-field expansion: measured up to 1.0e-3 on
+/// random points in the boxes of the torus and crane (β = 2 reached 5.3e-3)
 /// (points deep inside the torus and crane, where many equally sized nodes
 /// are expanded), far below the ½ margin of `contains`.
 const WINDING_TOLERANCE: f64 = 5e-3;
