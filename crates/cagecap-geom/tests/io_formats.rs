@@ -288,7 +288,6 @@ fn off_variants_and_errors() {
     assert_eq!(m, quad());
     for (text, line, words) in [
         (&b"4OFF\n1 0 0\n0 0 0 0\n"[..], Some(1), "only 3-D"),
-        (b"OFF BINARY\n", Some(1), "binary OFF"),
         (b"PLY\n", Some(1), "not an OFF file"),
         (b"OFF\n3 1\n0 0 0\n1 0\n", Some(4), "fewer than 3"),
         (
@@ -313,6 +312,84 @@ fn off_variants_and_errors() {
             );
         }
     }
+}
+
+/// Binary OFF (big-endian 32-bit words) of the quad: a quad face with a
+/// colour, then a triangle; `NOFF` adds three normal floats per vertex.
+fn binary_off(normals: bool) -> Vec<u8> {
+    let mut b: Vec<u8> = if normals {
+        b"NOFF BINARY\n".to_vec()
+    } else {
+        b"OFF BINARY\n".to_vec()
+    };
+    let int = |b: &mut Vec<u8>, x: i32| b.extend_from_slice(&x.to_be_bytes());
+    let float = |b: &mut Vec<u8>, x: f32| b.extend_from_slice(&x.to_be_bytes());
+    for c in [4, 2, 0] {
+        int(&mut b, c);
+    }
+    for p in quad().positions() {
+        for &c in p {
+            float(&mut b, c as f32);
+        }
+        if normals {
+            for c in [0.0, 0.0, 1.0] {
+                float(&mut b, c);
+            }
+        }
+    }
+    // Face 0: the triangle (0 1 2) with an RGB colour; face 1: (0 2 3).
+    for (face, colours) in [([0, 1, 2], 3), ([0, 2, 3], 0)] {
+        int(&mut b, 3);
+        for i in face {
+            int(&mut b, i);
+        }
+        int(&mut b, colours);
+        for _ in 0..colours {
+            float(&mut b, 0.5);
+        }
+    }
+    b
+}
+
+#[test]
+fn binary_off_reads_and_errors_name_the_byte() {
+    let path = Path::new("quad.off");
+    for normals in [false, true] {
+        let m = off::parse_off(&binary_off(normals), path).unwrap();
+        assert_eq!(m, quad(), "normals: {normals}");
+    }
+    let b = binary_off(false);
+    // Cut inside the last face.
+    let e = off::parse_off(&b[..b.len() - 6], path).unwrap_err();
+    assert!(e.to_string().contains("truncated binary OFF"), "{e}");
+    assert!(
+        matches!(
+            e,
+            Error::Parse {
+                location: Location::Byte(_),
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // Header only: no counts.
+    let e = off::parse_off(b"OFF BINARY\n", path).unwrap_err();
+    assert!(e.to_string().contains("vertex count"), "{e}");
+    // Index 7 in the second face.
+    let mut bad = b.clone();
+    let at = bad.len() - 8;
+    bad[at..at + 4].copy_from_slice(&7i32.to_be_bytes());
+    let e = off::parse_off(&bad, path).unwrap_err();
+    assert!(e.to_string().contains("vertex index 7 out of range"), "{e}");
+    assert!(
+        matches!(e, Error::Parse { location: Location::Byte(x), .. } if x == at as u64),
+        "{e}"
+    );
+    // Announced counts far beyond the data.
+    let mut huge = b.clone();
+    huge[11..15].copy_from_slice(&i32::MAX.to_be_bytes());
+    let e = off::parse_off(&huge, path).unwrap_err();
+    assert!(e.to_string().contains("announced"), "{e}");
 }
 
 #[test]
