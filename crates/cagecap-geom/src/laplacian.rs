@@ -129,7 +129,9 @@ fn half_cotangents(p: [[f64; 3]; 3]) -> Option<[f64; 3]> {
 /// sides of every face are bucketed by column (a counting sort), each
 /// column's entries sorted by `(row, side)` so that equal rows are adjacent
 /// and in face order, and every stored entry is the sum of its sides'
-/// half-cotangents in face order. The matrix (pattern and every bit of every
+/// half-cotangents in face order. The half-cotangents and the columns (in
+/// fixed blocks of 1024) are computed in parallel (rayon); the result does
+/// not depend on the thread count. The matrix (pattern and every bit of every
 /// value) is the same as [`cotangent_laplacian_with`] on `Topology::new(mesh)`.
 pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
     let n = mesh.vertex_count();
