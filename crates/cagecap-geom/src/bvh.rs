@@ -1,15 +1,26 @@
 //! Spatial queries over the triangles of a mesh: closest point, ray casts and
 //! inside/outside by the generalized winding number.
 //!
-//! [`TriangleBvh`] is a binary bounding volume hierarchy built top-down by
-//! median splits of the triangle centroids along the widest axis (leaves of
-//! at most 4 triangles, depth ⌈log₂(m/4)⌉ + 1), with exact `f64` boxes refit
-//! from the triangle corners. Every query prunes with exact `f64` boxes and
-//! evaluates the exact `f64` primitive tests: the results do not depend on
-//! the tree's shape (ties are broken by the smaller face index). The tree was
-//! first built with obvhs' PLOC builder (Meister & Bittner 2018); on crane
-//! (20 000 faces) the median split builds in about half the time with the
-//! same query speed, and its depth is bounded, so it replaced it.
+//! [`TriangleBvh`] is a binary bounding volume hierarchy built top-down:
+//! binned surface-area-heuristic splits (16 bins along the widest centroid
+//! axis) for nodes of more than 256 triangles, median splits of the
+//! centroids below, leaves of at most 4 triangles, subtrees of more than
+//! 2048 triangles built in parallel (the tree does not depend on the thread
+//! count), exact `f64` boxes refit from the triangle corners. Every query
+//! prunes with exact `f64` boxes and evaluates the exact `f64` primitive
+//! tests: the results do not depend on the tree's shape (ties are broken by
+//! the smaller face index).
+//!
+//! Measured on crane frame 0 (20 000 faces, CPU time of one thread, medians
+//! under the shared machine's load; session 2): the SAH top levels cut the
+//! triangles tested per closest-point query from 29 to 25 (16 with the
+//! per-triangle box test) and the closest-point and ray-crossing times by
+//! 15–18 % against pure median splits, for about 2 ms more build. obvhs'
+//! PLOC builder (Meister & Bittner 2018, minimum search distance, the
+//! configuration session 1 used) took 3.2–7.7 ms for the `f32` tree alone,
+//! against 5.9–8.0 ms for our whole median-split build with `f64` boxes, and
+//! would still need the conversion and `f64` refit; so the tree is our own,
+//! not obvhs'.
 //!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
@@ -17,6 +28,7 @@
 use crate::{Error, Result, TriMesh};
 use rayon::prelude::*;
 use std::f64::consts::PI;
+use std::sync::OnceLock;
 
 /// A point of the surface closest to a query: see [`TriangleBvh::closest_point`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,12 +96,14 @@ struct Expansion {
 
 /// β of Barill et al. 2018: a node whose centre p̃ is farther than β·r from
 /// the query contributes its order-2 expansion; nearer nodes are opened down
-/// to exact per-triangle sums. With β = 2 the relative truncation error of one
-/// node is below (1/β)³ = 1/8 of its own solid angle and in practice far
-/// smaller: the sum is within 2.1e-3 of the exact one on the test shapes (the
-/// worst cases are points deep inside, where many equally sized nodes are
-/// expanded; measured in `tests/bvh.rs`).
-const FAR_FIELD_RATIO: f64 = 2.0;
+/// to exact per-triangle sums. With β = 2.5 the relative truncation error of
+/// one node is below (1/β)³ = 1/16 of its own solid angle and in practice far
+/// smaller (the worst cases are points deep inside, where many equally sized
+/// nodes are expanded; measured in `tests/bvh.rs`). β = 2 left errors up to
+/// 5.3e-3 with the SAH tree; the winding number is no longer on the hot path
+/// of closed-mesh inside tests (see [`TriangleBvh::contains`]), so accuracy
+/// won.
+const FAR_FIELD_RATIO: f64 = 2.5;
 
 /// Largest number of triangles in a leaf: small leaves
 /// keep the closest-point and near-field winding-number work local.
@@ -113,14 +127,24 @@ const RAY_EDGE_TOLERANCE: f64 = 1e-12;
 #[derive(Debug, Clone)]
 pub struct TriangleBvh {
     nodes: Vec<Node>,
-    balls: Vec<FarBall>,
-    expansions: Vec<Expansion>,
+    /// Winding-number far field, on first use.
+    far_field: OnceLock<FarField>,
     /// Triangle corners in leaf order.
     tris: Vec<[[f64; 3]; 3]>,
     /// Original face index of each entry of `tris`.
     faces: Vec<u32>,
     /// Depth of the tree (root = 1), bounding traversal stacks.
     depth: usize,
+    /// The triangles form a closed 2-cycle (see [`is_closed_cycle`]): inside
+    /// tests may count signed ray crossings instead of summing solid angles.
+    closed: bool,
+}
+
+/// The far field of every node, for [`TriangleBvh::winding_number`].
+#[derive(Debug, Clone)]
+struct FarField {
+    balls: Vec<FarBall>,
+    expansions: Vec<Expansion>,
 }
 
 /// Per-triangle data of the far-field build, in leaf order.
@@ -173,62 +197,28 @@ impl TriangleBvh {
                 "{m} faces exceed the BVH's u32 node range"
             )));
         }
-        // Top-down median splits of the face centroids along the widest axis
-        // of each node's centroid box (ties by face index), leaves of at most
-        // MAX_LEAF_TRIANGLES faces; nodes are laid out with siblings adjacent
-        // and children after their parent, and each leaf's triangles are
-        // contiguous in `tris`, so every subtree owns a contiguous range.
-        let centroids: Vec<[f64; 3]> = (0..m)
+        // Top-down binned SAH splits (see `sah_partition`) along the widest
+        // axis of each node's centroid box, median splits where SAH finds no
+        // split, leaves of at most MAX_LEAF_TRIANGLES faces; nodes are laid
+        // out with siblings adjacent and children after their parent, and
+        // each leaf's triangles are contiguous in `tris`, so every subtree
+        // owns a contiguous range.
+        let (boxes, centroids): (Vec<([f64; 3], [f64; 3])>, Vec<[f64; 3]>) = (0..m)
+            .into_par_iter()
+            .with_min_len(4096)
             .map(|f| {
                 let t = mesh.face_corners(f);
-                [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0)
+                let lo = [0, 1, 2].map(|k| t[0][k].min(t[1][k]).min(t[2][k]));
+                let hi = [0, 1, 2].map(|k| t[0][k].max(t[1][k]).max(t[2][k]));
+                let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
+                ((lo, hi), c)
             })
-            .collect();
+            .unzip();
         let mut order: Vec<u32> = (0..m as u32).collect();
-        let blank = Node {
-            min: [0.0; 3],
-            max: [0.0; 3],
-            first: 0,
-            count: 0,
-        };
-        let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
-        nodes.push(blank);
-        let mut depth = 0;
-        // (node, range of `order`, depth)
-        let mut stack = vec![(0usize, 0usize, m, 1usize)];
-        while let Some((dst, lo, hi, d)) = stack.pop() {
-            depth = depth.max(d);
-            let slice = &mut order[lo..hi];
-            let mut bmin = [f64::INFINITY; 3];
-            let mut bmax = [f64::NEG_INFINITY; 3];
-            for &f in slice.iter() {
-                let c = centroids[f as usize];
-                for k in 0..3 {
-                    bmin[k] = bmin[k].min(c[k]);
-                    bmax[k] = bmax[k].max(c[k]);
-                }
-            }
-            let axis = (0..3)
-                .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
-                .unwrap_or(0);
-            if hi - lo <= MAX_LEAF_TRIANGLES as usize {
-                nodes[dst].first = lo as u32;
-                nodes[dst].count = (hi - lo) as u32;
-                continue;
-            }
-            let mid = slice.len() / 2;
-            slice.select_nth_unstable_by(mid, |&a, &b| {
-                centroids[a as usize][axis]
-                    .total_cmp(&centroids[b as usize][axis])
-                    .then(a.cmp(&b))
-            });
-            let child = nodes.len();
-            nodes[dst].first = child as u32;
-            nodes.push(blank);
-            nodes.push(blank);
-            stack.push((child + 1, lo + mid, hi, d + 1));
-            stack.push((child, lo, lo + mid, d + 1));
-        }
+        let ((nodes, depth), closed) = rayon::join(
+            || build_subtree(&mut order, 0, &centroids, &boxes),
+            || is_closed_cycle(mesh.vertex_count(), mesh.triangles()),
+        );
         let tris: Vec<[[f64; 3]; 3]> = order
             .iter()
             .map(|&f| mesh.face_corners(f as usize))
@@ -237,13 +227,13 @@ impl TriangleBvh {
         debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
         let mut out = TriangleBvh {
             nodes,
-            balls: Vec::new(),
-            expansions: Vec::new(),
+            far_field: OnceLock::new(),
             tris,
             faces,
             depth,
+            closed,
         };
-        out.refit();
+        out.refit_boxes();
         Ok(out)
     }
 
@@ -252,9 +242,44 @@ impl TriangleBvh {
         self.tris.len()
     }
 
-    /// Refits every node bottom-up (children come after their parent): exact
-    /// `f64` boxes, then the far-field centres, moments and radii.
-    fn refit(&mut self) {
+    /// Refits every node's exact `f64` box bottom-up (children come after
+    /// their parent).
+    fn refit_boxes(&mut self) {
+        for i in (0..self.nodes.len()).rev() {
+            let node = self.nodes[i];
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            if node.count > 0 {
+                let range = node.first as usize..(node.first + node.count) as usize;
+                for c in self.tris[range].iter().flatten() {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(c[k]);
+                        hi[k] = hi[k].max(c[k]);
+                    }
+                }
+            } else {
+                let l = node.first as usize;
+                for c in [l, l + 1] {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(self.nodes[c].min[k]);
+                        hi[k] = hi[k].max(self.nodes[c].max[k]);
+                    }
+                }
+            }
+            self.nodes[i].min = lo;
+            self.nodes[i].max = hi;
+        }
+    }
+
+    /// The far-field data of the winding number, built on first use: only
+    /// open surfaces and ambiguous inside tests need it, so a tree built
+    /// for closest points or closed-mesh inside tests never pays for it.
+    fn far_field(&self) -> &FarField {
+        self.far_field.get_or_init(|| self.compute_far_field())
+    }
+
+    /// The far-field centres, moments and radii of every node, bottom-up
+    /// (boxes already refit).
+    fn compute_far_field(&self) -> FarField {
         let count = self.nodes.len();
         let moments: Vec<TriangleMoments> = self.tris.iter().map(TriangleMoments::of).collect();
         let mut expansions = vec![Expansion::default(); count];
@@ -262,19 +287,11 @@ impl TriangleBvh {
         let mut areas = vec![0.0; count];
         for i in (0..count).rev() {
             let node = self.nodes[i];
-            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            let (lo, hi) = (node.min, node.max);
             let mut area = 0.0;
             let mut weighted = [0.0; 3];
             if node.count > 0 {
                 let range = node.first as usize..(node.first + node.count) as usize;
-                for t in &self.tris[range.clone()] {
-                    for c in t {
-                        for k in 0..3 {
-                            lo[k] = lo[k].min(c[k]);
-                            hi[k] = hi[k].max(c[k]);
-                        }
-                    }
-                }
                 for tm in &moments[range.clone()] {
                     area += tm.area;
                     for k in 0..3 {
@@ -305,8 +322,6 @@ impl TriangleBvh {
                 let l = node.first as usize;
                 for c in [l, l + 1] {
                     for k in 0..3 {
-                        lo[k] = lo[k].min(self.nodes[c].min[k]);
-                        hi[k] = hi[k].max(self.nodes[c].max[k]);
                         weighted[k] += areas[c] * centers[c][k];
                     }
                     area += areas[c];
@@ -336,8 +351,6 @@ impl TriangleBvh {
                 expansions[i] = e;
                 centers[i] = center;
             }
-            self.nodes[i].min = lo;
-            self.nodes[i].max = hi;
             areas[i] = area;
         }
         for e in &mut expansions {
@@ -378,7 +391,7 @@ impl TriangleBvh {
                 r2.sqrt().min(balls[0].max(balls[1]))
             };
         }
-        self.balls = centers
+        let balls = centers
             .iter()
             .zip(&radii)
             .map(|(&center, &r)| FarBall {
@@ -386,7 +399,7 @@ impl TriangleBvh {
                 limit2: (FAR_FIELD_RATIO * r) * (FAR_FIELD_RATIO * r),
             })
             .collect();
-        self.expansions = expansions;
+        FarField { balls, expansions }
     }
 
     /// The point of the surface closest to `p`, with its face and barycentric
@@ -421,7 +434,12 @@ impl TriangleBvh {
             let node = &self.nodes[cur as usize];
             if node.count > 0 {
                 for k in node.first..node.first + node.count {
-                    let (q, bary) = closest_point_on_triangle(p, self.tris[k as usize]);
+                    let t = &self.tris[k as usize];
+                    // The triangle's own box bounds its distance from below.
+                    if triangle_box_distance2(t, p) > best_d2 {
+                        continue;
+                    }
+                    let (q, bary) = closest_point_on_triangle(p, *t);
                     let e = sub(q, p);
                     let qd2 = dot(e, e);
                     if qd2 <= best_d2 {
@@ -590,15 +608,15 @@ impl TriangleBvh {
     /// triangle's signed solid angle Ω_f by Van Oosterom & Strackee (1983),
     /// see [`triangle_solid_angle`]. Evaluated hierarchically after Barill et
     /// al. 2018, "Fast winding numbers for soups and clouds", §3.2: a node
-    /// whose area-weighted centre p̃ is farther from `p` than β = 2 times its
+    /// whose area-weighted centre p̃ is farther from `p` than β = 2.5 times its
     /// radius r (the largest distance from p̃ to a corner of its triangles)
     /// contributes its order-2 Taylor expansion about p̃ (see `far_field`);
     /// every nearer node is opened, down to the exact Van Oosterom–Strackee
     /// sum over its triangles. So the result is **exact near the surface**:
-    /// every triangle within 2r of `p` for the r of each of its enclosing
-    /// nodes, in particular every triangle of every leaf within twice its own
+    /// every triangle within 2.5r of `p` for the r of each of its enclosing
+    /// nodes, in particular every triangle of every leaf within 2.5 times its own
     /// radius, is summed exactly; the far-field truncation error is measured up
-    /// to 2.1e-3 on the test shapes (tested at 5e-3) (`tests/bvh.rs`), far inside the ½ margin that
+    /// to 1.0e-3 on the test shapes (tested at 5e-3) (`tests/bvh.rs`), far inside the ½ margin that
     /// [`contains`](Self::contains) uses. [`winding_number_exact`] is the
     /// brute-force reference.
     pub fn winding_number(&self, p: [f64; 3]) -> f64 {
@@ -616,16 +634,17 @@ impl TriangleBvh {
     /// Σ_f Ω_f(p) by the hierarchical evaluation, with a traversal stack of
     /// at least `depth` entries.
     fn solid_angle_with(&self, p: [f64; 3], stack: &mut [u32]) -> f64 {
+        let far = self.far_field();
         let mut sum = 0.0;
         let mut sp = 0usize;
         let mut cur = 0u32;
         loop {
-            let ball = &self.balls[cur as usize];
+            let ball = &far.balls[cur as usize];
             let d = sub(ball.center, p);
             let dist2 = dot(d, d);
             let node = &self.nodes[cur as usize];
             if dist2 > ball.limit2 {
-                sum += far_field(&self.expansions[cur as usize], d, dist2);
+                sum += far_field(&far.expansions[cur as usize], d, dist2);
             } else if node.count > 0 {
                 for t in &self.tris[node.first as usize..(node.first + node.count) as usize] {
                     sum += triangle_solid_angle(p, *t);
@@ -644,12 +663,127 @@ impl TriangleBvh {
         }
     }
 
-    /// Whether `p` is inside the surface: [`winding_number`](Self::winding_number)
+    /// Whether `p` is inside the surface: its generalized winding number is
     /// ≥ ½ (Jacobson et al. 2013). `false` for a non-finite `p`. Robust to
     /// small holes and self-intersections; for an inward-oriented surface
     /// nothing is inside.
+    ///
+    /// For a **closed** surface (every edge run as often in each direction,
+    /// [`is_closed_cycle`]) the winding number at a point off the surface is
+    /// an integer, and it equals the signed number of crossings of any ray
+    /// from the point (+1 leaving through a face, −1 entering; the degree of
+    /// the surface around the point). So a closed mesh is tested by one ray
+    /// walk through the tree instead of a solid-angle sum: that gives the
+    /// exact winding number at the cost of a ray cast (≈ 30× less work than
+    /// the hierarchical sum on crane). The crossing predicate is the
+    /// orientation of the ray's line against each triangle edge, a triple
+    /// product whose sign flips exactly between the two faces of a shared
+    /// edge (no crack, no double count). Whenever a crossing is ambiguous —
+    /// the line passes within a relative 1e-10 of an edge or vertex, or the
+    /// point lies within that of a crossed face's plane — another direction
+    /// is tried (three in all), and after that the point is decided by the
+    /// hierarchical [`winding_number`](Self::winding_number), which is exact
+    /// near the surface. Open surfaces always use the winding number.
     pub fn contains(&self, p: [f64; 3]) -> bool {
+        if !p.iter().all(|c| c.is_finite()) {
+            return false;
+        }
+        if self.closed {
+            for dir in self.ray_directions(p).into_iter().take(3) {
+                if let Some(w) = self.signed_crossings(p, dir) {
+                    return w >= 1;
+                }
+            }
+        }
         self.winding_number(p) >= 0.5
+    }
+
+    /// The six axis directions, each slightly tilted off its axis (so that
+    /// the ray does not run along the grid lines of axis-aligned meshes),
+    /// nearest exit of the root box first: shorter rays open fewer nodes.
+    fn ray_directions(&self, p: [f64; 3]) -> [[f64; 3]; 6] {
+        let root = &self.nodes[0];
+        let mut exits = [(0.0f64, 0usize); 6];
+        for k in 0..3 {
+            exits[2 * k] = (root.max[k] - p[k], 2 * k);
+            exits[2 * k + 1] = (p[k] - root.min[k], 2 * k + 1);
+        }
+        exits.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Tilts with no simple ratio between them.
+        const TILT: [f64; 2] = [0.013_547_291_8, 0.021_861_503_7];
+        exits.map(|(_, i)| {
+            let (axis, sign) = (i / 2, if i % 2 == 0 { 1.0 } else { -1.0 });
+            let mut d = [0.0; 3];
+            d[axis] = sign;
+            d[(axis + 1) % 3] = TILT[0];
+            d[(axis + 2) % 3] = TILT[1];
+            d
+        })
+    }
+
+    /// Signed number of crossings of the ray `p + t·dir`, t > 0, with the
+    /// triangles (+1 where the ray leaves through the front of a face), or
+    /// `None` when a crossing is ambiguous (see [`contains`](Self::contains)).
+    fn signed_crossings(&self, p: [f64; 3], dir: [f64; 3]) -> Option<i64> {
+        let ray = Ray::new(p, dir, f64::INFINITY)?;
+        let mut count = 0i64;
+        let mut stack = [0u32; INLINE_STACK];
+        let mut heap_stack: Vec<u32> = Vec::new();
+        let deep = self.depth > INLINE_STACK;
+        let mut sp = 0usize;
+        let mut cur = 0u32;
+        if ray.box_entry(&self.nodes[0], f64::INFINITY).is_none() {
+            return Some(0);
+        }
+        loop {
+            let node = &self.nodes[cur as usize];
+            if node.count > 0 {
+                for t in &self.tris[node.first as usize..(node.first + node.count) as usize] {
+                    count += line_crossing(p, dir, t)? as i64;
+                }
+            } else {
+                let l = node.first;
+                let hit_l = ray
+                    .box_entry(&self.nodes[l as usize], f64::INFINITY)
+                    .is_some();
+                let hit_r = ray
+                    .box_entry(&self.nodes[l as usize + 1], f64::INFINITY)
+                    .is_some();
+                match (hit_l, hit_r) {
+                    (true, true) => {
+                        if deep {
+                            heap_stack.push(l + 1);
+                        } else {
+                            stack[sp] = l + 1;
+                            sp += 1;
+                        }
+                        cur = l;
+                        continue;
+                    }
+                    (true, false) => {
+                        cur = l;
+                        continue;
+                    }
+                    (false, true) => {
+                        cur = l + 1;
+                        continue;
+                    }
+                    (false, false) => {}
+                }
+            }
+            if deep {
+                match heap_stack.pop() {
+                    Some(n) => cur = n,
+                    None => return Some(count),
+                }
+            } else {
+                if sp == 0 {
+                    return Some(count);
+                }
+                sp -= 1;
+                cur = stack[sp];
+            }
+        }
     }
 
     /// [`contains`](Self::contains) for many points, in parallel (rayon); the
@@ -661,6 +795,315 @@ impl TriangleBvh {
             .map(|&p| self.contains(p))
             .collect()
     }
+}
+
+/// Subtrees with more faces than this are built in parallel (rayon::join).
+const PARALLEL_BUILD: usize = 2048;
+
+const BLANK: Node = Node {
+    min: [0.0; 3],
+    max: [0.0; 3],
+    first: 0,
+    count: 0,
+};
+
+/// Splits `order` (a node's faces) in two: binned SAH along the widest axis
+/// of the centroid box, or a median split where SAH finds no split.
+/// Returns the size of the left part.
+fn split_node(order: &mut [u32], centroids: &[[f64; 3]], boxes: &[([f64; 3], [f64; 3])]) -> usize {
+    let mut bmin = [f64::INFINITY; 3];
+    let mut bmax = [f64::NEG_INFINITY; 3];
+    for &f in order.iter() {
+        let c = centroids[f as usize];
+        for k in 0..3 {
+            bmin[k] = bmin[k].min(c[k]);
+            bmax[k] = bmax[k].max(c[k]);
+        }
+    }
+    let axis = (0..3)
+        .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
+        .unwrap_or(0);
+    let sah = if order.len() > SAH_MIN_FACES {
+        sah_partition(order, centroids, boxes, axis, bmin[axis], bmax[axis])
+    } else {
+        None
+    };
+    match sah {
+        Some(mid) => mid,
+        None => {
+            let mid = order.len() / 2;
+            order.select_nth_unstable_by(mid, |&a, &b| {
+                centroids[a as usize][axis]
+                    .total_cmp(&centroids[b as usize][axis])
+                    .then(a.cmp(&b))
+            });
+            mid
+        }
+    }
+}
+
+/// Builds the subtree over `order` (faces `offset..offset + order.len()` of
+/// the final leaf order), reordering `order` in place. Returns its nodes
+/// (root first, siblings adjacent, children after their parent; inner
+/// nodes' `first` local to this vector, leaves' `first` global) and its
+/// depth. Large subtrees build their two halves in parallel; the tree is the
+/// same whatever the thread count.
+fn build_subtree(
+    order: &mut [u32],
+    offset: usize,
+    centroids: &[[f64; 3]],
+    boxes: &[([f64; 3], [f64; 3])],
+) -> (Vec<Node>, usize) {
+    let m = order.len();
+    if m > PARALLEL_BUILD {
+        let mid = split_node(order, centroids, boxes);
+        let (left, right) = order.split_at_mut(mid);
+        let ((l, dl), (r, dr)) = rayon::join(
+            || build_subtree(left, offset, centroids, boxes),
+            || build_subtree(right, offset + mid, centroids, boxes),
+        );
+        // [root, left root, right root, left descendants, right descendants]
+        let mut nodes = Vec::with_capacity(l.len() + r.len() + 1);
+        let shift = |n: Node, base: usize| {
+            if n.count > 0 {
+                n
+            } else {
+                Node {
+                    first: (n.first as usize - 1 + base) as u32,
+                    ..n
+                }
+            }
+        };
+        let (lb, rb) = (3, 3 + l.len() - 1);
+        nodes.push(Node { first: 1, ..BLANK });
+        nodes.push(shift(l[0], lb));
+        nodes.push(shift(r[0], rb));
+        nodes.extend(l[1..].iter().map(|&n| shift(n, lb)));
+        nodes.extend(r[1..].iter().map(|&n| shift(n, rb)));
+        return (nodes, 1 + dl.max(dr));
+    }
+    let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
+    nodes.push(BLANK);
+    let mut depth = 0;
+    // (node, range of `order`, depth)
+    let mut stack = vec![(0usize, 0usize, m, 1usize)];
+    while let Some((dst, lo, hi, d)) = stack.pop() {
+        depth = depth.max(d);
+        if hi - lo <= MAX_LEAF_TRIANGLES as usize {
+            nodes[dst].first = (offset + lo) as u32;
+            nodes[dst].count = (hi - lo) as u32;
+            continue;
+        }
+        let mid = split_node(&mut order[lo..hi], centroids, boxes);
+        let child = nodes.len();
+        nodes[dst].first = child as u32;
+        nodes.push(BLANK);
+        nodes.push(BLANK);
+        stack.push((child + 1, lo + mid, hi, d + 1));
+        stack.push((child, lo, lo + mid, d + 1));
+    }
+    (nodes, depth)
+}
+
+/// Nodes of at most this many faces are split at the median.
+const SAH_MIN_FACES: usize = 256;
+
+/// Bins of the SAH split search.
+const SAH_BINS: usize = 16;
+
+/// Surface-area-heuristic split of `slice` (face indices) along `axis`,
+/// whose centroid coordinates span `[cmin, cmax]`: the centroids are put in
+/// [`SAH_BINS`] equal bins, and the plane between two bins that minimizes
+/// `A(left)·N(left) + A(right)·N(right)` (A the half surface area of each
+/// side's triangle boxes, N its face count) is chosen (MacDonald & Booth
+/// 1990, "Heuristics for ray tracing using space subdivision"; binned after
+/// Wald 2007, "On fast construction of SAH-based bounding volume
+/// hierarchies"). Partitions `slice` in place (left first, order
+/// deterministic) and returns the size of the left part, or `None` when
+/// every centroid falls in one bin.
+fn sah_partition(
+    slice: &mut [u32],
+    centroids: &[[f64; 3]],
+    boxes: &[([f64; 3], [f64; 3])],
+    axis: usize,
+    cmin: f64,
+    cmax: f64,
+) -> Option<usize> {
+    let extent = cmax - cmin;
+    if !(extent > 0.0) {
+        return None;
+    }
+    let scale = SAH_BINS as f64 / extent;
+    let bin_of =
+        |f: u32| (((centroids[f as usize][axis] - cmin) * scale) as usize).min(SAH_BINS - 1);
+    let mut count = [0usize; SAH_BINS];
+    let mut lo = [[f64::INFINITY; 3]; SAH_BINS];
+    let mut hi = [[f64::NEG_INFINITY; 3]; SAH_BINS];
+    for &f in slice.iter() {
+        let b = bin_of(f);
+        count[b] += 1;
+        let (bl, bh) = &boxes[f as usize];
+        for k in 0..3 {
+            lo[b][k] = lo[b][k].min(bl[k]);
+            hi[b][k] = hi[b][k].max(bh[k]);
+        }
+    }
+    let half_area = |l: &[f64; 3], h: &[f64; 3]| {
+        let d = [0, 1, 2].map(|k| (h[k] - l[k]).max(0.0));
+        d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+    };
+    // Right sweep: cost of bins i.. for every i.
+    let mut right = [0.0f64; SAH_BINS];
+    let (mut rl, mut rh, mut rn) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3], 0usize);
+    for i in (1..SAH_BINS).rev() {
+        for k in 0..3 {
+            rl[k] = rl[k].min(lo[i][k]);
+            rh[k] = rh[k].max(hi[i][k]);
+        }
+        rn += count[i];
+        right[i] = if rn > 0 {
+            half_area(&rl, &rh) * rn as f64
+        } else {
+            0.0
+        };
+    }
+    let (mut ll, mut lh, mut ln) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3], 0usize);
+    let mut best: Option<(f64, usize)> = None;
+    for i in 0..SAH_BINS - 1 {
+        for k in 0..3 {
+            ll[k] = ll[k].min(lo[i][k]);
+            lh[k] = lh[k].max(hi[i][k]);
+        }
+        ln += count[i];
+        if ln == 0 || ln == slice.len() {
+            continue;
+        }
+        let cost = half_area(&ll, &lh) * ln as f64 + right[i + 1];
+        if best.is_none_or(|(c, _)| cost < c) {
+            best = Some((cost, i));
+        }
+    }
+    let (_, split) = best?;
+    // In-place partition: bins 0..=split first.
+    let (mut a, mut b) = (0usize, slice.len());
+    while a < b {
+        if bin_of(slice[a]) <= split {
+            a += 1;
+        } else {
+            b -= 1;
+            slice.swap(a, b);
+        }
+    }
+    Some(a)
+}
+
+/// Relative size below which a crossing predicate counts as ambiguous.
+const CROSSING_TOLERANCE: f64 = 1e-10;
+
+/// How the ray `p + t·dir` (t > 0) meets triangle `t`: +1 when it crosses
+/// the face towards its front (`dir · n > 0`), −1 towards its back, 0 when
+/// it misses, `None` when that is ambiguous.
+///
+/// With a, b, c the corners relative to `p`, the ray's line passes through
+/// the triangle when the three edge orientations `dir · (a × b)`,
+/// `dir · (b × c)`, `dir · (c × a)` have one sign (their sum is `dir · n`,
+/// n = (b − a) × (c − a)), and the crossing is ahead of `p` when
+/// `a · (b × c)` (six times the signed volume of p and the face) has that
+/// sign too. A shared edge gets exactly opposite orientations in its two
+/// faces (the cross product of swapped floats is negated exactly), so a ray
+/// near an edge crosses exactly one of them; orientations within a relative
+/// [`CROSSING_TOLERANCE`] of 0 (the line grazes an edge or vertex), and a
+/// crossing with `p` that close to the face's plane, are reported as
+/// ambiguous instead.
+#[inline]
+fn line_crossing(p: [f64; 3], dir: [f64; 3], t: &[[f64; 3]; 3]) -> Option<i8> {
+    const TOL2: f64 = CROSSING_TOLERANCE * CROSSING_TOLERANCE;
+    let a = sub(t[0], p);
+    let b = sub(t[1], p);
+    let c = sub(t[2], p);
+    let bc = cross(b, c);
+    let s = [dot(dir, cross(a, b)), dot(dir, bc), dot(dir, cross(c, a))];
+    let (la2, lb2, lc2) = (dot(a, a), dot(b, b), dot(c, c));
+    let ld2 = dot(dir, dir);
+    // |s_i| > tol·|dir|·|u|·|v|, compared squared.
+    let bound = [la2 * lb2, lb2 * lc2, lc2 * la2].map(|x| TOL2 * ld2 * x);
+    let clear = [0, 1, 2].map(|i| s[i] * s[i] > bound[i]);
+    let clear_pos = (0..3).any(|i| clear[i] && s[i] > 0.0);
+    let clear_neg = (0..3).any(|i| clear[i] && s[i] < 0.0);
+    if clear_pos && clear_neg {
+        return Some(0);
+    }
+    if !(clear[0] && clear[1] && clear[2]) {
+        return None;
+    }
+    // The line crosses the triangle's interior, towards its front when
+    // dir · n = Σ s_i > 0.
+    let vol = dot(a, bc);
+    if vol * vol <= TOL2 * la2 * lb2 * lc2 {
+        return None;
+    }
+    let front = s[0] > 0.0;
+    Some(match (front, vol > 0.0) {
+        (true, true) => 1,
+        (false, false) => -1,
+        _ => 0,
+    })
+}
+
+/// Whether `triangles` form a closed 2-cycle: every undirected edge is run
+/// as many times from a to b as from b to a (a closed, consistently oriented
+/// surface satisfies this; so do several such surfaces, touching or
+/// intersecting). Sides joining a vertex to itself are ignored. Then the
+/// winding number is an integer off the surface and equals the signed ray
+/// crossing count (used by [`TriangleBvh::contains`]).
+pub fn is_closed_cycle(vertex_count: usize, triangles: &[[u32; 3]]) -> bool {
+    if triangles.is_empty() {
+        return false;
+    }
+    // Counting sort of the directed sides by their lower vertex, then the
+    // signed multiplicity of each edge within its bucket.
+    let mut start = vec![0u32; vertex_count + 1];
+    for t in triangles {
+        for i in 0..3 {
+            let (a, b) = (t[i], t[(i + 1) % 3]);
+            if a != b {
+                start[a.min(b) as usize + 1] += 1;
+            }
+        }
+    }
+    for v in 0..vertex_count {
+        start[v + 1] += start[v];
+    }
+    let mut fill = start.clone();
+    let mut sides = vec![0u64; start[vertex_count] as usize];
+    for t in triangles {
+        for i in 0..3 {
+            let (a, b) = (t[i], t[(i + 1) % 3]);
+            if a != b {
+                let lo = a.min(b) as usize;
+                // Upper vertex and direction in one key.
+                sides[fill[lo] as usize] = (a.max(b) as u64) << 1 | (a < b) as u64;
+                fill[lo] += 1;
+            }
+        }
+    }
+    for v in 0..vertex_count {
+        let bucket = &mut sides[start[v] as usize..start[v + 1] as usize];
+        bucket.sort_unstable();
+        let mut k = 0;
+        while k < bucket.len() {
+            let hi = bucket[k] >> 1;
+            let mut balance = 0i64;
+            while k < bucket.len() && bucket[k] >> 1 == hi {
+                balance += if bucket[k] & 1 == 1 { 1 } else { -1 };
+                k += 1;
+            }
+            if balance != 0 {
+                return false;
+            }
+        }
+    }
+    true
 }
 
 /// Order-2 far-field solid angle of a node seen from p, with r = p̃ − p
@@ -913,6 +1356,20 @@ impl Ray {
     }
 }
 
+/// Squared distance from `p` to the bounding box of triangle `t` (0 inside),
+/// a lower bound of its squared distance to the triangle.
+#[inline]
+fn triangle_box_distance2(t: &[[f64; 3]; 3], p: [f64; 3]) -> f64 {
+    let mut d2 = 0.0;
+    for k in 0..3 {
+        let lo = t[0][k].min(t[1][k]).min(t[2][k]);
+        let hi = t[0][k].max(t[1][k]).max(t[2][k]);
+        let d = (lo - p[k]).max(p[k] - hi).max(0.0);
+        d2 += d * d;
+    }
+    d2
+}
+
 /// Squared distance from `p` to `node`'s box (0 inside).
 fn box_distance2(node: &Node, p: [f64; 3]) -> f64 {
     let mut d2 = 0.0;
@@ -1011,6 +1468,44 @@ mod tests {
         assert_eq!(back, q);
         let (q, _) = closest_point_on_triangle([0.0, 5.0, 0.0], [[1.0; 3]; 3]);
         assert_eq!(q, [1.0; 3]);
+    }
+
+    #[test]
+    fn crossing_through_a_vertex_is_ambiguous_and_falls_back() {
+        // A tetrahedron whose apex is not a corner of its box, so a ray
+        // through the apex meets the box.
+        let m = TriMesh::new(
+            vec![
+                [0.0, 0.0, 0.0],
+                [2.0, 0.0, 0.0],
+                [0.0, 2.0, 0.0],
+                [0.5, 0.5, 2.0],
+            ],
+            tetra().triangles().to_vec(),
+        )
+        .unwrap();
+        let bvh = TriangleBvh::new(&m).unwrap();
+        assert!(bvh.closed);
+        // An inside point whose ray along a tried direction runs exactly
+        // through the apex: ambiguous, so another direction decides.
+        let d = bvh.ray_directions([1.5, 0.5, 1.9])[0];
+        let p = [0, 1, 2].map(|k| m.positions()[3][k] - d[k]);
+        assert_eq!(bvh.signed_crossings(p, d), None);
+        assert!((winding_number_exact(&m, p) - 1.0).abs() < 1e-9);
+        assert!(bvh.contains(p));
+        // Inside: +1 crossing; outside through the middle of two faces: 0.
+        assert_eq!(
+            bvh.signed_crossings([0.1, 0.2, 0.3], [1.0, 0.01, 0.02]),
+            Some(1)
+        );
+        assert_eq!(
+            bvh.signed_crossings([-1.0, 0.2, 0.3], [1.0, 0.01, 0.02]),
+            Some(0)
+        );
+        // An open mesh is not a closed cycle.
+        let open = TriMesh::new(m.positions().to_vec(), m.triangles()[1..].to_vec()).unwrap();
+        assert!(!is_closed_cycle(4, open.triangles()));
+        assert!(!TriangleBvh::new(&open).unwrap().closed);
     }
 
     #[test]
