@@ -43,7 +43,10 @@
 use crate::cage::{Cage, v3};
 use crate::weights::DenseWeights;
 use crate::{Error, Result};
+use cagecap_solve::multigrid::{Block, GridOperator, LANES, MIN_CUT, Multigrid};
 use glam::DVec3;
+
+const ZERO: Block = [0.0; LANES];
 use rayon::prelude::*;
 
 /// Parameters of [`harmonic_coordinates`] and [`biharmonic_coordinates`].
@@ -51,9 +54,15 @@ use rayon::prelude::*;
 pub struct GridOptions {
     /// Grid nodes along the cage's longest axis (cubic cells), 16 to 512.
     pub resolution: usize,
-    /// Relative residual at which CG stops, per cage vertex.
+    /// When the solve stops. Harmonic: the V-cycles stop once, at every
+    /// grid node, the partition of unity `|Σ_j w_j − 1|` and the linear
+    /// precision `‖Σ_j w_j c_j − x‖ / diag` (cage bounding-box diagonal) are
+    /// both within it (the cycles are the same linear map for every cage
+    /// vertex, so these sums are exactly the solves of the constant and the
+    /// coordinates; see the module docs). Biharmonic: relative residual of
+    /// CG, per cage vertex.
     pub tolerance: f64,
-    /// CG iteration limit.
+    /// Limit on V-cycles (harmonic) or CG iterations (biharmonic).
     pub max_iterations: usize,
 }
 
@@ -78,8 +87,17 @@ pub struct GridReport {
     pub unknowns: usize,
     /// CG iterations taken.
     pub iterations: usize,
-    /// Largest relative residual over the cage vertices at the end.
+    /// Largest relative residual `‖b − A w_j‖ / ‖b‖` over the cage vertices
+    /// at the end.
     pub residual: f64,
+    /// Harmonic: largest `|Σ_j w_j − 1|` over the grid nodes when the cycles
+    /// stopped (before the final clamp and renormalization); biharmonic: 0
+    /// (not measured).
+    pub partition_error: f64,
+    /// Harmonic: largest `‖Σ_j w_j c_j − x‖` over the grid nodes when the
+    /// cycles stopped, relative to the cage's bounding-box diagonal;
+    /// biharmonic: 0 (not measured).
+    pub linear_error: f64,
 }
 
 /// Border nodes around the cage's bounding box.
@@ -90,6 +108,22 @@ struct Grid {
     h: f64,
     dims: [usize; 3],
     inside: Vec<bool>,
+    /// Per axis `a`, the cage's crossings of every grid line along `a`,
+    /// sorted by the coordinate along `a`; line `(ib, ic)` over the other two
+    /// axes `b = a+1`, `c = a+2` (mod 3) is entry `ib + dims[b]·ic`.
+    lines: [Vec<Vec<Crossing>>; 3],
+}
+
+/// Where a grid line crosses the cage.
+#[derive(Debug, Clone, Copy)]
+struct Crossing {
+    /// Coordinate along the line's axis.
+    t: f64,
+    /// +1 entering the cage (going up the axis), −1 leaving it.
+    sign: i32,
+    /// The face's corners and the crossing's barycentric coordinates in them.
+    verts: [u32; 3],
+    bary: [f64; 3],
 }
 
 impl Grid {
@@ -102,6 +136,77 @@ impl Grid {
         let k = id / (self.dims[0] * self.dims[1]);
         self.origin + DVec3::new(i as f64, j as f64, k as f64) * self.h
     }
+}
+
+/// The crossings of the cage with every grid line along `axis`: exact
+/// scanline intersection with a watertight edge-function rule (an edge
+/// shared by two faces belongs to exactly one of them), so each line meets a
+/// closed cage an even number of times and the winding number along it is
+/// exact.
+fn scanlines(
+    cage: &Cage,
+    origin: DVec3,
+    h: f64,
+    dims: [usize; 3],
+    axis: usize,
+) -> Vec<Vec<Crossing>> {
+    let (a, b, c) = (axis, (axis + 1) % 3, (axis + 2) % 3);
+    let (nb, nc) = (dims[b], dims[c]);
+    let pos = cage.positions();
+    let mut rows: Vec<Vec<Crossing>> = vec![Vec::new(); nb * nc];
+    for t in cage.triangles() {
+        let [q0, q1, q2] = t.map(|i| v3(pos[i as usize]));
+        let area = (q1[b] - q0[b]) * (q2[c] - q0[c]) - (q1[c] - q0[c]) * (q2[b] - q0[b]);
+        if area == 0.0 {
+            continue;
+        }
+        // The outward normal's `a` component is the (b, c) area: > 0 exits.
+        let sign = if area > 0.0 { -1 } else { 1 };
+        let (p, verts) = if area > 0.0 {
+            ([q0, q1, q2], *t)
+        } else {
+            ([q0, q2, q1], [t[0], t[2], t[1]])
+        };
+        let lo = |x: usize, o: f64| {
+            (((p[0][x].min(p[1][x]).min(p[2][x]) - o) / h)
+                .ceil()
+                .max(0.0)) as usize
+        };
+        let hi = |x: usize, o: f64, n: usize| {
+            ((((p[0][x].max(p[1][x]).max(p[2][x]) - o) / h).floor()).max(-1.0) as i64)
+                .min(n as i64 - 1)
+        };
+        let (jlo, jhi) = (lo(b, origin[b]), hi(b, origin[b], nb));
+        let (klo, khi) = (lo(c, origin[c]), hi(c, origin[c], nc));
+        let area = area.abs();
+        for k in klo as i64..=khi {
+            for j in jlo as i64..=jhi {
+                let y = origin[b] + j as f64 * h;
+                let z = origin[c] + k as f64 * h;
+                let e = |p: DVec3, q: DVec3| -> Option<f64> {
+                    let v = (q[b] - p[b]) * (z - p[c]) - (q[c] - p[c]) * (y - p[b]);
+                    let (dy, dz) = (q[b] - p[b], q[c] - p[c]);
+                    let top_left = dy < 0.0 || (dy == 0.0 && dz > 0.0);
+                    (v > 0.0 || (v == 0.0 && top_left)).then_some(v)
+                };
+                let (Some(w0), Some(w1), Some(w2)) = (e(p[1], p[2]), e(p[2], p[0]), e(p[0], p[1]))
+                else {
+                    continue;
+                };
+                let bary = [w0 / area, w1 / area, w2 / area];
+                let t = bary[0] * p[0][a] + bary[1] * p[1][a] + bary[2] * p[2][a];
+                rows[j as usize + nb * k as usize].push(Crossing {
+                    t,
+                    sign,
+                    verts,
+                    bary,
+                });
+            }
+        }
+    }
+    rows.par_iter_mut()
+        .for_each(|r| r.sort_by(|x, y| x.t.total_cmp(&y.t)));
+    rows
 }
 
 fn build_grid(cage: &Cage, resolution: usize) -> Result<Grid> {
@@ -119,54 +224,21 @@ fn build_grid(cage: &Cage, resolution: usize) -> Result<Grid> {
     let origin = lo - DVec3::splat((PAD as f64 - 0.5) * h);
     let dims = [0, 1, 2].map(|a| (ext[a] / h).ceil() as usize + 2 * PAD);
     let total = dims[0] * dims[1] * dims[2];
-    // Scanline crossings along x for every (j, k) row.
-    let (nx, ny, nz) = (dims[0], dims[1], dims[2]);
-    let pos = cage.positions();
-    let mut rows: Vec<Vec<(f64, i32)>> = vec![Vec::new(); ny * nz];
-    for t in cage.triangles() {
-        let [a, b, c] = t.map(|i| v3(pos[i as usize]));
-        let area = (b.y - a.y) * (c.z - a.z) - (b.z - a.z) * (c.y - a.y);
-        if area == 0.0 {
-            continue;
-        }
-        // Outward normal's x component is the (y, z) area: > 0 exits.
-        let s = if area > 0.0 { -1 } else { 1 };
-        let (p0, p1, p2) = if area > 0.0 { (a, b, c) } else { (a, c, b) };
-        let jlo = (((p0.y.min(p1.y).min(p2.y) - origin.y) / h).ceil().max(0.0)) as usize;
-        let jhi = ((((p0.y.max(p1.y).max(p2.y) - origin.y) / h).floor()) as usize).min(ny - 1);
-        let klo = (((p0.z.min(p1.z).min(p2.z) - origin.z) / h).ceil().max(0.0)) as usize;
-        let khi = ((((p0.z.max(p1.z).max(p2.z) - origin.z) / h).floor()) as usize).min(nz - 1);
-        let area = area.abs();
-        for k in klo..=khi {
-            for j in jlo..=jhi {
-                let y = origin.y + j as f64 * h;
-                let z = origin.z + k as f64 * h;
-                let e = |p: DVec3, q: DVec3| -> Option<f64> {
-                    let v = (q.y - p.y) * (z - p.z) - (q.z - p.z) * (y - p.y);
-                    let (dy, dz) = (q.y - p.y, q.z - p.z);
-                    let top_left = dy < 0.0 || (dy == 0.0 && dz > 0.0);
-                    (v > 0.0 || (v == 0.0 && top_left)).then_some(v)
-                };
-                let (Some(w0), Some(w1), Some(w2)) = (e(p1, p2), e(p2, p0), e(p0, p1)) else {
-                    continue;
-                };
-                let x = (w0 * p0.x + w1 * p1.x + w2 * p2.x) / area;
-                rows[j + ny * k].push((x, s));
-            }
-        }
-    }
+    let lines = [0, 1, 2].map(|a| scanlines(cage, origin, h, dims, a));
+    // Inside: positive winding number along x, counting the crossings
+    // strictly before each node.
+    let nx = dims[0];
     let mut inside = vec![false; total];
     inside
         .par_chunks_mut(nx)
-        .zip(rows.par_iter_mut())
+        .zip(lines[0].par_iter())
         .for_each(|(line, cr)| {
-            cr.sort_by(|a, b| a.0.total_cmp(&b.0));
             let mut w = 0;
             let mut c = 0;
             for (i, cell) in line.iter_mut().enumerate() {
                 let x = origin.x + i as f64 * h;
-                while c < cr.len() && cr[c].0 < x {
-                    w += cr[c].1;
+                while c < cr.len() && cr[c].t < x {
+                    w += cr[c].sign;
                     c += 1;
                 }
                 *cell = w > 0;
@@ -177,6 +249,7 @@ fn build_grid(cage: &Cage, resolution: usize) -> Result<Grid> {
         h,
         dims,
         inside,
+        lines,
     })
 }
 
@@ -543,11 +616,441 @@ fn pcg(
     (max_it, worst)
 }
 
-/// Which coordinates to solve for.
-#[derive(Clone, Copy, PartialEq)]
-enum Order {
-    Harmonic,
-    Biharmonic,
+/// A cut side of an unknown node: the boundary at `theta` of a cell, on
+/// the cage face `verts` with barycentric coordinates `bary` (where the hat
+/// functions are `φ_verts[i] = bary[i]`).
+#[derive(Debug, Clone, Copy)]
+struct Cut {
+    unknown: u32,
+    theta: f32,
+    verts: [u32; 3],
+    bary: [f64; 3],
+}
+
+/// One term of a point's interpolation: a grid unknown's value, or the hat
+/// functions at a point of the cage.
+#[derive(Debug, Clone, Copy)]
+enum Term {
+    Node(u32),
+    Surface([u32; 3], [f64; 3]),
+}
+
+/// The embedded-boundary Laplacian of the cage's interior nodes (see the
+/// module docs and `cagecap_solve::multigrid`), its cuts, and how many sides
+/// needed the closest-point fallback.
+fn harmonic_operator(
+    grid: &Grid,
+    bvh: &cagecap_geom::bvh::TriangleBvh,
+    cage: &Cage,
+) -> (GridOperator, Vec<Cut>, Vec<u32>) {
+    let [nx, ny, _] = grid.dims;
+    let h = grid.h;
+    let mut index = vec![u32::MAX; grid.inside.len()];
+    let mut nodes = Vec::new();
+    for (id, &inside) in grid.inside.iter().enumerate() {
+        if inside {
+            index[id] = nodes.len() as u32;
+            nodes.push(id);
+        }
+    }
+    let tris = cage.triangles();
+    let per_node: Vec<([f32; 6], Vec<Cut>)> = nodes
+        .par_iter()
+        .enumerate()
+        .map(|(u, &id)| {
+            let c = [id % nx, (id / nx) % ny, id / (nx * ny)];
+            let mut sides = [0f32; 6];
+            let mut cuts = Vec::new();
+            for d in 0..6 {
+                let (a, up) = (d / 2, d % 2 == 1);
+                let (b, cc) = ((a + 1) % 3, (a + 2) % 3);
+                let line = &grid.lines[a][c[b] + grid.dims[b] * c[cc]];
+                let s = grid.origin[a] + c[a] as f64 * h;
+                // Crossings in [s, s + h) going up, [s − h, s) going down:
+                // exactly those that change the winding number between the
+                // node and its neighbour.
+                let hit = if up {
+                    let k = line.partition_point(|x| x.t < s);
+                    line.get(k).filter(|x| x.t < s + h).map(|x| (x, x.t - s))
+                } else {
+                    let k = line.partition_point(|x| x.t < s);
+                    k.checked_sub(1)
+                        .map(|k| &line[k])
+                        .filter(|x| x.t >= s - h)
+                        .map(|x| (x, s - x.t))
+                };
+                let stride = [1, nx, nx * ny][a];
+                let nb = if up { id + stride } else { id - stride };
+                let theta_of = |dist: f64| ((dist / h) as f32).clamp(MIN_CUT, 1.0);
+                match hit {
+                    Some((x, dist)) => {
+                        let theta = theta_of(dist);
+                        sides[d] = theta;
+                        cuts.push(Cut {
+                            unknown: u as u32,
+                            theta,
+                            verts: x.verts,
+                            bary: x.bary,
+                        });
+                    }
+                    None if index[nb] != u32::MAX => {}
+                    None => {
+                        // The neighbour is outside but its line reports no
+                        // crossing (a node within rounding of the cage):
+                        // the hat functions at its closest cage point, at
+                        // the neighbour.
+                        let q = grid.node(nb).to_array();
+                        let cp = bvh.closest_point(q).expect("cage BVH is not empty");
+                        sides[d] = 1.0;
+                        cuts.push(Cut {
+                            unknown: u as u32,
+                            theta: 1.0,
+                            verts: tris[cp.face as usize],
+                            bary: cp.bary,
+                        });
+                    }
+                }
+            }
+            (sides, cuts)
+        })
+        .collect();
+    let mut sides = Vec::with_capacity(nodes.len());
+    let mut cuts = Vec::new();
+    for (sd, c) in per_node {
+        sides.push(sd);
+        cuts.extend(c);
+    }
+    (
+        GridOperator {
+            dims: grid.dims,
+            nodes,
+            cuts: sides,
+        },
+        cuts,
+        index,
+    )
+}
+
+/// `(cell, face)` pairs, sorted, for every cell (by its lowest corner) that
+/// cage face `face` may meet: the face's plane passes within half a cell
+/// diagonal of the cell's centre and the cell is inside the face's bounding
+/// box. A segment inside a cell can only cross the faces listed for it.
+fn cells_near_cage(grid: &Grid, cage: &Cage) -> Vec<(u32, u32)> {
+    let [nx, ny, nz] = grid.dims;
+    let h = grid.h;
+    let pos = cage.positions();
+    let reach = 0.5 * 3f64.sqrt() * h * (1.0 + 1e-9) + 1e-12 * h;
+    let mut pairs: Vec<(u32, u32)> = cage
+        .triangles()
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(f, t)| {
+            let [a, b, c] = t.map(|i| v3(pos[i as usize]));
+            let n = (b - a).cross(c - a).normalize();
+            let lo = ((a.min(b).min(c) - grid.origin) / h).floor();
+            let hi = ((a.max(b).max(c) - grid.origin) / h).floor();
+            let r = |x: f64, n: usize| (x.max(0.0) as usize).min(n - 2);
+            let mut out = Vec::new();
+            for k in r(lo.z, nz)..=r(hi.z, nz) {
+                for j in r(lo.y, ny)..=r(hi.y, ny) {
+                    for i in r(lo.x, nx)..=r(hi.x, nx) {
+                        let centre = grid.origin
+                            + DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h;
+                        if n.dot(centre - a).abs() <= reach {
+                            out.push(((i + nx * (j + ny * k)) as u32, f as u32));
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    pairs.par_sort_unstable();
+    pairs
+}
+
+/// The cell (lowest corner) of point `p` and its trilinear coordinates.
+fn cell_of(grid: &Grid, p: [f64; 3]) -> ([usize; 3], DVec3) {
+    let [nx, ny, nz] = grid.dims;
+    let q = (v3(p) - grid.origin) / grid.h;
+    let base = q.floor();
+    let c = [
+        (base.x.max(0.0) as usize).min(nx - 2),
+        (base.y.max(0.0) as usize).min(ny - 2),
+        (base.z.max(0.0) as usize).min(nz - 2),
+    ];
+    (c, q - DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64))
+}
+
+/// How each point is interpolated: trilinearly from its cell's corners,
+/// except that a corner the segment from the point crosses the cage to
+/// reach is replaced by the crossing `Y = p + t (X − p)`, with weight
+/// `λ/t` (renormalized). The weights stay non-negative and still reproduce
+/// `p` (`Σ μ_k Y_k = p`), so linear precision and positivity carry over
+/// from the nodes and the boundary values.
+///
+/// Also decides exactly whether each point is inside the cage (the
+/// [`Error::NotEnclosed`] check): a point is on the side of its first
+/// corner (classified exactly by the scanlines) unless the segment to that
+/// corner crosses the cage, in which case the first face crossed says
+/// (leaving through it means inside); grazing or on-surface cases fall back
+/// to the exact winding number.
+fn interpolation_plan(
+    grid: &Grid,
+    bvh: &cagecap_geom::bvh::TriangleBvh,
+    cage: &Cage,
+    index: &[u32],
+    near: &[(u32, u32)],
+    points: &[[f64; 3]],
+) -> Result<Vec<Vec<(Term, f64)>>> {
+    let tris = cage.triangles();
+    let pos = cage.positions();
+    let exact_inside = |p: [f64; 3]| crate::cage::winding_number(pos, tris, p) > 0.5;
+    let plan: Vec<(Vec<(Term, f64)>, bool)> = points
+        .par_iter()
+        .with_min_len(64)
+        .map(|&p| {
+            if !p.iter().all(|c| c.is_finite()) {
+                return (Vec::new(), false);
+            }
+            let ([bi, bj, bk], f) = cell_of(grid, p);
+            let cell = grid.idx(bi, bj, bk);
+            let lo = near.partition_point(|e| (e.0 as usize) < cell);
+            let hi = lo + near[lo..].partition_point(|e| e.0 as usize == cell);
+            let faces = &near[lo..hi];
+            let mut terms = Vec::with_capacity(8);
+            let mut total = 0.0;
+            let mut inside = None;
+            for c in 0..8 {
+                let (di, dj, dk) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
+                let lambda = (if di == 1 { f.x } else { 1.0 - f.x })
+                    * (if dj == 1 { f.y } else { 1.0 - f.y })
+                    * (if dk == 1 { f.z } else { 1.0 - f.z });
+                if lambda <= 0.0 {
+                    continue;
+                }
+                let id = grid.idx(bi + di, bj + dj, bk + dk);
+                let u = index[id];
+                // First crossing of the segment p → corner (ties: lowest face).
+                let dir = (grid.node(id) - v3(p)).to_array();
+                let mut hit: Option<(f64, u32, [f64; 3])> = None;
+                for &(_, face) in faces {
+                    let t = tris[face as usize].map(|v| pos[v as usize]);
+                    if let Some((t, bary)) = cagecap_geom::bvh::ray_triangle_intersection(p, dir, t)
+                        && t <= 1.0
+                        && hit.is_none_or(|h| t < h.0)
+                    {
+                        hit = Some((t, face, bary));
+                    }
+                }
+                if inside.is_none() {
+                    inside = Some(match hit {
+                        None => u != u32::MAX,
+                        Some((t, face, _)) => {
+                            let [a, b, c] = tris[face as usize].map(|v| v3(pos[v as usize]));
+                            let n = (b - a).cross(c - a);
+                            let d = v3(dir);
+                            let cos = n.dot(d);
+                            if t <= 1e-12 || cos.abs() <= 1e-9 * n.length() * d.length() {
+                                exact_inside(p)
+                            } else {
+                                cos > 0.0
+                            }
+                        }
+                    });
+                }
+                let (term, w) = match hit {
+                    Some((t, face, bary)) if t <= 1e-12 => {
+                        // On the cage: the hat functions themselves.
+                        terms.clear();
+                        terms.push((Term::Surface(tris[face as usize], bary), 1.0));
+                        return (terms, exact_inside(p));
+                    }
+                    Some((t, face, bary)) => (Term::Surface(tris[face as usize], bary), lambda / t),
+                    None if u != u32::MAX => (Term::Node(u), lambda),
+                    None => {
+                        // An outside corner reached without a crossing
+                        // (within rounding of the cage): its closest point.
+                        let cp = bvh
+                            .closest_point(grid.node(id).to_array())
+                            .expect("cage BVH is not empty");
+                        (Term::Surface(tris[cp.face as usize], cp.bary), lambda)
+                    }
+                };
+                total += w;
+                terms.push((term, w));
+            }
+            for t in &mut terms {
+                t.1 /= total;
+            }
+            (terms, inside.unwrap_or_else(|| exact_inside(p)))
+        })
+        .collect();
+    let outside: Vec<usize> = plan
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, inside))| !inside)
+        .map(|(i, _)| i)
+        .collect();
+    if !outside.is_empty() {
+        return Err(Error::NotEnclosed {
+            outside,
+            total: points.len(),
+        });
+    }
+    Ok(plan.into_iter().map(|(terms, _)| terms).collect())
+}
+
+/// Harmonic coordinates on the grid (see the module docs): the operator,
+/// the cycle count decided on the partition-of-unity and linear-precision
+/// combinations, then every cage vertex, [`LANES`] at a time in parallel.
+fn harmonic_grid(
+    cage: &Cage,
+    points: &[[f64; 3]],
+    options: &GridOptions,
+) -> Result<(DenseWeights, GridReport)> {
+    let grid = build_grid(cage, options.resolution)?;
+    let bvh = cagecap_geom::bvh::TriangleBvh::new(cage.mesh())?;
+    let m = cage.vertex_count();
+    let (op, cuts, index) = harmonic_operator(&grid, &bvh, cage);
+    let nu = op.nodes.len();
+    let mg = Multigrid::new(&op).map_err(|e| Error::Invalid(format!("harmonic grid: {e}")))?;
+    let near = cells_near_cage(&grid, cage);
+    let plan = interpolation_plan(&grid, &bvh, cage, &index, &near, points)?;
+    // Cage vertices in grid units about the grid's centre (small values keep
+    // single precision accurate).
+    let centre = DVec3::new(
+        grid.dims[0] as f64 - 1.0,
+        grid.dims[1] as f64 - 1.0,
+        grid.dims[2] as f64 - 1.0,
+    ) * 0.5;
+    let local: Vec<DVec3> = cage
+        .positions()
+        .iter()
+        .map(|&p| (v3(p) - grid.origin) / grid.h - centre)
+        .collect();
+    let (lo, hi) = cagecap_geom::geometry::bounding_box(cage.positions());
+    let diag = (v3(hi) - v3(lo)).length() / grid.h;
+    // Combinations: lane 0 is Σ_j w_j = 1, lanes 1..4 are Σ_j w_j c_j = x.
+    let mut rhs = vec![ZERO; nu];
+    for cut in &cuts {
+        let y = cut
+            .verts
+            .iter()
+            .zip(cut.bary)
+            .fold(DVec3::ZERO, |acc, (&v, b)| acc + local[v as usize] * b);
+        let r = &mut rhs[cut.unknown as usize];
+        r[0] += 1.0 / cut.theta as f64;
+        for a in 0..3 {
+            r[1 + a] += y[a] / cut.theta as f64;
+        }
+    }
+    let [nx, ny, _] = grid.dims;
+    let exact: Vec<[f64; 3]> = op
+        .nodes
+        .iter()
+        .map(|&id| {
+            let c = DVec3::new(
+                (id % nx) as f64,
+                ((id / nx) % ny) as f64,
+                (id / (nx * ny)) as f64,
+            ) - centre;
+            c.to_array()
+        })
+        .collect();
+    let errors = |x: &[Block]| -> (f64, f64) {
+        let (mut pu, mut lin) = (0f64, 0f64);
+        for (xu, e) in x.iter().zip(&exact) {
+            pu = pu.max((xu[0] - 1.0).abs());
+            let d = (0..3)
+                .map(|a| (xu[1 + a] - e[a]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            lin = lin.max(d / diag);
+        }
+        (pu, lin)
+    };
+    let mut x = vec![ZERO; nu];
+    let mut last = (f64::INFINITY, f64::INFINITY);
+    let cycles = mg
+        .solve(&rhs, &mut x, options.max_iterations, &mut |k, x| {
+            let e = errors(x);
+            let met = e.0 <= options.tolerance && e.1 <= options.tolerance;
+            // Stop at the single-precision floor too: no cycle gains.
+            let stalled = k >= 2 && e.0.max(e.1) > 0.7 * last.0.max(last.1);
+            last = e;
+            met || stalled
+        })
+        .map_err(|e| Error::Invalid(format!("harmonic grid: {e}")))?;
+    let (partition_error, linear_error) = last;
+    let blocks = m.div_ceil(LANES);
+    let solved: Vec<(Vec<[f64; LANES]>, f64)> = (0..blocks)
+        .into_par_iter()
+        .map(|blk| {
+            let j0 = blk * LANES;
+            let mut rhs = vec![ZERO; nu];
+            for cut in &cuts {
+                for (&v, &b) in cut.verts.iter().zip(&cut.bary) {
+                    let lane = (v as usize).wrapping_sub(j0);
+                    if lane < LANES {
+                        rhs[cut.unknown as usize][lane] += b / cut.theta as f64;
+                    }
+                }
+            }
+            let mut x = vec![ZERO; nu];
+            mg.solve_cycles(&rhs, &mut x, cycles)?;
+            let residual = mg.relative_residual(&rhs, &x);
+            let vals = plan
+                .iter()
+                .map(|terms| {
+                    let mut out = [0f64; LANES];
+                    for &(t, w) in terms {
+                        match t {
+                            Term::Node(u) => {
+                                for (o, &v) in out.iter_mut().zip(&x[u as usize]) {
+                                    *o += w * v;
+                                }
+                            }
+                            Term::Surface(verts, bary) => {
+                                for (&v, &b) in verts.iter().zip(&bary) {
+                                    let lane = (v as usize).wrapping_sub(j0);
+                                    if lane < LANES {
+                                        out[lane] += w * b;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    out
+                })
+                .collect();
+            Ok((vals, residual))
+        })
+        .collect::<std::result::Result<_, cagecap_solve::Error>>()
+        .map_err(|e| Error::Invalid(format!("harmonic grid: {e}")))?;
+    let mut out = DenseWeights::zeros(points.len(), m);
+    let mut residual = 0f64;
+    for (blk, (vals, res)) in solved.iter().enumerate() {
+        residual = residual.max(*res);
+        let j0 = blk * LANES;
+        let width = LANES.min(m - j0);
+        for (row, v) in out.values.chunks_mut(m).zip(vals) {
+            row[j0..j0 + width].copy_from_slice(&v[..width]);
+        }
+    }
+    // Harmonic coordinates are non-negative and sum to one; the cycles leave
+    // them within the measured errors of that.
+    out.values.par_chunks_mut(m).for_each(clamp_row);
+    let report = GridReport {
+        dims: grid.dims,
+        spacing: grid.h,
+        unknowns: nu,
+        iterations: cycles,
+        residual,
+        partition_error,
+        linear_error,
+    };
+    Ok((out, report))
 }
 
 /// Harmonic coordinates (Joshi, Meyer, DeRose, Green, Sanocki, "Harmonic
@@ -560,7 +1063,8 @@ pub fn harmonic_coordinates(
     points: &[[f64; 3]],
     options: &GridOptions,
 ) -> Result<(DenseWeights, GridReport)> {
-    grid_coordinates(cage, points, options, Order::Harmonic)
+    check_options(options)?;
+    harmonic_grid(cage, points, options)
 }
 
 /// Biharmonic coordinates as used for registration (Savoye 2014 §4.3.4,
@@ -575,25 +1079,31 @@ pub fn biharmonic_coordinates(
     points: &[[f64; 3]],
     options: &GridOptions,
 ) -> Result<(DenseWeights, GridReport)> {
-    grid_coordinates(cage, points, options, Order::Biharmonic)
+    check_options(options)?;
+    crate::cage::require_enclosure(cage, points)?;
+    biharmonic_grid(cage, points, options)
 }
 
-fn grid_coordinates(
-    cage: &Cage,
-    points: &[[f64; 3]],
-    options: &GridOptions,
-    order: Order,
-) -> Result<(DenseWeights, GridReport)> {
+fn check_options(options: &GridOptions) -> Result<()> {
     if !(options.tolerance > 0.0) || options.max_iterations == 0 {
         return Err(Error::Invalid(
             "grid solve: tolerance and iteration limit must be positive".into(),
         ));
     }
-    crate::cage::require_enclosure(cage, points)?;
+    Ok(())
+}
+
+/// Biharmonic coordinates by multigrid-preconditioned CG on the normal
+/// equations of the bi-Laplacian rows (see the module docs).
+fn biharmonic_grid(
+    cage: &Cage,
+    points: &[[f64; 3]],
+    options: &GridOptions,
+) -> Result<(DenseWeights, GridReport)> {
     let grid = build_grid(cage, options.resolution)?;
     let h = grid.h;
     let m = cage.vertex_count();
-    let band = build_band(&grid, cage, if order == Order::Harmonic { 1 } else { 2 });
+    let band = build_band(&grid, cage, 2);
     let levels = hierarchy(&grid, &|id| grid.inside[id]);
     let fine = &levels[0];
     let nu = fine.coords.len();
@@ -625,143 +1135,119 @@ fn grid_coordinates(
     let node_id = |c: [u32; 3]| grid.idx(c[0] as usize, c[1] as usize, c[2] as usize);
     // Right-hand sides.
     let mut b = vec![0.0; nu * m];
-    match order {
-        Order::Harmonic => {
-            b.par_chunks_mut(m).enumerate().for_each(|(u, row)| {
-                for n in neighbors(node_id(fine.coords[u])).into_iter().flatten() {
-                    if !grid.inside[n] {
-                        for (o, &w) in row.iter_mut().zip(known(n).iter()) {
-                            *o += w;
-                        }
-                    }
-                }
-            });
+    {
+        // c = L_B g on the rows (inside nodes and outside nodes next to
+        // them); b = −A^T c, where A^T y at unknown U is
+        // 6 y_U − Σ_{6 neighbours} y_N (all neighbours of an inside node
+        // are rows).
+        let mut row_ids: Vec<usize> = Vec::new();
+        let mut row_of = std::collections::HashMap::new();
+        for &c in &fine.coords {
+            let id = node_id(c);
+            row_of.insert(id, row_ids.len());
+            row_ids.push(id);
         }
-        Order::Biharmonic => {
-            // c = L_B g on the rows (inside nodes and outside nodes next to
-            // them); b = −A^T c, where A^T y at unknown U is
-            // 6 y_U − Σ_{6 neighbours} y_N (all neighbours of an inside node
-            // are rows).
-            let mut row_ids: Vec<usize> = Vec::new();
-            let mut row_of = std::collections::HashMap::new();
-            for &c in &fine.coords {
-                let id = node_id(c);
-                row_of.insert(id, row_ids.len());
-                row_ids.push(id);
+        for &c in &fine.coords {
+            for n in neighbors(node_id(c)).into_iter().flatten() {
+                if !grid.inside[n] && !row_of.contains_key(&n) {
+                    row_of.insert(n, row_ids.len());
+                    row_ids.push(n);
+                }
             }
-            for &c in &fine.coords {
-                for n in neighbors(node_id(c)).into_iter().flatten() {
-                    if !grid.inside[n] && !row_of.contains_key(&n) {
-                        row_of.insert(n, row_ids.len());
-                        row_ids.push(n);
+        }
+        let cvals: Vec<Vec<f64>> = row_ids
+            .par_iter()
+            .map(|&id| {
+                let mut acc = vec![0.0; m];
+                if !grid.inside[id] {
+                    for (o, &w) in acc.iter_mut().zip(known(id).iter()) {
+                        *o += 6.0 * w;
+                    }
+                }
+                for n in neighbors(id).into_iter().flatten() {
+                    if !grid.inside[n] {
+                        for (o, &w) in acc.iter_mut().zip(known(n).iter()) {
+                            *o -= w;
+                        }
+                    }
+                }
+                acc
+            })
+            .collect();
+        b.par_chunks_mut(m).enumerate().for_each(|(u, row)| {
+            let id = node_id(fine.coords[u]);
+            for (o, &w) in row.iter_mut().zip(&cvals[row_of[&id]]) {
+                *o -= 6.0 * w;
+            }
+            for n in neighbors(id).into_iter().flatten() {
+                if let Some(&r) = row_of.get(&n) {
+                    for (o, &w) in row.iter_mut().zip(&cvals[r]) {
+                        *o += w;
                     }
                 }
             }
-            let cvals: Vec<Vec<f64>> = row_ids
-                .par_iter()
-                .map(|&id| {
-                    let mut acc = vec![0.0; m];
-                    if !grid.inside[id] {
-                        for (o, &w) in acc.iter_mut().zip(known(id).iter()) {
-                            *o += 6.0 * w;
+        });
+    }
+    let mut x = vec![0.0; nu * m];
+    let (iterations, residual) = {
+        // A^T A v: the Laplacian on the unknowns (zero elsewhere) gives
+        // A v on inside rows; outside rows get −Σ unknown neighbours.
+        let op = |v: &[f64], out: &mut [f64]| {
+            let mut inner = vec![0.0; v.len()];
+            apply_laplacian(fine, m, v, &mut inner);
+            // Outside rows contribute to (A^T y)_U through −y_R for each
+            // outside neighbour R of U, with y_R = −Σ_{unknown nbrs of R} v.
+            out.par_chunks_mut(CHUNK * m)
+                .enumerate()
+                .for_each(|(c, oc)| {
+                    for (r, orow) in oc.chunks_mut(m).enumerate() {
+                        let u = c * CHUNK + r;
+                        let iu = &inner[u * m..(u + 1) * m];
+                        for (o, &val) in orow.iter_mut().zip(iu) {
+                            *o = 6.0 * val;
                         }
-                    }
-                    for n in neighbors(id).into_iter().flatten() {
-                        if !grid.inside[n] {
-                            for (o, &w) in acc.iter_mut().zip(known(n).iter()) {
-                                *o -= w;
+                        for &nb in &fine.nbr[u] {
+                            if nb != u32::MAX {
+                                let inb = &inner[nb as usize * m..(nb as usize + 1) * m];
+                                for (o, &val) in orow.iter_mut().zip(inb) {
+                                    *o -= val;
+                                }
+                            }
+                        }
+                        let id = node_id(fine.coords[u]);
+                        for rn in neighbors(id).into_iter().flatten() {
+                            if grid.inside[rn] {
+                                continue;
+                            }
+                            // y_R = −Σ_{unknown neighbours N of R} v_N; A^T
+                            // adds −y_R.
+                            for nn in neighbors(rn).into_iter().flatten() {
+                                let ui = fine.index[nn];
+                                if ui != u32::MAX {
+                                    let vn = &v[ui as usize * m..(ui as usize + 1) * m];
+                                    for (o, &val) in orow.iter_mut().zip(vn) {
+                                        *o += val;
+                                    }
+                                }
                             }
                         }
                     }
-                    acc
-                })
-                .collect();
-            b.par_chunks_mut(m).enumerate().for_each(|(u, row)| {
-                let id = node_id(fine.coords[u]);
-                for (o, &w) in row.iter_mut().zip(&cvals[row_of[&id]]) {
-                    *o -= 6.0 * w;
-                }
-                for n in neighbors(id).into_iter().flatten() {
-                    if let Some(&r) = row_of.get(&n) {
-                        for (o, &w) in row.iter_mut().zip(&cvals[r]) {
-                            *o += w;
-                        }
-                    }
-                }
-            });
-        }
-    }
-    let mut x = vec![0.0; nu * m];
-    let (iterations, residual) = match order {
-        Order::Harmonic => pcg(
+                });
+        };
+        let pre = |r: &[f64], z: &mut [f64]| {
+            let mut t = vec![0.0; r.len()];
+            v_cycle(&levels, 0, m, r, &mut t);
+            v_cycle(&levels, 0, m, &t, z);
+        };
+        pcg(
             m,
             &b,
             &mut x,
-            &|v, out| apply_laplacian(fine, m, v, out),
-            &|r, z| v_cycle(&levels, 0, m, r, z),
+            &op,
+            &pre,
             options.tolerance,
             options.max_iterations,
-        ),
-        Order::Biharmonic => {
-            // A^T A v: the Laplacian on the unknowns (zero elsewhere) gives
-            // A v on inside rows; outside rows get −Σ unknown neighbours.
-            let op = |v: &[f64], out: &mut [f64]| {
-                let mut inner = vec![0.0; v.len()];
-                apply_laplacian(fine, m, v, &mut inner);
-                // Outside rows contribute to (A^T y)_U through −y_R for each
-                // outside neighbour R of U, with y_R = −Σ_{unknown nbrs of R} v.
-                out.par_chunks_mut(CHUNK * m)
-                    .enumerate()
-                    .for_each(|(c, oc)| {
-                        for (r, orow) in oc.chunks_mut(m).enumerate() {
-                            let u = c * CHUNK + r;
-                            let iu = &inner[u * m..(u + 1) * m];
-                            for (o, &val) in orow.iter_mut().zip(iu) {
-                                *o = 6.0 * val;
-                            }
-                            for &nb in &fine.nbr[u] {
-                                if nb != u32::MAX {
-                                    let inb = &inner[nb as usize * m..(nb as usize + 1) * m];
-                                    for (o, &val) in orow.iter_mut().zip(inb) {
-                                        *o -= val;
-                                    }
-                                }
-                            }
-                            let id = node_id(fine.coords[u]);
-                            for rn in neighbors(id).into_iter().flatten() {
-                                if grid.inside[rn] {
-                                    continue;
-                                }
-                                // y_R = −Σ_{unknown neighbours N of R} v_N; A^T
-                                // adds −y_R.
-                                for nn in neighbors(rn).into_iter().flatten() {
-                                    let ui = fine.index[nn];
-                                    if ui != u32::MAX {
-                                        let vn = &v[ui as usize * m..(ui as usize + 1) * m];
-                                        for (o, &val) in orow.iter_mut().zip(vn) {
-                                            *o += val;
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                    });
-            };
-            let pre = |r: &[f64], z: &mut [f64]| {
-                let mut t = vec![0.0; r.len()];
-                v_cycle(&levels, 0, m, r, &mut t);
-                v_cycle(&levels, 0, m, &t, z);
-            };
-            pcg(
-                m,
-                &b,
-                &mut x,
-                &op,
-                &pre,
-                options.tolerance,
-                options.max_iterations,
-            )
-        }
+        )
     };
     // Trilinear interpolation at the points.
     let mut out = DenseWeights::zeros(points.len(), m);
@@ -797,17 +1283,11 @@ fn grid_coordinates(
                     }
                 }
             }
-            if order == Order::Harmonic {
-                // Harmonic coordinates are non-negative: clamp what the
-                // extension of the boundary data and the solver leave below 0.
-                clamp_row(row);
-            } else {
-                // The solver leaves the row sums within its tolerance of 1.
-                let s: f64 = row.iter().sum();
-                if s != 0.0 {
-                    for v in row.iter_mut() {
-                        *v /= s;
-                    }
+            // The solver leaves the row sums within its tolerance of 1.
+            let s: f64 = row.iter().sum();
+            if s != 0.0 {
+                for v in row.iter_mut() {
+                    *v /= s;
                 }
             }
         });
@@ -817,6 +1297,8 @@ fn grid_coordinates(
         unknowns: nu,
         iterations,
         residual,
+        partition_error: 0.0,
+        linear_error: 0.0,
     };
     Ok((out, report))
 }
@@ -895,8 +1377,11 @@ mod tests {
         )
         .unwrap();
         assert!(rep.residual <= 1e-6, "{rep:?}");
-        let lp = check(&cage, &w, &pts, 0.05, true);
-        eprintln!("harmonic {rep:?} {lp}");
+        assert!(
+            rep.linear_error <= 1e-5 && rep.partition_error <= 1e-5,
+            "{rep:?}"
+        );
+        check(&cage, &w, &pts, 1e-6, true);
         let (w, rep) = biharmonic_coordinates(
             &cage,
             &pts,
@@ -908,5 +1393,57 @@ mod tests {
         .unwrap();
         assert!(rep.residual <= 1e-6, "{rep:?}");
         check(&cage, &w, &pts, 0.05, false);
+    }
+
+    /// The discretization error falls with resolution: weights at 20 and 40
+    /// nodes against 80 nodes, on a box cage with one corner pulled out (so
+    /// the coordinates are not trilinear).
+    #[test]
+    fn harmonic_converges_with_resolution() {
+        let mut mesh = box_cage([-1.0; 3], [1.0, 0.8, 0.6]);
+        let mut pos = mesh.positions().to_vec();
+        let far = (0..pos.len())
+            .max_by(|&a, &b| {
+                (pos[a][0] + pos[a][1] + pos[a][2]).total_cmp(&(pos[b][0] + pos[b][1] + pos[b][2]))
+            })
+            .unwrap();
+        pos[far] = [1.6, 1.3, 1.1];
+        mesh = cagecap_geom::TriMesh::new(pos, mesh.triangles().to_vec()).unwrap();
+        let (cage, _) = Cage::new(mesh).unwrap();
+        let pts: Vec<[f64; 3]> = (0..40)
+            .map(|i| {
+                let t = i as f64 / 40.0;
+                [
+                    -0.8 + 1.6 * t,
+                    -0.8 + 1.4 * (t * 7.0).fract(),
+                    -0.8 + 1.2 * (t * 3.0).fract(),
+                ]
+            })
+            .collect();
+        let at = |resolution| {
+            harmonic_coordinates(
+                &cage,
+                &pts,
+                &GridOptions {
+                    resolution,
+                    ..Default::default()
+                },
+            )
+            .unwrap()
+            .0
+        };
+        let (w20, w40, w80) = (at(20), at(40), at(80));
+        let dist = |a: &DenseWeights, b: &DenseWeights| {
+            a.values
+                .iter()
+                .zip(&b.values)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        let (e20, e40) = (dist(&w20, &w80), dist(&w40, &w80));
+        assert!(
+            e40 < 0.6 * e20,
+            "max weight error vs 80 nodes: {e20} at 20, {e40} at 40"
+        );
     }
 }

@@ -160,10 +160,11 @@ proptest! {
                     for k in 0..3 { p[k] += v * cage.positions()[j][k]; }
                 }
                 let e = ((p[0]-x[0]).powi(2) + (p[1]-x[1]).powi(2) + (p[2]-x[2]).powi(2)).sqrt();
-                // Discretization error at 24 nodes: the clamping of
-                // harmonic weights near cage corners; biharmonic is exact up
-                // to the solver tolerance.
-                let tol = if harmonic { 2e-2 } else { 1e-4 };
+                // Harmonic: the embedded-boundary operator reproduces linear
+                // functions exactly, so only the single-precision solve
+                // (≈1e-7) is left; biharmonic is exact up to the solver
+                // tolerance.
+                let tol = if harmonic { 1e-5 } else { 1e-4 };
                 prop_assert!(e <= tol * diag, "harmonic={} linear precision {} of diag", harmonic, e / diag);
             }
         }

@@ -22,6 +22,7 @@ mod error;
 pub mod grid;
 pub mod iterative;
 mod least_squares;
+pub mod multigrid;
 mod rows;
 mod symmetric;
 
