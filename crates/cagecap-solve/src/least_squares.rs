@@ -227,7 +227,8 @@ struct Columns {
 }
 
 enum Factor {
-    Dense(Mat<f64>),
+    /// Cholesky factor `L`, row-major `n × n` (lower triangle used).
+    Dense(Vec<f64>),
     Sparse {
         chol: SparseCholesky,
         normal: SymmetricMatrix,
@@ -250,6 +251,10 @@ pub struct Factorization {
     /// Per energy: (nrows, nnz) of its rows at factorization.
     shape: Vec<(usize, usize)>,
     factor: Factor,
+    /// Dense path: per energy, `A_eᵀ Γ_e` over the free unknowns
+    /// (`n_free × nrows_e`, column-major) for energies assembled densely, so
+    /// a new right-hand side is one matrix product.
+    dense_at: Vec<Option<Mat<f64>>>,
 }
 
 impl std::fmt::Debug for Factorization {
@@ -301,7 +306,8 @@ impl Factorization {
             columns: Vec::new(),
             weights: Vec::new(),
             shape: Vec::new(),
-            factor: Factor::Dense(Mat::zeros(0, 0)),
+            factor: Factor::Dense(Vec::new()),
+            dense_at: Vec::new(),
         };
         this.build(problem, dense, true)?;
         Ok(this)
@@ -382,15 +388,23 @@ impl Factorization {
             });
         }
         if nf == 0 {
-            self.factor = Factor::Dense(Mat::zeros(0, 0));
+            self.factor = Factor::Dense(Vec::new());
             return Ok(());
         }
         if dense {
-            let mut a = self.dense_normal(problem);
+            let (mut a, dense_at) = self.dense_normal(problem);
+            self.dense_at = dense_at;
             let diag: Vec<f64> = (0..nf).map(|i| a[(i, i)]).collect();
             dense_cholesky(&mut a, &diag).map_err(|e| self.name_pivot(e))?;
-            self.factor = Factor::Dense(a);
+            let mut l = vec![0.0; nf * nf];
+            for j in 0..nf {
+                for (i, &v) in a.col_as_slice(j).iter().enumerate().skip(j) {
+                    l[i * nf + j] = v;
+                }
+            }
+            self.factor = Factor::Dense(l);
         } else {
+            self.dense_at.clear();
             let normal = self.sparse_normal(problem);
             let result = match &mut self.factor {
                 Factor::Sparse { chol, normal: old }
@@ -466,41 +480,52 @@ impl Factorization {
         }
     }
 
-    /// Dense `N` (lower triangle filled): dense-ish energies through a blocked
-    /// symmetric rank-k update `N += (Γ^½A)ᵀ(Γ^½A)` (faer triangular matmul),
-    /// sparse ones by scattering each row's outer product.
-    fn dense_normal(&self, problem: &Problem) -> Mat<f64> {
+    /// Dense `N` (lower triangle filled) and, per energy assembled densely,
+    /// `A_eᵀ Γ_e`. Dense-ish energies (at least 64 rows, a quarter of the
+    /// entries filled): `H = A_eᵀ` and `G = H Γ_e` as `n_free × m` column-major
+    /// blocks (one contiguous column per row of `A_e`), then the symmetric
+    /// rank-k update `N += G Hᵀ`, lower triangle only (faer matmul, the
+    /// ~`m n²` flops at BLAS-3 speed). Sparse ones: each row's weighted outer
+    /// product scattered into the lower triangle.
+    fn dense_normal(&self, problem: &Problem) -> (Mat<f64>, Vec<Option<Mat<f64>>>) {
         let nf = self.free.len();
         let mut a = Mat::<f64>::zeros(nf, nf);
+        let par = if nf >= 512 { Par::rayon(0) } else { Par::Seq };
+        let mut dense_at = Vec::with_capacity(problem.energies.len());
         for (e, w) in problem.energies.iter().zip(&self.weights) {
             let m = e.rows.nrows();
             let nnz = e.rows.nnz();
             if m >= 64 && nnz * 4 >= m * nf {
-                // Row-scaled dense copy, column-major m × nf.
-                let mut s = Mat::<f64>::zeros(m, nf);
+                let mut h = Mat::<f64>::zeros(nf, m);
+                let mut g = Mat::<f64>::zeros(nf, m);
                 for k in 0..m {
-                    let sw = w[k].sqrt();
                     let (cs, vs) = e.rows.row(k);
+                    let hk = h.col_as_slice_mut(k);
                     for (&c, &v) in cs.iter().zip(vs) {
                         let f = self.slot[c as usize];
                         if f != u32::MAX {
-                            s[(k, f as usize)] += sw * v;
+                            hk[f as usize] += v;
                         }
+                    }
+                    let wk = w[k];
+                    for (gi, &hi) in g.col_as_slice_mut(k).iter_mut().zip(h.col_as_slice(k)) {
+                        *gi = wk * hi;
                     }
                 }
                 matmul(
                     a.as_mut(),
                     BlockStructure::TriangularLower,
                     Accum::Add,
-                    s.transpose(),
+                    g.as_ref(),
                     BlockStructure::Rectangular,
-                    s.as_ref(),
+                    h.transpose(),
                     BlockStructure::Rectangular,
                     1.0,
-                    Par::rayon(0),
+                    par,
                 );
+                dense_at.push(Some(g));
             } else {
-                let mut idx = Vec::new();
+                let mut idx: Vec<(usize, f64)> = Vec::new();
                 for k in 0..m {
                     if w[k] == 0.0 {
                         continue;
@@ -511,18 +536,20 @@ impl Factorization {
                         let f = self.slot[c as usize];
                         (f != u32::MAX).then_some((f as usize, v))
                     }));
-                    for &(i, vi) in &idx {
-                        let wv = w[k] * vi;
-                        for &(j, vj) in &idx {
-                            if j <= i {
-                                a[(i, j)] += wv * vj;
+                    for &(j, vj) in &idx {
+                        let wv = w[k] * vj;
+                        let col = a.col_as_slice_mut(j);
+                        for &(i, vi) in &idx {
+                            if i >= j {
+                                col[i] += wv * vi;
                             }
                         }
                     }
                 }
+                dense_at.push(None);
             }
         }
-        a
+        (a, dense_at)
     }
 
     /// Sparse `N` with both triangles, column by column in parallel; each
@@ -688,12 +715,17 @@ impl Factorization {
             .collect();
         let nf = self.free.len();
         let mut out = vec![0.0; nf * r];
+        let dense_at = |e: usize| self.dense_at.get(e).and_then(|g| g.as_ref());
         let fill = |j: usize, o: &mut [f64]| {
-            for ((t, cs), (w, cb)) in targets
+            for (e, ((t, cs), (w, cb))) in targets
                 .iter()
                 .zip(&self.columns)
                 .zip(self.weights.iter().zip(&corrected))
+                .enumerate()
             {
+                if dense_at(e).is_some() {
+                    continue;
+                }
                 let b = cb.as_deref().unwrap_or(t);
                 for p in cs.ptr[j]..cs.ptr[j + 1] {
                     let k = cs.row[p] as usize;
@@ -705,7 +737,14 @@ impl Factorization {
                 }
             }
         };
-        let work: usize = self.columns.iter().map(|c| c.row.len()).sum::<usize>() * r;
+        let work: usize = self
+            .columns
+            .iter()
+            .enumerate()
+            .filter(|(e, _)| dense_at(*e).is_none())
+            .map(|(_, c)| c.row.len())
+            .sum::<usize>()
+            * r;
         if work > 200_000 {
             out.par_chunks_mut(r)
                 .enumerate()
@@ -714,6 +753,21 @@ impl Factorization {
         } else {
             for (j, o) in out.chunks_mut(r).enumerate() {
                 fill(j, o);
+            }
+        }
+        // Densely assembled energies: out += (A_eᵀ Γ_e) B_e, one product.
+        for (e, (t, cb)) in targets.iter().zip(&corrected).enumerate() {
+            if let Some(g) = dense_at(e) {
+                let b = cb.as_deref().unwrap_or(t);
+                let m = g.ncols();
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_row_major_slice_mut(&mut out, nf, r),
+                    Accum::Add,
+                    g.as_ref(),
+                    faer::MatRef::from_row_major_slice(b, m, r),
+                    1.0,
+                    Par::Seq,
+                );
             }
         }
         Ok(out)
@@ -735,22 +789,7 @@ impl Factorization {
         }
         match &self.factor {
             Factor::Dense(l) => {
-                let mut b = Mat::<f64>::from_fn(nf, r, |i, c| rhs[i * r + c]);
-                faer::linalg::triangular_solve::solve_lower_triangular_in_place(
-                    l.as_ref(),
-                    b.as_mut(),
-                    Par::Seq,
-                );
-                faer::linalg::triangular_solve::solve_upper_triangular_in_place(
-                    l.transpose(),
-                    b.as_mut(),
-                    Par::Seq,
-                );
-                for i in 0..nf {
-                    for c in 0..r {
-                        rhs[i * r + c] = b[(i, c)];
-                    }
-                }
+                dense_solve_in_place(l, nf, r, rhs);
                 check_finite(rhs)
             }
             Factor::Sparse { chol, normal } => {
@@ -808,6 +847,53 @@ impl Factorization {
     }
 }
 
+/// `x = (L Lᵀ)⁻¹ b` for `L` row-major `n × n` lower triangular and `b`
+/// (`n × r` row-major, overwritten): forward substitution by rows (dot
+/// products along a row of `L`), back substitution by columns of `Lᵀ`
+/// (axpys along the same rows), each right-hand side contiguous.
+fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
+    let mut y = vec![0.0; n * r];
+    for c in 0..r {
+        let yc = &mut y[c * n..(c + 1) * n];
+        for (i, v) in yc.iter_mut().enumerate() {
+            *v = b[i * r + c];
+        }
+        for i in 0..n {
+            let row = &l[i * n..i * n + i];
+            let s = dot(row, &yc[..i]);
+            yc[i] = (yc[i] - s) / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let xi = yc[i] / l[i * n + i];
+            yc[i] = xi;
+            let row = &l[i * n..i * n + i];
+            for (v, &lik) in yc[..i].iter_mut().zip(row) {
+                *v -= lik * xi;
+            }
+        }
+        for (i, v) in yc.iter().enumerate() {
+            b[i * r + c] = *v;
+        }
+    }
+}
+
+/// `Σ a_i b_i` with eight independent partial sums (vectorizes).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s = acc.iter().sum::<f64>();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
 /// In-place dense Cholesky of the lower triangle of `a`; a pivot that is
 /// non-positive is [`Error::NotPositiveDefinite`], one that is positive but
 /// negligible against its diagonal (rank deficiency hidden by rounding) is
@@ -818,7 +904,7 @@ fn dense_cholesky(a: &mut Mat<f64>, diag: &[f64]) -> Result<()> {
         LltError, cholesky_in_place, cholesky_in_place_scratch,
     };
     let n = a.nrows();
-    let par = if n >= 128 { Par::rayon(0) } else { Par::Seq };
+    let par = if n >= 512 { Par::rayon(0) } else { Par::Seq };
     let mut mem = MemBuffer::try_new(cholesky_in_place_scratch::<f64>(n, par, Default::default()))
         .map_err(|_| Error::OutOfMemory)?;
     cholesky_in_place(
