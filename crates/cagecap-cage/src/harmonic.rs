@@ -1,44 +1,51 @@
-//! Harmonic and biharmonic coordinates on a regular grid, solved for all
-//! cage vertices at once by multigrid-preconditioned conjugate gradients.
+//! Harmonic and biharmonic coordinates on a regular grid, for all cage
+//! vertices at once.
 //!
-//! ## Discretization
-//! The grid has cubic cells, `resolution` nodes along the cage's longest
-//! axis plus a border. Nodes are classified inside/outside by exact
-//! scanline crossing counts along x (a watertight edge-function rule decides
-//! rays through edges and vertices), so classification is as fast as one
-//! row of triangle tests per grid row. Inside nodes are the unknowns; every
-//! outside node within `√3·h` of the cage (`2√3·h` for biharmonic) is a
-//! Dirichlet node whose value for cage vertex `j` is the piecewise-linear
-//! hat function `φ_j` at its closest point on the cage surface (Joshi et al.
-//! 2007). Harmonic: the 7-point Laplacian `6u_P − Σ u_N = 0` at inside nodes.
-//! Biharmonic (Savoye 2014 §4.3.4): minimize `Σ_R (L u)_R²` over the rows
-//! `R` = inside nodes and the outside nodes next to them, i.e. the normal
-//! equations `Lᵀ L u = −Lᵀ L g`.
+//! ## Grid
+//! Cubic cells, `resolution` nodes along the cage's longest axis plus a
+//! border. The cage's crossings of every grid line along each axis are
+//! computed exactly by scanlines (a watertight edge-function rule decides
+//! lines through edges and vertices), with the face and the barycentric
+//! coordinates of each crossing; a node is inside when the winding number
+//! along its x line is positive.
 //!
-//! Template points are trilinearly interpolated from their cell's corners.
-//! Both coordinate kinds sum to one (constants solve both systems exactly);
-//! harmonic ones are non-negative (discrete maximum principle; the solver's
-//! last residual is clamped away and rows renormalized). Linear precision
-//! holds up to the discretization error, `O(h)` near the cage where the
-//! closest-point boundary values differ from the node positions (measured in
-//! the tests).
+//! ## Harmonic (Joshi et al. 2007; Savoye 2014 §3.3.2)
+//! `Δ w_j = 0` inside, `w_j = φ_j` (the piecewise-linear hat function of
+//! cage vertex `j`) on the cage. Inside nodes are the unknowns. Along each
+//! axis a node is either connected to its neighbour or, when the cage
+//! crosses the edge between them at `θ·h`, takes the boundary value there,
+//! `φ_j` at that exact cage point, through the ghost value extrapolated
+//! linearly (Gibou et al. 2002): per side `u₀ − u_n` or `(u₀ − φ_j)/θ`. This
+//! operator is symmetric, an M-matrix (so `0 ≤ w_j ≤ 1` and `Σ_j w_j = 1`
+//! exactly for the exact discrete solution) and exact for linear functions:
+//! with `Σ_j φ_j c_j = x` on the cage, `Σ_j w_j c_j = x` at every node. The
+//! remaining error is the `O(h²)` distance to the continuous harmonic
+//! functions, not linear precision. It is solved by
+//! `cagecap_solve::multigrid` (matrix-free V-cycles, 16 cage vertices per
+//! block, blocks in parallel). The cycles are one linear map for all
+//! right-hand sides, so the count is decided on the combinations whose
+//! exact solution is known, the constant (partition of unity) and x, y, z
+//! (linear precision): [`GridOptions::tolerance`] bounds both errors at
+//! every node, and [`GridReport`] gives the values reached.
 //!
-//! ## Solver
-//! Why multigrid-preconditioned CG inside this crate rather than a sparse
-//! Cholesky of cagecap-solve: a factorization of the 3-D grid Laplacian
-//! fills in like `n^{4/3}` and costs `O(n²)`, which at 128³ and 256³ is
-//! minutes and gigabytes (SciPy's `splu` needs 22.5 s at 128 and 12 GB at
-//! 192), while one V-cycle costs `O(n)` per right-hand side and CG with it
-//! converges in a few tens of iterations independently of the resolution.
-//! All right-hand sides share the operator, so vectors are stored node-major
-//! with the cage vertices contiguous (`u[node·m + j]`) and every stencil
-//! operation is a streaming loop over `m` values; CG keeps separate scalars
-//! per right-hand side. The V-cycle re-discretizes the 7-point operator on
-//! coarser grids (a coarse node is unknown when the coincident fine node
-//! is), uses two weighted-Jacobi sweeps before and after the coarse
-//! correction (symmetric, so a valid CG preconditioner), trilinear
-//! prolongation and its transpose for restriction. The biharmonic system is
-//! preconditioned by two V-cycles (`Lᵀ L ≈ L²`).
+//! Points are interpolated trilinearly from their cell's corners, except
+//! that a corner across the cage from the point is replaced by the point
+//! where the segment to it crosses the cage (value `φ_j` there, weight
+//! `λ/t`, renormalized), which keeps the weights non-negative and linear
+//! precision exact. The same crossings decide, exactly, that every point is
+//! inside the cage.
+//!
+//! ## Biharmonic (Savoye 2014 §4.3.4)
+//! Minimize `Σ_R (L u)_R²` over the rows `R` = inside nodes and the outside
+//! nodes next to them (7-point `L`), with Dirichlet values on two layers of
+//! outside nodes from mean value coordinates (on the cage surface MVC equal
+//! the hat functions' interpolation; they extend them smoothly and
+//! linearly exactly): the normal equations `Lᵀ L u = −Lᵀ L g`, solved by CG
+//! preconditioned with two V-cycles of a Jacobi-smoothed multigrid on the
+//! 7-point operator (`Lᵀ L ≈ L²`). They sum to one and reproduce linear
+//! functions up to the solver tolerance but, unlike harmonic ones, may be
+//! slightly negative. This path has not been moved to the embedded-boundary
+//! operator and the single-precision multigrid yet; it is the slower one.
 
 use crate::cage::{Cage, v3};
 use crate::weights::DenseWeights;

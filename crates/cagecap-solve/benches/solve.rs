@@ -6,12 +6,16 @@
 //!   (or the top 16 per row), plus a cage Laplacian energy (β = 0.1);
 //! - `harmonic/*`: 7-point grid Laplacian of the ball inscribed in an s³
 //!   grid (s = 60: ≈ 97 000 interior unknowns, the size of crane's
-//!   harmonic-coordinate system at 128 nodes), 141 right-hand sides.
+//!   harmonic-coordinate system at 128 nodes), 141 right-hand sides, by
+//!   sparse Cholesky (`factor_solve_141`) and by the matrix-free multigrid
+//!   (`multigrid_141`, to a relative residual of 1e-8).
 //!   `CAGECAP_BENCH_GRID=<s>` changes the size for scaling runs.
 
 use cagecap_solve::grid::{GridLaplacian, grid_laplacian};
+use cagecap_solve::multigrid::{Block, GridOperator, LANES, Multigrid};
 use cagecap_solve::{Energy, Factorization, Method, Problem, SparseCholesky, SparseRows};
 use criterion::{Criterion, criterion_group, criterion_main};
+use rayon::prelude::*;
 use std::hint::black_box;
 
 const N: usize = 141;
@@ -139,6 +143,62 @@ fn harmonic(c: &mut Criterion) {
             let mut x = rhs.clone();
             chol.solve_columns_in_place(&mut x, r).unwrap();
             x
+        })
+    });
+    // The identical system through the matrix-free multigrid: the ball's
+    // nodes, every side to a node outside the ball cut at θ = 1 (the plain
+    // 7-point Dirichlet stencil), the same 141 right-hand sides, solved to a
+    // relative residual of 1e-8 per right-hand side (build included).
+    let op = GridOperator {
+        dims: grid.dims,
+        nodes: grid.nodes.clone(),
+        cuts: grid
+            .nodes
+            .iter()
+            .map(|&node| {
+                let strides = [1, s, s * s];
+                let mut c = [0f32; 6];
+                for (d, cd) in c.iter_mut().enumerate() {
+                    let st = strides[d / 2];
+                    let nb = if d % 2 == 1 { node + st } else { node - st };
+                    if grid.index[nb] == u32::MAX {
+                        *cd = 1.0;
+                    }
+                }
+                c
+            })
+            .collect(),
+    };
+    let blocks: Vec<Vec<Block>> = (0..r.div_ceil(LANES))
+        .map(|blk| {
+            (0..a.n)
+                .map(|i| {
+                    let mut v = [0.0; LANES];
+                    for (l, vl) in v.iter_mut().enumerate() {
+                        let col = blk * LANES + l;
+                        if col < r {
+                            *vl = rhs[col * a.n + i];
+                        }
+                    }
+                    v
+                })
+                .collect()
+        })
+        .collect();
+    g.bench_function("multigrid_141", |b| {
+        b.iter(|| {
+            let mg = Multigrid::new(black_box(&op)).unwrap();
+            blocks
+                .par_iter()
+                .map(|rhs| {
+                    let mut x = vec![[0.0; LANES]; rhs.len()];
+                    mg.solve(rhs, &mut x, 40, &mut |_, x| {
+                        mg.relative_residual(rhs, x) <= 1e-8
+                    })
+                    .unwrap();
+                    x
+                })
+                .collect::<Vec<_>>()
         })
     });
     g.finish();

@@ -210,7 +210,13 @@ pub enum Method {
 }
 
 /// Free unknowns up to which [`Method::Auto`] picks the dense path.
-pub const DENSE_LIMIT: usize = 500;
+///
+/// Measured (CPU time, one thread) on cage-like stacks, 4n data rows of k
+/// weights plus a ring Laplacian: the dense factorization is faster up to
+/// n ≈ 1 000 (k = 8: 8.3 vs 13.8 ms at 800, 73 vs 36 ms at 1 600; k = 16:
+/// faster still at 1 600) and a dense solve up to n ≈ 600 (k = 8) to
+/// 1 100 (k = 16); 800 sits between the two crossovers.
+pub const DENSE_LIMIT: usize = 800;
 
 /// An energy's rows restricted to the free unknowns, by column (CSC), plus
 /// the entries on fixed unknowns (moved to the right-hand side).
