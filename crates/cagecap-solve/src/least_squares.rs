@@ -257,10 +257,16 @@ pub struct Factorization {
     /// Per energy: (nrows, nnz) of its rows at factorization.
     shape: Vec<(usize, usize)>,
     factor: Factor,
-    /// Dense path: per energy, `A_eᵀ Γ_e` over the free unknowns
-    /// (`n_free × nrows_e`, column-major) for energies assembled densely, so
-    /// a new right-hand side is one matrix product.
-    dense_at: Vec<Option<Mat<f64>>>,
+    /// Dense path: per energy assembled densely, its scaled transpose, so a
+    /// new right-hand side is one matrix product.
+    dense_at: Vec<Option<DenseRows>>,
+}
+
+/// `S = A_eᵀ Γ_e^½` over the free unknowns (`n_free × nrows_e`,
+/// column-major) and `Γ_e^½`: `A_eᵀ Γ_e B = S (Γ_e^½ B)`.
+struct DenseRows {
+    st: Mat<f64>,
+    sw: Vec<f64>,
 }
 
 impl std::fmt::Debug for Factorization {
@@ -357,7 +363,7 @@ impl Factorization {
         self.columns = problem
             .energies
             .iter()
-            .map(|e| self.columns_of(&e.rows))
+            .map(|e| self.columns_of(&e.rows, !(dense && dense_rows(e, nf))))
             .collect();
         self.weights = problem
             .energies
@@ -443,7 +449,10 @@ impl Factorization {
         }
     }
 
-    fn columns_of(&self, rows: &SparseRows) -> Columns {
+    /// The rows' CSC over the free unknowns and their entries on fixed
+    /// ones; with `transpose` false only the latter (the energy is assembled
+    /// densely and never read by column).
+    fn columns_of(&self, rows: &SparseRows, transpose: bool) -> Columns {
         let nf = self.free.len();
         let mut count = vec![0usize; nf + 1];
         let mut fixed = Vec::new();
@@ -457,6 +466,14 @@ impl Factorization {
                     count[s as usize + 1] += 1;
                 }
             }
+        }
+        if !transpose {
+            return Columns {
+                ptr: vec![0; nf + 1],
+                row: Vec::new(),
+                val: Vec::new(),
+                fixed,
+            };
         }
         for i in 0..nf {
             count[i + 1] += count[i];
@@ -487,49 +504,44 @@ impl Factorization {
     }
 
     /// Dense `N` (lower triangle filled) and, per energy assembled densely,
-    /// `A_eᵀ Γ_e`. Dense-ish energies (at least 64 rows, a quarter of the
-    /// entries filled): `H = A_eᵀ` and `G = H Γ_e` as `n_free × m` column-major
-    /// blocks (one contiguous column per row of `A_e`), then the symmetric
-    /// rank-k update `N += G Hᵀ`, lower triangle only (faer matmul, the
-    /// ~`m n²` flops at BLAS-3 speed). Sparse ones: each row's weighted outer
-    /// product scattered into the lower triangle.
-    fn dense_normal(&self, problem: &Problem) -> (Mat<f64>, Vec<Option<Mat<f64>>>) {
+    /// `S_e = A_eᵀ Γ_e^½` with `Γ_e^½`. Dense-ish energies ([`dense_rows`]):
+    /// `S` as an `n_free × m` column-major block (one contiguous column per
+    /// row of `A_e`), then the symmetric rank-k update `N += S Sᵀ`, lower
+    /// triangle only (faer matmul, the ~`m n²` flops at BLAS-3 speed).
+    /// Sparse ones: each row's weighted outer product scattered into the
+    /// lower triangle.
+    fn dense_normal(&self, problem: &Problem) -> (Mat<f64>, Vec<Option<DenseRows>>) {
         let nf = self.free.len();
         let mut a = Mat::<f64>::zeros(nf, nf);
         let par = if nf >= 512 { Par::rayon(0) } else { Par::Seq };
         let mut dense_at = Vec::with_capacity(problem.energies.len());
         for (e, w) in problem.energies.iter().zip(&self.weights) {
             let m = e.rows.nrows();
-            let nnz = e.rows.nnz();
-            if m >= 64 && nnz * 4 >= m * nf {
-                let mut h = Mat::<f64>::zeros(nf, m);
-                let mut g = Mat::<f64>::zeros(nf, m);
+            if dense_rows(e, nf) {
+                let sw: Vec<f64> = w.iter().map(|v| v.sqrt()).collect();
+                let mut st = Mat::<f64>::zeros(nf, m);
                 for k in 0..m {
                     let (cs, vs) = e.rows.row(k);
-                    let hk = h.col_as_slice_mut(k);
+                    let sk = st.col_as_slice_mut(k);
                     for (&c, &v) in cs.iter().zip(vs) {
                         let f = self.slot[c as usize];
                         if f != u32::MAX {
-                            hk[f as usize] += v;
+                            sk[f as usize] += sw[k] * v;
                         }
-                    }
-                    let wk = w[k];
-                    for (gi, &hi) in g.col_as_slice_mut(k).iter_mut().zip(h.col_as_slice(k)) {
-                        *gi = wk * hi;
                     }
                 }
                 matmul(
                     a.as_mut(),
                     BlockStructure::TriangularLower,
                     Accum::Add,
-                    g.as_ref(),
+                    st.as_ref(),
                     BlockStructure::Rectangular,
-                    h.transpose(),
+                    st.transpose(),
                     BlockStructure::Rectangular,
                     1.0,
                     par,
                 );
-                dense_at.push(Some(g));
+                dense_at.push(Some(DenseRows { st, sw }));
             } else {
                 let mut idx: Vec<(usize, f64)> = Vec::new();
                 for k in 0..m {
@@ -721,7 +733,7 @@ impl Factorization {
             .collect();
         let nf = self.free.len();
         let mut out = vec![0.0; nf * r];
-        let dense_at = |e: usize| self.dense_at.get(e).and_then(|g| g.as_ref());
+        let dense_at = |e: usize| self.dense_at.get(e).and_then(|d| d.as_ref());
         let fill = |j: usize, o: &mut [f64]| {
             for (e, ((t, cs), (w, cb))) in targets
                 .iter()
@@ -763,14 +775,19 @@ impl Factorization {
         }
         // Densely assembled energies: out += (A_eᵀ Γ_e) B_e, one product.
         for (e, (t, cb)) in targets.iter().zip(&corrected).enumerate() {
-            if let Some(g) = dense_at(e) {
+            if let Some(d) = dense_at(e) {
                 let b = cb.as_deref().unwrap_or(t);
-                let m = g.ncols();
+                let m = d.st.ncols();
+                let scaled: Vec<f64> = b
+                    .chunks_exact(r)
+                    .zip(&d.sw)
+                    .flat_map(|(bk, &s)| bk.iter().map(move |v| s * v))
+                    .collect();
                 faer::linalg::matmul::matmul(
                     faer::MatMut::from_row_major_slice_mut(&mut out, nf, r),
                     Accum::Add,
-                    g.as_ref(),
-                    faer::MatRef::from_row_major_slice(b, m, r),
+                    d.st.as_ref(),
+                    faer::MatRef::from_row_major_slice(&scaled, m, r),
                     1.0,
                     Par::Seq,
                 );
@@ -853,32 +870,49 @@ impl Factorization {
     }
 }
 
+/// Whether the dense path assembles energy `e` by a rank-k update (at
+/// least 64 rows, a quarter of the entries over `nf` unknowns filled).
+fn dense_rows(e: &Energy, nf: usize) -> bool {
+    e.rows.nrows() >= 64 && e.rows.nnz() * 4 >= e.rows.nrows() * nf
+}
+
 /// `x = (L Lᵀ)⁻¹ b` for `L` row-major `n × n` lower triangular and `b`
 /// (`n × r` row-major, overwritten): forward substitution by rows (dot
 /// products along a row of `L`), back substitution by columns of `Lᵀ`
 /// (axpys along the same rows), each right-hand side contiguous.
 fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
+    // Right-hand sides as contiguous columns; each row of L is read once per
+    // substitution for all of them (it stays in L1 while they use it).
     let mut y = vec![0.0; n * r];
-    for c in 0..r {
-        let yc = &mut y[c * n..(c + 1) * n];
-        for (i, v) in yc.iter_mut().enumerate() {
-            *v = b[i * r + c];
+    for i in 0..n {
+        for c in 0..r {
+            y[c * n + i] = b[i * r + c];
         }
-        for i in 0..n {
-            let row = &l[i * n..i * n + i];
+    }
+    for i in 0..n {
+        let row = &l[i * n..i * n + i];
+        let d = l[i * n + i];
+        for c in 0..r {
+            let yc = &mut y[c * n..(c + 1) * n];
             let s = dot(row, &yc[..i]);
-            yc[i] = (yc[i] - s) / l[i * n + i];
+            yc[i] = (yc[i] - s) / d;
         }
-        for i in (0..n).rev() {
-            let xi = yc[i] / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let row = &l[i * n..i * n + i];
+        let d = l[i * n + i];
+        for c in 0..r {
+            let yc = &mut y[c * n..(c + 1) * n];
+            let xi = yc[i] / d;
             yc[i] = xi;
-            let row = &l[i * n..i * n + i];
             for (v, &lik) in yc[..i].iter_mut().zip(row) {
                 *v -= lik * xi;
             }
         }
-        for (i, v) in yc.iter().enumerate() {
-            b[i * r + c] = *v;
+    }
+    for i in 0..n {
+        for c in 0..r {
+            b[i * r + c] = y[c * n + i];
         }
     }
 }

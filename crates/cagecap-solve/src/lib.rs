@@ -13,7 +13,10 @@
 //! - [`SymmetricMatrix`] and [`SparseCholesky`] for any SPD system with many
 //!   right-hand sides (harmonic coordinates, [`grid::grid_laplacian`]);
 //! - [`iterative`]: preconditioned CG (Jacobi, IC(0)), matrix-free through
-//!   [`iterative::LinearOperator`], warm starts, and CGLS.
+//!   [`iterative::LinearOperator`], warm starts, and CGLS;
+//! - [`multigrid`]: matrix-free geometric multigrid for the embedded-boundary
+//!   Laplacian of a grid region ([`multigrid::GridOperator`]), many
+//!   right-hand sides at once (harmonic coordinates).
 //!
 //! Diagnostics: [`Error::Unconstrained`] names unknowns no energy touches,
 //! [`Error::Singular`] a rank-deficient stack; no solve returns NaN.
