@@ -210,7 +210,13 @@ pub enum Method {
 }
 
 /// Free unknowns up to which [`Method::Auto`] picks the dense path.
-pub const DENSE_LIMIT: usize = 500;
+///
+/// Measured (CPU time, one thread) on cage-like stacks, 4n data rows of k
+/// weights plus a ring Laplacian: the dense factorization is faster up to
+/// n ≈ 1 000 (k = 8: 8.3 vs 13.8 ms at 800, 73 vs 36 ms at 1 600; k = 16:
+/// faster still at 1 600) and a dense solve up to n ≈ 600 (k = 8) to
+/// 1 100 (k = 16); 800 sits between the two crossovers.
+pub const DENSE_LIMIT: usize = 800;
 
 /// An energy's rows restricted to the free unknowns, by column (CSC), plus
 /// the entries on fixed unknowns (moved to the right-hand side).
@@ -227,7 +233,8 @@ struct Columns {
 }
 
 enum Factor {
-    Dense(Mat<f64>),
+    /// Cholesky factor `L`, row-major `n × n` (lower triangle used).
+    Dense(Vec<f64>),
     Sparse {
         chol: SparseCholesky,
         normal: SymmetricMatrix,
@@ -250,6 +257,16 @@ pub struct Factorization {
     /// Per energy: (nrows, nnz) of its rows at factorization.
     shape: Vec<(usize, usize)>,
     factor: Factor,
+    /// Dense path: per energy assembled densely, its scaled transpose, so a
+    /// new right-hand side is one matrix product.
+    dense_at: Vec<Option<DenseRows>>,
+}
+
+/// `S = A_eᵀ Γ_e^½` over the free unknowns (`n_free × nrows_e`,
+/// column-major) and `Γ_e^½`: `A_eᵀ Γ_e B = S (Γ_e^½ B)`.
+struct DenseRows {
+    st: Mat<f64>,
+    sw: Vec<f64>,
 }
 
 impl std::fmt::Debug for Factorization {
@@ -301,7 +318,8 @@ impl Factorization {
             columns: Vec::new(),
             weights: Vec::new(),
             shape: Vec::new(),
-            factor: Factor::Dense(Mat::zeros(0, 0)),
+            factor: Factor::Dense(Vec::new()),
+            dense_at: Vec::new(),
         };
         this.build(problem, dense, true)?;
         Ok(this)
@@ -345,7 +363,7 @@ impl Factorization {
         self.columns = problem
             .energies
             .iter()
-            .map(|e| self.columns_of(&e.rows))
+            .map(|e| self.columns_of(&e.rows, !(dense && dense_rows(e, nf))))
             .collect();
         self.weights = problem
             .energies
@@ -382,15 +400,23 @@ impl Factorization {
             });
         }
         if nf == 0 {
-            self.factor = Factor::Dense(Mat::zeros(0, 0));
+            self.factor = Factor::Dense(Vec::new());
             return Ok(());
         }
         if dense {
-            let mut a = self.dense_normal(problem);
+            let (mut a, dense_at) = self.dense_normal(problem);
+            self.dense_at = dense_at;
             let diag: Vec<f64> = (0..nf).map(|i| a[(i, i)]).collect();
             dense_cholesky(&mut a, &diag).map_err(|e| self.name_pivot(e))?;
-            self.factor = Factor::Dense(a);
+            let mut l = vec![0.0; nf * nf];
+            for j in 0..nf {
+                for (i, &v) in a.col_as_slice(j).iter().enumerate().skip(j) {
+                    l[i * nf + j] = v;
+                }
+            }
+            self.factor = Factor::Dense(l);
         } else {
+            self.dense_at.clear();
             let normal = self.sparse_normal(problem);
             let result = match &mut self.factor {
                 Factor::Sparse { chol, normal: old }
@@ -423,7 +449,10 @@ impl Factorization {
         }
     }
 
-    fn columns_of(&self, rows: &SparseRows) -> Columns {
+    /// The rows' CSC over the free unknowns and their entries on fixed
+    /// ones; with `transpose` false only the latter (the energy is assembled
+    /// densely and never read by column).
+    fn columns_of(&self, rows: &SparseRows, transpose: bool) -> Columns {
         let nf = self.free.len();
         let mut count = vec![0usize; nf + 1];
         let mut fixed = Vec::new();
@@ -437,6 +466,14 @@ impl Factorization {
                     count[s as usize + 1] += 1;
                 }
             }
+        }
+        if !transpose {
+            return Columns {
+                ptr: vec![0; nf + 1],
+                row: Vec::new(),
+                val: Vec::new(),
+                fixed,
+            };
         }
         for i in 0..nf {
             count[i + 1] += count[i];
@@ -466,25 +503,30 @@ impl Factorization {
         }
     }
 
-    /// Dense `N` (lower triangle filled): dense-ish energies through a blocked
-    /// symmetric rank-k update `N += (Γ^½A)ᵀ(Γ^½A)` (faer triangular matmul),
-    /// sparse ones by scattering each row's outer product.
-    fn dense_normal(&self, problem: &Problem) -> Mat<f64> {
+    /// Dense `N` (lower triangle filled) and, per energy assembled densely,
+    /// `S_e = A_eᵀ Γ_e^½` with `Γ_e^½`. Dense-ish energies ([`dense_rows`]):
+    /// `S` as an `n_free × m` column-major block (one contiguous column per
+    /// row of `A_e`), then the symmetric rank-k update `N += S Sᵀ`, lower
+    /// triangle only (faer matmul, the ~`m n²` flops at BLAS-3 speed).
+    /// Sparse ones: each row's weighted outer product scattered into the
+    /// lower triangle.
+    fn dense_normal(&self, problem: &Problem) -> (Mat<f64>, Vec<Option<DenseRows>>) {
         let nf = self.free.len();
         let mut a = Mat::<f64>::zeros(nf, nf);
+        let par = if nf >= 512 { Par::rayon(0) } else { Par::Seq };
+        let mut dense_at = Vec::with_capacity(problem.energies.len());
         for (e, w) in problem.energies.iter().zip(&self.weights) {
             let m = e.rows.nrows();
-            let nnz = e.rows.nnz();
-            if m >= 64 && nnz * 4 >= m * nf {
-                // Row-scaled dense copy, column-major m × nf.
-                let mut s = Mat::<f64>::zeros(m, nf);
+            if dense_rows(e, nf) {
+                let sw: Vec<f64> = w.iter().map(|v| v.sqrt()).collect();
+                let mut st = Mat::<f64>::zeros(nf, m);
                 for k in 0..m {
-                    let sw = w[k].sqrt();
                     let (cs, vs) = e.rows.row(k);
+                    let sk = st.col_as_slice_mut(k);
                     for (&c, &v) in cs.iter().zip(vs) {
                         let f = self.slot[c as usize];
                         if f != u32::MAX {
-                            s[(k, f as usize)] += sw * v;
+                            sk[f as usize] += sw[k] * v;
                         }
                     }
                 }
@@ -492,15 +534,16 @@ impl Factorization {
                     a.as_mut(),
                     BlockStructure::TriangularLower,
                     Accum::Add,
-                    s.transpose(),
+                    st.as_ref(),
                     BlockStructure::Rectangular,
-                    s.as_ref(),
+                    st.transpose(),
                     BlockStructure::Rectangular,
                     1.0,
-                    Par::rayon(0),
+                    par,
                 );
+                dense_at.push(Some(DenseRows { st, sw }));
             } else {
-                let mut idx = Vec::new();
+                let mut idx: Vec<(usize, f64)> = Vec::new();
                 for k in 0..m {
                     if w[k] == 0.0 {
                         continue;
@@ -511,18 +554,20 @@ impl Factorization {
                         let f = self.slot[c as usize];
                         (f != u32::MAX).then_some((f as usize, v))
                     }));
-                    for &(i, vi) in &idx {
-                        let wv = w[k] * vi;
-                        for &(j, vj) in &idx {
-                            if j <= i {
-                                a[(i, j)] += wv * vj;
+                    for &(j, vj) in &idx {
+                        let wv = w[k] * vj;
+                        let col = a.col_as_slice_mut(j);
+                        for &(i, vi) in &idx {
+                            if i >= j {
+                                col[i] += wv * vi;
                             }
                         }
                     }
                 }
+                dense_at.push(None);
             }
         }
-        a
+        (a, dense_at)
     }
 
     /// Sparse `N` with both triangles, column by column in parallel; each
@@ -688,12 +733,17 @@ impl Factorization {
             .collect();
         let nf = self.free.len();
         let mut out = vec![0.0; nf * r];
+        let dense_at = |e: usize| self.dense_at.get(e).and_then(|d| d.as_ref());
         let fill = |j: usize, o: &mut [f64]| {
-            for ((t, cs), (w, cb)) in targets
+            for (e, ((t, cs), (w, cb))) in targets
                 .iter()
                 .zip(&self.columns)
                 .zip(self.weights.iter().zip(&corrected))
+                .enumerate()
             {
+                if dense_at(e).is_some() {
+                    continue;
+                }
                 let b = cb.as_deref().unwrap_or(t);
                 for p in cs.ptr[j]..cs.ptr[j + 1] {
                     let k = cs.row[p] as usize;
@@ -705,7 +755,14 @@ impl Factorization {
                 }
             }
         };
-        let work: usize = self.columns.iter().map(|c| c.row.len()).sum::<usize>() * r;
+        let work: usize = self
+            .columns
+            .iter()
+            .enumerate()
+            .filter(|(e, _)| dense_at(*e).is_none())
+            .map(|(_, c)| c.row.len())
+            .sum::<usize>()
+            * r;
         if work > 200_000 {
             out.par_chunks_mut(r)
                 .enumerate()
@@ -714,6 +771,26 @@ impl Factorization {
         } else {
             for (j, o) in out.chunks_mut(r).enumerate() {
                 fill(j, o);
+            }
+        }
+        // Densely assembled energies: out += (A_eᵀ Γ_e) B_e, one product.
+        for (e, (t, cb)) in targets.iter().zip(&corrected).enumerate() {
+            if let Some(d) = dense_at(e) {
+                let b = cb.as_deref().unwrap_or(t);
+                let m = d.st.ncols();
+                let scaled: Vec<f64> = b
+                    .chunks_exact(r)
+                    .zip(&d.sw)
+                    .flat_map(|(bk, &s)| bk.iter().map(move |v| s * v))
+                    .collect();
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_row_major_slice_mut(&mut out, nf, r),
+                    Accum::Add,
+                    d.st.as_ref(),
+                    faer::MatRef::from_row_major_slice(&scaled, m, r),
+                    1.0,
+                    Par::Seq,
+                );
             }
         }
         Ok(out)
@@ -735,22 +812,7 @@ impl Factorization {
         }
         match &self.factor {
             Factor::Dense(l) => {
-                let mut b = Mat::<f64>::from_fn(nf, r, |i, c| rhs[i * r + c]);
-                faer::linalg::triangular_solve::solve_lower_triangular_in_place(
-                    l.as_ref(),
-                    b.as_mut(),
-                    Par::Seq,
-                );
-                faer::linalg::triangular_solve::solve_upper_triangular_in_place(
-                    l.transpose(),
-                    b.as_mut(),
-                    Par::Seq,
-                );
-                for i in 0..nf {
-                    for c in 0..r {
-                        rhs[i * r + c] = b[(i, c)];
-                    }
-                }
+                dense_solve_in_place(l, nf, r, rhs);
                 check_finite(rhs)
             }
             Factor::Sparse { chol, normal } => {
@@ -808,6 +870,70 @@ impl Factorization {
     }
 }
 
+/// Whether the dense path assembles energy `e` by a rank-k update (at
+/// least 64 rows, a quarter of the entries over `nf` unknowns filled).
+fn dense_rows(e: &Energy, nf: usize) -> bool {
+    e.rows.nrows() >= 64 && e.rows.nnz() * 4 >= e.rows.nrows() * nf
+}
+
+/// `x = (L Lᵀ)⁻¹ b` for `L` row-major `n × n` lower triangular and `b`
+/// (`n × r` row-major, overwritten): forward substitution by rows (dot
+/// products along a row of `L`), back substitution by columns of `Lᵀ`
+/// (axpys along the same rows), each right-hand side contiguous.
+fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
+    // Right-hand sides as contiguous columns; each row of L is read once per
+    // substitution for all of them (it stays in L1 while they use it).
+    let mut y = vec![0.0; n * r];
+    for i in 0..n {
+        for c in 0..r {
+            y[c * n + i] = b[i * r + c];
+        }
+    }
+    for i in 0..n {
+        let row = &l[i * n..i * n + i];
+        let d = l[i * n + i];
+        for c in 0..r {
+            let yc = &mut y[c * n..(c + 1) * n];
+            let s = dot(row, &yc[..i]);
+            yc[i] = (yc[i] - s) / d;
+        }
+    }
+    for i in (0..n).rev() {
+        let row = &l[i * n..i * n + i];
+        let d = l[i * n + i];
+        for c in 0..r {
+            let yc = &mut y[c * n..(c + 1) * n];
+            let xi = yc[i] / d;
+            yc[i] = xi;
+            for (v, &lik) in yc[..i].iter_mut().zip(row) {
+                *v -= lik * xi;
+            }
+        }
+    }
+    for i in 0..n {
+        for c in 0..r {
+            b[i * r + c] = y[c * n + i];
+        }
+    }
+}
+
+/// `Σ a_i b_i` with eight independent partial sums (vectorizes).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s = acc.iter().sum::<f64>();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
 /// In-place dense Cholesky of the lower triangle of `a`; a pivot that is
 /// non-positive is [`Error::NotPositiveDefinite`], one that is positive but
 /// negligible against its diagonal (rank deficiency hidden by rounding) is
@@ -818,7 +944,7 @@ fn dense_cholesky(a: &mut Mat<f64>, diag: &[f64]) -> Result<()> {
         LltError, cholesky_in_place, cholesky_in_place_scratch,
     };
     let n = a.nrows();
-    let par = if n >= 128 { Par::rayon(0) } else { Par::Seq };
+    let par = if n >= 512 { Par::rayon(0) } else { Par::Seq };
     let mut mem = MemBuffer::try_new(cholesky_in_place_scratch::<f64>(n, par, Default::default()))
         .map_err(|_| Error::OutOfMemory)?;
     cholesky_in_place(
