@@ -90,51 +90,120 @@ impl VoxelGrid {
     }
 }
 
-/// A summed-area table of a mask: `count` of foreground pixels in any
-/// rectangle in four lookups (Crow 1984).
+/// Pixels per side of the square tiles of a [`MaskTable`].
+const TILE: usize = 4;
+
+/// What a mask shows inside a pixel rectangle, as far as a [`MaskTable`]
+/// can tell in O(1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Coverage {
+    /// No foreground pixel.
+    Empty,
+    /// Only foreground pixels, and the rectangle lies inside the image.
+    Full,
+    /// Possibly both (the table is conservative at tile granularity).
+    Mixed,
+}
+
+/// Summed-area tables (Crow, SIGGRAPH 1984) over the 4×4-pixel tiles of a
+/// mask, counting the tiles that hold any foreground and those that are all
+/// foreground. A pixel rectangle is then decided all-out / all-in / mixed in
+/// four lookups each, conservatively: the tiles it touches must all agree.
+/// Built in one pass over the mask bytes (32 bits at a time).
 #[derive(Debug, Clone)]
 pub struct MaskTable {
     width: usize,
     height: usize,
-    /// `(width+1)·(height+1)` prefix sums, row-major.
-    sums: Vec<u32>,
+    /// Tiles per row and per column.
+    tiles: [usize; 2],
+    /// `(tiles[0]+1)·(tiles[1]+1)` prefix sums of tiles with some foreground.
+    any: Vec<u32>,
+    /// The same for tiles whose in-image pixels are all foreground.
+    full: Vec<u32>,
 }
 
 impl MaskTable {
-    /// Builds the table, `S(x, y) = Σ_{x'<x, y'<y} mask(x', y')`.
+    /// Builds the tables: `S(x, y) = Σ_{x'<x, y'<y} tile(x', y')`.
     pub fn new(mask: &Mask) -> MaskTable {
         let (w, h) = (mask.width as usize, mask.height as usize);
-        let mut sums = vec![0u32; (w + 1) * (h + 1)];
-        for y in 0..h {
-            let mut run = 0u32;
-            let row = &mask.data[y * w..(y + 1) * w];
-            let (prev, cur) = sums.split_at_mut((y + 1) * (w + 1));
-            let prev = &prev[y * (w + 1)..];
-            for x in 0..w {
-                run += (row[x] > 127) as u32;
-                cur[x + 1] = prev[x + 1] + run;
+        let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        // Per tile: bit 0 = some foreground, bit 1 = all foreground.
+        let mut flags = vec![0u8; tw * th];
+        flags
+            .par_chunks_mut(tw.max(1))
+            .enumerate()
+            .for_each(|(ty, out)| {
+                let rows = (ty * TILE)..((ty + 1) * TILE).min(h);
+                for (tx, f) in out.iter_mut().enumerate() {
+                    let (x0, x1) = (tx * TILE, ((tx + 1) * TILE).min(w));
+                    let (mut any, mut all) = (false, true);
+                    for y in rows.clone() {
+                        let px = &mask.data[y * w + x0..y * w + x1];
+                        if px.len() == TILE {
+                            let v = u32::from_le_bytes([px[0], px[1], px[2], px[3]]) & 0x8080_8080;
+                            any |= v != 0;
+                            all &= v == 0x8080_8080;
+                        } else {
+                            any |= px.iter().any(|&p| p > 127);
+                            all &= px.iter().all(|&p| p > 127);
+                        }
+                    }
+                    *f = any as u8 | ((all as u8) << 1);
+                }
+            });
+        let sat = |bit: u8| {
+            let mut s = vec![0u32; (tw + 1) * (th + 1)];
+            for ty in 0..th {
+                let mut run = 0u32;
+                for tx in 0..tw {
+                    run += (flags[ty * tw + tx] & bit != 0) as u32;
+                    s[(ty + 1) * (tw + 1) + tx + 1] = s[ty * (tw + 1) + tx + 1] + run;
+                }
             }
-        }
+            s
+        };
         MaskTable {
             width: w,
             height: h,
-            sums,
+            tiles: [tw, th],
+            any: sat(1),
+            full: sat(2),
         }
     }
 
-    /// Foreground pixels in columns `x0..=x1`, rows `y0..=y1`, clipped to the image.
+    /// Whether the mask has any foreground pixel.
+    pub fn has_foreground(&self) -> bool {
+        self.any.last().is_some_and(|&n| n > 0)
+    }
+
+    /// What columns `x0..=x1`, rows `y0..=y1` show (outside the image is
+    /// background).
     #[inline]
-    pub fn count(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> u64 {
-        let x0 = x0.max(0) as usize;
-        let y0 = y0.max(0) as usize;
-        let x1 = x1.min(self.width as i64 - 1);
-        let y1 = y1.min(self.height as i64 - 1);
-        if x1 < x0 as i64 || y1 < y0 as i64 {
-            return 0;
+    pub fn coverage(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> Coverage {
+        let cx0 = x0.max(0);
+        let cy0 = y0.max(0);
+        let cx1 = x1.min(self.width as i64 - 1);
+        let cy1 = y1.min(self.height as i64 - 1);
+        if cx1 < cx0 || cy1 < cy0 {
+            return Coverage::Empty;
         }
-        let (x1, y1) = (x1 as usize + 1, y1 as usize + 1);
-        let s = |x: usize, y: usize| self.sums[y * (self.width + 1) + x] as u64;
-        s(x1, y1) + s(x0, y0) - s(x0, y1) - s(x1, y0)
+        let t = TILE as i64;
+        let (tx0, ty0) = ((cx0 / t) as usize, (cy0 / t) as usize);
+        let (tx1, ty1) = ((cx1 / t) as usize + 1, (cy1 / t) as usize + 1);
+        let stride = self.tiles[0] + 1;
+        let sum = |s: &[u32]| {
+            (s[ty1 * stride + tx1] + s[ty0 * stride + tx0])
+                - (s[ty0 * stride + tx1] + s[ty1 * stride + tx0])
+        };
+        if sum(&self.any) == 0 {
+            return Coverage::Empty;
+        }
+        let inside = x0 >= 0 && y0 >= 0 && x1 < self.width as i64 && y1 < self.height as i64;
+        if inside && sum(&self.full) as usize == (tx1 - tx0) * (ty1 - ty0) {
+            Coverage::Full
+        } else {
+            Coverage::Mixed
+        }
     }
 }
 
@@ -155,9 +224,9 @@ enum Mode {
 }
 
 pub(crate) struct Views<'a> {
-    cams: &'a [Camera],
-    masks: &'a [Mask],
-    tables: Vec<MaskTable>,
+    pub(crate) cams: &'a [Camera],
+    pub(crate) masks: &'a [Mask],
+    pub(crate) tables: Vec<MaskTable>,
 }
 
 impl Views<'_> {
@@ -195,21 +264,25 @@ impl Views<'_> {
                 ));
             }
         }
-        let empty: Vec<bool> = masks
-            .par_iter()
-            .map(|m| !m.data.iter().any(|&v| v > 127))
-            .collect();
+        let tables: Vec<MaskTable> = if with_tables {
+            masks.par_iter().map(MaskTable::new).collect()
+        } else {
+            Vec::new()
+        };
+        let empty: Vec<bool> = if with_tables {
+            tables.iter().map(|t| !t.has_foreground()).collect()
+        } else {
+            masks
+                .par_iter()
+                .map(|m| !m.data.iter().any(|&v| v > 127))
+                .collect()
+        };
         if let Some(i) = empty.iter().position(|&e| e) {
             return Err(Error::camera(
                 &cams[i].name,
                 "the silhouette is empty, so the visual hull is empty",
             ));
         }
-        let tables: Vec<MaskTable> = if with_tables {
-            masks.par_iter().map(MaskTable::new).collect()
-        } else {
-            Vec::new()
-        };
         Ok(Views {
             cams,
             masks,
@@ -269,13 +342,10 @@ impl Views<'_> {
             let x1 = (umax + 0.5 + m).floor() as i64;
             let y0 = (vmin + 0.5 - m).floor() as i64;
             let y1 = (vmax + 0.5 + m).floor() as i64;
-            let n = table.count(x0, y0, x1, y1);
-            if n == 0 {
-                return Class::Empty;
-            }
-            let inside = x0 >= 0 && y0 >= 0 && x1 < cam.width as i64 && y1 < cam.height as i64;
-            if inside && n == ((x1 - x0 + 1) * (y1 - y0 + 1)) as u64 {
-                pending &= !(1u128 << v);
+            match table.coverage(x0, y0, x1, y1) {
+                Coverage::Empty => return Class::Empty,
+                Coverage::Full => pending &= !(1u128 << v),
+                Coverage::Mixed => {}
             }
         }
         if pending == 0 {
@@ -562,16 +632,64 @@ mod tests {
     use super::*;
 
     #[test]
-    fn summed_area_counts() {
-        let mut m = Mask::new(5, 4);
-        m.set(1, 1, true);
-        m.set(4, 3, true);
-        m.set(2, 1, true);
+    fn tile_tables_decide_rectangles_conservatively() {
+        let mut m = Mask::new(10, 9);
+        for y in 0..8 {
+            for x in 0..8 {
+                m.set(x, y, true);
+            }
+        }
+        m.set(9, 8, true);
         let t = MaskTable::new(&m);
-        assert_eq!(t.count(0, 0, 4, 3), 3);
-        assert_eq!(t.count(1, 1, 2, 1), 2);
-        assert_eq!(t.count(-5, -5, 1, 1), 1);
-        assert_eq!(t.count(3, 0, 10, 10), 1);
-        assert_eq!(t.count(3, 0, 2, 10), 0);
+        assert!(t.has_foreground());
+        assert_eq!(t.coverage(0, 0, 7, 7), Coverage::Full);
+        assert_eq!(t.coverage(1, 2, 6, 7), Coverage::Full);
+        assert_eq!(t.coverage(0, 0, 8, 7), Coverage::Mixed);
+        assert_eq!(t.coverage(-1, 0, 3, 3), Coverage::Mixed);
+        // Tile (2, 2) holds pixel (9, 8): mixed though (8, 8) alone is empty.
+        assert_eq!(t.coverage(8, 8, 8, 8), Coverage::Mixed);
+        assert_eq!(t.coverage(8, 0, 9, 7), Coverage::Empty);
+        assert_eq!(t.coverage(20, 0, 30, 3), Coverage::Empty);
+        assert_eq!(t.coverage(3, 0, 2, 3), Coverage::Empty);
+        assert!(!MaskTable::new(&Mask::new(5, 5)).has_foreground());
+    }
+
+    #[test]
+    fn tile_tables_agree_with_pixel_counts() {
+        // A pseudo-random mask: every answer must be consistent with the truth.
+        let (w, h) = (23u32, 17u32);
+        let mut m = Mask::new(w, h);
+        let mut s = 12345u64;
+        for y in 0..h {
+            for x in 0..w {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                m.set(
+                    x,
+                    y,
+                    (s >> 33) % 3 != 0 || (x > 5 && x < 15 && y > 3 && y < 13),
+                );
+            }
+        }
+        let t = MaskTable::new(&m);
+        for y0 in -2..h as i64 {
+            for x0 in -2..w as i64 {
+                for (dx, dy) in [(0, 0), (1, 2), (3, 3), (6, 1), (9, 7)] {
+                    let (x1, y1) = (x0 + dx, y0 + dy);
+                    let mut n = 0;
+                    for y in y0..=y1 {
+                        for x in x0..=x1 {
+                            n += m.get(x, y) as i64;
+                        }
+                    }
+                    match t.coverage(x0, y0, x1, y1) {
+                        Coverage::Empty => assert_eq!(n, 0),
+                        Coverage::Full => assert_eq!(n, (dx + 1) * (dy + 1)),
+                        Coverage::Mixed => {}
+                    }
+                }
+            }
+        }
     }
 }

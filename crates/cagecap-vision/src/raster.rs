@@ -66,24 +66,104 @@ impl Raster {
     }
 }
 
+/// Subpixel units per pixel: corners are snapped to `1/SUB` pixel so edge
+/// functions are evaluated exactly in integers.
+const SUB: i64 = 4096;
+
+/// Largest corner coordinate, in pixels, handled by the exact integer edge
+/// functions (`2¹⁶` px, `2²⁸` subpixel units: products stay below `2⁵⁸`).
+/// Triangles reaching farther are clipped in the image plane to
+/// `[-GUARD/2, size + GUARD/2]` (images up to 32 768 pixels a side).
+const GUARD: f64 = 65_536.0;
+
 /// One screen-space triangle ready for filling.
 #[derive(Clone, Copy)]
 struct ScreenTri {
     face: u32,
-    /// Pixel coordinates of the corners.
-    p: [[f64; 2]; 3],
-    /// Per corner: `1/z`, `β₁/z`, `β₂/z` (perspective-correct attributes).
-    a: [[f64; 3]; 3],
-    /// Inclusive pixel bounding box `[x0, x1, y0, y1]`.
+    /// Edge `k` (opposite corner `k`) as `E(X, Y) = A·X + B·Y + C` over
+    /// subpixel coordinates, `≥ 0` inside; exact integers.
+    edge: [[i64; 3]; 3],
+    /// Corner 0 in pixels, the origin of the attribute planes.
+    origin: [f64; 2],
+    /// Affine screen-space planes `[value at origin, ∂/∂x, ∂/∂y]` of the
+    /// perspective-correct attributes `1/z`, `β₁/z`, `β₂/z`.
+    plane: [[f64; 3]; 3],
+    /// Inclusive pixel bounding box `[x0, x1, y0, y1]`, clipped to the image.
     bb: [i32; 4],
 }
 
+impl ScreenTri {
+    #[inline]
+    fn attr(&self, k: usize, x: f64, y: f64) -> f64 {
+        let p = &self.plane[k];
+        p[0] + p[1] * (x - self.origin[0]) + p[2] * (y - self.origin[1])
+    }
+
+    /// Calls `span(y, xa, xb)` for every row `y` of `y0..=y1` with the
+    /// inclusive run of pixel centres inside or on the triangle.
+    ///
+    /// The run's ends are first estimated in floating point from the edge
+    /// lines, one pixel wider, then settled by the exact edge tests, so
+    /// pixels on a shared edge belong to both triangles and none is lost.
+    #[inline]
+    fn spans(&self, y0: i32, y1: i32, mut span: impl FnMut(i32, i32, i32)) {
+        let ys = self.bb[2].max(y0);
+        let ye = self.bb[3].min(y1);
+        let (xs, xe) = (self.bb[0], self.bb[1]);
+        let step = self.edge.map(|e| e[0] * SUB);
+        let inv = step.map(|a| if a != 0 { 1.0 / a as f64 } else { 0.0 });
+        for y in ys..=ye {
+            let yy = y as i64 * SUB;
+            let r = self.edge.map(|e| e[1] * yy + e[2]);
+            let mut lo = xs as f64;
+            let mut hi = xe as f64;
+            for k in 0..3 {
+                if step[k] > 0 {
+                    lo = lo.max(-(r[k] as f64) * inv[k]);
+                } else if step[k] < 0 {
+                    hi = hi.min(-(r[k] as f64) * inv[k]);
+                } else if r[k] < 0 {
+                    hi = f64::NEG_INFINITY;
+                }
+            }
+            if !(lo <= hi + 2.0) {
+                continue;
+            }
+            let inside = |x: i32| (0..3).all(|k| r[k] + step[k] * x as i64 >= 0);
+            let mut xa = (lo.ceil() as i32 - 1).max(xs);
+            let mut xb = (hi.floor() as i32 + 1).min(xe);
+            while xa <= xb && !inside(xa) {
+                xa += 1;
+            }
+            while xb >= xa && !inside(xb) {
+                xb -= 1;
+            }
+            if xa <= xb {
+                span(y, xa, xb);
+            }
+        }
+    }
+}
+
 /// Renders a mesh: depth, face ids and barycentric coordinates per pixel
-/// (z-buffer algorithm, Catmull 1974; edge functions, Pineda 1988),
-/// parallel over bands of rows, deterministic (equal depths keep the
+/// (z-buffer algorithm, Catmull 1974; integer edge functions, Pineda 1988,
+/// on corners snapped to 1/4096 pixel), parallel over bands of rows with
+/// the triangles binned per band, deterministic (equal depths keep the
 /// smaller face id).
+///
+/// The depth test compares the screen-affine `1/z`; depth and the
+/// perspective-correct barycentric coordinates are resolved once per
+/// pixel, for the visible triangle only.
 pub fn rasterize(mesh: &TriMesh, camera: &Camera) -> Raster {
-    let mut r = Raster::default();
+    let n = camera.width as usize * camera.height as usize;
+    // Zeroed allocations are lazy; every pixel is written below.
+    let mut r = Raster {
+        width: camera.width,
+        height: camera.height,
+        depth: vec![0.0; n],
+        face: vec![0; n],
+        bary: vec![[0.0; 2]; n],
+    };
     rasterize_into(mesh, camera, &mut r);
     r
 }
@@ -94,17 +174,72 @@ pub fn rasterize_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
     let (w, h) = (camera.width as usize, camera.height as usize);
     out.width = camera.width;
     out.height = camera.height;
-    out.depth.resize(w * h, f32::INFINITY);
-    out.face.resize(w * h, NO_FACE);
-    out.bary.resize(w * h, [0.0; 2]);
+    if out.depth.len() != w * h {
+        out.depth = vec![0.0; w * h];
+        out.face = vec![0; w * h];
+        out.bary = vec![[0.0; 2]; w * h];
+    }
     if w == 0 || h == 0 {
         return;
     }
     let tris = setup(mesh, camera);
-    // Bin triangle indices by band (CSR), ascending face order within a band.
+    let (start, bins) = bin(&tris, h);
+    out.depth
+        .par_chunks_mut(BAND * w)
+        .zip(out.face.par_chunks_mut(BAND * w))
+        .zip(out.bary.par_chunks_mut(BAND * w))
+        .enumerate()
+        .for_each(|(b, ((depth, face), bary))| {
+            // Pass 1: nearest 1/z and the index of its screen triangle.
+            depth.fill(0.0);
+            face.fill(NO_FACE);
+            let y0 = (b * BAND) as i32;
+            let y1 = y0 + (depth.len() / w) as i32 - 1;
+            for &ti in &bins[start[b] as usize..start[b + 1] as usize] {
+                let t = &tris[ti as usize];
+                let p = &t.plane[0];
+                t.spans(y0, y1, |y, xa, xb| {
+                    let base = p[0] + p[2] * (y as f64 - t.origin[1]) - p[1] * t.origin[0];
+                    let row = (y - y0) as usize * w;
+                    let d = &mut depth[row + xa as usize..=row + xb as usize];
+                    let f = &mut face[row + xa as usize..=row + xb as usize];
+                    for (x, (d, f)) in (xa..=xb).zip(d.iter_mut().zip(f.iter_mut())) {
+                        let iz = (base + p[1] * x as f64) as f32;
+                        if iz > *d || (iz == *d && iz > 0.0 && t.face < tris[*f as usize].face) {
+                            *d = iz;
+                            *f = ti;
+                        }
+                    }
+                });
+            }
+            // Pass 2: depth, face id and barycentric map of the winners.
+            for (i, ((d, f), bc)) in depth
+                .iter_mut()
+                .zip(face.iter_mut())
+                .zip(bary.iter_mut())
+                .enumerate()
+            {
+                if *f == NO_FACE {
+                    *d = f32::INFINITY;
+                    *bc = [0.0; 2];
+                } else {
+                    let t = &tris[*f as usize];
+                    let (x, y) = ((i % w) as f64, (y0 as usize + i / w) as f64);
+                    let iz = t.attr(0, x, y);
+                    *d = (1.0 / iz) as f32;
+                    *bc = [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32];
+                    *f = t.face;
+                }
+            }
+        });
+}
+
+/// Triangle indices per band of [`BAND`] rows (CSR: `bins[start[b]..start[b + 1]]`),
+/// ascending within a band.
+fn bin(tris: &[ScreenTri], h: usize) -> (Vec<u32>, Vec<u32>) {
     let nb = h.div_ceil(BAND);
     let mut start = vec![0u32; nb + 1];
-    for t in &tris {
+    for t in tris {
         for b in (t.bb[2] as usize / BAND)..=(t.bb[3] as usize / BAND) {
             start[b + 1] += 1;
         }
@@ -120,23 +255,11 @@ pub fn rasterize_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
             fill[b] += 1;
         }
     }
-    out.depth
-        .par_chunks_mut(BAND * w)
-        .zip(out.face.par_chunks_mut(BAND * w))
-        .zip(out.bary.par_chunks_mut(BAND * w))
-        .enumerate()
-        .for_each(|(b, ((depth, face), bary))| {
-            depth.fill(f32::INFINITY);
-            face.fill(NO_FACE);
-            bary.fill([0.0; 2]);
-            let y0 = (b * BAND) as i32;
-            let y1 = y0 + (depth.len() / w) as i32 - 1;
-            for &ti in &bins[start[b] as usize..start[b + 1] as usize] {
-                fill_triangle(&tris[ti as usize], w, y0, y1, depth, face, bary);
-            }
-        });
+    (start, bins)
 }
 
+/// Screen triangles of every face, in face order; faces crossing the near
+/// plane or reaching beyond the guard band follow, clipped.
 fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
     let cam: Vec<[f64; 3]> = mesh
         .positions()
@@ -148,229 +271,222 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
         return Vec::new();
     }
     let znear = zmax * 1e-6;
-    let pix: Vec<[f64; 2]> = cam
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let pix: Vec<Option<[f64; 2]>> = cam
         .par_iter()
         .map(|c| {
             if c[2] > znear {
-                camera.normalized_to_pixel([c[0] / c[2], c[1] / c[2]])
+                let p = camera.normalized_to_pixel([c[0] / c[2], c[1] / c[2]]);
+                let ok = p[0].abs() < GUARD && p[1].abs() < GUARD;
+                ok.then_some(p)
             } else {
-                [f64::NAN; 2]
+                None
             }
         })
         .collect();
-    let (w, h) = (camera.width as i32, camera.height as i32);
-    let corner_attr = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]];
-    let per_face: Vec<Vec<ScreenTri>> = mesh
-        .triangles()
+    let bounds = (camera.width as i32, camera.height as i32);
+    let corner_attr = [[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 1.0]];
+    let tris = mesh.triangles();
+    let mut out: Vec<ScreenTri> = tris
         .par_iter()
         .enumerate()
-        .map(|(f, tri)| {
-            let idx = tri.map(|i| i as usize);
-            let zs = idx.map(|i| cam[i][2]);
-            let mut out = Vec::new();
-            if zs.iter().all(|&z| z > znear) {
-                let p = idx.map(|i| pix[i]);
-                let a = [0, 1, 2].map(|k| {
-                    let iz = 1.0 / zs[k];
-                    [iz, corner_attr[k][0] * iz, corner_attr[k][1] * iz]
-                });
-                push_tri(f as u32, p, a, w, h, &mut out);
-            } else if zs.iter().any(|&z| z > znear) {
-                // Sutherland–Hodgman against z = znear, carrying (β₁, β₂).
-                let v: [([f64; 3], [f64; 2]); 3] = [0, 1, 2].map(|k| (cam[idx[k]], corner_attr[k]));
-                let mut poly: Vec<([f64; 3], [f64; 2])> = Vec::with_capacity(4);
-                for k in 0..3 {
-                    let (c, n) = (v[k], v[(k + 1) % 3]);
-                    let (cin, nin) = (c.0[2] > znear, n.0[2] > znear);
-                    if cin {
-                        poly.push(c);
-                    }
-                    if cin != nin {
-                        let s = (znear - c.0[2]) / (n.0[2] - c.0[2]);
-                        let lerp = |a: f64, b: f64| a + s * (b - a);
-                        poly.push((
-                            [lerp(c.0[0], n.0[0]), lerp(c.0[1], n.0[1]), znear],
-                            [lerp(c.1[0], n.1[0]), lerp(c.1[1], n.1[1])],
-                        ));
-                    }
-                }
-                let proj = |q: &([f64; 3], [f64; 2])| {
-                    let iz = 1.0 / q.0[2];
-                    (
-                        camera.normalized_to_pixel([q.0[0] * iz, q.0[1] * iz]),
-                        [iz, q.1[0] * iz, q.1[1] * iz],
-                    )
-                };
-                let pv: Vec<([f64; 2], [f64; 3])> = poly.iter().map(proj).collect();
-                for k in 1..pv.len().saturating_sub(1) {
-                    let tri = [pv[0], pv[k], pv[k + 1]];
-                    push_tri(f as u32, tri.map(|t| t.0), tri.map(|t| t.1), w, h, &mut out);
-                }
-            }
-            out
+        .filter_map(|(f, t)| {
+            let idx = t.map(|i| i as usize);
+            let p = [pix[idx[0]]?, pix[idx[1]]?, pix[idx[2]]?];
+            let a = [0, 1, 2].map(|k| corner_attr[k].map(|v| v / cam[idx[k]][2]));
+            screen_tri(f as u32, p, a, bounds)
         })
         .collect();
-    per_face.into_iter().flatten().collect()
+    // The rare rest: near-plane clipping in camera space (Sutherland–
+    // Hodgman against z = znear, carrying (β₁, β₂)), then guard-band
+    // clipping in the image plane.
+    for (f, t) in tris.iter().enumerate() {
+        let idx = t.map(|i| i as usize);
+        if idx.iter().all(|&i| pix[i].is_some()) {
+            continue;
+        }
+        let zs = idx.map(|i| cam[i][2]);
+        if zs.iter().all(|&z| z <= znear) {
+            continue;
+        }
+        let v: [([f64; 3], [f64; 2]); 3] =
+            [0, 1, 2].map(|k| (cam[idx[k]], [corner_attr[k][1], corner_attr[k][2]]));
+        let mut poly: Vec<([f64; 3], [f64; 2])> = Vec::with_capacity(4);
+        for k in 0..3 {
+            let (c, n) = (v[k], v[(k + 1) % 3]);
+            let (cin, nin) = (c.0[2] > znear, n.0[2] > znear);
+            if cin {
+                poly.push(c);
+            }
+            if cin != nin {
+                let s = (znear - c.0[2]) / (n.0[2] - c.0[2]);
+                let lerp = |a: f64, b: f64| a + s * (b - a);
+                poly.push((
+                    [lerp(c.0[0], n.0[0]), lerp(c.0[1], n.0[1]), znear],
+                    [lerp(c.1[0], n.1[0]), lerp(c.1[1], n.1[1])],
+                ));
+            }
+        }
+        let mut screen: Vec<([f64; 2], [f64; 3])> = poly
+            .iter()
+            .map(|q| {
+                let iz = 1.0 / q.0[2];
+                (
+                    camera.normalized_to_pixel([q.0[0] * iz, q.0[1] * iz]),
+                    [iz, q.1[0] * iz, q.1[1] * iz],
+                )
+            })
+            .collect();
+        // Attributes over z are affine in the image plane: clip linearly.
+        for (axis, limit, keep_below) in [
+            (0, -GUARD * 0.5, false),
+            (0, w + GUARD * 0.5, true),
+            (1, -GUARD * 0.5, false),
+            (1, h + GUARD * 0.5, true),
+        ] {
+            screen = clip_polygon(&screen, axis, limit, keep_below);
+        }
+        for k in 1..screen.len().saturating_sub(1) {
+            let tri = [screen[0], screen[k], screen[k + 1]];
+            if let Some(s) = screen_tri(f as u32, tri.map(|t| t.0), tri.map(|t| t.1), bounds) {
+                out.push(s);
+            }
+        }
+    }
+    out
 }
 
-fn push_tri(
+/// Sutherland–Hodgman clipping of an image-plane polygon with attributes
+/// against `p[axis] ≤ limit` (`keep_below`) or `p[axis] ≥ limit`.
+fn clip_polygon(
+    poly: &[([f64; 2], [f64; 3])],
+    axis: usize,
+    limit: f64,
+    keep_below: bool,
+) -> Vec<([f64; 2], [f64; 3])> {
+    let keep = |p: &[f64; 2]| {
+        if keep_below {
+            p[axis] <= limit
+        } else {
+            p[axis] >= limit
+        }
+    };
+    let mut out = Vec::with_capacity(poly.len() + 1);
+    for k in 0..poly.len() {
+        let (c, n) = (poly[k], poly[(k + 1) % poly.len()]);
+        let (cin, nin) = (keep(&c.0), keep(&n.0));
+        if cin {
+            out.push(c);
+        }
+        if cin != nin {
+            let s = (limit - c.0[axis]) / (n.0[axis] - c.0[axis]);
+            let mut p: [f64; 2] = std::array::from_fn(|i| c.0[i] + s * (n.0[i] - c.0[i]));
+            p[axis] = limit;
+            out.push((p, std::array::from_fn(|i| c.1[i] + s * (n.1[i] - c.1[i]))));
+        }
+    }
+    out
+}
+
+/// A screen triangle from pixel corners `p` (within the guard band) and
+/// their attributes `a` (`1/z`, `β₁/z`, `β₂/z`), or `None` when it is
+/// degenerate at subpixel precision or covers no pixel centre.
+fn screen_tri(
     face: u32,
     p: [[f64; 2]; 3],
     a: [[f64; 3]; 3],
-    w: i32,
-    h: i32,
-    out: &mut Vec<ScreenTri>,
-) {
-    if !p.iter().flatten().all(|v| v.is_finite()) {
-        return;
+    (w, h): (i32, i32),
+) -> Option<ScreenTri> {
+    if !p
+        .iter()
+        .flatten()
+        .all(|v| v.is_finite() && v.abs() <= GUARD)
+    {
+        return None;
     }
+    let q = p.map(|c| c.map(|v| (v * SUB as f64).round() as i64));
     let area =
-        (p[1][0] - p[0][0]) * (p[2][1] - p[0][1]) - (p[2][0] - p[0][0]) * (p[1][1] - p[0][1]);
-    if area == 0.0 || !area.is_finite() {
-        return;
+        (q[1][0] - q[0][0]) * (q[2][1] - q[0][1]) - (q[2][0] - q[0][0]) * (q[1][1] - q[0][1]);
+    if area == 0 {
+        return None;
     }
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for q in &p {
-        for k in 0..2 {
-            lo[k] = lo[k].min(q[k]);
-            hi[k] = hi[k].max(q[k]);
-        }
-    }
+    let lo = |k: usize| q.iter().map(|c| c[k]).min().unwrap_or(0);
+    let hi = |k: usize| q.iter().map(|c| c[k]).max().unwrap_or(0);
     // Pixel centres inside the box, clamped to the image.
-    let x0 = lo[0].ceil().max(0.0);
-    let x1 = hi[0].floor().min((w - 1) as f64);
-    let y0 = lo[1].ceil().max(0.0);
-    let y1 = hi[1].floor().min((h - 1) as f64);
+    let x0 = lo(0).div_euclid(SUB) + (lo(0).rem_euclid(SUB) != 0) as i64;
+    let x1 = hi(0).div_euclid(SUB);
+    let y0 = lo(1).div_euclid(SUB) + (lo(1).rem_euclid(SUB) != 0) as i64;
+    let y1 = hi(1).div_euclid(SUB);
+    let (x0, x1) = (x0.max(0), x1.min(w as i64 - 1));
+    let (y0, y1) = (y0.max(0), y1.min(h as i64 - 1));
     if x0 > x1 || y0 > y1 {
-        return;
+        return None;
     }
-    out.push(ScreenTri {
-        face,
-        p,
-        a,
-        bb: [x0 as i32, x1 as i32, y0 as i32, y1 as i32],
-    });
-}
-
-/// One edge function `E(p) = flip·((b−a) × (p−a))` with the endpoints in a
-/// canonical (lexicographic) order, so the two triangles sharing an edge
-/// evaluate exactly opposite values: no pixel centre on a shared edge is
-/// lost to rounding (it is covered by both, and the depth test picks one).
-#[derive(Clone, Copy)]
-struct Edge {
-    ax: f64,
-    ay: f64,
-    dx: f64,
-    dy: f64,
-    flip: f64,
-}
-
-impl Edge {
-    fn new(p: [f64; 2], q: [f64; 2], sign: f64) -> Edge {
-        let (a, b, flip) = if (p[0], p[1]) <= (q[0], q[1]) {
-            (p, q, sign)
-        } else {
-            (q, p, -sign)
-        };
-        Edge {
-            ax: a[0],
-            ay: a[1],
-            dx: b[0] - a[0],
-            dy: b[1] - a[1],
-            flip,
-        }
-    }
-    /// `E(x, y)`, positive inside (orientation folded into `flip`).
-    #[inline]
-    fn at(&self, x: f64, y: f64) -> f64 {
-        self.flip * (self.dx * (y - self.ay) - self.dy * (x - self.ax))
-    }
-}
-
-#[inline]
-fn fill_triangle(
-    t: &ScreenTri,
-    w: usize,
-    band_y0: i32,
-    band_y1: i32,
-    depth: &mut [f32],
-    face: &mut [u32],
-    bary: &mut [[f32; 2]],
-) {
-    let [p0, p1, p2] = t.p;
-    let area = (p1[0] - p0[0]) * (p2[1] - p0[1]) - (p2[0] - p0[0]) * (p1[1] - p0[1]);
     let sign = area.signum();
-    let inv = 1.0 / area.abs();
-    // Edge k is opposite corner k; E_k / |area| is corner k's screen barycentric.
-    let e = [
-        Edge::new(p1, p2, sign),
-        Edge::new(p2, p0, sign),
-        Edge::new(p0, p1, sign),
-    ];
-    let ys = t.bb[2].max(band_y0);
-    let ye = t.bb[3].min(band_y1);
-    let (xs, xe) = (t.bb[0], t.bb[1]);
-    for y in ys..=ye {
-        let yf = y as f64;
-        // Horizontal span where all three edge functions are ≥ 0:
-        // E(x) = c − s·x with s = flip·dy.
-        let mut lo = xs as f64;
-        let mut hi = xe as f64;
-        for ed in &e {
-            let slope = -ed.flip * ed.dy;
-            let c = ed.at(0.0, yf);
-            if slope > 0.0 {
-                lo = lo.max(-c / slope);
-            } else if slope < 0.0 {
-                hi = hi.min(-c / slope);
-            } else if c < 0.0 {
-                hi = lo - 1.0;
-            }
-        }
-        if !(lo <= hi + 2.0) {
-            continue;
-        }
-        let inside = |x: i32| e.iter().all(|ed| ed.at(x as f64, yf) >= 0.0);
-        // The span bounds are rounded from divisions; settle them exactly.
-        let mut xa = (lo.ceil() as i32).max(xs);
-        let mut xb = (hi.floor() as i32).min(xe);
-        while xa > xs && inside(xa - 1) {
-            xa -= 1;
-        }
-        while xb < xe && inside(xb + 1) {
-            xb += 1;
-        }
-        while xa <= xb && !inside(xa) {
-            xa += 1;
-        }
-        while xb >= xa && !inside(xb) {
-            xb -= 1;
-        }
-        let row = (y - band_y0) as usize * w;
-        for x in xa..=xb {
-            let xf = x as f64;
-            let l = [0, 1, 2].map(|k| e[k].at(xf, yf).max(0.0) * inv);
-            let iz = l[0] * t.a[0][0] + l[1] * t.a[1][0] + l[2] * t.a[2][0];
-            if !(iz > 0.0) {
-                continue;
-            }
-            let z = (1.0 / iz) as f32;
-            let i = row + x as usize;
-            if z < depth[i] {
-                depth[i] = z;
-                face[i] = t.face;
-                let b1 = (l[0] * t.a[0][1] + l[1] * t.a[1][1] + l[2] * t.a[2][1]) / iz;
-                let b2 = (l[0] * t.a[0][2] + l[1] * t.a[1][2] + l[2] * t.a[2][2]) / iz;
-                bary[i] = [b1 as f32, b2 as f32];
-            }
-        }
+    // Edge k runs from corner k+1 to corner k+2 and is positive at corner k.
+    let edge = [0, 1, 2].map(|k| {
+        let (i, j) = (q[(k + 1) % 3], q[(k + 2) % 3]);
+        let (dx, dy) = (j[0] - i[0], j[1] - i[1]);
+        [-dy * sign, dx * sign, (dy * i[0] - dx * i[1]) * sign]
+    });
+    // Attribute planes through the exact (unsnapped) corners, so the
+    // barycentric map is that of the true projection; the snapped corners
+    // stand in for a triangle too thin to have a float area.
+    let mut c = p;
+    let diffs = |c: &[[f64; 2]; 3]| {
+        let (d1, d2) = (
+            [c[1][0] - c[0][0], c[1][1] - c[0][1]],
+            [c[2][0] - c[0][0], c[2][1] - c[0][1]],
+        );
+        (d1, d2, d1[0] * d2[1] - d2[0] * d1[1])
+    };
+    let (mut d1, mut d2, mut det) = diffs(&c);
+    if det == 0.0 || !det.is_finite() {
+        c = q.map(|c| c.map(|v| v as f64 / SUB as f64));
+        (d1, d2, det) = diffs(&c);
     }
+    let plane = [0, 1, 2].map(|k| {
+        let (a1, a2) = (a[1][k] - a[0][k], a[2][k] - a[0][k]);
+        [
+            a[0][k],
+            (a1 * d2[1] - a2 * d1[1]) / det,
+            (a2 * d1[0] - a1 * d2[0]) / det,
+        ]
+    });
+    Some(ScreenTri {
+        face,
+        edge,
+        origin: c[0],
+        plane,
+        bb: [x0 as i32, x1 as i32, y0 as i32, y1 as i32],
+    })
 }
 
-/// The silhouette of a mesh seen by a camera (foreground where
-/// [`rasterize`] finds a face).
+/// The silhouette of a mesh seen by a camera: foreground where
+/// [`rasterize`] finds a face, computed by the same exact coverage without
+/// depths, face ids or barycentric coordinates.
 pub fn render_silhouette(mesh: &TriMesh, camera: &Camera) -> Mask {
-    rasterize(mesh, camera).silhouette()
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut mask = Mask::new(camera.width, camera.height);
+    if w == 0 || h == 0 {
+        return mask;
+    }
+    let tris = setup(mesh, camera);
+    let (start, bins) = bin(&tris, h);
+    mask.data
+        .par_chunks_mut(BAND * w)
+        .enumerate()
+        .for_each(|(b, band)| {
+            let y0 = (b * BAND) as i32;
+            let y1 = y0 + (band.len() / w) as i32 - 1;
+            for &ti in &bins[start[b] as usize..start[b + 1] as usize] {
+                tris[ti as usize].spans(y0, y1, |y, xa, xb| {
+                    let row = (y - y0) as usize * w;
+                    band[row + xa as usize..=row + xb as usize].fill(255);
+                });
+            }
+        });
+    mask
 }
 
 /// Per-vertex visibility in a rendered view: a vertex is visible when it is
