@@ -24,7 +24,8 @@ use crate::rig::{RigSpec, fit_ring_rig};
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
 use cagecap_geom::io::{write_atomic, write_mesh};
-use cagecap_vision::{Camera, rasterize, write_cameras_json};
+use cagecap_vision::raster::rasterize_into;
+use cagecap_vision::{Camera, Raster, write_cameras_json};
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -215,14 +216,16 @@ pub fn write_capture(
     let jobs: Vec<(usize, usize)> = (0..frames.len())
         .flat_map(|i| (0..cameras.len()).map(move |c| (i, c)))
         .collect();
+    // One raster buffer per worker, reused across its views.
     let covered: Vec<usize> = jobs
         .par_iter()
-        .map(|&(i, c)| {
+        .map_init(Raster::default, |raster, &(i, c)| {
             let cam = &cameras[c];
             let (mesh, normals) = &meshes[i];
-            let raster = rasterize(mesh, cam);
+            rasterize_into(mesh, cam, raster);
+            let raster = &*raster;
             let name = format!("{}.png", frame_name(frames[i].0));
-            let sil = silhouette_pixels(&raster);
+            let sil = silhouette_pixels(raster);
             let on = sil.iter().filter(|&&v| v != 0).count();
             write_png(
                 &out.join("silhouettes").join(&cam.name).join(&name),
@@ -232,7 +235,7 @@ pub fn write_capture(
                 1,
             )?;
             if images {
-                let rgb = shade(mesh, normals, albedo, cam, &raster);
+                let rgb = shade(mesh, normals, albedo, cam, raster);
                 write_png(
                     &out.join("images").join(&cam.name).join(&name),
                     &rgb,

@@ -74,8 +74,39 @@ pub fn shade(
     out
 }
 
-/// Linear `[0, 1]` to 8-bit sRGB (IEC 61966-2-1 transfer curve).
+/// Linear `[0, 1]` to 8-bit sRGB (IEC 61966-2-1 transfer curve):
+/// `s = 12.92·v` for `v ≤ 0.0031308`, else `1.055·v^(1/2.4) − 0.055`, then
+/// `⌊255·s + ½⌋`. Evaluated by binary search over the 255 thresholds where
+/// the 8-bit value steps up (found once, exactly, by bisection on the
+/// curve), so each call costs eight comparisons and returns exactly the
+/// curve's value.
 pub fn linear_to_srgb8(v: f64) -> u8 {
+    static STEPS: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    let steps = STEPS.get_or_init(|| {
+        (1..=255u32)
+            .map(|k| {
+                // Smallest v in [0, 1] with srgb8_curve(v) ≥ k.
+                let (mut lo, mut hi) = (0.0f64, 1.0f64);
+                while hi - lo > 0.0 {
+                    let mid = lo + 0.5 * (hi - lo);
+                    if mid == lo || mid == hi {
+                        break;
+                    }
+                    if srgb8_curve(mid) as u32 >= k {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                if srgb8_curve(lo) as u32 >= k { lo } else { hi }
+            })
+            .collect()
+    });
+    steps.partition_point(|&t| t <= v) as u8
+}
+
+/// The transfer curve of [`linear_to_srgb8`] evaluated directly.
+fn srgb8_curve(v: f64) -> u8 {
     let v = v.clamp(0.0, 1.0);
     let s = if v <= 0.003_130_8 {
         12.92 * v
@@ -135,6 +166,38 @@ mod tests {
             assert!(v >= prev);
             prev = v;
         }
+    }
+
+    #[test]
+    fn srgb_steps_equal_the_curve() {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for i in 0..200_000u32 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let v = match i % 4 {
+                0 => (x >> 11) as f64 / (1u64 << 53) as f64,
+                1 => (x >> 11) as f64 / (1u64 << 53) as f64 * 0.01,
+                2 => (x >> 11) as f64 / (1u64 << 53) as f64 * 1.4 - 0.2,
+                _ => i as f64 / 200_000.0,
+            };
+            assert_eq!(linear_to_srgb8(v), srgb8_curve(v), "{v}");
+        }
+        for k in 0..=255u32 {
+            // Around every step, to the last bit.
+            let t = (0..=1_000_000u32)
+                .map(|i| i as f64 / 1e6)
+                .find(|&v| srgb8_curve(v) as u32 >= k)
+                .unwrap();
+            for v in [
+                t,
+                f64::from_bits(t.to_bits().saturating_sub(1)),
+                f64::from_bits(t.to_bits() + 1),
+            ] {
+                assert_eq!(linear_to_srgb8(v), srgb8_curve(v), "{v}");
+            }
+        }
+        assert_eq!(linear_to_srgb8(f64::NAN), srgb8_curve(f64::NAN));
     }
 
     #[test]

@@ -6,12 +6,16 @@
 use cagecap_synth::capture::{
     CaptureOptions, FrameRange, PerformerOptions, synth_from_sequence, synth_performer,
 };
-use cagecap_synth::performer::Preset;
+use cagecap_synth::motion::{MotionParams, animate};
+use cagecap_synth::performer::{Preset, performer};
 use cagecap_synth::rig::RigSpec;
+use cagecap_synth::skeleton::joint_positions;
 use cagecap_vision::mask::read_mask;
 use cagecap_vision::{read_rig, render_silhouette};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
+
+mod bvh_reader;
 
 fn tmp(name: &str) -> PathBuf {
     let d =
@@ -222,4 +226,38 @@ fn crane_frames_become_a_capture_numbered_by_position() {
     .unwrap_err();
     assert!(e.to_string().contains("175 frames"), "{e}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn written_motion_bvh_reads_back_to_the_performers_joint_positions() {
+    // The file on disk, not just the writer's text: same joints, frames,
+    // frame time and joint positions (to 1e-5 m) as the motion that posed
+    // the ground truth.
+    let dir = tiny_capture();
+    let text = std::fs::read_to_string(dir.join("motion.bvh")).unwrap();
+    let bvh = bvh_reader::parse(&text).unwrap();
+    let opts = PerformerOptions::new(Preset::Tiny);
+    let p = performer(Preset::Tiny.vertices(), opts.seed).unwrap();
+    let poses = animate(
+        opts.motion,
+        &MotionParams {
+            hip_height: p.rest_pose.root_translation[1],
+            fps: opts.fps,
+            frames: Preset::Tiny.frames(),
+            amplitude: 1.0,
+        },
+    );
+    assert_eq!(bvh.frames.len(), poses.len());
+    assert!((bvh.frame_time - 1.0 / opts.fps).abs() < 1e-6);
+    assert_eq!(bvh.joints.len(), p.skeleton.joints.len());
+    for (a, b) in bvh.joints.iter().zip(&p.skeleton.joints) {
+        assert_eq!((&a.name, a.parent), (&b.name, b.parent));
+    }
+    for (f, pose) in poses.iter().enumerate() {
+        let ours = joint_positions(&p.skeleton, pose);
+        for (j, (a, b)) in ours.iter().zip(&bvh.joint_positions(f)).enumerate() {
+            let d = (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt();
+            assert!(d < 1e-5, "frame {f} joint {j}: {a:?} vs {b:?}");
+        }
+    }
 }

@@ -13,7 +13,7 @@
 //! already full are not looked at again.
 
 use crate::camera::Camera;
-use crate::mask::Mask;
+use crate::mask::{Mask, pixel_of};
 use crate::{Error, Result};
 use rayon::prelude::*;
 
@@ -338,10 +338,10 @@ impl Views<'_> {
             }
             // Distortion bends straight edges: widen the rectangle.
             let m = if cam.distortion.is_some() { 2.0 } else { 0.0 };
-            let x0 = (umin + 0.5 - m).floor() as i64;
-            let x1 = (umax + 0.5 + m).floor() as i64;
-            let y0 = (vmin + 0.5 - m).floor() as i64;
-            let y1 = (vmax + 0.5 + m).floor() as i64;
+            let x0 = pixel_of(umin - m);
+            let x1 = pixel_of(umax + m);
+            let y0 = pixel_of(vmin - m);
+            let y1 = pixel_of(vmax + m);
             match table.coverage(x0, y0, x1, y1) {
                 Coverage::Empty => return Class::Empty,
                 Coverage::Full => pending &= !(1u128 << v),
@@ -364,7 +364,7 @@ impl Views<'_> {
             bits &= bits - 1;
             match self.cams[v].project(p) {
                 Some([u, w]) => {
-                    if !self.masks[v].get((u + 0.5).floor() as i64, (w + 0.5).floor() as i64) {
+                    if !self.masks[v].get(pixel_of(u), pixel_of(w)) {
                         return false;
                     }
                 }

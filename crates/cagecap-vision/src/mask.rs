@@ -361,6 +361,21 @@ pub fn fill_holes(mask: &mut Mask) {
     }
 }
 
+/// `⌊x⌋` as an integer, saturating, without a libm call (the default x86-64
+/// target has no SSE4.1 rounding instruction); `0` for NaN, like `as`.
+#[inline]
+pub(crate) fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    t.saturating_sub(((t as f64) > x) as i64)
+}
+
+/// The pixel whose centre (integer coordinates, [`crate::camera`]) is
+/// nearest to image coordinate `c`: `⌊c + ½⌋`.
+#[inline]
+pub(crate) fn pixel_of(c: f64) -> i64 {
+    floor_i64(c + 0.5)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

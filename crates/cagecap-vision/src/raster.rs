@@ -13,7 +13,7 @@
 //! farthest vertex depth) are clipped in camera space.
 
 use crate::camera::Camera;
-use crate::mask::Mask;
+use crate::mask::{Mask, floor_i64};
 use cagecap_geom::TriMesh;
 use rayon::prelude::*;
 
@@ -68,13 +68,17 @@ impl Raster {
 
 /// Subpixel units per pixel: corners are snapped to `1/SUB` pixel so edge
 /// functions are evaluated exactly in integers.
-const SUB: i64 = 4096;
+const SUB: i64 = 1 << SHIFT;
+const SHIFT: u32 = 12;
 
 /// Largest corner coordinate, in pixels, handled by the exact integer edge
 /// functions (`2¹⁶` px, `2²⁸` subpixel units: products stay below `2⁵⁸`).
 /// Triangles reaching farther are clipped in the image plane to
 /// `[-GUARD/2, size + GUARD/2]` (images up to 32 768 pixels a side).
 const GUARD: f64 = 65_536.0;
+
+/// Bounding boxes narrower than this many pixels are scanned pixel by pixel.
+const NARROW: i32 = 24;
 
 /// One screen-space triangle ready for filling.
 #[derive(Clone, Copy)]
@@ -102,15 +106,38 @@ impl ScreenTri {
     /// Calls `span(y, xa, xb)` for every row `y` of `y0..=y1` with the
     /// inclusive run of pixel centres inside or on the triangle.
     ///
-    /// The run's ends are first estimated in floating point from the edge
-    /// lines, one pixel wider, then settled by the exact edge tests, so
-    /// pixels on a shared edge belong to both triangles and none is lost.
+    /// Boxes narrower than [`NARROW`] pixels are scanned with the edge values
+    /// stepped exactly; on wider ones the run's ends are first estimated in
+    /// floating point from the edge lines, one pixel wider, then settled by
+    /// the exact edge tests. Either way pixels on a shared edge belong to
+    /// both triangles and none is lost.
     #[inline]
     fn spans(&self, y0: i32, y1: i32, mut span: impl FnMut(i32, i32, i32)) {
         let ys = self.bb[2].max(y0);
         let ye = self.bb[3].min(y1);
         let (xs, xe) = (self.bb[0], self.bb[1]);
         let step = self.edge.map(|e| e[0] * SUB);
+        if xe - xs < NARROW {
+            // Narrow box: scan it with the edge values stepped exactly.
+            for y in ys..=ye {
+                let yy = y as i64 * SUB;
+                let mut e = self.edge.map(|c| c[1] * yy + c[2] + c[0] * SUB * xs as i64);
+                let mut x = xs;
+                while x <= xe && (e[0] | e[1] | e[2]) < 0 {
+                    x += 1;
+                    (0..3).for_each(|k| e[k] += step[k]);
+                }
+                let xa = x;
+                while x <= xe && (e[0] | e[1] | e[2]) >= 0 {
+                    x += 1;
+                    (0..3).for_each(|k| e[k] += step[k]);
+                }
+                if xa < x {
+                    span(y, xa, x - 1);
+                }
+            }
+            return;
+        }
         let inv = step.map(|a| if a != 0 { 1.0 / a as f64 } else { 0.0 });
         for y in ys..=ye {
             let yy = y as i64 * SUB;
@@ -130,8 +157,9 @@ impl ScreenTri {
                 continue;
             }
             let inside = |x: i32| (0..3).all(|k| r[k] + step[k] * x as i64 >= 0);
-            let mut xa = (lo.ceil() as i32 - 1).max(xs);
-            let mut xb = (hi.floor() as i32 + 1).min(xe);
+            // ⌈lo⌉ − 1 and ⌊hi⌋ + 1 (lo, hi are within the box).
+            let mut xa = ((-floor_i64(-lo)) as i32 - 1).max(xs);
+            let mut xb = (floor_i64(hi) as i32 + 1).min(xe);
             while xa <= xb && !inside(xa) {
                 xa += 1;
             }
@@ -213,22 +241,30 @@ pub fn rasterize_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
                 });
             }
             // Pass 2: depth, face id and barycentric map of the winners.
-            for (i, ((d, f), bc)) in depth
-                .iter_mut()
-                .zip(face.iter_mut())
-                .zip(bary.iter_mut())
+            for (r, ((depth, face), bary)) in depth
+                .chunks_mut(w)
+                .zip(face.chunks_mut(w))
+                .zip(bary.chunks_mut(w))
                 .enumerate()
             {
-                if *f == NO_FACE {
-                    *d = f32::INFINITY;
-                    *bc = [0.0; 2];
-                } else {
-                    let t = &tris[*f as usize];
-                    let (x, y) = ((i % w) as f64, (y0 as usize + i / w) as f64);
-                    let iz = t.attr(0, x, y);
-                    *d = (1.0 / iz) as f32;
-                    *bc = [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32];
-                    *f = t.face;
+                let y = (y0 as usize + r) as f64;
+                for (x, ((d, f), bc)) in depth
+                    .iter_mut()
+                    .zip(face.iter_mut())
+                    .zip(bary.iter_mut())
+                    .enumerate()
+                {
+                    if *f == NO_FACE {
+                        *d = f32::INFINITY;
+                        *bc = [0.0; 2];
+                    } else {
+                        let t = &tris[*f as usize];
+                        let x = x as f64;
+                        let iz = t.attr(0, x, y);
+                        *d = (1.0 / iz) as f32;
+                        *bc = [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32];
+                        *f = t.face;
+                    }
                 }
             }
         });
@@ -404,7 +440,7 @@ fn screen_tri(
     {
         return None;
     }
-    let q = p.map(|c| c.map(|v| (v * SUB as f64).round() as i64));
+    let q = p.map(|c| c.map(|v| floor_i64(v * SUB as f64 + 0.5)));
     let area =
         (q[1][0] - q[0][0]) * (q[2][1] - q[0][1]) - (q[2][0] - q[0][0]) * (q[1][1] - q[0][1]);
     if area == 0 {
@@ -413,10 +449,11 @@ fn screen_tri(
     let lo = |k: usize| q.iter().map(|c| c[k]).min().unwrap_or(0);
     let hi = |k: usize| q.iter().map(|c| c[k]).max().unwrap_or(0);
     // Pixel centres inside the box, clamped to the image.
-    let x0 = lo(0).div_euclid(SUB) + (lo(0).rem_euclid(SUB) != 0) as i64;
-    let x1 = hi(0).div_euclid(SUB);
-    let y0 = lo(1).div_euclid(SUB) + (lo(1).rem_euclid(SUB) != 0) as i64;
-    let y1 = hi(1).div_euclid(SUB);
+    // ⌈lo / SUB⌉ and ⌊hi / SUB⌋ by arithmetic shifts (SUB = 2¹²).
+    let x0 = (lo(0) + SUB - 1) >> SHIFT;
+    let x1 = hi(0) >> SHIFT;
+    let y0 = (lo(1) + SUB - 1) >> SHIFT;
+    let y1 = hi(1) >> SHIFT;
     let (x0, x1) = (x0.max(0), x1.min(w as i64 - 1));
     let (y0, y1) = (y0.max(0), y1.min(h as i64 - 1));
     if x0 > x1 || y0 > y1 {
@@ -445,12 +482,13 @@ fn screen_tri(
         c = q.map(|c| c.map(|v| v as f64 / SUB as f64));
         (d1, d2, det) = diffs(&c);
     }
+    let inv = 1.0 / det;
     let plane = [0, 1, 2].map(|k| {
         let (a1, a2) = (a[1][k] - a[0][k], a[2][k] - a[0][k]);
         [
             a[0][k],
-            (a1 * d2[1] - a2 * d1[1]) / det,
-            (a2 * d1[0] - a1 * d2[0]) / det,
+            (a1 * d2[1] - a2 * d1[1]) * inv,
+            (a2 * d1[0] - a1 * d2[0]) * inv,
         ]
     });
     Some(ScreenTri {

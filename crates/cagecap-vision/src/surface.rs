@@ -8,7 +8,7 @@
 
 use crate::camera::{Camera, cross, dot, norm, scale3, sub};
 use crate::carve::{Coverage, Views, VoxelGrid};
-use crate::mask::Mask;
+use crate::mask::{Mask, pixel_of};
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
 use rayon::prelude::*;
@@ -409,12 +409,7 @@ fn line_views(
         let (hp, hn) = (row(p, 1.0), row(n, 0.0));
         let ends = [-reach, reach].map(|s| [0, 1, 2].map(|i| hp[i] + s * hn[i]));
         if ends.iter().all(|e| e[2] > 0.0) {
-            let px = ends.map(|e| {
-                [
-                    (e[0] / e[2] + 0.5).floor() as i64,
-                    (e[1] / e[2] + 0.5).floor() as i64,
-                ]
-            });
+            let px = ends.map(|e| [pixel_of(e[0] / e[2]), pixel_of(e[1] / e[2])]);
             let (x0, x1) = (px[0][0].min(px[1][0]), px[0][0].max(px[1][0]));
             let (y0, y1) = (px[0][1].min(px[1][1]), px[0][1].max(px[1][1]));
             match views.tables[v].coverage(x0, y0, x1, y1) {
@@ -454,7 +449,7 @@ fn project_to_cones(
                     let iz = 1.0 / z;
                     let u = (hp[0] + s * hn[0]) * iz;
                     let w = (hp[1] + s * hn[1]) * iz;
-                    views.masks[lv.view].get((u + 0.5).floor() as i64, (w + 0.5).floor() as i64)
+                    views.masks[lv.view].get(pixel_of(u), pixel_of(w))
                 }
             }
             None => views.point_inside(at(s), 1u128 << lv.view),
