@@ -277,17 +277,16 @@ impl CageFit {
     }
 }
 
+/// Frames per batch of [`CageFit::solve_many`] and [`reconstruct_frames`]:
+/// one matrix product per batch; batches run in parallel, each
+/// sequentially, so results do not depend on the thread count.
+const BATCH: usize = 16;
+
 impl CageFit {
     /// Cages for many target sets at once (`targets[f]` one per
-    /// constraint): with dense constraint rows, the right-hand sides of a
-    /// batch are one product `(ΓA)ᵀ [P_1 … P_B]` and the triangular solves
-    /// take all `3B` columns together. Batches run in parallel, each
-    /// sequentially, so results do not depend on the thread count.
+    /// constraint). See [`CageFit::solve_batched`].
     pub fn solve_many(&self, targets: &[&[[f64; 3]]]) -> Result<Vec<Vec<[f64; 3]>>> {
-        let Some(at) = &self.dense_t else {
-            return targets.par_iter().map(|t| self.solve(t)).collect();
-        };
-        let (n, m) = (self.n_cage, self.n_constraints);
+        let m = self.n_constraints;
         for (f, t) in targets.iter().enumerate() {
             if t.len() != m {
                 return Err(Error::Invalid(format!(
@@ -295,31 +294,65 @@ impl CageFit {
                     t.len()
                 )));
             }
-            if t.iter().flatten().any(|v| !v.is_finite()) {
-                return Err(Error::Invalid(format!(
-                    "target set {f} has a non-finite coordinate"
-                )));
-            }
         }
-        const BATCH: usize = 16;
-        let parts: Vec<Vec<Vec<[f64; 3]>>> = targets
-            .par_chunks(BATCH)
-            .map(|batch| {
-                let b = batch.len();
-                let p = faer::Mat::<f64>::from_fn(m, 3 * b, |k, j| batch[j / 3][k][j % 3]);
+        self.solve_batched(targets.len(), &|f, k| targets[f][k])
+    }
+
+    /// Cages for `count` target sets, target `k` of set `f` being
+    /// `target(f, k)`. With dense constraint rows, a batch's right-hand
+    /// sides are one product `(ΓA)ᵀ [P_1 … P_B] + α L_Cᵀ δ` and the two
+    /// triangular solves take all `3B` columns together; otherwise each set
+    /// is solved on its own (sparse `AᵀΓP`).
+    fn solve_batched(
+        &self,
+        count: usize,
+        target: &(dyn Fn(usize, usize) -> [f64; 3] + Sync),
+    ) -> Result<Vec<Vec<[f64; 3]>>> {
+        let (n, m) = (self.n_cage, self.n_constraints);
+        let Some(at) = &self.dense_t else {
+            return (0..count)
+                .into_par_iter()
+                .map(|f| {
+                    let t: Vec<[f64; 3]> = (0..m).map(|k| target(f, k)).collect();
+                    self.solve(&t)
+                })
+                .collect();
+        };
+        let batches: Vec<usize> = (0..count).step_by(BATCH).collect();
+        let parts: Vec<Vec<Vec<[f64; 3]>>> = batches
+            .par_iter()
+            .map(|&first| {
+                let b = BATCH.min(count - first);
+                // P: m × 3B column-major, column 3f+d = coordinate d of set f.
+                let mut p = vec![0.0; m * 3 * b];
+                for (f, cols) in p.chunks_exact_mut(3 * m).enumerate() {
+                    let (x, rest) = cols.split_at_mut(m);
+                    let (y, z) = rest.split_at_mut(m);
+                    for k in 0..m {
+                        let t = target(first + f, k);
+                        if !(t[0].is_finite() && t[1].is_finite() && t[2].is_finite()) {
+                            return Err(Error::Invalid(format!(
+                                "target set {}: target {k} has a non-finite coordinate",
+                                first + f
+                            )));
+                        }
+                        (x[k], y[k], z[k]) = (t[0], t[1], t[2]);
+                    }
+                }
+                let p = faer::MatRef::from_column_major_slice(&p, m, 3 * b);
                 let mut rhs = faer::Mat::<f64>::zeros(n, 3 * b);
                 faer::linalg::matmul::matmul(
                     rhs.as_mut(),
                     faer::Accum::Replace,
                     at.as_ref(),
-                    p.as_ref(),
+                    p,
                     1.0,
                     faer::Par::Seq,
                 );
                 let mut y = vec![0.0; n * 3 * b];
-                for i in 0..n {
-                    for j in 0..3 * b {
-                        y[i * 3 * b + j] = rhs[(i, j)] + self.base[i * 3 + j % 3];
+                for (i, row) in y.chunks_exact_mut(3 * b).enumerate() {
+                    for (j, v) in row.iter_mut().enumerate() {
+                        *v = rhs[(i, j)] + self.base[i * 3 + j % 3];
                     }
                 }
                 self.factorization.solve_normal_in_place(&mut y)?;
@@ -341,31 +374,83 @@ impl CageFit {
 
 /// Converts frames to cages (§3.3): for each frame, the targets are the
 /// frame's positions at `constraints`; frames are solved in batches
-/// ([`CageFit::solve_many`]) and the result does not depend on the thread
-/// count.
+/// ([`CageFit::solve_many`]) straight from the frames, and the result does
+/// not depend on the thread count.
 pub fn convert_frames(
     fit: &CageFit,
     constraints: &[usize],
     frames: &[Vec<[f64; 3]>],
 ) -> Result<Vec<Vec<[f64; 3]>>> {
-    let targets: Vec<Vec<[f64; 3]>> = frames
+    if constraints.len() != fit.n_constraints {
+        return Err(Error::Invalid(format!(
+            "{} constraint vertices for a fit of {} constraints",
+            constraints.len(),
+            fit.n_constraints
+        )));
+    }
+    let highest = constraints.iter().copied().max().unwrap_or(0);
+    if let Some(f) = frames.iter().position(|fr| fr.len() <= highest) {
+        return Err(Error::Invalid(format!(
+            "frame {f} has {} vertices; constraint {highest} is missing",
+            frames[f].len()
+        )));
+    }
+    fit.solve_batched(frames.len(), &|f, k| frames[f][constraints[k]])
+}
+
+/// The reconstructed meshes `V_f = W C_f` (the forward deformation of
+/// §2.2) of many cage frames: with dense weights, one product
+/// `W [C_1 … C_B]` per batch of frames, so `W` is read once per batch
+/// rather than once per frame; sparse weights deform frame by frame.
+/// Deterministic regardless of the thread count.
+pub fn reconstruct_frames(
+    weights: &Weights,
+    cages: &[Vec<[f64; 3]>],
+) -> Result<Vec<Vec<[f64; 3]>>> {
+    let (rows, n) = (weights.rows(), weights.cols());
+    if let Some(f) = cages.iter().position(|c| c.len() != n) {
+        return Err(Error::Invalid(format!(
+            "cage frame {f} has {} vertices, the weights {n}",
+            cages[f].len()
+        )));
+    }
+    let Weights::Dense(d) = weights else {
+        return cages
+            .par_iter()
+            .map(|c| {
+                let mut out = vec![[0.0; 3]; rows];
+                cagecap_cage::deform(weights, c, &mut out)?;
+                Ok(out)
+            })
+            .collect();
+    };
+    let w = faer::MatRef::from_row_major_slice(&d.values, rows, n);
+    let batches: Vec<&[Vec<[f64; 3]>]> = cages.chunks(BATCH).collect();
+    let parts: Vec<Vec<Vec<[f64; 3]>>> = batches
         .par_iter()
-        .enumerate()
-        .map(|(f, frame)| {
-            let targets: Vec<[f64; 3]> = constraints
-                .iter()
-                .map(|&v| {
-                    frame.get(v).copied().ok_or_else(|| {
-                        Error::Invalid(format!(
-                            "frame {f} has {} vertices; constraint {v} is missing",
-                            frame.len()
-                        ))
-                    })
+        .map(|batch| {
+            let b = batch.len();
+            let c = faer::Mat::<f64>::from_fn(n, 3 * b, |j, col| batch[col / 3][j][col % 3]);
+            let mut r = faer::Mat::<f64>::zeros(rows, 3 * b);
+            faer::linalg::matmul::matmul(
+                r.as_mut(),
+                faer::Accum::Replace,
+                w,
+                c.as_ref(),
+                1.0,
+                faer::Par::Seq,
+            );
+            (0..b)
+                .map(|f| {
+                    let (x, y, z) = (
+                        r.col_as_slice(3 * f),
+                        r.col_as_slice(3 * f + 1),
+                        r.col_as_slice(3 * f + 2),
+                    );
+                    (0..rows).map(|i| [x[i], y[i], z[i]]).collect()
                 })
-                .collect::<Result<_>>()?;
-            Ok(targets)
+                .collect()
         })
-        .collect::<Result<_>>()?;
-    let refs: Vec<&[[f64; 3]]> = targets.iter().map(|t| &t[..]).collect();
-    fit.solve_many(&refs)
+        .collect();
+    Ok(parts.into_iter().flatten().collect())
 }

@@ -9,6 +9,8 @@
 //!   [`fit::convert_frames`] over frames in parallel;
 //! - [`selection`]: all / random / farthest-point / edge-deviation constraints;
 //! - [`metrics`]: E_RMS (Kavan et al. 2010) and the other fidelity numbers;
+//! - [`refine`]: `--refine`, alternating cage fits with a local, sparse,
+//!   non-negative re-fit of the weights (beyond the book);
 //! - [`compress`]: quantized cage trajectories and sparsified weights.
 //!
 //! ICP-like registration to silhouettes (§4.3) and screen-space drags wait
@@ -18,6 +20,7 @@ pub mod compress;
 mod error;
 pub mod fit;
 pub mod metrics;
+pub mod refine;
 pub mod selection;
 
 pub use error::{Error, Result};
