@@ -4,8 +4,9 @@
 use cagecap_cage::{AutocageOptions, Weights, automatic_cage, deform, mean_value_coordinates};
 use cagecap_geom::io::MeshSequence;
 use cagecap_register::fit::{
-    Anchor, CageFit, FitOptions, anchor_rows, convert_frames, vertex_rows,
+    Anchor, CageFit, FitOptions, anchor_rows, convert_frames, reconstruct_frames,
 };
+use cagecap_register::refine::{RefineOptions, refine};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
@@ -19,7 +20,6 @@ fn benches(c: &mut Criterion) {
     let w = Weights::Dense(mean_value_coordinates(&cage, template.positions()));
     let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
     let all: Vec<usize> = (0..template.vertex_count()).collect();
-    let rows = vertex_rows(&w, &all).unwrap();
     let opts = FitOptions {
         alpha: 0.0,
         ..Default::default()
@@ -28,12 +28,22 @@ fn benches(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("crane_175_all_fit_and_solve", |b| {
         b.iter(|| {
-            let fit = CageFit::new(rows.clone(), Vec::new(), cage.mesh(), opts).unwrap();
+            let fit = CageFit::for_vertices(&w, &all, cage.mesh(), opts).unwrap();
             convert_frames(&fit, black_box(&all), &frames).unwrap()
         })
     });
-    let fit = CageFit::new(rows.clone(), Vec::new(), cage.mesh(), opts).unwrap();
+    g.bench_function("crane_175_all_convert", |b| {
+        b.iter(|| {
+            let fit = CageFit::for_vertices(&w, &all, cage.mesh(), opts).unwrap();
+            let cages = convert_frames(&fit, black_box(&all), &frames).unwrap();
+            reconstruct_frames(&w, &cages).unwrap()
+        })
+    });
+    let fit = CageFit::for_vertices(&w, &all, cage.mesh(), opts).unwrap();
     let cages = convert_frames(&fit, &all, &frames).unwrap();
+    g.bench_function("crane_175_reconstruct", |b| {
+        b.iter(|| reconstruct_frames(&w, black_box(&cages)).unwrap())
+    });
     let mut out = vec![[0.0; 3]; template.vertex_count()];
     g.bench_function("crane_reconstruct_frame", |b| {
         b.iter(|| deform(&w, black_box(&cages[7]), &mut out).unwrap())
@@ -61,5 +71,34 @@ fn benches(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(group, benches);
+fn refine_bench(c: &mut Criterion) {
+    let Some(dir) = cagecap_testkit::dataset("horse-gallop") else {
+        return;
+    };
+    let seq = MeshSequence::open(&dir).unwrap();
+    let template = seq.template().clone();
+    let (cage, _) = automatic_cage(&template, &AutocageOptions::new(40)).unwrap();
+    let w = Weights::Dense(mean_value_coordinates(&cage, template.positions()));
+    let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
+    let all: Vec<usize> = (0..template.vertex_count()).collect();
+    let mut g = c.benchmark_group("refine");
+    g.sample_size(10);
+    g.bench_function("horse_40", |b| {
+        b.iter(|| {
+            refine(
+                &template,
+                cage.mesh(),
+                &w,
+                &all,
+                &frames,
+                &RefineOptions::default(),
+                &mut |_, _| {},
+            )
+            .unwrap()
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(group, benches, refine_bench);
 criterion_main!(group);

@@ -16,6 +16,11 @@ use cagecap_geom::TriMesh;
 use cagecap_geom::laplacian::{cotangent_laplacian, normalized_uniform_laplacian};
 use cagecap_geom::topology::Topology;
 use cagecap_solve::{Energy, Factorization, Method, Problem, SparseRows};
+use faer::linalg::matmul::matmul;
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
+use faer::{Accum, Par, reborrow::ReborrowMut};
 use rayon::prelude::*;
 
 /// Which cage Laplacian regularizes the fit (§2.3.1).
@@ -163,15 +168,29 @@ impl Default for FitOptions {
 
 /// A factorized cage fit for one constraint set: solve it for any targets.
 pub struct CageFit {
-    factorization: Factorization,
-    delta: Vec<f64>,
     n_cage: usize,
     n_constraints: usize,
-    /// `(ΓA)ᵀ` (cage × constraints) when the rows are dense enough for
-    /// many frames to be served by one matrix product.
-    dense_t: Option<faer::Mat<f64>>,
-    /// `α L_Cᵀ δ`, the frame-independent part of the right-hand side.
-    base: Vec<f64>,
+    solver: Solver,
+}
+
+enum Solver {
+    /// Dense constraint rows: `G = AᵀΓA + α L_CᵀL_C` formed by matrix
+    /// products and factorized `G = LLᵀ` here (faer), so a batch of frames
+    /// costs one product `(ΓA)ᵀ P` and two triangular solves.
+    Dense {
+        /// `(ΓA)ᵀ`, cage × constraints.
+        at: faer::Mat<f64>,
+        /// The Cholesky factor `L` of `G`.
+        l: faer::Mat<f64>,
+        /// `α L_Cᵀ δ`, the frame-independent part of the right-hand side.
+        base: Vec<f64>,
+    },
+    /// Sparse rows: cagecap-solve's factorization of the stacked energies.
+    General {
+        factorization: Factorization,
+        /// `δ` when α > 0, else empty.
+        delta: Vec<f64>,
+    },
 }
 
 impl std::fmt::Debug for CageFit {
@@ -179,9 +198,18 @@ impl std::fmt::Debug for CageFit {
         f.debug_struct("CageFit")
             .field("n_cage", &self.n_cage)
             .field("n_constraints", &self.n_constraints)
-            .field("batched", &self.dense_t.is_some())
+            .field("dense", &matches!(self.solver, Solver::Dense { .. }))
             .finish()
     }
+}
+
+fn check_alpha(alpha: f64) -> Result<()> {
+    if alpha < 0.0 || !alpha.is_finite() {
+        return Err(Error::Invalid(format!(
+            "alpha {alpha} must be finite and ≥ 0"
+        )));
+    }
+    Ok(())
 }
 
 impl CageFit {
@@ -197,6 +225,7 @@ impl CageFit {
         rest_cage: &TriMesh,
         options: FitOptions,
     ) -> Result<Self> {
+        check_alpha(options.alpha)?;
         let n_cage = rest_cage.vertex_count();
         if rows.ncols != n_cage {
             return Err(Error::Invalid(format!(
@@ -204,20 +233,170 @@ impl CageFit {
                 rows.ncols
             )));
         }
-        let n_constraints = rows.nrows();
-        let dense_t = (rows.nnz() * 4 >= n_constraints * n_cage
-            && n_constraints * n_cage <= 50_000_000)
-            .then(|| {
-                let mut t = faer::Mat::<f64>::zeros(n_cage, n_constraints);
-                for k in 0..n_constraints {
-                    let g = if gammas.is_empty() { 1.0 } else { gammas[k] };
-                    let (cs, vs) = rows.row(k);
-                    for (&c, &v) in cs.iter().zip(vs) {
-                        t[(c as usize, k)] += g * v;
-                    }
+        let m = rows.nrows();
+        if !gammas.is_empty() && gammas.len() != m {
+            return Err(Error::Invalid(format!(
+                "{} constraint weights for {m} constraints",
+                gammas.len()
+            )));
+        }
+        if let Some(g) = gammas.iter().find(|g| !(g.is_finite() && **g >= 0.0)) {
+            return Err(Error::Invalid(format!(
+                "constraint weight {g} must be finite and ≥ 0"
+            )));
+        }
+        if rows.nnz() * 4 >= m * n_cage && m * n_cage <= 50_000_000 {
+            let mut a = faer::Mat::<f64>::zeros(n_cage, m);
+            for k in 0..m {
+                let (cs, vs) = rows.row(k);
+                for (&c, &v) in cs.iter().zip(vs) {
+                    a[(c as usize, k)] += v;
                 }
-                t
-            });
+            }
+            if let Some(fit) = Self::dense(a, &gammas, rest_cage, options)? {
+                return Ok(fit);
+            }
+        }
+        Self::general(rows, gammas, rest_cage, options)
+    }
+
+    /// [`CageFit::new`] for template vertices `vertices` as constraints
+    /// (all weights 1): with dense weights the constraint matrix is copied
+    /// straight from the weight rows.
+    pub fn for_vertices(
+        weights: &Weights,
+        vertices: &[usize],
+        rest_cage: &TriMesh,
+        options: FitOptions,
+    ) -> Result<Self> {
+        check_alpha(options.alpha)?;
+        let n_cage = rest_cage.vertex_count();
+        match weights {
+            Weights::Dense(d) if d.cols == n_cage && vertices.len() * n_cage <= 50_000_000 => {
+                if let Some(&v) = vertices.iter().find(|&&v| v >= d.rows) {
+                    return Err(Error::Invalid(format!(
+                        "constraint vertex {v} out of range ({} vertices)",
+                        d.rows
+                    )));
+                }
+                let mut a = faer::Mat::<f64>::zeros(n_cage, vertices.len());
+                for (k, &v) in vertices.iter().enumerate() {
+                    a.col_as_slice_mut(k).copy_from_slice(d.row(v));
+                }
+                match Self::dense(a, &[], rest_cage, options)? {
+                    Some(fit) => Ok(fit),
+                    None => Self::general(
+                        vertex_rows(weights, vertices)?,
+                        Vec::new(),
+                        rest_cage,
+                        options,
+                    ),
+                }
+            }
+            _ => Self::new(
+                vertex_rows(weights, vertices)?,
+                Vec::new(),
+                rest_cage,
+                options,
+            ),
+        }
+    }
+
+    /// The dense path from `a = Aᵀ` (cage × constraints): `None` when `G`
+    /// is not numerically positive definite (the general path then names
+    /// the undetermined cage vertices).
+    fn dense(
+        mut a: faer::Mat<f64>,
+        gammas: &[f64],
+        rest_cage: &TriMesh,
+        options: FitOptions,
+    ) -> Result<Option<Self>> {
+        let (n, m) = (a.nrows(), a.ncols());
+        if a.col_iter().any(|c| c.iter().any(|v| !v.is_finite())) {
+            return Err(Error::Invalid(
+                "constraint rows have a non-finite weight".into(),
+            ));
+        }
+        let mut g = faer::Mat::<f64>::zeros(n, n);
+        if gammas.is_empty() {
+            matmul(
+                g.as_mut(),
+                Accum::Replace,
+                a.as_ref(),
+                a.transpose(),
+                1.0,
+                Par::Seq,
+            );
+        } else {
+            let mut scaled = a.clone();
+            for (k, &gk) in gammas.iter().enumerate() {
+                scaled.col_as_slice_mut(k).iter_mut().for_each(|v| *v *= gk);
+            }
+            matmul(
+                g.as_mut(),
+                Accum::Replace,
+                scaled.as_ref(),
+                a.transpose(),
+                1.0,
+                Par::Seq,
+            );
+            a = scaled;
+        }
+        let mut base = vec![0.0; n * 3];
+        if options.alpha > 0.0 {
+            let lap = cage_laplacian(rest_cage, options.laplacian)?;
+            let mut l = faer::Mat::<f64>::zeros(n, n);
+            for i in 0..n {
+                let (cs, vs) = lap.row(i);
+                for (&c, &v) in cs.iter().zip(vs) {
+                    l[(i, c as usize)] += v;
+                }
+            }
+            matmul(
+                g.as_mut(),
+                Accum::Add,
+                l.transpose(),
+                l.as_ref(),
+                options.alpha,
+                Par::Seq,
+            );
+            // base = α Lᵀ L c_rest.
+            let c = faer::MatRef::from_row_major_slice(rest_cage.positions().as_flattened(), n, 3);
+            let delta = &l * c;
+            let b = faer::MatMut::from_row_major_slice_mut(&mut base, n, 3);
+            matmul(
+                b,
+                Accum::Replace,
+                l.transpose(),
+                delta.as_ref(),
+                options.alpha,
+                Par::Seq,
+            );
+        }
+        let max_diag = (0..n).map(|i| g[(i, i)]).fold(0.0f64, f64::max);
+        let Ok(llt) = g.llt(faer::Side::Lower) else {
+            return Ok(None);
+        };
+        let l = llt.L().to_owned();
+        // A pivot this small means G is singular up to rounding.
+        if (0..n).any(|i| !(l[(i, i)].powi(2) > 1e-12 * max_diag)) {
+            return Ok(None);
+        }
+        Ok(Some(CageFit {
+            n_cage: n,
+            n_constraints: m,
+            solver: Solver::Dense { at: a, l, base },
+        }))
+    }
+
+    fn general(
+        rows: SparseRows,
+        gammas: Vec<f64>,
+        rest_cage: &TriMesh,
+        options: FitOptions,
+    ) -> Result<Self> {
+        let n_cage = rest_cage.vertex_count();
+        let n_constraints = rows.nrows();
         let mut problem = Problem::new(n_cage, 3)
             .with_energy(Energy::new(rows, vec![0.0; n_constraints * 3]).with_row_weights(gammas));
         let mut delta = Vec::new();
@@ -229,26 +408,15 @@ impl CageFit {
             )?;
             delta = lap.rhs.clone();
             problem.energies.push(lap);
-        } else if options.alpha < 0.0 || !options.alpha.is_finite() {
-            return Err(Error::Invalid(format!(
-                "alpha {} must be finite and ≥ 0",
-                options.alpha
-            )));
         }
         let factorization = Factorization::new(&problem, Method::Auto)?;
-        let zeros = vec![0.0; n_constraints * 3];
-        let base = if delta.is_empty() {
-            vec![0.0; n_cage * 3]
-        } else {
-            factorization.normal_rhs_with(&[&zeros, &delta], &[])?
-        };
         Ok(CageFit {
-            factorization,
-            delta,
             n_cage,
             n_constraints,
-            dense_t,
-            base,
+            solver: Solver::General {
+                factorization,
+                delta,
+            },
         })
     }
 
@@ -257,23 +425,61 @@ impl CageFit {
         self.n_constraints
     }
 
+    /// Number of cage vertices.
+    pub fn cage_vertex_count(&self) -> usize {
+        self.n_cage
+    }
+
     /// The cage that best meets `targets` (one per constraint).
     pub fn solve(&self, targets: &[[f64; 3]]) -> Result<Vec<[f64; 3]>> {
-        if targets.len() != self.n_constraints {
+        let mut out = vec![[0.0; 3]; self.n_cage];
+        self.solve_into(targets, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`CageFit::solve`] into `out` (one per cage vertex); with dense rows
+    /// (CageIK's anchors) it allocates nothing: `out ← α L_Cᵀδ + (ΓA)ᵀ P`,
+    /// then the two triangular solves in place.
+    pub fn solve_into(&self, targets: &[[f64; 3]], out: &mut [[f64; 3]]) -> Result<()> {
+        if targets.len() != self.n_constraints || out.len() != self.n_cage {
             return Err(Error::Invalid(format!(
-                "{} targets for {} constraints",
+                "{} targets for {} constraints, {} outputs for {} cage vertices",
                 targets.len(),
-                self.n_constraints
+                self.n_constraints,
+                out.len(),
+                self.n_cage
             )));
         }
         let flat = targets.as_flattened();
-        let x = if self.delta.is_empty() {
-            self.factorization.solve_with(&[flat], &[])?
-        } else {
-            self.factorization.solve_with(&[flat, &self.delta], &[])?
-        };
-        debug_assert_eq!(x.len(), self.n_cage * 3);
-        Ok(x.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+        if flat.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Invalid(
+                "a target has a non-finite coordinate".into(),
+            ));
+        }
+        match &self.solver {
+            Solver::Dense { at, l, base } => {
+                let out = out.as_flattened_mut();
+                out.copy_from_slice(base);
+                let mut x = faer::MatMut::from_row_major_slice_mut(out, self.n_cage, 3);
+                let p = faer::MatRef::from_row_major_slice(flat, self.n_constraints, 3);
+                matmul(x.rb_mut(), Accum::Add, at.as_ref(), p, 1.0, Par::Seq);
+                solve_lower_triangular_in_place(l.as_ref(), x.rb_mut(), Par::Seq);
+                solve_upper_triangular_in_place(l.transpose(), x.rb_mut(), Par::Seq);
+                Ok(())
+            }
+            Solver::General {
+                factorization,
+                delta,
+            } => {
+                let x = if delta.is_empty() {
+                    factorization.solve_with(&[flat], &[])?
+                } else {
+                    factorization.solve_with(&[flat, delta], &[])?
+                };
+                out.as_flattened_mut().copy_from_slice(&x);
+                Ok(())
+            }
+        }
     }
 }
 
@@ -309,7 +515,7 @@ impl CageFit {
         target: &(dyn Fn(usize, usize) -> [f64; 3] + Sync),
     ) -> Result<Vec<Vec<[f64; 3]>>> {
         let (n, m) = (self.n_cage, self.n_constraints);
-        let Some(at) = &self.dense_t else {
+        let Solver::Dense { at, l, base } = &self.solver else {
             return (0..count)
                 .into_par_iter()
                 .map(|f| {
@@ -340,30 +546,19 @@ impl CageFit {
                     }
                 }
                 let p = faer::MatRef::from_column_major_slice(&p, m, 3 * b);
-                let mut rhs = faer::Mat::<f64>::zeros(n, 3 * b);
-                faer::linalg::matmul::matmul(
-                    rhs.as_mut(),
-                    faer::Accum::Replace,
-                    at.as_ref(),
-                    p,
-                    1.0,
-                    faer::Par::Seq,
-                );
-                let mut y = vec![0.0; n * 3 * b];
-                for (i, row) in y.chunks_exact_mut(3 * b).enumerate() {
-                    for (j, v) in row.iter_mut().enumerate() {
-                        *v = rhs[(i, j)] + self.base[i * 3 + j % 3];
-                    }
-                }
-                self.factorization.solve_normal_in_place(&mut y)?;
+                // X = base + (ΓA)ᵀ P, then L Lᵀ X = that, all 3B columns.
+                let mut x = faer::Mat::<f64>::from_fn(n, 3 * b, |i, j| base[i * 3 + j % 3]);
+                matmul(x.as_mut(), Accum::Add, at.as_ref(), p, 1.0, Par::Seq);
+                solve_lower_triangular_in_place(l.as_ref(), x.as_mut(), Par::Seq);
+                solve_upper_triangular_in_place(l.transpose(), x.as_mut(), Par::Seq);
                 Ok((0..b)
                     .map(|f| {
-                        (0..n)
-                            .map(|i| {
-                                let o = i * 3 * b + 3 * f;
-                                [y[o], y[o + 1], y[o + 2]]
-                            })
-                            .collect()
+                        let (cx, cy, cz) = (
+                            x.col_as_slice(3 * f),
+                            x.col_as_slice(3 * f + 1),
+                            x.col_as_slice(3 * f + 2),
+                        );
+                        (0..n).map(|i| [cx[i], cy[i], cz[i]]).collect()
                     })
                     .collect())
             })
@@ -424,30 +619,26 @@ pub fn reconstruct_frames(
             })
             .collect();
     };
-    let w = faer::MatRef::from_row_major_slice(&d.values, rows, n);
+    // Wᵀ (n × N) is column-major in the weights' row-major storage; the
+    // product Rᵀ = [C_1 … C_B]ᵀ Wᵀ puts each vertex's 3B coordinates
+    // together, so every frame reads back contiguous triples.
+    let wt = faer::MatRef::from_column_major_slice(&d.values, n, rows);
     let batches: Vec<&[Vec<[f64; 3]>]> = cages.chunks(BATCH).collect();
     let parts: Vec<Vec<Vec<[f64; 3]>>> = batches
         .par_iter()
         .map(|batch| {
             let b = batch.len();
-            let c = faer::Mat::<f64>::from_fn(n, 3 * b, |j, col| batch[col / 3][j][col % 3]);
-            let mut r = faer::Mat::<f64>::zeros(rows, 3 * b);
-            faer::linalg::matmul::matmul(
-                r.as_mut(),
-                faer::Accum::Replace,
-                w,
-                c.as_ref(),
-                1.0,
-                faer::Par::Seq,
-            );
+            let ct = faer::Mat::<f64>::from_fn(3 * b, n, |r, j| batch[r / 3][j][r % 3]);
+            let mut rt = faer::Mat::<f64>::zeros(3 * b, rows);
+            matmul(rt.as_mut(), Accum::Replace, ct.as_ref(), wt, 1.0, Par::Seq);
             (0..b)
                 .map(|f| {
-                    let (x, y, z) = (
-                        r.col_as_slice(3 * f),
-                        r.col_as_slice(3 * f + 1),
-                        r.col_as_slice(3 * f + 2),
-                    );
-                    (0..rows).map(|i| [x[i], y[i], z[i]]).collect()
+                    (0..rows)
+                        .map(|i| {
+                            let c = rt.col_as_slice(i);
+                            [c[3 * f], c[3 * f + 1], c[3 * f + 2]]
+                        })
+                        .collect()
                 })
                 .collect()
         })

@@ -20,7 +20,7 @@
 //! template) is one more data frame of the weight fit, so the refined
 //! binding still maps the rest cage close to the template.
 
-use crate::fit::{CageFit, FitOptions, convert_frames, reconstruct_frames, vertex_rows};
+use crate::fit::{CageFit, FitOptions, convert_frames, reconstruct_frames};
 use crate::{Error, Result};
 use cagecap_cage::{SparseWeights, Weights};
 use cagecap_geom::TriMesh;
@@ -400,12 +400,7 @@ pub fn refine(
     }
     let k = options.handles;
     let handles = allowed_handles(weights, template.positions(), rest_cage.positions(), k)?;
-    let fit = CageFit::new(
-        vertex_rows(weights, constraints)?,
-        Vec::new(),
-        rest_cage,
-        options.fit,
-    )?;
+    let fit = CageFit::for_vertices(weights, constraints, rest_cage, options.fit)?;
     let mut cages = convert_frames(&fit, constraints, frames)?;
     let mut errors = vec![e_rms(frames, &reconstruct_frames(weights, &cages)?, diag)];
     progress(0, errors[0]);
@@ -417,12 +412,7 @@ pub fn refine(
         target_refs.push(template.positions());
         let w = fit_local_weights(&cage_refs, &target_refs, &handles, k)?;
         let sparse = Weights::Sparse(w.clone());
-        let fit = CageFit::new(
-            vertex_rows(&sparse, constraints)?,
-            Vec::new(),
-            rest_cage,
-            options.fit,
-        )?;
+        let fit = CageFit::for_vertices(&sparse, constraints, rest_cage, options.fit)?;
         let new_cages = convert_frames(&fit, constraints, frames)?;
         let e = e_rms(frames, &reconstruct_frames(&sparse, &new_cages)?, diag);
         progress(iteration, e);

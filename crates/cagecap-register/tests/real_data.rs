@@ -6,7 +6,7 @@
 
 use cagecap_cage::{AutocageOptions, Weights, automatic_cage, deform, mean_value_coordinates};
 use cagecap_geom::io::MeshSequence;
-use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames, vertex_rows};
+use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
 use cagecap_register::metrics::FidelityAccumulator;
 use cagecap_register::selection::{Selection, select_constraints};
 
@@ -29,9 +29,9 @@ fn convert(name: &str, cage_vertices: usize, bounds: [f64; 3]) {
             select_constraints(template.positions(), fraction, Selection::Farthest, 1, None)
                 .unwrap();
         let t = std::time::Instant::now();
-        let fit = CageFit::new(
-            vertex_rows(&w, &constraints).unwrap(),
-            Vec::new(),
+        let fit = CageFit::for_vertices(
+            &w,
+            &constraints,
             cage.mesh(),
             FitOptions {
                 alpha,

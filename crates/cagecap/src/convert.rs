@@ -1,6 +1,7 @@
 //! `cagecap convert <sequence> [--cage <cage.obj> | --cage-vertices N]
 //! [--coords mvc|harmonic|biharmonic] [--constraints 100%|5%|1%]
-//! [--selection random|farthest|deviation] [--alpha A] -o <out>`
+//! [--selection random|farthest|deviation] [--alpha A] [--refine]
+//! [--capture <folder>] -o <out>`
 //!
 //! Converts a mesh animation into a cage animation (Savoye 2014, §3.3) with
 //! [`convert_to_folder`], shared with `cagecap demo`: one
@@ -8,18 +9,27 @@
 //! parallel. Writes `meshes/<input names>` (reconstruction), `cages/<input
 //! names>`, `trajectories.npy` (F×n×3 float32), `binding.ccb`,
 //! `animation.ccq` (compressed) and `report.json`.
+//!
+//! `--refine` (beyond the book) re-fits the weights from the data
+//! ([`cagecap_register::refine::refine`]: local, sparse, non-negative,
+//! partition of unity) alternating with the cage fits; the sequence is then
+//! held in memory, and the saved binding carries the refined sparse
+//! weights, so `deform` and `ik` use them.
 
 use cagecap_cage::{
     AutocageOptions, Binding, Cage, CoordinateKind, GridOptions, Weights, automatic_cage,
-    biharmonic_coordinates, deform, harmonic_coordinates, mean_value_coordinates,
+    biharmonic_coordinates, harmonic_coordinates, mean_value_coordinates,
 };
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::EdgeLengthDeviation;
 use cagecap_geom::io::{self, MeshSequence};
 use cagecap_geom::topology::Topology;
 use cagecap_register::compress;
-use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames, vertex_rows};
+use cagecap_register::fit::{
+    CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames,
+};
 use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
+use cagecap_register::refine::{RefineOptions, Refinement, refine};
 use cagecap_register::selection::{Selection, select_constraints};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -59,6 +69,13 @@ pub struct Args {
     /// Weights kept per vertex in the compressed container.
     #[arg(long, default_value_t = 16)]
     keep_weights: usize,
+    /// Re-fit the weights from the data, alternating with the cage fits
+    /// (sparse, non-negative, ≤ 8 local cage vertices per vertex).
+    #[arg(long)]
+    refine: bool,
+    /// Most refinement iterations.
+    #[arg(long, default_value_t = 50)]
+    refine_iterations: usize,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -114,6 +131,7 @@ pub fn run(args: Args) -> crate::CliResult {
         alpha: args.alpha,
         cotangent: args.cotangent,
         keep_weights: args.keep_weights,
+        refine: args.refine.then_some(args.refine_iterations),
     };
     let done = convert_to_folder(
         &template,
@@ -157,6 +175,8 @@ pub(crate) struct Settings {
     pub cotangent: bool,
     /// Weights kept per vertex in the compressed container.
     pub keep_weights: usize,
+    /// Refine the weights with at most this many iterations.
+    pub refine: Option<usize>,
 }
 
 /// What [`convert_to_folder`] wrote and measured.
@@ -209,18 +229,6 @@ pub(crate) fn convert_to_folder(
         std::fs::create_dir_all(output.join(sub))
             .map_err(|e| format!("{}: {e}", output.join(sub).display()))?;
     }
-    let binding = Binding {
-        rest_cage: cage.clone(),
-        template: template.clone(),
-        weights: weights.clone(),
-        face_weights: None,
-        kind,
-        grid,
-        sparsify: 0,
-    };
-    binding
-        .save(output.join("binding.ccb"))
-        .map_err(|e| e.to_string())?;
     let seconds_bind = stage.elapsed().as_secs_f64();
 
     let stage = std::time::Instant::now();
@@ -250,15 +258,68 @@ pub(crate) fn convert_to_folder(
     } else {
         CageLaplacian::Uniform
     };
-    let rows = vertex_rows(&weights, &constraints).map_err(|e| e.to_string())?;
-    let fit = CageFit::new(
-        rows,
-        Vec::new(),
+    let fit = CageFit::for_vertices(
+        &weights,
+        &constraints,
         cage.mesh(),
         FitOptions { alpha, laplacian },
     )
     .map_err(|e| e.to_string())?;
     let seconds_factorize = stage.elapsed().as_secs_f64();
+
+    let stage = std::time::Instant::now();
+    let mut refined: Option<(Refinement, Vec<Vec<[f64; 3]>>)> = None;
+    if let Some(iterations) = settings.refine {
+        let all: Vec<Vec<[f64; 3]>> = (0..frame_count)
+            .into_par_iter()
+            .map(frame)
+            .collect::<Result<_, _>>()?;
+        let options = RefineOptions {
+            max_iterations: iterations,
+            fit: FitOptions {
+                alpha: alpha.max(RefineOptions::default().fit.alpha),
+                laplacian,
+            },
+            ..RefineOptions::default()
+        };
+        let bar = indicatif::ProgressBar::new(iterations as u64);
+        let r = refine(
+            template,
+            cage.mesh(),
+            &weights,
+            &constraints,
+            &all,
+            &options,
+            &mut |i, e| {
+                bar.set_position(i as u64);
+                bar.set_message(format!("E_RMS {e:.3}"));
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        bar.finish_and_clear();
+        refined = Some((r, all));
+    }
+    let seconds_refine = stage.elapsed().as_secs_f64();
+    let (weights, sparsify) = match &refined {
+        Some((r, _)) => (
+            Weights::Sparse(r.weights.clone()),
+            RefineOptions::default().handles as u32,
+        ),
+        None => (weights, 0),
+    };
+    let binding = Binding {
+        rest_cage: cage.clone(),
+        template: template.clone(),
+        weights,
+        face_weights: None,
+        kind,
+        grid,
+        sparsify,
+    };
+    binding
+        .save(output.join("binding.ccb"))
+        .map_err(|e| e.to_string())?;
+    let weights = &binding.weights;
 
     let stage = std::time::Instant::now();
     let bar = indicatif::ProgressBar::new(frame_count as u64);
@@ -268,19 +329,22 @@ pub(crate) fn convert_to_folder(
     let chunk = 32;
     for first in (0..frame_count).step_by(chunk) {
         let idx: Vec<usize> = (first..(first + chunk).min(frame_count)).collect();
-        let frames: Vec<Vec<[f64; 3]>> = idx
-            .par_iter()
-            .map(|&i| frame(i))
-            .collect::<Result<_, _>>()?;
-        let cages = convert_frames(&fit, &constraints, &frames).map_err(|e| e.to_string())?;
-        let recon: Vec<Vec<[f64; 3]>> = cages
-            .par_iter()
-            .map(|c| {
-                let mut out = vec![[0.0; 3]; template.vertex_count()];
-                deform(&weights, c, &mut out).map(|_| out)
-            })
-            .collect::<Result<_, _>>()
-            .map_err(|e| e.to_string())?;
+        let (frames, cages) = match &refined {
+            Some((r, all)) => (
+                all[idx[0]..=idx[idx.len() - 1]].to_vec(),
+                r.cages[idx[0]..=idx[idx.len() - 1]].to_vec(),
+            ),
+            None => {
+                let frames: Vec<Vec<[f64; 3]>> = idx
+                    .par_iter()
+                    .map(|&i| frame(i))
+                    .collect::<Result<_, _>>()?;
+                let cages =
+                    convert_frames(&fit, &constraints, &frames).map_err(|e| e.to_string())?;
+                (frames, cages)
+            }
+        };
+        let recon = reconstruct_frames(weights, &cages).map_err(|e| e.to_string())?;
         for (k, &i) in idx.iter().enumerate() {
             acc.add_frame(&frames[k], &recon[k])
                 .map_err(|e| e.to_string())?;
@@ -310,13 +374,13 @@ pub(crate) fn convert_to_folder(
     )
     .map_err(|e| e.to_string())?;
     let packed =
-        compress::encode(&cages_all, &weights, settings.keep_weights).map_err(|e| e.to_string())?;
+        compress::encode(&cages_all, weights, settings.keep_weights).map_err(|e| e.to_string())?;
     let packed_path = output.join("animation.ccq");
     io::write_atomic(&packed_path, |w| w.write_all(&packed)).map_err(|e| e.to_string())?;
     let seconds_compress = stage.elapsed().as_secs_f64();
     let fid = acc.finish();
     let bytes_raw = frame_count * template.vertex_count() * 3 * 4;
-    let report = serde_json::json!({
+    let mut report = serde_json::json!({
         "frames": fid.frames,
         "vertices": fid.vertices,
         "cage_vertices": cage.vertex_count(),
@@ -340,6 +404,13 @@ pub(crate) fn convert_to_folder(
         "bytes_compressed": packed.len(),
         "compression_ratio": bytes_raw as f64 / packed.len() as f64,
     });
+    if let Some((r, _)) = &refined {
+        report["e_rms_before_refine"] = r.e_rms[0].into();
+        report["refine_iterations"] = (r.e_rms.len() - 1).into();
+        report["refine_e_rms"] = r.e_rms.clone().into();
+        report["refine_handles"] = RefineOptions::default().handles.into();
+        report["stage_seconds"]["refine"] = seconds_refine.into();
+    }
     let text = serde_json::to_string_pretty(&report).expect("JSON of numbers");
     io::write_atomic(output.join("report.json"), |w| w.write_all(text.as_bytes()))
         .map_err(|e| e.to_string())?;

@@ -1,5 +1,5 @@
 //! `cagecap demo [-o out/demo] [--frames N] [--cage-vertices N]
-//! [--constraints 100%|5%|1%] [--json]`: the main job on the embedded
+//! [--constraints 100%|5%|1%] [--refine] [--json]`: the main job on the embedded
 //! synthetic performer, end to end and in memory.
 //!
 //! 1. The default performer of cagecap-synth (about 10 000 vertices, seed 0)
@@ -40,6 +40,9 @@ pub struct Args {
     /// below 100%), e.g. 100%, 5%, 1%.
     #[arg(long, default_value = "100%")]
     constraints: String,
+    /// Re-fit the weights from the animation (see `cagecap convert --refine`).
+    #[arg(long)]
+    refine: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -98,6 +101,7 @@ pub fn run(args: Args) -> crate::CliResult {
         alpha: None,
         cotangent: false,
         keep_weights: 16,
+        refine: args.refine.then_some(50),
     };
     let done = convert_to_folder(
         &template,
