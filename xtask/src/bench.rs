@@ -149,6 +149,15 @@ const ROWS: &[Row] = &[
         inputs: &["60"],
     },
     Row {
+        name: "convert",
+        what: "crane 175 frames, 141-vertex cage, every vertex constrained: factor + solve all + reconstruct (vs NumPy/SciPy BLAS)",
+        package: "cagecap-register",
+        target: "convert",
+        id: "convert/crane_175_all_convert",
+        peer: "convert.py",
+        inputs: &["dataset:crane"],
+    },
+    Row {
         name: "rasterize",
         what: "rasterize crane frame 0 (20k triangles) at 1600×1200 (vs vectorized NumPy z-buffer)",
         package: "cagecap-vision",

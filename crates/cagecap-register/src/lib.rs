@@ -13,10 +13,13 @@
 //!   non-negative re-fit of the weights (beyond the book);
 //! - [`compress`]: quantized cage trajectories and sparsified weights.
 //!
-//! ICP-like registration to silhouettes (§4.3) and screen-space drags wait
-//! for cagecap-vision's rasterizer.
+//! - [`drag`]: screen-space drags (§2.3.3) from the rasterizer's
+//!   barycentric map.
+//!
+//! ICP-like registration to silhouettes (§4.3) is not built yet.
 
 pub mod compress;
+pub mod drag;
 mod error;
 pub mod fit;
 pub mod metrics;

@@ -379,3 +379,60 @@ fn compressed_container_round_trips_within_quantization() {
         let _ = decode(&bytes[..cut]);
     }
 }
+
+#[test]
+fn screen_drag_lands_the_grabbed_point_on_the_target_ray() {
+    use cagecap_register::drag::screen_drag;
+    use cagecap_vision::Camera;
+    use cagecap_vision::raster::rasterize;
+    let (cage, template, w) = setup();
+    let camera = Camera::look_at(
+        "front",
+        320,
+        240,
+        300.0,
+        [0.3, 0.2, 5.0],
+        [0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+    )
+    .unwrap();
+    let raster = rasterize(&template, &camera);
+    let (from, to) = ([150.0, 110.0], [190.0, 85.0]);
+    let drag = screen_drag(&template, &camera, &raster, from, to).unwrap();
+    // The target is on the target pixel's ray, at the source's depth.
+    let (o, d) = camera.ray(to[0], to[1]);
+    let v = [0, 1, 2].map(|k| drag.target[k] - o[k]);
+    let along: f64 = (0..3).map(|k| v[k] * d[k]).sum();
+    let off: f64 = (0..3)
+        .map(|k| (v[k] - along * d[k]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(off < 1e-9, "target is {off} off the ray");
+    let depth = |p: [f64; 3]| camera.to_camera(p)[2];
+    assert!((depth(drag.target) - depth(drag.source)).abs() < 1e-9);
+    // The source is the surface point seen at the source pixel.
+    let seen = camera.project(drag.source).unwrap();
+    assert!((seen[0] - from[0]).abs() < 1e-3 && (seen[1] - from[1]).abs() < 1e-3);
+    // CageIK with the drag: the grabbed point reaches the ray.
+    let rows = anchor_rows(&w, template.triangles(), &[drag.anchor]).unwrap();
+    let fit = CageFit::new(rows, Vec::new(), cage.mesh(), FitOptions::default()).unwrap();
+    let moved = fit.solve(&[drag.target]).unwrap();
+    let mut mesh = vec![[0.0; 3]; template.vertex_count()];
+    deform(&w, &moved, &mut mesh).unwrap();
+    let t = template.triangles()[drag.anchor.face as usize];
+    let q = [0, 1, 2].map(|k| {
+        (0..3)
+            .map(|c| drag.anchor.bary[c] * mesh[t[c] as usize][k])
+            .sum::<f64>()
+    });
+    let landed = camera.project(q).unwrap();
+    assert!(
+        (landed[0] - to[0]).abs() < 1e-6 && (landed[1] - to[1]).abs() < 1e-6,
+        "dragged point projects to {landed:?}, not {to:?}"
+    );
+    // A pixel that sees no surface, or outside the image, is an error.
+    let err = screen_drag(&template, &camera, &raster, [2.0, 2.0], to).unwrap_err();
+    assert!(err.to_string().contains("sees no surface"), "{err}");
+    assert!(screen_drag(&template, &camera, &raster, [-9.0, 2.0], to).is_err());
+    assert!(screen_drag(&template, &camera, &raster, [f64::NAN, 2.0], to).is_err());
+}
