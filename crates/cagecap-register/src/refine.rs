@@ -67,8 +67,12 @@ pub struct Refinement {
     /// The cage of every frame fitted with [`Refinement::weights`].
     pub cages: Vec<Vec<[f64; 3]>>,
     /// E_RMS (Kavan et al. 2010) of the initial weights' conversion, then
-    /// after each iteration kept (non-increasing).
+    /// after every iteration run (the last may have stopped improving).
     pub e_rms: Vec<f64>,
+    /// The iteration whose weights and cages are returned (the lowest
+    /// E_RMS over iterations ≥ 1, so the weights are always the refined,
+    /// local ones even when the initial binding already fitted exactly).
+    pub best_iteration: usize,
 }
 
 /// The `k` cage vertices each template vertex may be bound to: its `k`
@@ -367,8 +371,8 @@ fn e_rms(frames: &[Vec<[f64; 3]>], recon: &[Vec<[f64; 3]>], diag: f64) -> f64 {
 /// the weight step ([`fit_local_weights`] over the allowed handles of
 /// [`allowed_handles`], every frame plus the rest pose) with the cage step
 /// (a new [`CageFit`] with the refined weights, [`convert_frames`]) until
-/// an iteration lowers E_RMS by less than `options.min_improvement` (its
-/// result is then discarded if E_RMS rose) or `options.max_iterations`.
+/// an iteration lowers E_RMS by less than `options.min_improvement` or
+/// `options.max_iterations` have run; returns the best iteration.
 ///
 /// `template` is the rest pose bound to `rest_cage`; every frame has its
 /// vertex count. The per-frame parameter count is unchanged (the cage's
@@ -404,7 +408,10 @@ pub fn refine(
     let mut cages = convert_frames(&fit, constraints, frames)?;
     let mut errors = vec![e_rms(frames, &reconstruct_frames(weights, &cages)?, diag)];
     progress(0, errors[0]);
-    let mut best: Option<SparseWeights> = None;
+    if options.max_iterations == 0 {
+        return Err(Error::Invalid("refine needs at least one iteration".into()));
+    }
+    let mut best: Option<(usize, SparseWeights, Vec<Vec<[f64; 3]>>)> = None;
     for iteration in 1..=options.max_iterations {
         let mut cage_refs: Vec<&[[f64; 3]]> = cages.iter().map(|c| &c[..]).collect();
         let mut target_refs: Vec<&[[f64; 3]]> = frames.iter().map(|f| &f[..]).collect();
@@ -417,30 +424,20 @@ pub fn refine(
         let e = e_rms(frames, &reconstruct_frames(&sparse, &new_cages)?, diag);
         progress(iteration, e);
         let last = *errors.last().expect("initial error");
-        if e < last {
-            errors.push(e);
-            cages = new_cages;
-            best = Some(w);
+        errors.push(e);
+        if best.as_ref().is_none_or(|b| e < errors[b.0]) {
+            best = Some((iteration, w, new_cages.clone()));
         }
         if !(e < last * (1.0 - options.min_improvement)) {
             break;
         }
+        cages = new_cages;
     }
-    let weights = match best {
-        Some(w) => w,
-        None => {
-            // Not even one iteration helped: the initial weights restricted
-            // to their allowed handles would not be the conversion measured,
-            // so say so rather than return them.
-            return Err(Error::Invalid(format!(
-                "refinement did not lower E_RMS {:.4} of the initial weights",
-                errors[0]
-            )));
-        }
-    };
+    let (best_iteration, weights, cages) = best.expect("at least one iteration ran");
     Ok(Refinement {
         weights,
         cages,
         e_rms: errors,
+        best_iteration,
     })
 }

@@ -113,13 +113,14 @@ fn refine_horse(cage_vertices: usize, bound: f64) {
         cage.vertex_count(),
         3 * cage.vertex_count(),
         r.e_rms[0],
-        r.e_rms.last().unwrap(),
+        r.e_rms[r.best_iteration],
         r.e_rms.len() - 1,
         log.iter()
             .map(|(_, e)| (e * 1000.0).round() / 1000.0)
             .collect::<Vec<_>>()
     );
-    assert!(r.e_rms.windows(2).all(|p| p[1] < p[0]));
+    let e = r.e_rms[r.best_iteration];
+    assert!(r.best_iteration >= 1 && r.e_rms.iter().all(|&x| x >= e) && e < r.e_rms[0]);
     let handles =
         allowed_handles(&w, template.positions(), cage.positions(), options.handles).unwrap();
     let k = options.handles;
@@ -137,7 +138,6 @@ fn refine_horse(cage_vertices: usize, bound: f64) {
             "row {i} not local"
         );
     }
-    let e = *r.e_rms.last().unwrap();
     assert!(e < bound, "refined E_RMS {e} ≥ {bound}");
 }
 

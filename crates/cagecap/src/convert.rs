@@ -407,6 +407,7 @@ pub(crate) fn convert_to_folder(
     if let Some((r, _)) = &refined {
         report["e_rms_before_refine"] = r.e_rms[0].into();
         report["refine_iterations"] = (r.e_rms.len() - 1).into();
+        report["refine_best_iteration"] = r.best_iteration.into();
         report["refine_e_rms"] = r.e_rms.clone().into();
         report["refine_handles"] = RefineOptions::default().handles.into();
         report["stage_seconds"]["refine"] = seconds_refine.into();

@@ -4,13 +4,19 @@
 //! regularized by the cage Laplacian of the rest cage.
 //!
 //! `constraints.json`: `{"alpha": 1, "beta": 1, "anchors": [{"face": f,
-//! "bary": [a, b, c], "target": [x, y, z]}, …]}` where `alpha` weighs the
-//! anchors and `beta` the cage Laplacian. Screen-space `"drags"` need the
-//! rasterizer of cagecap-vision and are refused until it exists.
+//! "bary": [a, b, c], "target": [x, y, z]}, …], "drags": [{"camera": {…a
+//! cameras.json entry…}, "from": [u, v], "to": [u, v]}, …]}` where `alpha`
+//! weighs the constraints and `beta` the cage Laplacian. A drag (§2.3.3)
+//! grabs the template (as bound, rendered by cagecap-vision's rasterizer)
+//! at pixel `from` and moves that point to where pixel `to`'s ray meets its
+//! depth plane ([`cagecap_register::drag::screen_drag`]).
 
 use cagecap_cage::{Binding, deform};
 use cagecap_geom::{TriMesh, io};
+use cagecap_register::drag::screen_drag;
 use cagecap_register::fit::{Anchor, CageFit, CageLaplacian, FitOptions, anchor_rows};
+use cagecap_vision::Camera;
+use cagecap_vision::raster::rasterize;
 use serde_json::Value;
 use std::path::PathBuf;
 
@@ -54,8 +60,86 @@ fn triple(v: &Value, what: &str, file: &str) -> Result<[f64; 3], String> {
     ])
 }
 
-/// Parsed `constraints.json`: (alpha, beta, anchors with targets).
-fn parse(text: &str, file: &str) -> Result<(f64, f64, Vec<(Anchor, [f64; 3])>), String> {
+/// One screen-space drag of `constraints.json`.
+struct DragSpec {
+    camera: Camera,
+    from: [f64; 2],
+    to: [f64; 2],
+}
+
+/// Parsed `constraints.json`.
+struct Constraints {
+    alpha: f64,
+    beta: f64,
+    anchors: Vec<(Anchor, [f64; 3])>,
+    drags: Vec<DragSpec>,
+}
+
+fn pixel(v: &Value, what: &str, file: &str) -> Result<[f64; 2], String> {
+    let a = v
+        .as_array()
+        .filter(|a| a.len() == 2)
+        .ok_or_else(|| format!("{file}: {what} must be an array of 2 numbers"))?;
+    Ok([number(&a[0], what, file)?, number(&a[1], what, file)?])
+}
+
+fn matrix(v: &Value, what: &str, file: &str) -> Result<[[f64; 3]; 3], String> {
+    let a = v
+        .as_array()
+        .filter(|a| a.len() == 3)
+        .ok_or_else(|| format!("{file}: {what} must be a 3×3 array"))?;
+    Ok([
+        triple(&a[0], what, file)?,
+        triple(&a[1], what, file)?,
+        triple(&a[2], what, file)?,
+    ])
+}
+
+/// A camera in the `cameras.json` entry form (docs/formats.md).
+fn camera(v: &Value, what: &str, file: &str) -> Result<Camera, String> {
+    let field = |k: &str| {
+        v.get(k)
+            .ok_or_else(|| format!("{file}: {what}.{k} is missing"))
+    };
+    let size = |k: &str| -> Result<u32, String> {
+        field(k)?
+            .as_u64()
+            .filter(|&x| x > 0 && x <= u32::MAX as u64)
+            .map(|x| x as u32)
+            .ok_or_else(|| format!("{file}: {what}.{k} must be a positive integer"))
+    };
+    let distortion = match v.get("distortion") {
+        None | Some(Value::Null) => None,
+        Some(d) => {
+            let a = d
+                .as_array()
+                .filter(|a| a.len() == 5)
+                .ok_or_else(|| format!("{file}: {what}.distortion must be 5 numbers"))?;
+            let mut out = [0.0; 5];
+            for (o, x) in out.iter_mut().zip(a) {
+                *o = number(x, &format!("{what}.distortion"), file)?;
+            }
+            Some(out)
+        }
+    };
+    let cam = Camera {
+        name: v
+            .get("name")
+            .and_then(|n| n.as_str())
+            .unwrap_or("drag")
+            .to_string(),
+        width: size("width")?,
+        height: size("height")?,
+        k: matrix(field("k")?, &format!("{what}.k"), file)?,
+        r: matrix(field("r")?, &format!("{what}.r"), file)?,
+        t: triple(field("t")?, &format!("{what}.t"), file)?,
+        distortion,
+    };
+    cam.validate().map_err(|e| format!("{file}: {what}: {e}"))?;
+    Ok(cam)
+}
+
+fn parse(text: &str, file: &str) -> Result<Constraints, String> {
     let v: Value =
         serde_json::from_str(text).map_err(|e| format!("{file}: line {}: {e}", e.line()))?;
     let alpha = v
@@ -71,18 +155,37 @@ fn parse(text: &str, file: &str) -> Result<(f64, f64, Vec<(Anchor, [f64; 3])>), 
     if alpha <= 0.0 || beta < 0.0 {
         return Err(format!("{file}: alpha must be > 0 and beta ≥ 0"));
     }
-    if v.get("drags")
-        .and_then(|d| d.as_array())
-        .is_some_and(|d| !d.is_empty())
-    {
-        return Err(format!(
-            "{file}: screen-space drags need the rasterizer of cagecap-vision, which this build lacks; give 3D anchors"
-        ));
+    let empty = Vec::new();
+    let list = |key: &str| -> Result<&Vec<Value>, String> {
+        match v.get(key) {
+            None => Ok(&empty),
+            Some(a) => a
+                .as_array()
+                .ok_or_else(|| format!("{file}: \"{key}\" must be an array")),
+        }
+    };
+    let mut drags = Vec::new();
+    for (i, d) in list("drags")?.iter().enumerate() {
+        let what = format!("drags[{i}]");
+        drags.push(DragSpec {
+            camera: camera(
+                d.get("camera").unwrap_or(&Value::Null),
+                &format!("{what}.camera"),
+                file,
+            )?,
+            from: pixel(
+                d.get("from").unwrap_or(&Value::Null),
+                &format!("{what}.from"),
+                file,
+            )?,
+            to: pixel(
+                d.get("to").unwrap_or(&Value::Null),
+                &format!("{what}.to"),
+                file,
+            )?,
+        });
     }
-    let anchors = v
-        .get("anchors")
-        .and_then(|a| a.as_array())
-        .ok_or_else(|| format!("{file}: \"anchors\" must be an array"))?;
+    let anchors = list("anchors")?;
     let mut out = Vec::with_capacity(anchors.len());
     for (i, a) in anchors.iter().enumerate() {
         let face = a
@@ -108,17 +211,33 @@ fn parse(text: &str, file: &str) -> Result<(f64, f64, Vec<(Anchor, [f64; 3])>), 
             target,
         ));
     }
-    if out.is_empty() {
-        return Err(format!("{file}: no anchors"));
+    if out.is_empty() && drags.is_empty() {
+        return Err(format!("{file}: no anchors and no drags"));
     }
-    Ok((alpha, beta, out))
+    Ok(Constraints {
+        alpha,
+        beta,
+        anchors: out,
+        drags,
+    })
 }
 
 pub fn run(args: Args) -> crate::CliResult {
     let file = args.constraints.display().to_string();
     let text = std::fs::read_to_string(&args.constraints).map_err(|e| format!("{file}: {e}"))?;
-    let (alpha, beta, anchors) = parse(&text, &file)?;
+    let Constraints {
+        alpha,
+        beta,
+        mut anchors,
+        drags,
+    } = parse(&text, &file)?;
     let binding = Binding::load(&args.binding).map_err(|e| e.to_string())?;
+    for (i, d) in drags.iter().enumerate() {
+        let raster = rasterize(&binding.template, &d.camera);
+        let drag = screen_drag(&binding.template, &d.camera, &raster, d.from, d.to)
+            .map_err(|e| format!("{file}: drags[{i}]: {e}"))?;
+        anchors.push((drag.anchor, drag.target));
+    }
     let (list, targets): (Vec<Anchor>, Vec<[f64; 3]>) = anchors.into_iter().unzip();
     let rows = anchor_rows(&binding.weights, binding.template.triangles(), &list)
         .map_err(|e| format!("{file}: {e}"))?;
@@ -162,12 +281,13 @@ pub fn run(args: Args) -> crate::CliResult {
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"anchors": list.len(), "max_anchor_error": worst, "output": args.output})
+            serde_json::json!({"anchors": list.len(), "drags": drags.len(), "max_anchor_error": worst, "output": args.output})
         );
     } else {
         eprintln!(
-            "cagecap ik: {} anchors, largest anchor error {worst:.3e}; wrote {}",
+            "cagecap ik: {} constraints ({} from drags), largest anchor error {worst:.3e}; wrote {}",
             list.len(),
+            drags.len(),
             args.output.display()
         );
     }

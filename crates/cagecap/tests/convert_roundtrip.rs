@@ -195,6 +195,100 @@ fn convert_recovers_a_cage_made_sequence() {
             .vertex_count(),
         12
     );
+    // A screen-space drag (§2.3.3) from a camera in cameras.json form.
+    let camera = serde_json::json!({
+        "name": "front", "width": 200, "height": 160,
+        "k": [[200.0, 0.0, 100.0], [0.0, 200.0, 80.0], [0.0, 0.0, 1.0]],
+        "r": [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+        "t": [0.0, 0.0, 5.0]
+    });
+    std::fs::write(
+        &cons,
+        serde_json::json!({"beta": 0.1, "drags": [{"camera": camera, "from": [100, 80], "to": [130, 70]}]})
+            .to_string(),
+    )
+    .unwrap();
+    let ik = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "ik",
+            "--binding",
+            out_dir.join("binding.ccb").to_str().unwrap(),
+            "--constraints",
+            cons.to_str().unwrap(),
+        ])
+        .args(["-o", dir.join("dragged.obj").to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        ik.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ik.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&ik.stdout).unwrap();
+    assert_eq!(summary["drags"], 1, "{summary}");
+    assert!(
+        summary["max_anchor_error"].as_f64().unwrap() < 1e-6,
+        "{summary}"
+    );
+    // A drag starting where the view sees no surface: exit 1, named.
+    std::fs::write(
+        &cons,
+        serde_json::json!({"drags": [{"camera": camera, "from": [2, 2], "to": [130, 70]}]})
+            .to_string(),
+    )
+    .unwrap();
+    let bad = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "ik",
+            "--binding",
+            out_dir.join("binding.ccb").to_str().unwrap(),
+            "--constraints",
+            cons.to_str().unwrap(),
+        ])
+        .args(["-o", dir.join("x.obj").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("sees no surface"));
+    // --refine: the saved binding carries local sparse weights.
+    let refined_dir = dir.join("refined");
+    let out = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "convert",
+            seq.to_str().unwrap(),
+            "--cage",
+            dir.join("cage.obj").to_str().unwrap(),
+            "--refine",
+            "--json",
+            "-o",
+        ])
+        .arg(&refined_dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for k in [
+        "e_rms_before_refine",
+        "refine_iterations",
+        "refine_best_iteration",
+    ] {
+        assert!(report[k].is_number(), "{k} missing: {report}");
+    }
+    // 8 of the 12 cage vertices per vertex: near the exact fit, not at it.
+    assert!(report["e_rms"].as_f64().unwrap() < 0.5, "{report}");
+    let b = cagecap_cage::Binding::load(refined_dir.join("binding.ccb")).unwrap();
+    let Weights::Sparse(sw) = &b.weights else {
+        panic!("refined binding weights are not sparse")
+    };
+    for i in 0..sw.rows {
+        let (c, v) = sw.row(i);
+        assert!(c.len() <= 8 && v.iter().all(|&x| x > 0.0));
+        assert!((v.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+    }
     // Malformed constraints: exit 1 with the file named.
     std::fs::write(
         &cons,
