@@ -3,6 +3,10 @@
 //! [--selection random|farthest|deviation] [--alpha A] [--refine]
 //! [--capture <folder>] -o <out>`
 //!
+//! `--capture` compares every reconstructed frame with that capture's
+//! silhouettes (cagecap-vision's XOR error, §3.3.4): report keys
+//! `xor_percent` (mean over frames) and `xor_percent_max`.
+//!
 //! Converts a mesh animation into a cage animation (Savoye 2014, §3.3) with
 //! [`convert_to_folder`], shared with `cagecap demo`: one
 //! factorization for the constraint set, frames streamed in chunks solved in
@@ -31,6 +35,7 @@ use cagecap_register::fit::{
 use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
 use cagecap_register::refine::{RefineOptions, Refinement, refine};
 use cagecap_register::selection::{Selection, select_constraints};
+use cagecap_vision::silhouette::silhouette_error;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -76,6 +81,10 @@ pub struct Args {
     /// Most refinement iterations.
     #[arg(long, default_value_t = 50)]
     refine_iterations: usize,
+    /// Capture folder (cameras + silhouettes, one frame per sequence
+    /// frame): report the reconstruction's silhouette XOR error (§3.3.4).
+    #[arg(long)]
+    capture: Option<PathBuf>,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -98,6 +107,21 @@ pub fn run(args: Args) -> crate::CliResult {
     let selection = Selection::parse(&args.selection).map_err(|e| e.to_string())?;
     let seq = MeshSequence::open(&args.sequence).map_err(|e| e.to_string())?;
     let template = seq.template().clone();
+    let capture = match &args.capture {
+        Some(p) => {
+            let c = cagecap_vision::capture::Capture::open(p).map_err(|e| e.to_string())?;
+            if c.frame_count() < seq.len() {
+                return Err(format!(
+                    "{}: the capture has {} frames, fewer than the sequence's {}",
+                    p.display(),
+                    c.frame_count(),
+                    seq.len()
+                ));
+            }
+            Some(c)
+        }
+        None => None,
+    };
     let cage = match &args.cage {
         Some(p) => {
             let mesh = io::read_mesh(p).map_err(|e| e.to_string())?;
@@ -132,6 +156,7 @@ pub fn run(args: Args) -> crate::CliResult {
         cotangent: args.cotangent,
         keep_weights: args.keep_weights,
         refine: args.refine.then_some(args.refine_iterations),
+        capture,
     };
     let done = convert_to_folder(
         &template,
@@ -177,6 +202,10 @@ pub(crate) struct Settings {
     pub keep_weights: usize,
     /// Refine the weights with at most this many iterations.
     pub refine: Option<usize>,
+    /// A capture whose silhouettes the reconstruction is compared with
+    /// (frame `i` of the capture ↔ frame `i` of the sequence; the capture
+    /// may be longer).
+    pub capture: Option<cagecap_vision::capture::Capture>,
 }
 
 /// What [`convert_to_folder`] wrote and measured.
@@ -326,6 +355,7 @@ pub(crate) fn convert_to_folder(
     let mut acc = FidelityAccumulator::new(template).map_err(|e| e.to_string())?;
     let mut trajectory: Vec<f32> = Vec::with_capacity(frame_count * cage.vertex_count() * 3);
     let mut cages_all: Vec<Vec<[f64; 3]>> = Vec::with_capacity(frame_count);
+    let mut xor_percent: Vec<f64> = Vec::new();
     let chunk = 32;
     for first in (0..frame_count).step_by(chunk) {
         let idx: Vec<usize> = (first..(first + chunk).min(frame_count)).collect();
@@ -345,6 +375,16 @@ pub(crate) fn convert_to_folder(
             }
         };
         let recon = reconstruct_frames(weights, &cages).map_err(|e| e.to_string())?;
+        if let Some(capture) = &settings.capture {
+            for (k, &i) in idx.iter().enumerate() {
+                let masks = capture.masks(i).map_err(|e| e.to_string())?;
+                let mesh = TriMesh::new(recon[k].clone(), template.triangles().to_vec())
+                    .map_err(|e| e.to_string())?;
+                let err = silhouette_error(&mesh, capture.cameras(), &masks)
+                    .map_err(|e| format!("{}: frame {i}: {e}", capture.dir().display()))?;
+                xor_percent.push(err.percent);
+            }
+        }
         for (k, &i) in idx.iter().enumerate() {
             acc.add_frame(&frames[k], &recon[k])
                 .map_err(|e| e.to_string())?;
@@ -404,6 +444,10 @@ pub(crate) fn convert_to_folder(
         "bytes_compressed": packed.len(),
         "compression_ratio": bytes_raw as f64 / packed.len() as f64,
     });
+    if !xor_percent.is_empty() {
+        report["xor_percent"] = (xor_percent.iter().sum::<f64>() / xor_percent.len() as f64).into();
+        report["xor_percent_max"] = xor_percent.iter().copied().fold(0.0, f64::max).into();
+    }
     if let Some((r, _)) = &refined {
         report["e_rms_before_refine"] = r.e_rms[0].into();
         report["refine_iterations"] = (r.e_rms.len() - 1).into();

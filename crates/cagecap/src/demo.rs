@@ -102,6 +102,7 @@ pub fn run(args: Args) -> crate::CliResult {
         cotangent: false,
         keep_weights: 16,
         refine: args.refine.then_some(50),
+        capture: None,
     };
     let done = convert_to_folder(
         &template,

@@ -321,3 +321,52 @@ fn convert_recovers_a_cage_made_sequence() {
     assert_eq!(bad.status.code(), Some(1));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--capture`: the reconstruction's silhouette XOR error (§3.3.4) against
+/// the committed synth-tiny capture, on its first two ground-truth frames.
+#[test]
+fn convert_reports_the_silhouette_error_against_a_capture() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/synth-tiny");
+    let dir = std::env::temp_dir().join(format!("cagecap-convert-xor-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let seq = dir.join("seq");
+    std::fs::create_dir_all(&seq).unwrap();
+    for f in ["000000.obj", "000001.obj"] {
+        std::fs::copy(root.join("gt").join(f), seq.join(f)).unwrap();
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args(["convert", seq.to_str().unwrap(), "--cage-vertices", "40"])
+        .args(["--capture", root.to_str().unwrap(), "--json", "-o"])
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let xor = report["xor_percent"].as_f64().unwrap();
+    let worst = report["xor_percent_max"].as_f64().unwrap();
+    eprintln!(
+        "synth-tiny, 2 frames, 40-vertex cage: E_RMS {}, XOR {xor:.2}% (max {worst:.2}%)",
+        report["e_rms"]
+    );
+    // A faithful reconstruction overlaps the captured silhouettes closely,
+    // but not pixel-exactly (cage approximation, mask resolution).
+    assert!(xor > 0.0 && xor <= worst && worst < 25.0, "{report}");
+    // A capture shorter than the sequence is refused.
+    let short = Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .args([
+            "convert",
+            root.join("gt").to_str().unwrap(),
+            "--cage-vertices",
+            "40",
+        ])
+        .args(["--capture", dir.to_str().unwrap(), "-o"])
+        .arg(dir.join("out2"))
+        .output()
+        .unwrap();
+    assert_eq!(short.status.code(), Some(1));
+    let _ = std::fs::remove_dir_all(&dir);
+}
