@@ -477,16 +477,30 @@ impl Ord for Candidate {
     }
 }
 
-/// Uniform grid over a fixed box, each cell listing items (lazy removal).
+/// Uniform grid over a fixed box, each cell listing `(item, version)`
+/// entries. Re-inserting or removing an item bumps its version, which makes
+/// its older entries stale: queries skip them, and the cells are compacted
+/// when stale entries outnumber live ones 2 to 1, so a query costs about the
+/// live items of the cells it covers. Queries report each live item once, in
+/// cell order (deterministic).
 struct Buckets {
     origin: DVec3,
     cell: f64,
     dims: [usize; 3],
-    cells: Vec<Vec<u32>>,
+    cells: Vec<Vec<(u32, u32)>>,
+    /// Current version of each item; `u32::MAX` when removed.
+    version: Vec<u32>,
+    /// Cells each item's live entries occupy.
+    span: Vec<u32>,
+    /// Query number that last reported each item (deduplication).
+    mark: Vec<u32>,
+    query_no: u32,
+    entries: usize,
+    live: usize,
 }
 
 impl Buckets {
-    fn new(lo: DVec3, hi: DVec3, cell: f64) -> Self {
+    fn new(lo: DVec3, hi: DVec3, cell: f64, items: usize) -> Self {
         let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell).ceil() as usize).clamp(1, 64));
         let cell = (0..3)
             .map(|a| (hi[a] - lo[a]) / dims[a] as f64)
@@ -497,6 +511,12 @@ impl Buckets {
             cell,
             dims,
             cells: vec![Vec::new(); dims[0] * dims[1] * dims[2]],
+            version: vec![u32::MAX; items],
+            span: vec![0; items],
+            mark: vec![0; items],
+            query_no: 0,
+            entries: 0,
+            live: 0,
         }
     }
     fn range(&self, lo: DVec3, hi: DVec3) -> [(usize, usize); 3] {
@@ -507,29 +527,71 @@ impl Buckets {
             (f(lo[a]), f(hi[a]))
         })
     }
-    fn insert(&mut self, id: u32, lo: DVec3, hi: DVec3) {
-        let r = self.range(lo, hi);
-        for k in r[2].0..=r[2].1 {
-            for j in r[1].0..=r[1].1 {
-                for i in r[0].0..=r[0].1 {
-                    let c = i + self.dims[0] * (j + self.dims[1] * k);
-                    self.cells[c].push(id);
-                }
-            }
+    /// Removes item `id` (its entries become stale).
+    fn remove(&mut self, id: u32) {
+        let i = id as usize;
+        if self.version[i] != u32::MAX {
+            self.version[i] = u32::MAX;
+            self.live -= self.span[i] as usize;
+            self.span[i] = 0;
         }
     }
-    fn query(&self, lo: DVec3, hi: DVec3, out: &mut Vec<u32>) {
+    /// Inserts item `id` with bounding box `lo..hi`, replacing any earlier
+    /// insertion of it.
+    fn insert(&mut self, id: u32, lo: DVec3, hi: DVec3) {
+        let i = id as usize;
+        let ver = if self.version[i] == u32::MAX {
+            0
+        } else {
+            self.live -= self.span[i] as usize;
+            self.version[i].wrapping_add(1) % u32::MAX
+        };
+        self.version[i] = ver;
+        let r = self.range(lo, hi);
+        let mut n = 0u32;
+        for k in r[2].0..=r[2].1 {
+            for j in r[1].0..=r[1].1 {
+                for x in r[0].0..=r[0].1 {
+                    let c = x + self.dims[0] * (j + self.dims[1] * k);
+                    self.cells[c].push((id, ver));
+                    n += 1;
+                }
+            }
+        }
+        self.span[i] = n;
+        self.live += n as usize;
+        self.entries += n as usize;
+        if self.entries > 3 * self.live + 1024 {
+            let version = &self.version;
+            for c in &mut self.cells {
+                c.retain(|&(id, v)| version[id as usize] == v);
+            }
+            self.entries = self.live;
+        }
+    }
+    /// The live items whose cells meet the box `lo..hi`, each once.
+    fn query(&mut self, lo: DVec3, hi: DVec3, out: &mut Vec<u32>) {
         out.clear();
+        self.query_no = self.query_no.wrapping_add(1);
+        if self.query_no == 0 {
+            self.mark.iter_mut().for_each(|m| *m = 0);
+            self.query_no = 1;
+        }
+        let q = self.query_no;
         let r = self.range(lo, hi);
         for k in r[2].0..=r[2].1 {
             for j in r[1].0..=r[1].1 {
                 for i in r[0].0..=r[0].1 {
-                    out.extend_from_slice(&self.cells[i + self.dims[0] * (j + self.dims[1] * k)]);
+                    for &(id, v) in &self.cells[i + self.dims[0] * (j + self.dims[1] * k)] {
+                        let m = &mut self.mark[id as usize];
+                        if self.version[id as usize] == v && *m != q {
+                            *m = q;
+                            out.push(id);
+                        }
+                    }
                 }
             }
         }
-        out.sort_unstable();
-        out.dedup();
     }
 }
 
@@ -583,11 +645,11 @@ impl<'a> Simplifier<'a> {
             lo = lo.min(p);
             hi = hi.max(p);
         }
-        let mut point_buckets = Buckets::new(lo, hi, 2.0 * h);
+        let mut point_buckets = Buckets::new(lo, hi, 2.0 * h, points.len());
         for (i, &p) in points.iter().enumerate() {
             point_buckets.insert(i as u32, p, p);
         }
-        let mut face_buckets = Buckets::new(lo, hi, 2.0 * h);
+        let mut face_buckets = Buckets::new(lo, hi, 2.0 * h, faces.len());
         for (f, t) in faces.iter().enumerate() {
             let [a, b, c] = t.map(|i| pos[i as usize]);
             face_buckets.insert(f as u32, a.min(b).min(c), a.max(b).max(c));
@@ -743,6 +805,7 @@ impl<'a> Simplifier<'a> {
         // Commit.
         for &f in &edge_faces {
             self.face_alive[f as usize] = false;
+            self.face_buckets.remove(f);
         }
         for &(f, t) in &new_faces {
             self.faces[f as usize] = t;
@@ -858,13 +921,39 @@ impl<'a> Simplifier<'a> {
             .iter()
             .map(|&f| self.faces[f as usize].map(|i| self.pos[i as usize]))
             .collect();
+        // Cone decomposition of the closed surface old ring − new ring from
+        // apex `p` (every new face contains `p`, so its cones are flat): the
+        // swept volume lies in the union of the tetrahedra (p, old face), so
+        // a point outside all of them (with a relative slack) has winding
+        // number 0 there and needs no solid angles.
+        let tets: Vec<(DVec3, DVec3)> = old_tris
+            .iter()
+            .map(|t| {
+                (
+                    p.min(t[0]).min(t[1]).min(t[2]),
+                    p.max(t[0]).max(t[1]).max(t[2]),
+                )
+            })
+            .collect();
+        let new_boxes: Vec<(DVec3, DVec3)> = new_tris
+            .iter()
+            .map(|t| {
+                (
+                    t[0].min(t[1]).min(t[2]) - DVec3::splat(m),
+                    t[0].max(t[1]).max(t[2]) + DVec3::splat(m),
+                )
+            })
+            .collect();
         let mut ok = true;
         for &pi in &cand {
             let x = self.points[pi as usize];
             if x.cmplt(lo - DVec3::splat(m)).any() || x.cmpgt(hi + DVec3::splat(m)).any() {
                 continue;
             }
-            for t in &new_tris {
+            for (t, b) in new_tris.iter().zip(&new_boxes) {
+                if x.cmplt(b.0).any() || x.cmpgt(b.1).any() {
+                    continue;
+                }
                 let (c, _) = closest_point_triangle(x, t[0], t[1], t[2]);
                 if (c - x).length_squared() < m * m {
                     ok = false;
@@ -874,7 +963,13 @@ impl<'a> Simplifier<'a> {
             if !ok {
                 break;
             }
-            if x.cmpge(lo).all() && x.cmple(hi).all() {
+            if x.cmpge(lo).all()
+                && x.cmple(hi).all()
+                && old_tris
+                    .iter()
+                    .zip(&tets)
+                    .any(|(t, b)| x.cmpge(b.0).all() && x.cmple(b.1).all() && in_tet(x, p, t))
+            {
                 let w = solid_angle_sum(&old_tris, x) - solid_angle_sum(&new_tris, x);
                 if w.abs() > 0.5 {
                     ok = false;
@@ -903,6 +998,9 @@ impl<'a> Simplifier<'a> {
             let tg = self.faces[g as usize];
             let b = tg.map(|i| self.pos[i as usize]);
             let (blo, bhi) = (b[0].min(b[1]).min(b[2]), b[0].max(b[1]).max(b[2]));
+            if nlo.cmpgt(bhi).any() || blo.cmpgt(nhi).any() {
+                continue;
+            }
             for (k, &(_, t)) in new_faces.iter().enumerate() {
                 let a = new_tris[k];
                 let (alo, ahi) = (a[0].min(a[1]).min(a[2]), a[0].max(a[1]).max(a[2]));
@@ -984,6 +1082,27 @@ impl<'a> Simplifier<'a> {
             .map(|(t, _)| t.map(|i| map[i as usize]))
             .collect();
         TriMesh::new(pos, faces)
+    }
+}
+
+/// Whether `x` lies in the tetrahedron `(p, t)` or within a relative slack
+/// of it (a conservative test: every point of the closed tetrahedron
+/// passes).
+fn in_tet(x: DVec3, p: DVec3, t: &[DVec3; 3]) -> bool {
+    let vol = |a: DVec3, b: DVec3, c: DVec3, d: DVec3| (b - a).dot((c - a).cross(d - a));
+    let total = vol(p, t[0], t[1], t[2]);
+    let parts = [
+        vol(x, t[0], t[1], t[2]),
+        vol(p, x, t[1], t[2]),
+        vol(p, t[0], x, t[2]),
+        vol(p, t[0], t[1], x),
+    ];
+    let scale = parts.iter().map(|v| v.abs()).sum::<f64>().max(total.abs());
+    let slack = 1e-9 * scale;
+    if total >= 0.0 {
+        parts.iter().all(|&v| v >= -slack)
+    } else {
+        parts.iter().all(|&v| v <= slack)
     }
 }
 
