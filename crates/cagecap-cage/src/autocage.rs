@@ -743,7 +743,7 @@ impl<'a> Simplifier<'a> {
                 }
                 let (pu, pv) = (self.pos[u as usize], self.pos[v as usize]);
                 let placements = [c.pos, 0.5 * (pu + pv), pu, pv];
-                if placements.iter().any(|&p| self.try_collapse(u, v, p)) {
+                if self.try_collapse(u, v, &placements) {
                     done += 1;
                     for w in self.neighbors(u) {
                         heap.push(self.candidate(u, w));
@@ -765,9 +765,9 @@ impl<'a> Simplifier<'a> {
         (b - a).cross(c - a)
     }
 
-    /// Collapses edge `(u, v)` into `u` placed at `p` if every constraint
-    /// holds; returns whether it did.
-    fn try_collapse(&mut self, u: u32, v: u32, p: DVec3) -> bool {
+    /// Collapses edge `(u, v)` into `u` placed at the first of `placements`
+    /// where every constraint holds; returns whether it did.
+    fn try_collapse(&mut self, u: u32, v: u32, placements: &[DVec3]) -> bool {
         if self.alive_vertices <= 4 {
             return false;
         }
@@ -799,9 +799,13 @@ impl<'a> Simplifier<'a> {
             let t = self.faces[f as usize].map(|x| if x == v { u } else { x });
             new_faces.push((f, t));
         }
-        if !self.ring_ok(&old, &new_faces, u, p) {
+        let Some(p) = placements
+            .iter()
+            .copied()
+            .find(|&p| self.ring_ok(&old, &new_faces, u, p))
+        else {
             return false;
-        }
+        };
         // Commit.
         for &f in &edge_faces {
             self.face_alive[f as usize] = false;
