@@ -21,6 +21,10 @@
 //!    margin: no template vertex lies in the volume swept by the collapse
 //!    (the generalized winding number of old ring minus new ring is 0 there,
 //!    Jacobson et al. 2013) and none is closer than the margin to a new face.
+//!    The checks are local: template vertices come from a uniform grid built
+//!    once, only those in the cone tetrahedra (new position, old face) that
+//!    bound the swept volume get solid angles, and faces come from a grid
+//!    over the current cage whose stale entries are versioned out.
 //!    Because every accepted step keeps these invariants, the result keeps
 //!    them too; the final cage is re-checked from scratch.
 //! 4. If the target count cannot be reached under the constraints (too
