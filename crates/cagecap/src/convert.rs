@@ -65,7 +65,8 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Weight α of the cage Laplacian regularization (default: 0 with all
-    /// vertices constrained, 0.01 otherwise).
+    /// vertices constrained — 1e-6 if some cage vertex weighs on no template
+    /// vertex — and 0.01 otherwise).
     #[arg(long)]
     alpha: Option<f64>,
     /// Use the cotangent instead of the uniform cage Laplacian.
@@ -279,9 +280,15 @@ pub(crate) fn convert_to_folder(
         deviation.as_deref(),
     )
     .map_err(|e| e.to_string())?;
-    let alpha = settings
-        .alpha
-        .unwrap_or(if settings.fraction >= 1.0 { 0.0 } else { 0.01 });
+    let alpha = settings.alpha.unwrap_or(if settings.fraction < 1.0 {
+        0.01
+    } else if every_cage_vertex_moves(&weights, &constraints) {
+        0.0
+    } else {
+        // Local coordinates (harmonic, sparsified) can leave a cage vertex
+        // with no weight on any template vertex: only the Laplacian places it.
+        UNINFLUENCED_ALPHA
+    });
     let laplacian = if settings.cotangent {
         CageLaplacian::Cotangent
     } else {
@@ -518,4 +525,59 @@ fn write_obj(path: &Path, positions: Vec<[f64; 3]>, triangles: &[[u32; 3]]) -> c
     let mesh = TriMesh::new(positions, triangles.to_vec())
         .map_err(|e| format!("{}: {e}", path.display()))?;
     io::write_mesh(path, &mesh).map_err(|e| e.to_string())
+}
+
+/// Default α with every vertex constrained when some cage vertex weighs on
+/// no template vertex: small enough to leave the data fit unchanged (≈ 1 %
+/// of E_RMS on horse-gallop), large enough to place those vertices by the
+/// cage Laplacian instead of failing as undetermined.
+const UNINFLUENCED_ALPHA: f64 = 1e-6;
+
+/// Whether every cage vertex has a nonzero weight on at least one of the
+/// constrained template `vertices` (otherwise the α = 0 fit is singular).
+fn every_cage_vertex_moves(weights: &Weights, vertices: &[usize]) -> bool {
+    let mut moved = vec![false; weights.cols()];
+    for &v in vertices {
+        match weights {
+            Weights::Dense(d) => {
+                for (m, &w) in moved.iter_mut().zip(d.row(v)) {
+                    *m |= w != 0.0;
+                }
+            }
+            Weights::Sparse(s) => {
+                let (cols, ws) = s.row(v);
+                for (&c, &w) in cols.iter().zip(ws) {
+                    moved[c as usize] |= w != 0.0;
+                }
+            }
+        }
+    }
+    moved.into_iter().all(|m| m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cagecap_cage::{DenseWeights, SparseWeights};
+
+    #[test]
+    fn a_cage_vertex_without_weight_on_the_constraints_is_detected() {
+        // 3 points × 3 cage vertices; cage vertex 2 weighs only on point 2.
+        let dense = Weights::Dense(DenseWeights {
+            rows: 3,
+            cols: 3,
+            values: vec![0.5, 0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 0.2, 0.8],
+        });
+        assert!(every_cage_vertex_moves(&dense, &[0, 2]));
+        assert!(!every_cage_vertex_moves(&dense, &[0, 1]));
+        let sparse = Weights::Sparse(SparseWeights {
+            rows: 3,
+            cols: 3,
+            row_start: vec![0, 2, 3, 5],
+            col_index: vec![0, 1, 0, 1, 2],
+            values: vec![0.5, 0.5, 1.0, 0.2, 0.8],
+        });
+        assert!(every_cage_vertex_moves(&sparse, &[1, 2]));
+        assert!(!every_cage_vertex_moves(&sparse, &[0, 1]));
+    }
 }
