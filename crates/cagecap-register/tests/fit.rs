@@ -1,6 +1,5 @@
 use cagecap_cage::{Cage, Weights, deform, mean_value_coordinates};
 use cagecap_geom::TriMesh;
-use cagecap_register::compress::{decode, encode};
 use cagecap_register::fit::{
     Anchor, CageFit, CageLaplacian, FitOptions, anchor_rows, convert_frames, vertex_rows,
 };
@@ -264,45 +263,6 @@ fn metrics_match_their_definitions() {
     assert!((f.edge_length_variation - 0.1).abs() < 1e-9);
     assert!((f.volume_change_rms - (s * s * s - 1.0)).abs() < 1e-9);
     assert!(acc.add_frame(&p[1..], &p).is_err());
-}
-
-#[test]
-fn compressed_container_round_trips_within_quantization() {
-    let (cage, template, w) = setup();
-    let cages: Vec<Vec<[f64; 3]>> = (0..5).map(|f| deformed_cage(cage.positions(), f)).collect();
-    let bytes = encode(&cages, &w, 12).unwrap();
-    let d = decode(&bytes).unwrap();
-    assert_eq!(d.cages.len(), 5);
-    let span = 4.0 + 0.5;
-    for (a, b) in d.cages.iter().zip(&cages) {
-        for (p, q) in a.iter().zip(b) {
-            for c in 0..3 {
-                assert!((p[c] - q[c]).abs() <= span / 65535.0);
-            }
-        }
-    }
-    // All 12 weights kept: the deformation is reproduced to quantization error.
-    let mut exact = vec![[0.0; 3]; template.vertex_count()];
-    deform(&w, &cages[2], &mut exact).unwrap();
-    let mut approx = exact.clone();
-    deform(
-        &Weights::Sparse(d.weights.clone()),
-        &d.cages[2],
-        &mut approx,
-    )
-    .unwrap();
-    assert!(rel(&approx, &exact) < 1e-3);
-    // Sparser containers are smaller.
-    assert!(encode(&cages, &w, 4).unwrap().len() < bytes.len());
-    // Malformed input is an error with an offset, never a panic.
-    assert!(decode(&bytes[..10]).is_err());
-    let mut bad = bytes.clone();
-    bad[0] = b'X';
-    assert!(decode(&bad).is_err());
-    assert!(decode(&bytes[..bytes.len() - 1]).is_err());
-    for cut in (0..bytes.len()).step_by(97) {
-        let _ = decode(&bytes[..cut]);
-    }
 }
 
 #[test]

@@ -413,8 +413,37 @@ pub(crate) fn convert_to_folder(
         &trajectory,
     )
     .map_err(|e| e.to_string())?;
-    let packed =
-        compress::encode(&cages_all, weights, settings.keep_weights).map_err(|e| e.to_string())?;
+    let packed = compress::encode(
+        &cages_all,
+        weights,
+        settings.keep_weights,
+        compress::Coding::DEFAULT,
+    )
+    .map_err(|e| e.to_string())?;
+    // E_RMS of the animation as decoded from the container (sparsified,
+    // quantized weights and coded trajectories) against the input frames.
+    let unpacked = compress::decode(&packed).map_err(|e| e.to_string())?;
+    let decoded_weights = Weights::Sparse(unpacked.weights);
+    let mut acc_decoded = FidelityAccumulator::new(template).map_err(|e| e.to_string())?;
+    for first in (0..frame_count).step_by(chunk) {
+        let idx: Vec<usize> = (first..(first + chunk).min(frame_count)).collect();
+        let frames: Vec<Vec<[f64; 3]>> = match &refined {
+            Some((_, all)) => all[idx[0]..=idx[idx.len() - 1]].to_vec(),
+            None => idx
+                .par_iter()
+                .map(|&i| frame(i))
+                .collect::<Result<_, _>>()?,
+        };
+        let recon = reconstruct_frames(
+            &decoded_weights,
+            &unpacked.cages[idx[0]..=idx[idx.len() - 1]],
+        )
+        .map_err(|e| e.to_string())?;
+        for (f, r) in frames.iter().zip(&recon) {
+            acc_decoded.add_frame(f, r).map_err(|e| e.to_string())?;
+        }
+    }
+    let e_rms_decoded = acc_decoded.finish().e_rms;
     let packed_path = output.join("animation.ccq");
     io::write_atomic(&packed_path, |w| w.write_all(&packed)).map_err(|e| e.to_string())?;
     let seconds_compress = stage.elapsed().as_secs_f64();
@@ -443,6 +472,9 @@ pub(crate) fn convert_to_folder(
         "bytes_raw": bytes_raw,
         "bytes_compressed": packed.len(),
         "compression_ratio": bytes_raw as f64 / packed.len() as f64,
+        "compression_coding": compress::Coding::DEFAULT.name(),
+        "bytes_trajectories_compressed": unpacked.trajectory_bytes,
+        "e_rms_decoded": e_rms_decoded,
     });
     if !xor_percent.is_empty() {
         report["xor_percent"] = (xor_percent.iter().sum::<f64>() / xor_percent.len() as f64).into();
