@@ -104,10 +104,7 @@ out({'W': W.tolist()})
 /// linear precision (measured on horse-gallop in its 141-vertex cage).
 #[test]
 fn linear_precision_with_many_small_far_faces() {
-    let mut mesh = icosahedron();
-    for _ in 0..3 {
-        mesh = subdivide(&mesh);
-    }
+    let mesh = cagecap_testkit::shapes::icosphere(3, 1.0);
     let pos: Vec<[f64; 3]> = mesh
         .0
         .iter()
@@ -142,75 +139,4 @@ fn linear_precision_with_many_small_far_faces() {
         worst = worst.max(e / diag);
     }
     assert!(worst < 1e-11, "linear precision {worst:e} of diag");
-}
-
-type Mesh = (Vec<[f64; 3]>, Vec<[u32; 3]>);
-
-fn icosahedron() -> Mesh {
-    let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let v = vec![
-        [-1.0, t, 0.0],
-        [1.0, t, 0.0],
-        [-1.0, -t, 0.0],
-        [1.0, -t, 0.0],
-        [0.0, -1.0, t],
-        [0.0, 1.0, t],
-        [0.0, -1.0, -t],
-        [0.0, 1.0, -t],
-        [t, 0.0, -1.0],
-        [t, 0.0, 1.0],
-        [-t, 0.0, -1.0],
-        [-t, 0.0, 1.0],
-    ];
-    let f = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    (v.into_iter().map(normalize).collect(), f)
-}
-
-fn normalize(p: [f64; 3]) -> [f64; 3] {
-    let l = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-    [p[0] / l, p[1] / l, p[2] / l]
-}
-
-/// Loop-style 1→4 split with midpoints pushed to the unit sphere.
-fn subdivide(m: &Mesh) -> Mesh {
-    let mut v = m.0.clone();
-    let mut mid = std::collections::HashMap::new();
-    let mut f = Vec::new();
-    for t in &m.1 {
-        let mut e = [0u32; 3];
-        for k in 0..3 {
-            let (a, b) = (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]));
-            e[k] = *mid.entry((a, b)).or_insert_with(|| {
-                let (p, q) = (v[a as usize], v[b as usize]);
-                v.push(normalize([p[0] + q[0], p[1] + q[1], p[2] + q[2]]));
-                (v.len() - 1) as u32
-            });
-        }
-        f.push([t[0], e[0], e[2]]);
-        f.push([t[1], e[1], e[0]]);
-        f.push([t[2], e[2], e[1]]);
-        f.push([e[0], e[1], e[2]]);
-    }
-    (v, f)
 }
