@@ -11,6 +11,23 @@ fn icosahedron(r: f64) -> TriMesh {
     TriMesh::new(p, f).unwrap()
 }
 
+/// `cagecap ik --binding <binding> --constraints <constraints> <extra...>`.
+fn run_ik(
+    binding: &std::path::Path,
+    constraints: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_cagecap"))
+        .arg("ik")
+        .arg("--binding")
+        .arg(binding)
+        .arg("--constraints")
+        .arg(constraints)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn convert_recovers_a_cage_made_sequence() {
     let dir = std::env::temp_dir().join(format!("cagecap-convert-{}", std::process::id()));
@@ -118,23 +135,17 @@ fn convert_recovers_a_cage_made_sequence() {
             .to_string(),
     )
     .unwrap();
-    let ik = Command::new(env!("CARGO_BIN_EXE_cagecap"))
-        .args([
-            "ik",
-            "--binding",
-            out_dir.join("binding.ccb").to_str().unwrap(),
-            "--constraints",
-            cons.to_str().unwrap(),
-        ])
-        .args([
+    let ik = run_ik(
+        &out_dir.join("binding.ccb"),
+        &cons,
+        &[
             "-o",
             dir.join("posed.obj").to_str().unwrap(),
             "--cage-out",
             dir.join("posed_cage.obj").to_str().unwrap(),
             "--json",
-        ])
-        .output()
-        .unwrap();
+        ],
+    );
     assert!(
         ik.status.success(),
         "{}",
@@ -168,17 +179,11 @@ fn convert_recovers_a_cage_made_sequence() {
             .to_string(),
     )
     .unwrap();
-    let ik = Command::new(env!("CARGO_BIN_EXE_cagecap"))
-        .args([
-            "ik",
-            "--binding",
-            out_dir.join("binding.ccb").to_str().unwrap(),
-            "--constraints",
-            cons.to_str().unwrap(),
-        ])
-        .args(["-o", dir.join("dragged.obj").to_str().unwrap(), "--json"])
-        .output()
-        .unwrap();
+    let ik = run_ik(
+        &out_dir.join("binding.ccb"),
+        &cons,
+        &["-o", dir.join("dragged.obj").to_str().unwrap(), "--json"],
+    );
     assert!(
         ik.status.success(),
         "{}",
@@ -197,17 +202,11 @@ fn convert_recovers_a_cage_made_sequence() {
             .to_string(),
     )
     .unwrap();
-    let bad = Command::new(env!("CARGO_BIN_EXE_cagecap"))
-        .args([
-            "ik",
-            "--binding",
-            out_dir.join("binding.ccb").to_str().unwrap(),
-            "--constraints",
-            cons.to_str().unwrap(),
-        ])
-        .args(["-o", dir.join("x.obj").to_str().unwrap()])
-        .output()
-        .unwrap();
+    let bad = run_ik(
+        &out_dir.join("binding.ccb"),
+        &cons,
+        &["-o", dir.join("x.obj").to_str().unwrap()],
+    );
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("sees no surface"));
     // --refine: the saved binding carries local sparse weights.
@@ -255,17 +254,11 @@ fn convert_recovers_a_cage_made_sequence() {
         r#"{"anchors": [{"face": 3, "bary": [1, 0], "target": [0, 0, 0]}]}"#,
     )
     .unwrap();
-    let bad = Command::new(env!("CARGO_BIN_EXE_cagecap"))
-        .args([
-            "ik",
-            "--binding",
-            out_dir.join("binding.ccb").to_str().unwrap(),
-            "--constraints",
-            cons.to_str().unwrap(),
-        ])
-        .args(["-o", dir.join("x.obj").to_str().unwrap()])
-        .output()
-        .unwrap();
+    let bad = run_ik(
+        &out_dir.join("binding.ccb"),
+        &cons,
+        &["-o", dir.join("x.obj").to_str().unwrap()],
+    );
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("drag.json"));
     // A missing sequence is a one-line user error with exit code 1.
