@@ -429,13 +429,21 @@ pub fn self_intersections(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec
 /// Whether faces `ti` (corners `a`) and `tj` (corners `b`) of one mesh
 /// intersect other than along the vertices or edge they share.
 pub(crate) fn faces_intersect(ti: [u32; 3], a: [DVec3; 3], tj: [u32; 3], b: [DVec3; 3]) -> bool {
-    let shared: Vec<u32> = ti.iter().copied().filter(|v| tj.contains(v)).collect();
-    match shared.len() {
-        0 => triangles_intersect(a, b),
-        1 => {
-            let s = shared[0];
-            shared_vertex_intersect(ti, a, b, s) || shared_vertex_intersect(tj, b, a, s)
+    // Shared corners, counted without allocating (this runs for every
+    // candidate face pair of the autocage's collapses).
+    let mut count = 0;
+    let mut first = 0;
+    for &v in &ti {
+        if tj.contains(&v) {
+            if count == 0 {
+                first = v;
+            }
+            count += 1;
         }
+    }
+    match count {
+        0 => triangles_intersect(a, b),
+        1 => shared_vertex_intersect(ti, a, b, first) || shared_vertex_intersect(tj, b, a, first),
         2 => shared_edge_fold(ti, a, tj, b),
         _ => true, // duplicated face
     }
