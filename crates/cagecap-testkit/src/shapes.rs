@@ -109,6 +109,37 @@ pub fn torus(big: f64, small: f64, nu: u32, nv: u32) -> Shape {
     (p, f)
 }
 
+/// Unit latitude–longitude sphere around `center`: `n + 1` rings of `2n`
+/// vertices from pole to pole (the poles repeated, so the polar triangles
+/// are degenerate slivers — a test of robustness, not a closed manifold).
+pub fn uv_sphere(n: usize, center: [f64; 3]) -> Shape {
+    let mut p = Vec::with_capacity((n + 1) * 2 * n);
+    for i in 0..=n {
+        let th = std::f64::consts::PI * i as f64 / n as f64;
+        for j in 0..2 * n {
+            let ph = std::f64::consts::PI * j as f64 / n as f64;
+            p.push([
+                center[0] + th.sin() * ph.cos(),
+                center[1] + th.cos(),
+                center[2] + th.sin() * ph.sin(),
+            ]);
+        }
+    }
+    let m = 2 * n;
+    let mut t = Vec::with_capacity(2 * n * m);
+    for i in 0..n {
+        for j in 0..m {
+            let a = (i * m + j) as u32;
+            let b = (i * m + (j + 1) % m) as u32;
+            let c = ((i + 1) * m + j) as u32;
+            let d = ((i + 1) * m + (j + 1) % m) as u32;
+            t.push([a, c, b]);
+            t.push([b, c, d]);
+        }
+    }
+    (p, t)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

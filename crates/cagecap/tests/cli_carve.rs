@@ -12,26 +12,7 @@ fn cagecap() -> Command {
 }
 
 fn sphere(n: usize) -> TriMesh {
-    let mut p = Vec::new();
-    let mut t = Vec::new();
-    for i in 0..=n {
-        let th = std::f64::consts::PI * i as f64 / n as f64;
-        for j in 0..2 * n {
-            let ph = std::f64::consts::PI * j as f64 / n as f64;
-            p.push([th.sin() * ph.cos(), th.cos(), th.sin() * ph.sin()]);
-        }
-    }
-    let m = 2 * n;
-    for i in 0..n {
-        for j in 0..m {
-            let a = (i * m + j) as u32;
-            let b = (i * m + (j + 1) % m) as u32;
-            let c = ((i + 1) * m + j) as u32;
-            let d = ((i + 1) * m + (j + 1) % m) as u32;
-            t.push([a, c, b]);
-            t.push([b, c, d]);
-        }
-    }
+    let (p, t) = cagecap_testkit::shapes::uv_sphere(n, [0.0; 3]);
     TriMesh::new(p, t).unwrap()
 }
 
