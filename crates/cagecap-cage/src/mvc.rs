@@ -28,7 +28,11 @@ use std::f64::consts::PI;
 /// vertex's indicator; a point on a face (`|D|` vanishing and
 /// `Σθ = 2π`) gets the face's barycentric coordinates `sin θ_i d_{i−1} d_{i+1}`
 /// (which also covers points on edges); a face seen exactly edge-on from
-/// outside it contributes nothing. Outside the cage the same formula is the
+/// outside it contributes nothing, and one seen nearly edge-on (where the
+/// numerators cancel: they vanish like the square of the distance to the
+/// face's plane) is evaluated by cancellation-free numerators (see
+/// `robust_numerators`); the vectorized path bounds its own rounding error
+/// and hands a point over when that bound exceeds `1e-12·diag`. Outside the cage the same formula is the
 /// smooth extrapolation of the coordinates (partition of unity and linear
 /// precision still hold there; positivity does not, even inside non-convex
 /// cages).
@@ -149,7 +153,7 @@ impl Lanes {
 /// (so `c_k = C_k sin θ_k / P`), face `f` adds to vertex `k`
 /// `(θ_k P − C_{k+1} sin θ_{k+1} θ_{k−1} − C_{k−1} sin θ_{k−1} θ_{k+1}) ·
 /// sin θ_k / (d_k · P · D)`. Returns, per lane, whether the point was
-/// regular (no cage vertex within `1e-12·diag`, no face seen edge-on, no
+/// regular (no cage vertex within `1e-12·diag`, no face seen nearly edge-on, no
 /// vanishing arc); irregular lanes are left for [`mvc_point`].
 #[inline(always)]
 fn mvc_lanes(
@@ -205,6 +209,9 @@ fn mvc_lanes(
         s.th[e] = th;
     }
     s.acc.fill([0.0; LANES]);
+    // Σ over faces and corners of |terms| · |sin θ_k / (P D)|: the rounding
+    // error of the numerators, in units of the position error times `sum`.
+    let mut bound = [0.0; LANES];
     for (t, fa) in prep.tri.iter().zip(&prep.arc) {
         let i = [t[0] as usize, t[1] as usize, t[2] as usize];
         let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
@@ -224,8 +231,10 @@ fn mvc_lanes(
             for k in 0..3 {
                 let kp = (k + 1) % 3;
                 let km = (k + 2) % 3;
-                let num = th[k] * pp - cc[kp] * th[km] - cc[km] * th[kp];
-                contrib[k][l] = num * sn[k] * r * s.inv_d[i[k]][l];
+                let (a, b, c) = (th[k] * pp, cc[kp] * th[km], cc[km] * th[kp]);
+                let f = sn[k] * r;
+                contrib[k][l] = (a - b - c) * f * s.inv_d[i[k]][l];
+                bound[l] += (a.abs() + b.abs() + c.abs()) * f.abs();
             }
         }
         for k in 0..3 {
@@ -242,7 +251,13 @@ fn mvc_lanes(
         }
     }
     for l in 0..LANES {
-        ok[l] &= sum[l] != 0.0 && sum[l].is_finite();
+        // The numerators cancel where a face is seen nearly edge-on (they
+        // vanish quadratically with the distance to its plane): when their
+        // rounding could move the point by more than 1e-12·diag, the point
+        // takes `mvc_point`, whose `robust_numerators` do not cancel.
+        ok[l] &= sum[l] != 0.0
+            && sum[l].is_finite()
+            && 4.0 * f64::EPSILON * bound[l] <= prep.eps_vertex * sum[l].abs();
         if !ok[l] {
             continue;
         }
@@ -413,6 +428,76 @@ fn angle_cosine_numerators(hs: [f64; 3], hc: [f64; 3], sn: [f64; 3]) -> [f64; 3]
     out
 }
 
+/// The face numerators `θ_k − c_{k+1} θ_{k−1} − c_{k−1} θ_{k+1}` of
+/// [`mean_value_coordinates`], without cancellation where the face is seen
+/// nearly edge-on from outside it (the spherical triangle degenerates to an
+/// arc: one angle tends to π, two to 0, and every numerator vanishes like
+/// the square of the point's distance to the face's plane while its terms
+/// stay of the order of θ).
+///
+/// With `h = Σθ/2`, `S₀ = sin h`, `S_j = sin(h − θ_j)`, the half-angle
+/// formulas give `1 + c_k = 2 S₀ S_k / (sin θ_{k+1} sin θ_{k−1})` and
+/// `1 − c_k = 2 S_{k+1} S_{k−1} / (sin θ_{k+1} sin θ_{k−1})`, each accurate
+/// to a few ulp relative once the `S` are. Writing `c_j = σ_j (1 − τ_j)`
+/// with `σ_j = sign c_j` and `τ_j = 1 − |c_j|` taken from the formula that
+/// does not cancel, the numerator is
+/// `θ_k − σ_{k+1} θ_{k−1} − σ_{k−1} θ_{k+1} + σ_{k+1} τ_{k+1} θ_{k−1} +
+/// σ_{k−1} τ_{k−1} θ_{k+1}`, whose leading part is `±2(h − θ_j)` or `2h`
+/// and is evaluated as such. The smallest `S_j` (the one that loses its
+/// digits in the half-angle expansion when the triangle is thin) is taken
+/// instead from the spherical Heron identity `D² = 4 sin h Π_j sin(h − θ_j)`
+/// with `D = det[u₀ u₁ u₂]` (the sine of the spherical triangle).
+fn robust_numerators(hs: [f64; 3], hc: [f64; 3], th: [f64; 3], sn: [f64; 3], det: f64) -> [f64; 3] {
+    // sin and cos of h = a₀ + a₁ + a₂, a_k = θ_k / 2.
+    let s01 = hs[0] * hc[1] + hc[0] * hs[1];
+    let c01 = hc[0] * hc[1] - hs[0] * hs[1];
+    let sin_h = s01 * hc[2] + c01 * hs[2];
+    // sin and cos of h − θ_k = (a_{k+1} + a_{k−1}) − a_k.
+    let mut sg = [0.0; 3];
+    let mut cg = [0.0; 3];
+    for k in 0..3 {
+        let (kp, km) = ((k + 1) % 3, (k + 2) % 3);
+        let s = hs[kp] * hc[km] + hc[kp] * hs[km];
+        let c = hc[kp] * hc[km] - hs[kp] * hs[km];
+        sg[k] = (s * hc[k] - c * hs[k]).max(0.0);
+        cg[k] = c * hc[k] + s * hs[k];
+    }
+    // The smallest S_j, from the identity, where its neighbours carry it.
+    let j = (0..3).min_by(|&a, &b| sg[a].total_cmp(&sg[b])).unwrap_or(0);
+    let rest = 4.0 * sin_h * sg[(j + 1) % 3] * sg[(j + 2) % 3];
+    if sg[j] < 0.5 && rest > 0.0 {
+        sg[j] = (det * det / rest).min(1.0);
+    }
+    let g = |k: usize| atan2_nonneg(sg[k], cg[k]);
+    let mut sigma = [0.0; 3];
+    let mut tau = [0.0; 3];
+    for k in 0..3 {
+        let (kp, km) = ((k + 1) % 3, (k + 2) % 3);
+        let q = 2.0 / (sn[kp] * sn[km]);
+        let one_plus = q * sin_h * sg[k];
+        let one_minus = q * sg[kp] * sg[km];
+        if one_plus >= one_minus {
+            sigma[k] = 1.0;
+            tau[k] = one_minus;
+        } else {
+            sigma[k] = -1.0;
+            tau[k] = one_plus;
+        }
+    }
+    let mut out = [0.0; 3];
+    for k in 0..3 {
+        let (kp, km) = ((k + 1) % 3, (k + 2) % 3);
+        let lead = match (sigma[kp] > 0.0, sigma[km] > 0.0) {
+            (true, true) => -2.0 * g(k),
+            (false, true) => 2.0 * g(kp),
+            (true, false) => 2.0 * g(km),
+            (false, false) => th[0] + th[1] + th[2],
+        };
+        out[k] = lead + sigma[kp] * tau[kp] * th[km] + sigma[km] * tau[km] * th[kp];
+    }
+    out
+}
+
 /// Mean value coordinates of one point into `row` (see
 /// [`mean_value_coordinates`]).
 fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
@@ -476,19 +561,10 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
         if sn[0] <= 1e-300 || sn[1] <= 1e-300 || sn[2] <= 1e-300 {
             continue;
         }
-        // Cosines of the spherical triangle's angles.
-        let cn = angle_cosine_numerators(hs, hc, sn);
-        let c = [
-            cn[0] / (sn[1] * sn[2]),
-            cn[1] / (sn[2] * sn[0]),
-            cn[2] / (sn[0] * sn[1]),
-        ];
+        let num = robust_numerators(hs, hc, th, sn, det);
         let inv_det = 1.0 / det;
         for k in 0..3 {
-            let kp = (k + 1) % 3;
-            let km = (k + 2) % 3;
-            let num = th[k] - c[kp] * th[km] - c[km] * th[kp];
-            row[i[k]] += num * sn[k] * inv_det / s.d[i[k]];
+            row[i[k]] += num[k] * sn[k] * inv_det / s.d[i[k]];
         }
     }
     let sum: f64 = row.iter().sum();
@@ -542,6 +618,43 @@ mod tests {
         // On a face the weights are the face's barycentric coordinates: only
         // its corners are non-zero.
         assert_eq!(w.row(1).iter().filter(|&&v| v != 0.0).count(), 3);
+    }
+
+    /// Points approaching the plane of a face from outside the cage (and
+    /// from inside a non-convex one): the face is seen edge-on and its
+    /// numerators vanish quadratically. The plain formula lost 5e-8·diag
+    /// here (a proptest case); the robust numerators stay below 1e-10·diag
+    /// (2.4e-11 measured at worst, 3.7 cage lengths away).
+    #[test]
+    fn near_edge_on_faces_keep_linear_precision() {
+        let (cage, _) = Cage::new(box_cage([-1.0, -0.1, -0.1], [1.0, 0.1, 0.1])).unwrap();
+        let (lp, _) = Cage::new(l_prism()).unwrap();
+        for (c, scale) in [(&cage, 2.0f64), (&lp, 3.0)] {
+            let diag = cagecap_geom::geometry::bounding_box_diagonal(c.positions());
+            let mut pts = Vec::new();
+            for p in c.positions() {
+                for q in c.positions() {
+                    // Along the line through two cage vertices, beyond them,
+                    // then nudged off it: inside every face plane containing both.
+                    for t in [1.3, 2.0, 3.7] {
+                        for e in [0.0, 1e-15, 1e-12, 1e-9, 1e-7, 1e-5, 1e-3] {
+                            let x = [
+                                p[0] + t * (q[0] - p[0]) + e,
+                                p[1] + t * (q[1] - p[1]) - 0.7 * e,
+                                p[2] + t * (q[2] - p[2]) + 0.3 * e,
+                            ];
+                            if x.iter().all(|v| v.is_finite() && v.abs() < scale * 10.0) {
+                                pts.push(x);
+                            }
+                        }
+                    }
+                }
+            }
+            let w = mean_value_coordinates(c, &pts);
+            for (i, &x) in pts.iter().enumerate() {
+                check_row(c, w.row(i), x, 1e-10 * diag);
+            }
+        }
     }
 
     #[test]
