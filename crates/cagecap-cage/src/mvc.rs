@@ -86,15 +86,30 @@ pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [
         );
 }
 
-/// [`mvc_lanes`] compiled for AVX2 when the CPU has it (four `f64` lanes
-/// per instruction), else for the baseline target. Both compile the same
-/// operations (no FMA contraction), so the results are identical.
+/// [`mvc_lanes`] compiled for AVX-512 when the CPU has it (all eight `f64`
+/// lanes in one instruction), else AVX2 (two instructions of four), else
+/// the baseline target. All compile the same operations (no FMA
+/// contraction), so the results are identical.
 fn mvc_lanes_dispatch(
     prep: &Prepared,
     xs: [[f64; 3]; LANES],
     s: &mut Lanes,
     rows: &mut [f64],
 ) -> [bool; LANES] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512(
+            prep: &Prepared,
+            xs: [[f64; 3]; LANES],
+            s: &mut Lanes,
+            rows: &mut [f64],
+        ) -> [bool; LANES] {
+            mvc_lanes(prep, xs, s, rows)
+        }
+        // SAFETY: the CPU supports the feature the function is compiled for.
+        return unsafe { avx512(prep, xs, s, rows) };
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         #[target_feature(enable = "avx2")]
@@ -113,7 +128,61 @@ fn mvc_lanes_dispatch(
 }
 
 /// Points evaluated together by [`mvc_lanes`].
-const LANES: usize = 4;
+const LANES: usize = 8;
+
+/// Arithmetic shared by one `f64` ([`mvc_point`]) and [`L`] (lanes of
+/// [`mvc_lanes`]), so both paths run the same formulas.
+trait Real:
+    Copy
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+{
+    fn splat(v: f64) -> Self;
+}
+
+impl Real for f64 {
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        v
+    }
+}
+
+/// One `f64` per lane (point) of [`mvc_lanes`]; every operation is
+/// lane-wise, so it compiles to single vector instructions.
+#[derive(Clone, Copy)]
+struct L([f64; LANES]);
+
+impl L {
+    #[inline(always)]
+    fn abs(self) -> Self {
+        L(self.0.map(f64::abs))
+    }
+}
+
+impl Real for L {
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        L([v; LANES])
+    }
+}
+
+macro_rules! lane_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl std::ops::$tr for L {
+            type Output = L;
+            #[inline(always)]
+            fn $f(self, o: L) -> L {
+                L(std::array::from_fn(|k| self.0[k] $op o.0[k]))
+            }
+        }
+    };
+}
+lane_op!(Add, add, +);
+lane_op!(Sub, sub, -);
+lane_op!(Mul, mul, *);
+lane_op!(Div, div, /);
 
 /// Per-thread buffers of [`mvc_lanes`]: one `[f64; LANES]` per cage vertex
 /// or edge, the lanes being points.
@@ -211,38 +280,41 @@ fn mvc_lanes(
     s.acc.fill([0.0; LANES]);
     // Σ over faces and corners of |terms| · |sin θ_k / (P D)|: the rounding
     // error of the numerators, in units of the position error times `sum`.
-    let mut bound = [0.0; LANES];
+    let mut bound = L::splat(0.0);
+    let mut bad = [false; LANES];
     for (t, fa) in prep.tri.iter().zip(&prep.arc) {
         let i = [t[0] as usize, t[1] as usize, t[2] as usize];
         let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
-        let mut contrib = [[0.0; LANES]; 3];
+        // Every quantity below is one value per lane (point), so each
+        // operation is one vector instruction.
+        let sn = e.map(|e| L(s.sn[e]));
+        let hs = e.map(|e| L(s.hs[e]));
+        let hc = e.map(|e| L(s.hc[e]));
+        let th = e.map(|e| L(s.th[e]));
+        let [ux, uy, uz] = [&s.ux, &s.uy, &s.uz].map(|c| i.map(|i| L(c[i])));
+        // D = u₀ · (u₁ × u₂).
+        let det = ux[0] * (uy[1] * uz[2] - uy[2] * uz[1])
+            + uy[0] * (uz[1] * ux[2] - uz[2] * ux[1])
+            + uz[0] * (ux[1] * uy[2] - ux[2] * uy[1]);
+        let pp = sn[0] * sn[1] * sn[2];
         for l in 0..LANES {
-            let sn = [s.sn[e[0]][l], s.sn[e[1]][l], s.sn[e[2]][l]];
-            let hs = [s.hs[e[0]][l], s.hs[e[1]][l], s.hs[e[2]][l]];
-            let hc = [s.hc[e[0]][l], s.hc[e[1]][l], s.hc[e[2]][l]];
-            let th = [s.th[e[0]][l], s.th[e[1]][l], s.th[e[2]][l]];
-            let u = |k: usize| DVec3::new(s.ux[i[k]][l], s.uy[i[k]][l], s.uz[i[k]][l]);
-            let det = u(0).dot(u(1).cross(u(2)));
-            let pp = sn[0] * sn[1] * sn[2];
-            ok[l] &= det.abs() >= 1e-14 && sn[0] > 1e-300 && sn[1] > 1e-300 && sn[2] > 1e-300;
-            let r = 1.0 / (pp * det);
-            let cn = angle_cosine_numerators(hs, hc, sn);
-            let cc = [cn[0] * sn[0], cn[1] * sn[1], cn[2] * sn[2]];
-            for k in 0..3 {
-                let kp = (k + 1) % 3;
-                let km = (k + 2) % 3;
-                let (a, b, c) = (th[k] * pp, cc[kp] * th[km], cc[km] * th[kp]);
-                let f = sn[k] * r;
-                contrib[k][l] = (a - b - c) * f * s.inv_d[i[k]][l];
-                bound[l] += (a.abs() + b.abs() + c.abs()) * f.abs();
-            }
+            bad[l] |= !(det.0[l].abs() >= 1e-14 && pp.0[l] > 1e-300);
         }
+        let r = L::splat(1.0) / (pp * det);
+        let cn = angle_cosine_numerators(hs, hc, sn);
+        let cc = [cn[0] * sn[0], cn[1] * sn[1], cn[2] * sn[2]];
         for k in 0..3 {
-            let a = &mut s.acc[i[k]];
-            for l in 0..LANES {
-                a[l] += contrib[k][l];
-            }
+            let kp = (k + 1) % 3;
+            let km = (k + 2) % 3;
+            let (a, b, c) = (th[k] * pp, cc[kp] * th[km], cc[km] * th[kp]);
+            let f = sn[k] * r;
+            let acc = &mut s.acc[i[k]];
+            *acc = (L(*acc) + (a - b - c) * f * L(s.inv_d[i[k]])).0;
+            bound = bound + (a.abs() + b.abs() + c.abs()) * f.abs();
         }
+    }
+    for l in 0..LANES {
+        ok[l] &= !bad[l];
     }
     let mut sum = [0.0; LANES];
     for a in &s.acc {
@@ -257,7 +329,7 @@ fn mvc_lanes(
         // takes `mvc_point`, whose `robust_numerators` do not cancel.
         ok[l] &= sum[l] != 0.0
             && sum[l].is_finite()
-            && 4.0 * f64::EPSILON * bound[l] <= prep.eps_vertex * sum[l].abs();
+            && 4.0 * f64::EPSILON * bound.0[l] <= prep.eps_vertex * sum[l].abs();
         if !ok[l] {
             continue;
         }
@@ -411,8 +483,8 @@ fn arc(ax: f64, ay: f64, az: f64, bx: f64, by: f64, bz: f64) -> [f64; 4] {
 /// small (far) faces: it cost up to 6e-5·diag of linear precision on
 /// horse-gallop in its 141-vertex cage; this form keeps 1e-13.
 #[inline(always)]
-fn angle_cosine_numerators(hs: [f64; 3], hc: [f64; 3], sn: [f64; 3]) -> [f64; 3] {
-    let mut out = [0.0; 3];
+fn angle_cosine_numerators<T: Real>(hs: [T; 3], hc: [T; 3], sn: [T; 3]) -> [T; 3] {
+    let mut out = [T::splat(0.0); 3];
     // sin h = sin(a₀ + a₁ + a₂), a_k = θ_k / 2.
     let s01 = hs[0] * hc[1] + hc[0] * hs[1];
     let c01 = hc[0] * hc[1] - hs[0] * hs[1];
@@ -423,7 +495,7 @@ fn angle_cosine_numerators(hs: [f64; 3], hc: [f64; 3], sn: [f64; 3]) -> [f64; 3]
         let s = hs[kp] * hc[km] + hc[kp] * hs[km];
         let c = hc[kp] * hc[km] - hs[kp] * hs[km];
         let sin_hk = s * hc[k] - c * hs[k];
-        out[k] = 2.0 * sin_h * sin_hk - sn[kp] * sn[km];
+        out[k] = T::splat(2.0) * sin_h * sin_hk - sn[kp] * sn[km];
     }
     out
 }
