@@ -1,5 +1,5 @@
-//! Harmonic and biharmonic coordinates on a regular grid, for all cage
-//! vertices at once.
+//! Harmonic, biharmonic and bounded biharmonic coordinates on a regular
+//! grid, for all cage vertices at once.
 //!
 //! ## Grid
 //! Cubic cells, `resolution` nodes along the cage's longest axis plus a
@@ -36,16 +36,44 @@
 //! inside the cage.
 //!
 //! ## Biharmonic (Savoye 2014 §4.3.4)
-//! Minimize `Σ_R (L u)_R²` over the rows `R` = inside nodes and the outside
-//! nodes next to them (7-point `L`), with Dirichlet values on two layers of
-//! outside nodes from mean value coordinates (on the cage surface MVC equal
-//! the hat functions' interpolation; they extend them smoothly and
-//! linearly exactly): the normal equations `Lᵀ L u = −Lᵀ L g`, solved by CG
-//! preconditioned with two V-cycles of a Jacobi-smoothed multigrid on the
-//! 7-point operator (`Lᵀ L ≈ L²`). They sum to one and reproduce linear
-//! functions up to the solver tolerance but, unlike harmonic ones, may be
-//! slightly negative. This path has not been moved to the embedded-boundary
-//! operator and the single-precision multigrid yet; it is the slower one.
+//! Minimize the bi-Laplacian energy `∫ (Δ w_j)²` with `w_j = φ_j` on the
+//! cage. With that Dirichlet condition alone the minimizer is the harmonic
+//! function (the energy's natural boundary condition is `Δ w = 0`, so
+//! `Δ w` is harmonic and zero on the boundary): discretized with the
+//! square embedded-boundary Laplacian `A` above, `‖A w − b‖²` is minimized
+//! by `A w = b`, the harmonic coordinates again. Biharmonic coordinates
+//! that differ from harmonic ones need a second boundary condition; the
+//! one here also keeps linear precision: the normal derivative of the mean
+//! value coordinates (which equal `φ_j` on the cage and reproduce linear
+//! functions everywhere, outside too). Discretely, the energy
+//! `E(w) = ‖K w − d‖²` has one row per inside node, the embedded-boundary
+//! Laplacian with the exact crossing values, and one row per outside node
+//! next to an inside one, the 7-point Laplacian across the cage of the
+//! function that is `w` inside and MVC outside (MVC at the outside node
+//! and its outside neighbours: the squared stencil with a second layer of
+//! boundary data). Rows weigh one cell each (uniform grid). Every row
+//! vanishes on linear functions with linear data, so `Σ_j w_j c_j = x` and
+//! `Σ_j w_j = 1` hold at every node up to the solver's tolerance; the
+//! rows at outside nodes glue `w` to MVC with a continuous gradient. Only
+//! outside rows and the MVC band (two node layers) are added to the
+//! harmonic operator: no MVC value is used as a Dirichlet value.
+//!
+//! The normal equations `KᵀK w = Kᵀ d` are solved matrix-free for
+//! [`LANES`] cage vertices at a time (blocks in parallel) by conjugate
+//! gradients preconditioned with two V-cycles of the harmonic multigrid
+//! (`A⁻² ≈ (KᵀK)⁻¹`), to the relative residual
+//! [`GridOptions::tolerance`]. Two facts order them against harmonic
+//! coordinates on the same grid: the harmonic ones have the smaller
+//! discrete Dirichlet energy, the biharmonic ones the smaller `E`.
+//! Interpolation at the points is the harmonic one.
+//!
+//! ## Bounded biharmonic weights (Jacobson et al. 2011)
+//! The same energy per cage vertex with `0 ≤ w_j ≤ 1` at every node, by a
+//! primal–dual active-set method (a bound enters the active set when the
+//! iterate crosses it and leaves when the energy's gradient points inward;
+//! each round an equality-constrained CG solve on the free nodes, at most
+//! 12 rounds); partition of unity is not a constraint, the weights are
+//! normalized afterwards as in the paper.
 
 use crate::cage::{Cage, v3};
 use crate::weights::DenseWeights;
@@ -56,7 +84,8 @@ use glam::DVec3;
 const ZERO: Block = [0.0; LANES];
 use rayon::prelude::*;
 
-/// Parameters of [`harmonic_coordinates`] and [`biharmonic_coordinates`].
+/// Parameters of [`harmonic_coordinates`], [`biharmonic_coordinates`] and
+/// [`bounded_biharmonic_weights`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GridOptions {
     /// Grid nodes along the cage's longest axis (cubic cells), 16 to 512.
@@ -66,10 +95,12 @@ pub struct GridOptions {
     /// precision `‖Σ_j w_j c_j − x‖ / diag` (cage bounding-box diagonal) are
     /// both within it (the cycles are the same linear map for every cage
     /// vertex, so these sums are exactly the solves of the constant and the
-    /// coordinates; see the module docs). Biharmonic: relative residual of
-    /// CG, per cage vertex.
+    /// coordinates; see the module docs). Biharmonic and bounded: relative
+    /// residual `‖Kᵀd − KᵀK w‖ / ‖Kᵀd‖` of CG on the normal equations, per
+    /// cage vertex (per active-set round when bounded).
     pub tolerance: f64,
-    /// Limit on V-cycles (harmonic) or CG iterations (biharmonic).
+    /// Limit on V-cycles (harmonic) or CG iterations per solve (biharmonic,
+    /// bounded).
     pub max_iterations: usize,
 }
 
@@ -92,38 +123,41 @@ pub struct GridReport {
     pub spacing: f64,
     /// Inside (unknown) nodes.
     pub unknowns: usize,
-    /// CG iterations taken.
+    /// V-cycles (harmonic); CG iterations of the slowest block of 16 cage
+    /// vertices (biharmonic), summed over the active-set rounds (bounded).
     pub iterations: usize,
     /// Largest relative residual `‖b − A w_j‖ / ‖b‖` over the cage vertices
-    /// at the end.
+    /// at the end (for biharmonic and bounded weights, of the normal
+    /// equations `KᵀK w = Kᵀ d`).
     pub residual: f64,
     /// Harmonic: largest `|Σ_j w_j − 1|` over the grid nodes when the cycles
-    /// stopped (before the final clamp and renormalization); biharmonic: 0
-    /// (not measured).
+    /// stopped (before the final clamp and renormalization); biharmonic and
+    /// bounded: the same over the solved node values (before the rows at
+    /// the points are normalized).
     pub partition_error: f64,
     /// Harmonic: largest `‖Σ_j w_j c_j − x‖` over the grid nodes when the
     /// cycles stopped, relative to the cage's bounding-box diagonal;
-    /// biharmonic: 0 (not measured).
+    /// biharmonic and bounded: the same over the solved node values.
     pub linear_error: f64,
 }
 
 /// Border nodes around the cage's bounding box.
 const PAD: usize = 3;
 
-struct Grid {
-    origin: DVec3,
-    h: f64,
-    dims: [usize; 3],
-    inside: Vec<bool>,
+pub(crate) struct Grid {
+    pub(crate) origin: DVec3,
+    pub(crate) h: f64,
+    pub(crate) dims: [usize; 3],
+    pub(crate) inside: Vec<bool>,
     /// Per axis `a`, the cage's crossings of every grid line along `a`,
     /// sorted by the coordinate along `a`; line `(ib, ic)` over the other two
     /// axes `b = a+1`, `c = a+2` (mod 3) is entry `ib + dims[b]·ic`.
-    lines: [Vec<Vec<Crossing>>; 3],
+    pub(crate) lines: [Vec<Vec<Crossing>>; 3],
 }
 
 /// Where a grid line crosses the cage.
 #[derive(Debug, Clone, Copy)]
-struct Crossing {
+pub(crate) struct Crossing {
     /// Coordinate along the line's axis.
     t: f64,
     /// +1 entering the cage (going up the axis), −1 leaving it.
@@ -134,10 +168,10 @@ struct Crossing {
 }
 
 impl Grid {
-    fn idx(&self, i: usize, j: usize, k: usize) -> usize {
+    pub(crate) fn idx(&self, i: usize, j: usize, k: usize) -> usize {
         i + self.dims[0] * (j + self.dims[1] * k)
     }
-    fn node(&self, id: usize) -> DVec3 {
+    pub(crate) fn node(&self, id: usize) -> DVec3 {
         let i = id % self.dims[0];
         let j = (id / self.dims[0]) % self.dims[1];
         let k = id / (self.dims[0] * self.dims[1]);
@@ -216,7 +250,7 @@ fn scanlines(
     rows
 }
 
-fn build_grid(cage: &Cage, resolution: usize) -> Result<Grid> {
+pub(crate) fn build_grid(cage: &Cage, resolution: usize) -> Result<Grid> {
     if !(16..=512).contains(&resolution) {
         return Err(Error::Invalid(format!(
             "grid resolution {resolution} is out of range (16 to 512)"
@@ -260,59 +294,6 @@ fn build_grid(cage: &Cage, resolution: usize) -> Result<Grid> {
     })
 }
 
-/// Dirichlet data: mean value coordinates of the outside nodes next to the
-/// inside ones, `layers` rings deep (26-neighbourhood). On the cage surface
-/// MVC equal the hat functions' piecewise-linear interpolation, so these are
-/// a smooth extension of the boundary data that, unlike closest-point
-/// values, reproduces linear functions exactly.
-struct Band {
-    row: std::collections::HashMap<usize, usize>,
-    values: Vec<f64>,
-}
-
-fn build_band(grid: &Grid, cage: &Cage, layers: usize) -> Band {
-    let [nx, ny, nz] = grid.dims;
-    let mut mark = vec![0u8; grid.inside.len()];
-    let mut frontier: Vec<usize> = (0..grid.inside.len()).filter(|&i| grid.inside[i]).collect();
-    for layer in 1..=layers {
-        let mut next = Vec::new();
-        for &id in &frontier {
-            let i = id % nx;
-            let j = (id / nx) % ny;
-            let k = id / (nx * ny);
-            for dk in -1i64..=1 {
-                for dj in -1i64..=1 {
-                    for di in -1i64..=1 {
-                        let (a, b, c) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
-                        if a < 0
-                            || b < 0
-                            || c < 0
-                            || a >= nx as i64
-                            || b >= ny as i64
-                            || c >= nz as i64
-                        {
-                            continue;
-                        }
-                        let n = grid.idx(a as usize, b as usize, c as usize);
-                        if !grid.inside[n] && mark[n] == 0 {
-                            mark[n] = layer as u8;
-                            next.push(n);
-                        }
-                    }
-                }
-            }
-        }
-        frontier = next;
-    }
-    let ids: Vec<usize> = (0..mark.len()).filter(|&i| mark[i] != 0).collect();
-    let pts: Vec<[f64; 3]> = ids.iter().map(|&id| grid.node(id).to_array()).collect();
-    let w = crate::mvc::mean_value_coordinates(cage, &pts);
-    Band {
-        row: ids.iter().enumerate().map(|(r, &id)| (id, r)).collect(),
-        values: w.values,
-    }
-}
-
 fn clamp_row(row: &mut [f64]) {
     for v in row.iter_mut() {
         *v = v.max(0.0);
@@ -325,319 +306,21 @@ fn clamp_row(row: &mut [f64]) {
     }
 }
 
-/// One level of the multigrid hierarchy: its unknown nodes and their
-/// 6-neighbours (`u32::MAX` when the neighbour is not an unknown).
-struct Level {
-    dims: [usize; 3],
-    /// node id → unknown index.
-    index: Vec<u32>,
-    /// unknown → grid coordinates.
-    coords: Vec<[u32; 3]>,
-    nbr: Vec<[u32; 6]>,
-    /// To the next coarser level: per fine unknown, (coarse unknown, weight).
-    prolong: Vec<Vec<(u32, f64)>>,
-    /// Transpose of `prolong`: per coarse unknown, (fine unknown, weight).
-    restrict: Vec<Vec<(u32, f64)>>,
-}
-
-fn make_level(dims: [usize; 3], unknown: &dyn Fn(usize, usize, usize) -> bool) -> Level {
-    let [nx, ny, nz] = dims;
-    let mut index = vec![u32::MAX; nx * ny * nz];
-    let mut coords = Vec::new();
-    for k in 0..nz {
-        for j in 0..ny {
-            for i in 0..nx {
-                if unknown(i, j, k) {
-                    index[i + nx * (j + ny * k)] = coords.len() as u32;
-                    coords.push([i as u32, j as u32, k as u32]);
-                }
-            }
-        }
-    }
-    let nbr = coords
-        .iter()
-        .map(|&[i, j, k]| {
-            let (i, j, k) = (i as i64, j as i64, k as i64);
-            let g = |a: i64, b: i64, c: i64| -> u32 {
-                if a < 0 || b < 0 || c < 0 || a >= nx as i64 || b >= ny as i64 || c >= nz as i64 {
-                    u32::MAX
-                } else {
-                    index[a as usize + nx * (b as usize + ny * c as usize)]
-                }
-            };
-            [
-                g(i - 1, j, k),
-                g(i + 1, j, k),
-                g(i, j - 1, k),
-                g(i, j + 1, k),
-                g(i, j, k - 1),
-                g(i, j, k + 1),
-            ]
-        })
-        .collect();
-    Level {
-        dims,
-        index,
-        coords,
-        nbr,
-        prolong: Vec::new(),
-        restrict: Vec::new(),
-    }
-}
-
-fn hierarchy(grid: &Grid, fine_index: &dyn Fn(usize) -> bool) -> Vec<Level> {
-    let d = grid.dims;
-    let mut levels = vec![make_level(d, &|i, j, k| {
-        fine_index(i + d[0] * (j + d[1] * k))
-    })];
-    loop {
-        let f = levels.last().unwrap();
-        if f.coords.len() <= 512 || f.dims.iter().any(|&n| n < 8) {
-            break;
-        }
-        let cd = f.dims.map(|n| n.div_ceil(2));
-        let fd = f.dims;
-        let findex = &f.index;
-        let c = make_level(cd, &|i, j, k| {
-            let (a, b, cc) = (2 * i, 2 * j, 2 * k);
-            a < fd[0] && b < fd[1] && cc < fd[2] && findex[a + fd[0] * (b + fd[1] * cc)] != u32::MAX
-        });
-        let mut prolong = Vec::with_capacity(f.coords.len());
-        for &[i, j, k] in &f.coords {
-            let mut list = Vec::with_capacity(8);
-            let axis = |x: u32| -> Vec<(usize, f64)> {
-                if x % 2 == 0 {
-                    vec![(x as usize / 2, 1.0)]
-                } else {
-                    vec![((x as usize - 1) / 2, 0.5), ((x as usize + 1) / 2, 0.5)]
-                }
-            };
-            for &(ci, wi) in &axis(i) {
-                for &(cj, wj) in &axis(j) {
-                    for &(ck, wk) in &axis(k) {
-                        if ci < cd[0] && cj < cd[1] && ck < cd[2] {
-                            let u = c.index[ci + cd[0] * (cj + cd[1] * ck)];
-                            if u != u32::MAX {
-                                list.push((u, wi * wj * wk));
-                            }
-                        }
-                    }
-                }
-            }
-            prolong.push(list);
-        }
-        let mut restrict = vec![Vec::new(); c.coords.len()];
-        for (fu, list) in prolong.iter().enumerate() {
-            for &(cu, w) in list {
-                restrict[cu as usize].push((fu as u32, w));
-            }
-        }
-        let last = levels.len() - 1;
-        levels[last].prolong = prolong;
-        levels[last].restrict = restrict;
-        levels.push(c);
-    }
-    levels
-}
-
-/// Chunk of unknowns per rayon task; fixed so reductions are deterministic.
-const CHUNK: usize = 256;
-const OMEGA: f64 = 0.8;
-const SWEEPS: usize = 2;
-
-/// `y = A x` with `A = 6I − adjacency` on the level's unknowns.
-fn apply_laplacian(l: &Level, m: usize, x: &[f64], y: &mut [f64]) {
-    y.par_chunks_mut(CHUNK * m).enumerate().for_each(|(c, yc)| {
-        for (r, yr) in yc.chunks_mut(m).enumerate() {
-            let u = c * CHUNK + r;
-            let xu = &x[u * m..(u + 1) * m];
-            for (o, &v) in yr.iter_mut().zip(xu) {
-                *o = 6.0 * v;
-            }
-            for &n in &l.nbr[u] {
-                if n != u32::MAX {
-                    let xn = &x[n as usize * m..(n as usize + 1) * m];
-                    for (o, &v) in yr.iter_mut().zip(xn) {
-                        *o -= v;
-                    }
-                }
-            }
-        }
-    });
-}
-
-/// One weighted-Jacobi sweep `x += ω/6 (b − A x)`.
-fn jacobi(l: &Level, m: usize, b: &[f64], x: &mut [f64], tmp: &mut [f64]) {
-    apply_laplacian(l, m, x, tmp);
-    x.par_iter_mut()
-        .zip(b.par_iter())
-        .zip(tmp.par_iter())
-        .for_each(|((xi, &bi), &ai)| *xi += OMEGA / 6.0 * (bi - ai));
-}
-
-/// Symmetric V-cycle approximating `A⁻¹ b` on level `lv`.
-fn v_cycle(levels: &[Level], lv: usize, m: usize, b: &[f64], x: &mut [f64]) {
-    let l = &levels[lv];
-    let n = l.coords.len() * m;
-    let mut tmp = vec![0.0; n];
-    x.par_iter_mut()
-        .zip(b.par_iter())
-        .for_each(|(xi, &bi)| *xi = OMEGA / 6.0 * bi);
-    let sweeps = if lv + 1 == levels.len() { 30 } else { SWEEPS };
-    for _ in 1..sweeps {
-        jacobi(l, m, b, x, &mut tmp);
-    }
-    if lv + 1 < levels.len() {
-        // Residual, restricted with Pᵀ / 2 (Galerkin scaling of the
-        // re-discretized 7-point stencil at twice the spacing).
-        apply_laplacian(l, m, x, &mut tmp);
-        tmp.par_iter_mut()
-            .zip(b.par_iter())
-            .for_each(|(t, &bi)| *t = bi - *t);
-        let c = &levels[lv + 1];
-        let mut bc = vec![0.0; c.coords.len() * m];
-        bc.par_chunks_mut(m).enumerate().for_each(|(cu, out)| {
-            for &(fu, w) in &l.restrict[cu] {
-                let r = &tmp[fu as usize * m..(fu as usize + 1) * m];
-                for (o, &v) in out.iter_mut().zip(r) {
-                    *o += 0.5 * w * v;
-                }
-            }
-        });
-        let mut xc = vec![0.0; bc.len()];
-        v_cycle(levels, lv + 1, m, &bc, &mut xc);
-        x.par_chunks_mut(m).enumerate().for_each(|(fu, out)| {
-            for &(cu, w) in &l.prolong[fu] {
-                let e = &xc[cu as usize * m..(cu as usize + 1) * m];
-                for (o, &v) in out.iter_mut().zip(e) {
-                    *o += w * v;
-                }
-            }
-        });
-        for _ in 0..SWEEPS {
-            jacobi(l, m, b, x, &mut tmp);
-        }
-    }
-}
-
-/// Per-right-hand-side dot products `Σ_u a[u·m+j] b[u·m+j]`, deterministic.
-fn dots(m: usize, a: &[f64], b: &[f64]) -> Vec<f64> {
-    let partial: Vec<Vec<f64>> = a
-        .par_chunks(CHUNK * m)
-        .zip(b.par_chunks(CHUNK * m))
-        .map(|(ac, bc)| {
-            let mut s = vec![0.0; m];
-            for (ar, br) in ac.chunks(m).zip(bc.chunks(m)) {
-                for j in 0..m {
-                    s[j] += ar[j] * br[j];
-                }
-            }
-            s
-        })
-        .collect();
-    let mut s = vec![0.0; m];
-    for p in partial {
-        for j in 0..m {
-            s[j] += p[j];
-        }
-    }
-    s
-}
-
-/// Preconditioned CG for `m` right-hand sides sharing the SPD operator `op`
-/// with preconditioner `pre`. Returns (iterations, worst relative residual).
-fn pcg(
-    m: usize,
-    b: &[f64],
-    x: &mut [f64],
-    op: &dyn Fn(&[f64], &mut [f64]),
-    pre: &dyn Fn(&[f64], &mut [f64]),
-    tol: f64,
-    max_it: usize,
-) -> (usize, f64) {
-    let n = b.len();
-    let bnorm: Vec<f64> = dots(m, b, b).iter().map(|v| v.sqrt()).collect();
-    let mut r = b.to_vec();
-    let mut q = vec![0.0; n];
-    op(x, &mut q);
-    r.par_iter_mut()
-        .zip(q.par_iter())
-        .for_each(|(ri, &qi)| *ri -= qi);
-    let mut z = vec![0.0; n];
-    pre(&r, &mut z);
-    let mut p = z.clone();
-    let mut rz = dots(m, &r, &z);
-    let mut worst = 0.0;
-    for it in 0..max_it {
-        let rr = dots(m, &r, &r);
-        let rel: Vec<f64> = rr
-            .iter()
-            .zip(&bnorm)
-            .map(|(&v, &bn)| if bn > 0.0 { v.sqrt() / bn } else { 0.0 })
-            .collect();
-        worst = rel.iter().copied().fold(0.0, f64::max);
-        if worst <= tol {
-            return (it, worst);
-        }
-        let active: Vec<bool> = rel.iter().map(|&v| v > tol).collect();
-        op(&p, &mut q);
-        let pq = dots(m, &p, &q);
-        let alpha: Vec<f64> = (0..m)
-            .map(|j| {
-                if active[j] && pq[j] > 0.0 {
-                    rz[j] / pq[j]
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        x.par_chunks_mut(m)
-            .zip(r.par_chunks_mut(m))
-            .zip(p.par_chunks(m).zip(q.par_chunks(m)))
-            .for_each(|((xr, rr), (pr, qr))| {
-                for j in 0..m {
-                    xr[j] += alpha[j] * pr[j];
-                    rr[j] -= alpha[j] * qr[j];
-                }
-            });
-        pre(&r, &mut z);
-        let rz_new = dots(m, &r, &z);
-        let beta: Vec<f64> = (0..m)
-            .map(|j| {
-                if active[j] && rz[j] != 0.0 {
-                    rz_new[j] / rz[j]
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        p.par_chunks_mut(m)
-            .zip(z.par_chunks(m))
-            .for_each(|(pr, zr)| {
-                for j in 0..m {
-                    pr[j] = zr[j] + beta[j] * pr[j];
-                }
-            });
-        rz = rz_new;
-    }
-    (max_it, worst)
-}
-
 /// A cut side of an unknown node: the boundary at `theta` of a cell, on
 /// the cage face `verts` with barycentric coordinates `bary` (where the hat
 /// functions are `φ_verts[i] = bary[i]`).
 #[derive(Debug, Clone, Copy)]
-struct Cut {
-    unknown: u32,
-    theta: f32,
-    verts: [u32; 3],
-    bary: [f64; 3],
+pub(crate) struct Cut {
+    pub(crate) unknown: u32,
+    pub(crate) theta: f32,
+    pub(crate) verts: [u32; 3],
+    pub(crate) bary: [f64; 3],
 }
 
 /// One term of a point's interpolation: a grid unknown's value, or the hat
 /// functions at a point of the cage.
 #[derive(Debug, Clone, Copy)]
-enum Term {
+pub(crate) enum Term {
     Node(u32),
     Surface([u32; 3], [f64; 3]),
 }
@@ -645,7 +328,7 @@ enum Term {
 /// The embedded-boundary Laplacian of the cage's interior nodes (see the
 /// module docs and `cagecap_solve::multigrid`), its cuts, and how many sides
 /// needed the closest-point fallback.
-fn harmonic_operator(
+pub(crate) fn harmonic_operator(
     grid: &Grid,
     bvh: &cagecap_geom::bvh::TriangleBvh,
     cage: &Cage,
@@ -742,7 +425,7 @@ fn harmonic_operator(
 /// cage face `face` may meet: the face's plane passes within half a cell
 /// diagonal of the cell's centre and the cell is inside the face's bounding
 /// box. A segment inside a cell can only cross the faces listed for it.
-fn cells_near_cage(grid: &Grid, cage: &Cage) -> Vec<(u32, u32)> {
+pub(crate) fn cells_near_cage(grid: &Grid, cage: &Cage) -> Vec<(u32, u32)> {
     let [nx, ny, nz] = grid.dims;
     let h = grid.h;
     let pos = cage.positions();
@@ -802,7 +485,7 @@ fn cell_of(grid: &Grid, p: [f64; 3]) -> ([usize; 3], DVec3) {
 /// corner crosses the cage, in which case the first face crossed says
 /// (leaving through it means inside); grazing or on-surface cases fall back
 /// to the exact winding number.
-fn interpolation_plan(
+pub(crate) fn interpolation_plan(
     grid: &Grid,
     bvh: &cagecap_geom::bvh::TriangleBvh,
     cage: &Cage,
@@ -1074,240 +757,60 @@ pub fn harmonic_coordinates(
     harmonic_grid(cage, points, options)
 }
 
-/// Biharmonic coordinates as used for registration (Savoye 2014 §4.3.4,
-/// after Jacobson et al. 2011 without the bound constraints):
-/// `w_j = argmin ∫ (Δ w)²` with `w_j = φ_j` on the cage, discretized on the
-/// same grid as [`harmonic_coordinates`] (see the module docs). They sum to
-/// one and reproduce linear functions up to the discretization error but,
-/// unlike harmonic ones, may be slightly negative. Every point must be
-/// inside the cage.
+/// Biharmonic coordinates as used for registration (Savoye 2014 §4.3.4):
+/// `w_j = argmin ∫ (Δ w)²` with `w_j = φ_j` on the cage and, as second
+/// boundary condition, the normal derivative of the mean value coordinates
+/// (Ju et al. 2005), discretized on the same grid as
+/// [`harmonic_coordinates`] (see the module docs for the discretization and
+/// why a second condition is needed). They sum to one and reproduce linear
+/// functions up to the solver's tolerance (the energy vanishes on linear
+/// functions) but, unlike harmonic ones, may be slightly negative. Every
+/// point must be inside the cage.
+///
+/// [`GridReport::partition_error`] and [`GridReport::linear_error`] are
+/// measured at the grid nodes from the solved values, before the rows are
+/// normalized.
 pub fn biharmonic_coordinates(
     cage: &Cage,
     points: &[[f64; 3]],
     options: &GridOptions,
 ) -> Result<(DenseWeights, GridReport)> {
     check_options(options)?;
-    crate::cage::require_enclosure(cage, points)?;
-    biharmonic_grid(cage, points, options)
+    crate::bilaplacian::biharmonic_grid(cage, points, options, false)
 }
 
-fn check_options(options: &GridOptions) -> Result<()> {
+/// Bounded biharmonic weights (Jacobson, Baran, Popović, Sorkine, "Bounded
+/// Biharmonic Weights for Real-Time Deformation", SIGGRAPH 2011), with the
+/// cage's vertices as handles: per cage vertex
+/// `w_j = argmin ½ ‖K w − d_j‖²` (the discrete bi-Laplacian energy of
+/// [`biharmonic_coordinates`]) subject to `w_j = φ_j` on the cage and
+/// `0 ≤ w_j ≤ 1` at every grid node, solved by a primal–dual active-set
+/// method (Hintermüller, Ito, Kunisch 2002) whose equality-constrained
+/// steps are the same preconditioned CG. As in the paper, partition of
+/// unity is left out of the optimization and the weights are normalized
+/// afterwards, so they are non-negative, at most 1, sum to one and
+/// interpolate the hat functions on the cage, but where a bound is active
+/// they no longer reproduce linear functions exactly (the report's
+/// `linear_error` says by how much, at the nodes, before normalization;
+/// `partition_error` is the row sums' distance to 1 there). `iterations` is
+/// the total CG iterations of the largest block over all active-set rounds.
+/// Every point must be inside the cage.
+pub fn bounded_biharmonic_weights(
+    cage: &Cage,
+    points: &[[f64; 3]],
+    options: &GridOptions,
+) -> Result<(DenseWeights, GridReport)> {
+    check_options(options)?;
+    crate::bilaplacian::biharmonic_grid(cage, points, options, true)
+}
+
+pub(crate) fn check_options(options: &GridOptions) -> Result<()> {
     if !(options.tolerance > 0.0) || options.max_iterations == 0 {
         return Err(Error::Invalid(
             "grid solve: tolerance and iteration limit must be positive".into(),
         ));
     }
     Ok(())
-}
-
-/// Biharmonic coordinates by multigrid-preconditioned CG on the normal
-/// equations of the bi-Laplacian rows (see the module docs).
-fn biharmonic_grid(
-    cage: &Cage,
-    points: &[[f64; 3]],
-    options: &GridOptions,
-) -> Result<(DenseWeights, GridReport)> {
-    let grid = build_grid(cage, options.resolution)?;
-    let h = grid.h;
-    let m = cage.vertex_count();
-    let band = build_band(&grid, cage, 2);
-    let levels = hierarchy(&grid, &|id| grid.inside[id]);
-    let fine = &levels[0];
-    let nu = fine.coords.len();
-    let [nx, ny, nz] = grid.dims;
-    // Known values of node `id` for all cage vertices.
-    let known = |id: usize| -> std::borrow::Cow<'_, [f64]> {
-        match band.row.get(&id) {
-            Some(&r) => std::borrow::Cow::Borrowed(&band.values[r * m..(r + 1) * m]),
-            None => {
-                let w =
-                    crate::mvc::mean_value_coordinates(cage, &[grid.node(id).to_array()]).values;
-                std::borrow::Cow::Owned(w)
-            }
-        }
-    };
-    let neighbors = |id: usize| -> [Option<usize>; 6] {
-        let i = id % nx;
-        let j = (id / nx) % ny;
-        let k = id / (nx * ny);
-        [
-            (i > 0).then(|| id - 1),
-            (i + 1 < nx).then(|| id + 1),
-            (j > 0).then(|| id - nx),
-            (j + 1 < ny).then(|| id + nx),
-            (k > 0).then(|| id - nx * ny),
-            (k + 1 < nz).then(|| id + nx * ny),
-        ]
-    };
-    let node_id = |c: [u32; 3]| grid.idx(c[0] as usize, c[1] as usize, c[2] as usize);
-    // Right-hand sides.
-    let mut b = vec![0.0; nu * m];
-    {
-        // c = L_B g on the rows (inside nodes and outside nodes next to
-        // them); b = −A^T c, where A^T y at unknown U is
-        // 6 y_U − Σ_{6 neighbours} y_N (all neighbours of an inside node
-        // are rows).
-        let mut row_ids: Vec<usize> = Vec::new();
-        let mut row_of = std::collections::HashMap::new();
-        for &c in &fine.coords {
-            let id = node_id(c);
-            row_of.insert(id, row_ids.len());
-            row_ids.push(id);
-        }
-        for &c in &fine.coords {
-            for n in neighbors(node_id(c)).into_iter().flatten() {
-                if !grid.inside[n] && !row_of.contains_key(&n) {
-                    row_of.insert(n, row_ids.len());
-                    row_ids.push(n);
-                }
-            }
-        }
-        let cvals: Vec<Vec<f64>> = row_ids
-            .par_iter()
-            .map(|&id| {
-                let mut acc = vec![0.0; m];
-                if !grid.inside[id] {
-                    for (o, &w) in acc.iter_mut().zip(known(id).iter()) {
-                        *o += 6.0 * w;
-                    }
-                }
-                for n in neighbors(id).into_iter().flatten() {
-                    if !grid.inside[n] {
-                        for (o, &w) in acc.iter_mut().zip(known(n).iter()) {
-                            *o -= w;
-                        }
-                    }
-                }
-                acc
-            })
-            .collect();
-        b.par_chunks_mut(m).enumerate().for_each(|(u, row)| {
-            let id = node_id(fine.coords[u]);
-            for (o, &w) in row.iter_mut().zip(&cvals[row_of[&id]]) {
-                *o -= 6.0 * w;
-            }
-            for n in neighbors(id).into_iter().flatten() {
-                if let Some(&r) = row_of.get(&n) {
-                    for (o, &w) in row.iter_mut().zip(&cvals[r]) {
-                        *o += w;
-                    }
-                }
-            }
-        });
-    }
-    let mut x = vec![0.0; nu * m];
-    let (iterations, residual) = {
-        // A^T A v: the Laplacian on the unknowns (zero elsewhere) gives
-        // A v on inside rows; outside rows get −Σ unknown neighbours.
-        let op = |v: &[f64], out: &mut [f64]| {
-            let mut inner = vec![0.0; v.len()];
-            apply_laplacian(fine, m, v, &mut inner);
-            // Outside rows contribute to (A^T y)_U through −y_R for each
-            // outside neighbour R of U, with y_R = −Σ_{unknown nbrs of R} v.
-            out.par_chunks_mut(CHUNK * m)
-                .enumerate()
-                .for_each(|(c, oc)| {
-                    for (r, orow) in oc.chunks_mut(m).enumerate() {
-                        let u = c * CHUNK + r;
-                        let iu = &inner[u * m..(u + 1) * m];
-                        for (o, &val) in orow.iter_mut().zip(iu) {
-                            *o = 6.0 * val;
-                        }
-                        for &nb in &fine.nbr[u] {
-                            if nb != u32::MAX {
-                                let inb = &inner[nb as usize * m..(nb as usize + 1) * m];
-                                for (o, &val) in orow.iter_mut().zip(inb) {
-                                    *o -= val;
-                                }
-                            }
-                        }
-                        let id = node_id(fine.coords[u]);
-                        for rn in neighbors(id).into_iter().flatten() {
-                            if grid.inside[rn] {
-                                continue;
-                            }
-                            // y_R = −Σ_{unknown neighbours N of R} v_N; A^T
-                            // adds −y_R.
-                            for nn in neighbors(rn).into_iter().flatten() {
-                                let ui = fine.index[nn];
-                                if ui != u32::MAX {
-                                    let vn = &v[ui as usize * m..(ui as usize + 1) * m];
-                                    for (o, &val) in orow.iter_mut().zip(vn) {
-                                        *o += val;
-                                    }
-                                }
-                            }
-                        }
-                    }
-                });
-        };
-        let pre = |r: &[f64], z: &mut [f64]| {
-            let mut t = vec![0.0; r.len()];
-            v_cycle(&levels, 0, m, r, &mut t);
-            v_cycle(&levels, 0, m, &t, z);
-        };
-        pcg(
-            m,
-            &b,
-            &mut x,
-            &op,
-            &pre,
-            options.tolerance,
-            options.max_iterations,
-        )
-    };
-    // Trilinear interpolation at the points.
-    let mut out = DenseWeights::zeros(points.len(), m);
-    out.values
-        .par_chunks_mut(m)
-        .zip(points.par_iter())
-        .for_each(|(row, &p)| {
-            let q = (v3(p) - grid.origin) / h;
-            let base = q.floor();
-            let f = q - base;
-            let (bi, bj, bk) = (base.x as usize, base.y as usize, base.z as usize);
-            for c in 0..8 {
-                let (di, dj, dk) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
-                let w = (if di == 1 { f.x } else { 1.0 - f.x })
-                    * (if dj == 1 { f.y } else { 1.0 - f.y })
-                    * (if dk == 1 { f.z } else { 1.0 - f.z });
-                if w == 0.0 {
-                    continue;
-                }
-                let id = grid.idx(
-                    (bi + di).min(nx - 1),
-                    (bj + dj).min(ny - 1),
-                    (bk + dk).min(nz - 1),
-                );
-                let u = fine.index[id];
-                if u != u32::MAX {
-                    for (o, &v) in row.iter_mut().zip(&x[u as usize * m..(u as usize + 1) * m]) {
-                        *o += w * v;
-                    }
-                } else {
-                    for (o, &v) in row.iter_mut().zip(known(id).iter()) {
-                        *o += w * v;
-                    }
-                }
-            }
-            // The solver leaves the row sums within its tolerance of 1.
-            let s: f64 = row.iter().sum();
-            if s != 0.0 {
-                for v in row.iter_mut() {
-                    *v /= s;
-                }
-            }
-        });
-    let report = GridReport {
-        dims: grid.dims,
-        spacing: h,
-        unknowns: nu,
-        iterations,
-        residual,
-        partition_error: 0.0,
-        linear_error: 0.0,
-    };
-    Ok((out, report))
 }
 
 /// The grid's inside/outside classification, exposed for tests.
