@@ -1,11 +1,14 @@
 //! Benchmarks of issue 4 on crane frame 0 (10 002 vertices) in its automatic
-//! 141-vertex cage: MVC, harmonic coordinates at 64 and 128 nodes, dense
+//! 141-vertex cage: MVC, harmonic coordinates at 64 and 128 nodes,
+//! biharmonic coordinates and bounded biharmonic weights at 64 (the 128-node
+//! biharmonic solve is timed once and printed with its peak memory), dense
 //! and sparse deformation (f64 and the f32 playback path) and the automatic
 //! cage itself. The cage is written to `target/cagecap-bench/crane_cage141.obj`
 //! so the Python peers (`xtask/peers/{mvc,harmonic}.py`) use the same one.
 
 use cagecap_cage::{
-    AutocageOptions, GridOptions, PlaybackCage, PlaybackWeights, Weights, automatic_cage, deform,
+    AutocageOptions, DenseWeights, GridOptions, PlaybackCage, PlaybackWeights, Weights,
+    automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights, deform,
     harmonic_coordinates, mean_value_coordinates, sparsify,
 };
 use cagecap_geom::io;
@@ -73,6 +76,70 @@ fn benches(c: &mut Criterion) {
         g.bench_function(format!("crane141_{res}"), |b| {
             b.iter(|| harmonic_coordinates(&cage, pts, &opts).unwrap())
         });
+    }
+    g.finish();
+
+    let linear = |w: &DenseWeights| {
+        let diag = cagecap_geom::geometry::bounding_box_diagonal(pts);
+        let worst = (0..pts.len())
+            .map(|i| {
+                let mut p = [0.0; 3];
+                for (j, &v) in w.row(i).iter().enumerate() {
+                    for k in 0..3 {
+                        p[k] += v * cage.positions()[j][k];
+                    }
+                }
+                ((p[0] - pts[i][0]).powi(2)
+                    + (p[1] - pts[i][1]).powi(2)
+                    + (p[2] - pts[i][2]).powi(2))
+                .sqrt()
+            })
+            .fold(0.0, f64::max);
+        worst / diag
+    };
+    let peak = || {
+        std::fs::read_to_string("/proc/self/status")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("VmHWM"))
+                    .map(|l| l.to_string())
+            })
+            .unwrap_or_default()
+    };
+    let mut g = c.benchmark_group("biharmonic");
+    g.sample_size(10);
+    for res in [64, 128] {
+        let opts = GridOptions {
+            resolution: res,
+            ..Default::default()
+        };
+        let before = peak();
+        let t = std::time::Instant::now();
+        let (w, rep) = biharmonic_coordinates(&cage, pts, &opts).unwrap();
+        eprintln!(
+            "biharmonic {res}: {:.2} s, {rep:?}, linear precision {:.2e} of diag, peak memory {before} -> {}",
+            t.elapsed().as_secs_f64(),
+            linear(&w),
+            peak()
+        );
+        let t = std::time::Instant::now();
+        let (w, rep) = bounded_biharmonic_weights(&cage, pts, &opts).unwrap();
+        let min = w.values.iter().copied().fold(f64::INFINITY, f64::min);
+        eprintln!(
+            "bbw {res}: {:.2} s, {rep:?}, linear precision {:.2e} of diag, min weight {min:e}, peak memory {}",
+            t.elapsed().as_secs_f64(),
+            linear(&w),
+            peak()
+        );
+        if res == 64 {
+            g.bench_function("crane141_64", |b| {
+                b.iter(|| biharmonic_coordinates(&cage, pts, &opts).unwrap())
+            });
+            g.bench_function("bbw_crane141_64", |b| {
+                b.iter(|| bounded_biharmonic_weights(&cage, pts, &opts).unwrap())
+            });
+        }
     }
     g.finish();
 

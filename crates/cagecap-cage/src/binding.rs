@@ -11,7 +11,8 @@
 //! | 8 | FNV-1a 64 checksum of the payload |
 //! | … | payload |
 //!
-//! Payload: kind `u8`, grid `u32`, sparsify `u32` (0 = dense); the rest cage
+//! Payload: kind `u8` (0 mean value, 1 harmonic, 2 biharmonic, 3 Green,
+//! 4 bounded biharmonic), grid `u32`, sparsify `u32` (0 = dense); the rest cage
 //! and the template as (`u64` vertex count, `u64` face count, `f64`
 //! positions, `u32` triangles); the weights as tag `u8` (0 dense, 1 CSR),
 //! `u64` rows, `u64` cols, then dense `f64` values or (`u64` nnz, `u64` row
@@ -41,6 +42,8 @@ pub enum CoordinateKind {
     Harmonic,
     /// Biharmonic coordinates (Savoye 2014 §4.3.4).
     Biharmonic,
+    /// Bounded biharmonic weights (Jacobson et al. 2011), file code 4.
+    BoundedBiharmonic,
     /// Green coordinates (Lipman et al. 2008): vertex and face weights.
     Green,
 }
@@ -52,6 +55,7 @@ impl CoordinateKind {
             CoordinateKind::Harmonic => 1,
             CoordinateKind::Biharmonic => 2,
             CoordinateKind::Green => 3,
+            CoordinateKind::BoundedBiharmonic => 4,
         }
     }
     fn from_code(c: u8) -> Option<Self> {
@@ -60,16 +64,18 @@ impl CoordinateKind {
             1 => CoordinateKind::Harmonic,
             2 => CoordinateKind::Biharmonic,
             3 => CoordinateKind::Green,
+            4 => CoordinateKind::BoundedBiharmonic,
             _ => return None,
         })
     }
-    /// The CLI name: `mvc`, `harmonic`, `biharmonic`, `green`.
+    /// The CLI name: `mvc`, `harmonic`, `biharmonic`, `bbw`, `green`.
     pub fn name(self) -> &'static str {
         match self {
             CoordinateKind::MeanValue => "mvc",
             CoordinateKind::Harmonic => "harmonic",
             CoordinateKind::Biharmonic => "biharmonic",
             CoordinateKind::Green => "green",
+            CoordinateKind::BoundedBiharmonic => "bbw",
         }
     }
 }

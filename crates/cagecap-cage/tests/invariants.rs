@@ -150,7 +150,12 @@ proptest! {
             (true, harmonic_coordinates(&cage, &pts, &opts).unwrap()),
             (false, biharmonic_coordinates(&cage, &pts, &opts).unwrap()),
         ] {
-            prop_assert!(rep.residual <= 1e-6, "{:?}", rep);
+            if harmonic {
+                prop_assert!(rep.residual <= 1e-6, "{:?}", rep);
+            } else {
+                let bound = cage.vertex_count() as f64 * opts.tolerance;
+                prop_assert!(rep.partition_error <= bound && rep.linear_error <= bound, "{:?}", rep);
+            }
             for (i, x) in pts.iter().enumerate() {
                 let r = w.row(i);
                 prop_assert!((r.iter().sum::<f64>() - 1.0).abs() < 1e-9);
@@ -162,9 +167,11 @@ proptest! {
                 let e = ((p[0]-x[0]).powi(2) + (p[1]-x[1]).powi(2) + (p[2]-x[2]).powi(2)).sqrt();
                 // Harmonic: the embedded-boundary operator reproduces linear
                 // functions exactly, so only the single-precision solve
-                // (≈1e-7) is left; biharmonic is exact up to the solver
-                // tolerance.
-                let tol = if harmonic { 1e-5 } else { 1e-4 };
+                // (≈1e-7) is left; biharmonic: the energy vanishes on linear
+                // functions, and CG leaves each weight within about the
+                // tolerance, so a sum over the m cage vertices within m
+                // times that.
+                let tol = if harmonic { 1e-5 } else { cage.vertex_count() as f64 * opts.tolerance };
                 prop_assert!(e <= tol * diag, "harmonic={} linear precision {} of diag", harmonic, e / diag);
             }
         }

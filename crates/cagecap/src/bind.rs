@@ -1,9 +1,10 @@
-//! `cagecap bind --mesh <mesh> --cage <cage> --coords mvc|harmonic|biharmonic|green
+//! `cagecap bind --mesh <mesh> --cage <cage> --coords mvc|harmonic|biharmonic|bbw|green
 //! [--grid 64] [--sparsify K] -o <binding>`.
 
 use cagecap_cage::{
-    Binding, Cage, CoordinateKind, GridOptions, Weights, biharmonic_coordinates, green_coordinates,
-    harmonic_coordinates, mean_value_coordinates, sparsify,
+    Binding, Cage, CoordinateKind, GridOptions, Weights, biharmonic_coordinates,
+    bounded_biharmonic_weights, green_coordinates, harmonic_coordinates, mean_value_coordinates,
+    sparsify,
 };
 use cagecap_geom::io;
 use std::path::PathBuf;
@@ -16,6 +17,9 @@ pub enum Coords {
     Harmonic,
     /// Biharmonic coordinates on a grid (Savoye 2014 §4.3.4).
     Biharmonic,
+    /// Bounded biharmonic weights on a grid (Jacobson et al. 2011): in
+    /// [0, 1], normalized; linear precision only where no bound is active.
+    Bbw,
     /// Green coordinates (Lipman et al. 2008), forward deformation only.
     Green,
 }
@@ -31,7 +35,7 @@ pub struct Args {
     /// Coordinates.
     #[arg(long, value_enum, default_value = "mvc")]
     coords: Coords,
-    /// Grid nodes along the cage's longest axis (harmonic, biharmonic).
+    /// Grid nodes along the cage's longest axis (harmonic, biharmonic, bbw).
     #[arg(long, default_value_t = 64)]
     grid: usize,
     /// Keep the K largest weights per vertex (re-fitted for linear precision).
@@ -86,6 +90,10 @@ pub fn run(args: Args) -> crate::CliResult {
             let (w, _) = biharmonic_coordinates(&cage, mesh.positions(), &grid).map_err(err)?;
             (CoordinateKind::Biharmonic, w, None)
         }
+        Coords::Bbw => {
+            let (w, _) = bounded_biharmonic_weights(&cage, mesh.positions(), &grid).map_err(err)?;
+            (CoordinateKind::BoundedBiharmonic, w, None)
+        }
         Coords::Green => {
             let g = green_coordinates(&cage, mesh.positions()).map_err(err)?;
             (CoordinateKind::Green, g.vertex, Some(g.face))
@@ -110,7 +118,10 @@ pub fn run(args: Args) -> crate::CliResult {
         weights,
         face_weights: face,
         kind,
-        grid: if matches!(args.coords, Coords::Harmonic | Coords::Biharmonic) {
+        grid: if matches!(
+            args.coords,
+            Coords::Harmonic | Coords::Biharmonic | Coords::Bbw
+        ) {
             args.grid as u32
         } else {
             0

@@ -1,5 +1,5 @@
 //! `cagecap convert <sequence> [--cage <cage.obj> | --cage-vertices N]
-//! [--coords mvc|harmonic|biharmonic] [--constraints 100%|5%|1%]
+//! [--coords mvc|harmonic|biharmonic|bbw] [--constraints 100%|5%|1%]
 //! [--selection random|farthest|deviation] [--alpha A] [--refine]
 //! [--capture <folder>] -o <out>`
 //!
@@ -22,7 +22,8 @@
 
 use cagecap_cage::{
     AutocageOptions, Binding, Cage, CoordinateKind, GridOptions, Weights, automatic_cage,
-    biharmonic_coordinates, harmonic_coordinates, mean_value_coordinates,
+    biharmonic_coordinates, bounded_biharmonic_weights, harmonic_coordinates,
+    mean_value_coordinates,
 };
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::EdgeLengthDeviation;
@@ -53,7 +54,7 @@ pub struct Args {
     #[arg(long, default_value_t = 141)]
     cage_vertices: usize,
     /// Coordinates binding the template to the cage.
-    #[arg(long, default_value = "mvc", value_parser = ["mvc", "harmonic", "biharmonic"])]
+    #[arg(long, default_value = "mvc", value_parser = ["mvc", "harmonic", "biharmonic", "bbw"])]
     coords: String,
     /// Share of template vertices constrained, e.g. 100%, 5%, 1%.
     #[arg(long, default_value = "100%")]
@@ -187,7 +188,7 @@ pub fn run(args: Args) -> crate::CliResult {
 
 /// How [`convert_to_folder`] binds, selects constraints and fits.
 pub(crate) struct Settings {
-    /// `mvc`, `harmonic` or `biharmonic`.
+    /// `mvc`, `harmonic`, `biharmonic` or `bbw`.
     pub coords: String,
     /// Share of template vertices constrained, in (0, 1].
     pub fraction: f64,
@@ -523,24 +524,28 @@ fn bind(
             CoordinateKind::MeanValue,
             0,
         ),
-        "harmonic" | "biharmonic" => {
+        "harmonic" | "biharmonic" | "bbw" => {
             let opts = GridOptions::default();
-            let (w, _) = if coords == "harmonic" {
-                harmonic_coordinates(cage, p, &opts)
-            } else {
-                biharmonic_coordinates(cage, p, &opts)
-            }
-            .map_err(|e| e.to_string())?;
-            let kind = if coords == "harmonic" {
-                CoordinateKind::Harmonic
-            } else {
-                CoordinateKind::Biharmonic
+            let (solved, kind) = match coords {
+                "harmonic" => (
+                    harmonic_coordinates(cage, p, &opts),
+                    CoordinateKind::Harmonic,
+                ),
+                "biharmonic" => (
+                    biharmonic_coordinates(cage, p, &opts),
+                    CoordinateKind::Biharmonic,
+                ),
+                _ => (
+                    bounded_biharmonic_weights(cage, p, &opts),
+                    CoordinateKind::BoundedBiharmonic,
+                ),
             };
+            let (w, _) = solved.map_err(|e| e.to_string())?;
             (Weights::Dense(w), kind, opts.resolution as u32)
         }
         other => {
             return Err(format!(
-                "--coords {other:?}: use mvc, harmonic or biharmonic"
+                "--coords {other:?}: use mvc, harmonic, biharmonic or bbw"
             ));
         }
     })
