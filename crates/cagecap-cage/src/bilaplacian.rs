@@ -156,6 +156,7 @@ impl Setup {
     }
 
     /// The energy `‖K u − d‖²` per lane (block starting at `j0`).
+    #[cfg(test)]
     pub(crate) fn energy(&self, j0: usize, u: &[Block]) -> Block {
         let din = self.inside_data(j0);
         let dout = self.outside_data(j0);
