@@ -496,6 +496,20 @@ mod tests {
         };
         b2.save(&path).unwrap();
         assert_eq!(Binding::load(&path).unwrap(), b2);
+        // Every kind but Green (which needs face weights) keeps its code.
+        for kind in [
+            CoordinateKind::Harmonic,
+            CoordinateKind::Biharmonic,
+            CoordinateKind::BoundedBiharmonic,
+        ] {
+            let b3 = Binding {
+                kind,
+                grid: 32,
+                ..b.clone()
+            };
+            b3.save(&path).unwrap();
+            assert_eq!(Binding::load(&path).unwrap().kind, kind);
+        }
         // Deformation reproduces the template at rest.
         let mut out = vec![[0.0; 3]; 3];
         b.deform(b.rest_cage.positions(), &mut out).unwrap();

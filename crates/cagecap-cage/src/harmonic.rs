@@ -355,18 +355,25 @@ pub(crate) fn harmonic_operator(
                 let (a, up) = (d / 2, d % 2 == 1);
                 let (b, cc) = ((a + 1) % 3, (a + 2) % 3);
                 let line = &grid.lines[a][c[b] + grid.dims[b] * c[cc]];
-                let s = grid.origin[a] + c[a] as f64 * h;
+                // Node coordinates along the line, computed the same way for
+                // a node and its neighbour (and for the classification), so
+                // both see the same interval even when a crossing lies
+                // exactly on a node.
+                let at = |i: f64| grid.origin[a] + i * h;
+                let s = at(c[a] as f64);
                 // Crossings in [s, s + h) going up, [s − h, s) going down:
                 // exactly those that change the winding number between the
                 // node and its neighbour.
                 let hit = if up {
+                    let next = at(c[a] as f64 + 1.0);
                     let k = line.partition_point(|x| x.t < s);
-                    line.get(k).filter(|x| x.t < s + h).map(|x| (x, x.t - s))
+                    line.get(k).filter(|x| x.t < next).map(|x| (x, x.t - s))
                 } else {
+                    let prev = at(c[a] as f64 - 1.0);
                     let k = line.partition_point(|x| x.t < s);
                     k.checked_sub(1)
                         .map(|k| &line[k])
-                        .filter(|x| x.t >= s - h)
+                        .filter(|x| x.t >= prev)
                         .map(|x| (x, s - x.t))
                 };
                 let stride = [1, nx, nx * ny][a];
@@ -903,6 +910,46 @@ mod tests {
         .unwrap();
         assert!(rep.residual <= 1e-6, "{rep:?}");
         check(&cage, &w, &pts, 0.05, false);
+    }
+
+    /// An L-shaped prism whose inner walls `x = 1`, `y = 1` and top `z = 1`
+    /// pass exactly through grid nodes at 48 nodes: the node and its
+    /// neighbour must see the same crossings (was an inconsistent
+    /// operator).
+    #[test]
+    fn cage_faces_through_grid_nodes() {
+        let outline = [
+            [0.0, 0.0],
+            [2.0, 0.0],
+            [2.0, 1.0],
+            [1.0, 1.0],
+            [1.0, 2.0],
+            [0.0, 2.0],
+        ];
+        let mut p = Vec::new();
+        for z in [0.0, 1.0] {
+            for o in outline {
+                p.push([o[0], o[1], z]);
+            }
+        }
+        let mut f: Vec<[u32; 3]> = Vec::new();
+        for t in [[0u32, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]] {
+            f.push([t[0], t[2], t[1]]);
+            f.push([t[0] + 6, t[1] + 6, t[2] + 6]);
+        }
+        for a in 0..6u32 {
+            let b = (a + 1) % 6;
+            f.push([a, b, b + 6]);
+            f.push([a, b + 6, a + 6]);
+        }
+        let (cage, _) = Cage::new(cagecap_geom::TriMesh::new(p, f).unwrap()).unwrap();
+        let pts = [[0.5, 0.5, 0.5], [1.5, 0.4, 0.7], [0.3, 1.6, 0.2]];
+        let opts = GridOptions {
+            resolution: 48,
+            ..Default::default()
+        };
+        let (w, _) = harmonic_coordinates(&cage, &pts, &opts).unwrap();
+        check(&cage, &w, &pts, 1e-5, true);
     }
 
     /// The discretization error falls with resolution: weights at 20 and 40

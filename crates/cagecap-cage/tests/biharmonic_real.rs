@@ -74,10 +74,15 @@ fn crane_biharmonic_coordinates() {
         assert!(r.iter().all(|&v| (0.0..=1.0).contains(&v)), "row {i}");
         assert!((r.iter().sum::<f64>() - 1.0).abs() < 1e-12);
     }
-    // Where the biharmonic weights already lie in [0, 1] the bounds change
-    // little: the bounded weights keep most of the linear precision.
+    // The bounds are active on this cage: the biharmonic weights on the
+    // same grid go negative. Where a bound is active linear precision is
+    // lost (measured 1.2e-2 of the diagonal at 32 nodes); 5e-2 catches a
+    // broken active set, which moves points by a tenth of it or more.
+    let (w32, _) = biharmonic_coordinates(&cage, pts, &opts).unwrap();
+    let min = w32.values.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(min < -1e-3, "smallest biharmonic weight {min}");
     assert!(
-        lin < 1e-2,
+        lin < 5e-2,
         "bounded weights' linear precision {lin:.2e} of diag"
     );
 }
