@@ -1,7 +1,8 @@
 //! Benchmarks of issue 4 on crane frame 0 (10 002 vertices) in its automatic
 //! 141-vertex cage: MVC, harmonic coordinates at 64 and 128 nodes,
-//! biharmonic coordinates and bounded biharmonic weights at 64 (the 128-node
-//! biharmonic solve is timed once and printed with its peak memory), dense
+//! biharmonic coordinates at 64 (bounded biharmonic weights at 64 and the
+//! 128-node biharmonic solve are timed once and printed, with the peak
+//! memory), dense
 //! and sparse deformation (f64 and the f32 playback path) and the automatic
 //! cage itself. The cage is written to `target/cagecap-bench/crane_cage141.obj`
 //! so the Python peers (`xtask/peers/{mvc,harmonic}.py`) use the same one.
@@ -123,6 +124,10 @@ fn benches(c: &mut Criterion) {
             linear(&w),
             peak()
         );
+        if res == 128 {
+            // Bounded weights at 128 take minutes (active-set rounds).
+            continue;
+        }
         let t = std::time::Instant::now();
         let (w, rep) = bounded_biharmonic_weights(&cage, pts, &opts).unwrap();
         let min = w.values.iter().copied().fold(f64::INFINITY, f64::min);
@@ -135,9 +140,6 @@ fn benches(c: &mut Criterion) {
         if res == 64 {
             g.bench_function("crane141_64", |b| {
                 b.iter(|| biharmonic_coordinates(&cage, pts, &opts).unwrap())
-            });
-            g.bench_function("bbw_crane141_64", |b| {
-                b.iter(|| bounded_biharmonic_weights(&cage, pts, &opts).unwrap())
             });
         }
     }
