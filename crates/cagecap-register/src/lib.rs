@@ -19,6 +19,7 @@
 //! ICP-like registration to silhouettes (§4.3) is not built yet.
 
 pub mod compress;
+mod compress_bits;
 pub mod drag;
 mod error;
 pub mod fit;

@@ -1,19 +1,20 @@
 //! The compressed container: every coding round-trips within its stated
-//! error, corrupt and truncated files are errors, and on the real captures
-//! (141-vertex automatic cage, fixed MVC weights, all vertices constrained)
-//! the size and E_RMS after decoding of each coding go to the test log.
+//! mesh-space tolerance (measured here on the reconstructed meshes),
+//! corrupt and truncated files are errors, and on the real captures
+//! (141-vertex automatic cage, fixed MVC weights, all vertices constrained,
+//! α = 0) a 2 % E_RMS budget holds and the sizes go to the test log.
 
 use cagecap_cage::{AutocageOptions, Cage, Weights, automatic_cage, mean_value_coordinates};
 use cagecap_geom::TriMesh;
 use cagecap_geom::io::MeshSequence;
-use cagecap_register::compress::{Coding, decode, encode};
+use cagecap_register::compress::{Coding, WeightCoding, decode, encode};
 use cagecap_register::fit::{
     CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames,
 };
 use cagecap_register::metrics::FidelityAccumulator;
 use cagecap_register::selection::{Selection, select_constraints};
 
-fn setup() -> (Vec<Vec<[f64; 3]>>, Weights) {
+fn setup() -> (Vec<Vec<[f64; 3]>>, Weights, Cage, Vec<[f64; 3]>) {
     let (p, f) = cagecap_testkit::shapes::icosahedron(2.0);
     let (cage, _) = Cage::new(TriMesh::new(p, f).unwrap()).unwrap();
     let (v, _) = cagecap_testkit::shapes::icosphere(2, 1.0);
@@ -34,22 +35,13 @@ fn setup() -> (Vec<Vec<[f64; 3]>>, Weights) {
                 .collect()
         })
         .collect();
-    (cages, w)
+    (cages, w, cage, v)
 }
 
-fn bbox(cages: &[Vec<[f64; 3]>]) -> ([f64; 3], [f64; 3]) {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for p in cages.iter().flatten() {
-        for d in 0..3 {
-            lo[d] = lo[d].min(p[d]);
-            hi[d] = hi[d].max(p[d]);
-        }
-    }
-    (lo, hi)
-}
-
-fn rms(a: &[Vec<[f64; 3]>], b: &[Vec<[f64; 3]>]) -> f64 {
+/// RMS over all coordinates between the meshes `W C_f` and `W₂ C₂_f`.
+fn mesh_rms(w: &Weights, cages: &[Vec<[f64; 3]>], w2: &Weights, cages2: &[Vec<[f64; 3]>]) -> f64 {
+    let a = reconstruct_frames(w, cages).unwrap();
+    let b = reconstruct_frames(w2, cages2).unwrap();
     let mut s = 0.0;
     let mut count = 0;
     for (p, q) in a.iter().flatten().zip(b.iter().flatten()) {
@@ -61,103 +53,156 @@ fn rms(a: &[Vec<[f64; 3]>], b: &[Vec<[f64; 3]>]) -> f64 {
     (s / count as f64).sqrt()
 }
 
+const CODINGS: [Coding; 3] = [Coding::Quantized, Coding::Delta, Coding::Pca];
+
 #[test]
-fn quantized_and_delta_round_trip_within_half_a_step() {
-    let (cages, w) = setup();
-    let (lo, hi) = bbox(&cages);
-    let q = encode(&cages, &w, 12, Coding::Quantized).unwrap();
-    let d = encode(&cages, &w, 12, Coding::Delta).unwrap();
-    let (dq, dd) = (decode(&q).unwrap(), decode(&d).unwrap());
-    assert_eq!(dq.coding, Coding::Quantized);
-    assert_eq!(dd.coding, Coding::Delta);
-    assert_eq!(dq.cages.len(), cages.len());
-    for (a, b) in dq.cages.iter().flatten().zip(cages.iter().flatten()) {
-        for c in 0..3 {
-            assert!((a[c] - b[c]).abs() <= (hi[c] - lo[c]) / 131070.0 * (1.0 + 1e-9));
+fn every_coding_meets_its_mesh_tolerance_and_shrinks_with_it() {
+    let (cages, w, cage, points) = setup();
+    let mean_value = WeightCoding::MeanValue {
+        rest_cage: &cage,
+        points: &points,
+    };
+    // 16-bit sparse weights alone move this mesh by ~2.5e-5 RMS.
+    for (weights, tolerances) in [
+        (mean_value, &[1e-6, 1e-5, 1e-4, 1e-3][..]),
+        (WeightCoding::Sparse { keep: 6 }, &[1e-4, 1e-3][..]),
+    ] {
+        for coding in CODINGS {
+            let mut last = usize::MAX;
+            for &max_rms in tolerances {
+                let e = encode(&cages, &w, weights, coding, max_rms).unwrap();
+                let d = decode(&e.bytes).unwrap();
+                assert_eq!(d.coding, coding);
+                assert_eq!(d.max_rms, max_rms);
+                assert_eq!(d.keep, e.keep);
+                assert_eq!(d.cages.len(), cages.len());
+                let measured = mesh_rms(&w, &cages, &d.weights, &d.cages);
+                assert!(
+                    measured <= max_rms,
+                    "{weights:?} {coding:?} at {max_rms}: mesh RMS {measured}"
+                );
+                // The encoder's own figure is the same measurement.
+                assert!((measured - e.mesh_rms).abs() <= 1e-9 * max_rms.max(measured));
+                assert!(e.weights_rms <= e.mesh_rms * (1.0 + 1e-9));
+                assert!(
+                    d.trajectory_bytes <= last,
+                    "{coding:?}: {} bytes at {max_rms}, {last} at a tighter tolerance",
+                    d.trajectory_bytes
+                );
+                last = d.trajectory_bytes;
+            }
         }
     }
-    // Delta coding is lossless over the 16-bit integers.
-    assert_eq!(dq.cages, dd.cages);
-    assert!(
-        dd.trajectory_bytes < dq.trajectory_bytes,
-        "delta {} ≥ quantized {}",
-        dd.trajectory_bytes,
-        dq.trajectory_bytes
-    );
-    // All 12 weights kept: the weights come back to quantization error.
-    let dense = w.to_dense();
-    for i in 0..w.rows() {
-        let (cols, vals) = dq.weights.row(i);
-        assert_eq!(cols.len(), 12);
-        for (&j, &v) in cols.iter().zip(vals) {
-            assert!((v - dense.row(i)[j as usize]).abs() < 1e-4);
-        }
+    // A loose tolerance keeps few principal components.
+    let e = encode(&cages, &w, mean_value, Coding::Pca, 1e-3).unwrap();
+    assert!(e.rank < 10, "rank {}", e.rank);
+    // Sparse weights start at `keep` and grow until they fit half the budget.
+    let e = encode(
+        &cages,
+        &w,
+        WeightCoding::Sparse { keep: 2 },
+        Coding::Delta,
+        1e-3,
+    )
+    .unwrap();
+    assert!(e.keep > 2 && e.keep <= 12, "keep {}", e.keep);
+}
+
+#[test]
+fn huge_cage_motions_keep_the_mesh_bound() {
+    // One cage vertex swings 10⁴ times the cage's size, as α = 0 fits'
+    // far vertices do: the bound is on the mesh whatever the cage range.
+    let (mut cages, w, cage, points) = setup();
+    for (f, c) in cages.iter_mut().enumerate() {
+        c[0][0] += 1e4 * (f as f64 * 0.7).sin();
+    }
+    let weights = WeightCoding::MeanValue {
+        rest_cage: &cage,
+        points: &points,
+    };
+    for coding in CODINGS {
+        let e = encode(&cages, &w, weights, coding, 1e-4).unwrap();
+        let d = decode(&e.bytes).unwrap();
+        let measured = mesh_rms(&w, &cages, &d.weights, &d.cages);
+        assert!(measured <= 1e-4, "{coding:?}: {measured}");
     }
 }
 
 #[test]
-fn pca_meets_its_tolerance_and_shrinks_with_it() {
-    let (cages, w) = setup();
-    let (lo, hi) = bbox(&cages);
-    let diag = (0..3).map(|d| (hi[d] - lo[d]).powi(2)).sum::<f64>().sqrt();
-    let mut last = usize::MAX;
-    for tolerance in [1e-5, 1e-4, 1e-3, 1e-2] {
-        let bytes = encode(&cages, &w, 12, Coding::Pca { tolerance }).unwrap();
-        let d = decode(&bytes).unwrap();
-        assert_eq!(d.coding, Coding::Pca { tolerance });
-        let e = rms(&d.cages, &cages);
-        assert!(
-            e <= tolerance * diag,
-            "tolerance {tolerance}: rms {e} > {}",
-            tolerance * diag
-        );
-        assert!(d.trajectory_bytes <= last);
-        last = d.trajectory_bytes;
-        assert!(d.rank <= 36);
+fn bad_requests_are_errors() {
+    let (cages, w, cage, points) = setup();
+    let weights = WeightCoding::MeanValue {
+        rest_cage: &cage,
+        points: &points,
+    };
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(encode(&cages, &w, weights, Coding::Pca, bad).is_err());
     }
-    // A loose tolerance keeps few components.
-    let d = decode(&encode(&cages, &w, 12, Coding::Pca { tolerance: 1e-2 }).unwrap()).unwrap();
-    assert!(d.rank < 10, "rank {}", d.rank);
-    assert!(encode(&cages, &w, 12, Coding::Pca { tolerance: 0.0 }).is_err());
+    // 16-bit weights, even all 12, move the mesh far more than 1e-9.
+    let e = encode(
+        &cages,
+        &w,
+        WeightCoding::Sparse { keep: 1 },
+        Coding::Delta,
+        1e-9,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("loosen the tolerance"), "{e}");
     assert!(
         encode(
             &cages,
             &w,
-            12,
-            Coding::Pca {
-                tolerance: f64::NAN
-            }
+            WeightCoding::Sparse { keep: 0 },
+            Coding::Delta,
+            1e-3
         )
         .is_err()
     );
+    let wrong = WeightCoding::MeanValue {
+        rest_cage: &cage,
+        points: &points[1..],
+    };
+    assert!(encode(&cages, &w, wrong, Coding::Delta, 1e-3).is_err());
+    assert_eq!(Coding::parse("delta").unwrap(), Coding::Delta);
+    assert!(Coding::parse("zip").is_err());
+    let mut short = cages.clone();
+    short[3].pop();
+    assert!(encode(&short, &w, weights, Coding::Pca, 1e-4).is_err());
 }
 
 #[test]
 fn corrupt_and_truncated_containers_are_errors() {
-    let (cages, w) = setup();
-    for coding in [Coding::Quantized, Coding::Delta, Coding::DEFAULT] {
-        let bytes = encode(&cages, &w, 4, coding).unwrap();
-        assert!(decode(&bytes).is_ok());
-        for cut in (0..bytes.len()).step_by(61).chain([bytes.len() - 1]) {
-            let e = decode(&bytes[..cut]).unwrap_err().to_string();
-            assert!(e.contains("compressed animation: byte"), "{e}");
-        }
-        for at in (0..bytes.len()).step_by(37) {
+    let (cages, w, cage, points) = setup();
+    let mean_value = WeightCoding::MeanValue {
+        rest_cage: &cage,
+        points: &points,
+    };
+    for weights in [mean_value, WeightCoding::Sparse { keep: 4 }] {
+        for coding in CODINGS {
+            let bytes = encode(&cages, &w, weights, coding, 1e-3).unwrap().bytes;
+            assert!(decode(&bytes).is_ok());
+            for cut in (0..bytes.len()).step_by(61).chain([bytes.len() - 1]) {
+                let e = decode(&bytes[..cut]).unwrap_err().to_string();
+                assert!(e.contains("compressed animation: byte"), "{e}");
+            }
+            for at in (0..bytes.len()).step_by(37) {
+                let mut bad = bytes.clone();
+                bad[at] ^= 0x10;
+                assert!(decode(&bad).is_err(), "{} flip at {at}", coding.name());
+            }
+            let mut old = bytes.clone();
+            old[3] = b'2';
+            let e = decode(&old).unwrap_err().to_string();
+            assert!(e.contains("version '2'") && e.contains("convert"), "{e}");
             let mut bad = bytes.clone();
-            bad[at] ^= 0x10;
-            assert!(decode(&bad).is_err(), "{} flip at {at}", coding.name());
+            bad[0] = b'X';
+            assert!(decode(&bad).unwrap_err().to_string().contains("magic"));
+            let n = bytes.len();
+            let mut bad = bytes.clone();
+            bad[n / 2] ^= 1;
+            assert!(decode(&bad).unwrap_err().to_string().contains("checksum"));
         }
-        let mut old = bytes.clone();
-        old[3] = b'1';
-        let e = decode(&old).unwrap_err().to_string();
-        assert!(e.contains("version"), "{e}");
-        let mut bad = bytes.clone();
-        bad[0] = b'X';
-        assert!(decode(&bad).unwrap_err().to_string().contains("magic"));
-        let n = bytes.len();
-        let mut bad = bytes.clone();
-        bad[n / 2] ^= 1;
-        assert!(decode(&bad).unwrap_err().to_string().contains("checksum"));
     }
 }
 
@@ -193,46 +238,63 @@ fn measure(name: &str) {
     };
     let exact = e_rms(&w, &cages);
     let raw = frames.len() * template.vertex_count() * 12;
+    let diag = cagecap_geom::geometry::bounding_box_diagonal(template.positions());
+    // E_RMS may rise by at most 2 %: max_rms = 0.02 · E_RMS · diag / 2000.
+    let max_rms = 0.02 * exact * diag / 2000.0;
     eprintln!(
-        "{name}: {} frames, cage {}, raw float32 {raw} B, raw cage float32 {} B, E_RMS before coding {exact:.3}",
+        "{name}: {} frames, cage {}, raw float32 {raw} B, raw cage float32 {} B, \
+         E_RMS before coding {exact:.3}, mesh tolerance {max_rms:.3e} (2 %)",
         frames.len(),
         cage.vertex_count(),
         cages.len() * cage.vertex_count() * 12
     );
-    let mut quantized = None;
-    for coding in [
-        Coding::Quantized,
+    let weights = WeightCoding::MeanValue {
+        rest_cage: &cage,
+        points: template.positions(),
+    };
+    match encode(
+        &cages,
+        &w,
+        WeightCoding::Sparse { keep: 16 },
         Coding::Delta,
-        Coding::Pca { tolerance: 1e-5 },
-        Coding::Pca { tolerance: 1e-4 },
-        Coding::Pca { tolerance: 1e-3 },
-    ] {
-        let bytes = encode(&cages, &w, 16, coding).unwrap();
-        let d = decode(&bytes).unwrap();
-        let after = e_rms(&Weights::Sparse(d.weights.clone()), &d.cages);
-        let cage_only = e_rms(&w, &d.cages);
+        max_rms,
+    ) {
+        Ok(e) => eprintln!(
+            "{name}: stored sparse weights: {} kept per point, {} B",
+            e.keep,
+            e.bytes.len()
+        ),
+        Err(e) => eprintln!("{name}: stored sparse weights: {e}"),
+    }
+    for coding in CODINGS {
+        let e = encode(&cages, &w, weights, coding, max_rms).unwrap();
+        let d = decode(&e.bytes).unwrap();
+        let after = e_rms(&d.weights, &d.cages);
+        let measured = mesh_rms(&w, &cages, &d.weights, &d.cages);
         eprintln!(
-            "{name} {:?}: total {} B (ratio {:.1}), trajectories {} B, rank {}, E_RMS after decoding {after:.3} \
-             (decoded cages with the exact weights {cage_only:.3})",
-            coding,
-            bytes.len(),
-            raw as f64 / bytes.len() as f64,
+            "{name} {coding:?}: total {} B (ratio {:.1}), weights {} B, trajectories {} B, rank {}, \
+             E_RMS after decoding {after:.3}, mesh RMS to the fit {measured:.3e} (weights alone {:.3e})",
+            e.bytes.len(),
+            raw as f64 / e.bytes.len() as f64,
+            d.weight_bytes,
             d.trajectory_bytes,
-            d.rank
+            d.rank,
+            e.weights_rms
         );
-        assert!(after.is_finite() && cage_only.is_finite());
-        if coding == Coding::Quantized {
-            quantized = Some((bytes.len(), after));
-        }
-        if coding == Coding::Delta {
-            // Lossless over the 16-bit grid: same E_RMS, fewer bytes.
-            let (size, e) = quantized.unwrap();
-            assert_eq!(after, e);
-            assert!(bytes.len() < size);
-        }
+        assert!(
+            measured <= max_rms,
+            "{name} {coding:?}: {measured} > {max_rms}"
+        );
+        assert!(
+            after <= 1.02 * exact,
+            "{name} {coding:?}: E_RMS {exact} → {after}"
+        );
+        assert!(
+            e.bytes.len() * 20 < raw,
+            "{name} {coding:?}: ratio under 20"
+        );
     }
 }
-
 #[test]
 fn crane_sizes_and_e_rms_after_decoding() {
     measure("crane");

@@ -1,7 +1,14 @@
 //! `cagecap convert <sequence> [--cage <cage.obj> | --cage-vertices N]
 //! [--coords mvc|harmonic|biharmonic] [--constraints 100%|5%|1%]
 //! [--selection random|farthest|deviation] [--alpha A] [--refine]
-//! [--capture <folder>] -o <out>`
+//! [--capture <folder>] [--compression quantized|delta|pca]
+//! [--compression-tolerance 2%|E] -o <out>`
+//!
+//! `--compression` picks the coding of `animation.ccq`
+//! ([`cagecap_register::compress`]); `--compression-tolerance` bounds its
+//! error on the mesh: `2%` lets the decoded animation's E_RMS exceed the
+//! fit's by at most 2 % (floor [`E_RMS_FLOOR`] for exact fits), a plain
+//! number `E` by at most `E` E_RMS units.
 //!
 //! `--capture` compares every reconstructed frame with that capture's
 //! silhouettes (cagecap-vision's XOR error, §3.3.4): report keys
@@ -25,7 +32,7 @@ use cagecap_cage::{
     biharmonic_coordinates, harmonic_coordinates, mean_value_coordinates,
 };
 use cagecap_geom::TriMesh;
-use cagecap_geom::geometry::EdgeLengthDeviation;
+use cagecap_geom::geometry::{EdgeLengthDeviation, bounding_box_diagonal};
 use cagecap_geom::io::{self, MeshSequence};
 use cagecap_geom::topology::Topology;
 use cagecap_register::compress;
@@ -72,9 +79,19 @@ pub struct Args {
     /// Use the cotangent instead of the uniform cage Laplacian.
     #[arg(long)]
     cotangent: bool,
-    /// Weights kept per vertex in the compressed container.
+    /// Fewest weights kept per vertex in the compressed container when it
+    /// stores them (harmonic, biharmonic or refined weights; mean value
+    /// weights are recomputed from the rest cage and template).
     #[arg(long, default_value_t = 16)]
     keep_weights: usize,
+    /// Coding of the cage trajectories in animation.ccq.
+    #[arg(long, default_value = "pca", value_parser = ["quantized", "delta", "pca"])]
+    compression: String,
+    /// Error allowed to animation.ccq on the mesh: `2%` = the decoded
+    /// E_RMS exceeds the fit's by at most 2 %; a plain number = by at most
+    /// that many E_RMS units.
+    #[arg(long, default_value = "2%")]
+    compression_tolerance: String,
     /// Re-fit the weights from the data, alternating with the cage fits
     /// (sparse, non-negative, ≤ 8 local cage vertices per vertex).
     #[arg(long)]
@@ -102,9 +119,57 @@ pub(crate) fn parse_percent(s: &str) -> Result<f64, String> {
     Ok(v / 100.0)
 }
 
+/// How much E_RMS the compressed container may add (see
+/// `--compression-tolerance`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum CompressionTolerance {
+    /// A fraction of the fit's E_RMS (at least [`E_RMS_FLOOR`]).
+    Relative(f64),
+    /// E_RMS units.
+    Absolute(f64),
+}
+
+/// The smallest E_RMS a relative tolerance allows (exact fits have E_RMS
+/// ≈ 0): 10⁻³, i.e. an RMS of 5·10⁻⁷ of the bounding-box diagonal.
+pub(crate) const E_RMS_FLOOR: f64 = 1e-3;
+
+impl CompressionTolerance {
+    /// `2%` or a plain positive number.
+    pub(crate) fn parse(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "--compression-tolerance {s:?}: expected a percentage like 2% or a positive E_RMS like 0.1"
+            )
+        };
+        let (text, relative) = match s.strip_suffix('%') {
+            Some(t) => (t, true),
+            None => (s, false),
+        };
+        let v: f64 = text.trim().parse().map_err(|_| bad())?;
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(bad());
+        }
+        Ok(if relative {
+            CompressionTolerance::Relative(v / 100.0)
+        } else {
+            CompressionTolerance::Absolute(v)
+        })
+    }
+
+    /// The E_RMS allowed on top of a fit of E_RMS `e_rms`.
+    pub(crate) fn e_rms(&self, e_rms: f64) -> f64 {
+        match *self {
+            CompressionTolerance::Relative(f) => (f * e_rms).max(E_RMS_FLOOR),
+            CompressionTolerance::Absolute(e) => e,
+        }
+    }
+}
+
 pub fn run(args: Args) -> crate::CliResult {
     let start = std::time::Instant::now();
     let fraction = parse_percent(&args.constraints)?;
+    let compression = compress::Coding::parse(&args.compression).map_err(|e| e.to_string())?;
+    let compression_tolerance = CompressionTolerance::parse(&args.compression_tolerance)?;
     let selection = Selection::parse(&args.selection).map_err(|e| e.to_string())?;
     let seq = MeshSequence::open(&args.sequence).map_err(|e| e.to_string())?;
     let template = seq.template().clone();
@@ -156,6 +221,8 @@ pub fn run(args: Args) -> crate::CliResult {
         alpha: args.alpha,
         cotangent: args.cotangent,
         keep_weights: args.keep_weights,
+        compression,
+        compression_tolerance,
         refine: args.refine.then_some(args.refine_iterations),
         capture,
     };
@@ -172,8 +239,9 @@ pub fn run(args: Args) -> crate::CliResult {
         println!("{}", done.report);
     } else {
         eprintln!(
-            "cagecap convert: E_RMS {:.3}, max distance {:.4} of the diagonal, {} → {} bytes ({:.1}×), {:.2} s; written to {}",
+            "cagecap convert: E_RMS {:.3} ({:.3} decoded from animation.ccq), max distance {:.4} of the diagonal, {} → {} bytes ({:.1}×), {:.2} s; written to {}",
             done.fidelity.e_rms,
+            done.report["e_rms_decoded"].as_f64().unwrap_or(f64::NAN),
             done.fidelity.max_rel,
             done.bytes_raw,
             done.bytes_compressed,
@@ -201,6 +269,10 @@ pub(crate) struct Settings {
     pub cotangent: bool,
     /// Weights kept per vertex in the compressed container.
     pub keep_weights: usize,
+    /// Coding of the container's trajectories.
+    pub compression: compress::Coding,
+    /// E_RMS the container may add.
+    pub compression_tolerance: CompressionTolerance,
     /// Refine the weights with at most this many iterations.
     pub refine: Option<usize>,
     /// A capture whose silhouettes the reconstruction is compared with
@@ -420,17 +492,37 @@ pub(crate) fn convert_to_folder(
         &trajectory,
     )
     .map_err(|e| e.to_string())?;
-    let packed = compress::encode(
+    // The container may add `tolerance_e_rms` to the fit's E_RMS: by the
+    // triangle inequality, a mesh RMS of tolerance · diag / 2000 from the fit.
+    let fid = acc.finish();
+    let tolerance_e_rms = settings.compression_tolerance.e_rms(fid.e_rms);
+    let max_rms = tolerance_e_rms * bounding_box_diagonal(template.positions()) / 2000.0;
+    // Mean value weights are recomputed by the decoder from the rest cage
+    // and template (exact, and smaller than sparsified weights); any other
+    // weights are stored sparsified.
+    let weight_coding = if binding.kind == CoordinateKind::MeanValue && refined.is_none() {
+        compress::WeightCoding::MeanValue {
+            rest_cage: cage,
+            points: template.positions(),
+        }
+    } else {
+        compress::WeightCoding::Sparse {
+            keep: settings.keep_weights,
+        }
+    };
+    let encoded = compress::encode(
         &cages_all,
         weights,
-        settings.keep_weights,
-        compress::Coding::DEFAULT,
+        weight_coding,
+        settings.compression,
+        max_rms,
     )
-    .map_err(|e| e.to_string())?;
+    .map_err(|e| format!("animation.ccq: {e}"))?;
+    let packed = &encoded.bytes;
     // E_RMS of the animation as decoded from the container (sparsified,
     // quantized weights and coded trajectories) against the input frames.
-    let unpacked = compress::decode(&packed).map_err(|e| e.to_string())?;
-    let decoded_weights = Weights::Sparse(unpacked.weights);
+    let unpacked = compress::decode(packed).map_err(|e| e.to_string())?;
+    let decoded_weights = unpacked.weights;
     let mut acc_decoded = FidelityAccumulator::new(template).map_err(|e| e.to_string())?;
     for first in (0..frame_count).step_by(chunk) {
         let idx: Vec<usize> = (first..(first + chunk).min(frame_count)).collect();
@@ -452,9 +544,8 @@ pub(crate) fn convert_to_folder(
     }
     let e_rms_decoded = acc_decoded.finish().e_rms;
     let packed_path = output.join("animation.ccq");
-    io::write_atomic(&packed_path, |w| w.write_all(&packed)).map_err(|e| e.to_string())?;
+    io::write_atomic(&packed_path, |w| w.write_all(packed)).map_err(|e| e.to_string())?;
     let seconds_compress = stage.elapsed().as_secs_f64();
-    let fid = acc.finish();
     let bytes_raw = frame_count * template.vertex_count() * 3 * 4;
     let mut report = serde_json::json!({
         "frames": fid.frames,
@@ -479,8 +570,11 @@ pub(crate) fn convert_to_folder(
         "bytes_raw": bytes_raw,
         "bytes_compressed": packed.len(),
         "compression_ratio": bytes_raw as f64 / packed.len() as f64,
-        "compression_coding": compress::Coding::DEFAULT.name(),
+        "compression_coding": settings.compression.name(),
+        "compression_tolerance_e_rms": tolerance_e_rms,
+        "compression_rank": encoded.rank,
         "bytes_trajectories_compressed": unpacked.trajectory_bytes,
+        "bytes_weights_compressed": unpacked.weight_bytes,
         "e_rms_decoded": e_rms_decoded,
     });
     if !xor_percent.is_empty() {

@@ -4,23 +4,31 @@
 //!
 //! 1. The default performer of cagecap-synth (about 10 000 vertices, seed 0)
 //!    plays its medley motion at 30 fps (skinning plus secondary dynamics);
-//!    frames stay in memory, no capture is rendered.
+//!    frames stay in memory. A capture of its silhouettes is written to
+//!    `capture/` (cagecap-synth's ring rig, [`DEMO_CAMERAS`] cameras of
+//!    [`DEMO_SIZE`] pixels, every frame, no colour images: smaller than the
+//!    preset's 8 × 1600×1200 to keep the demo well under a minute).
 //! 2. Its rest template gets an automatic cage (voxelize–decimate–push,
 //!    about 141 vertices) bound with mean value coordinates (Ju, Schaefer &
 //!    Warren 2005; book §2.2).
 //! 3. The whole animation is converted into a cage animation (book §3.3)
 //!    by [`crate::convert::convert_to_folder`], the same code and output
 //!    layout as `cagecap convert`: `meshes/`, `cages/`, `trajectories.npy`,
-//!    `binding.ccb`, `animation.ccq` and `report.json`.
+//!    `binding.ccb`, `animation.ccq` and `report.json`; every converted
+//!    frame is rendered by the capture's cameras against its silhouettes,
+//!    so the report has the silhouette error `xor_percent` (§3.3.4).
 //!
 //! A fidelity and timing summary goes to stderr; `--json` prints the report
 //! (with the demo's stage timings) as one JSON object on stdout.
 
-use crate::convert::{Settings, convert_to_folder, parse_percent};
+use crate::convert::{CompressionTolerance, Settings, convert_to_folder, parse_percent};
 use cagecap_cage::{AutocageOptions, automatic_cage};
+use cagecap_register::compress::Coding;
 use cagecap_register::selection::Selection;
+use cagecap_synth::capture::{clay_albedo, write_capture};
 use cagecap_synth::motion::{Motion, MotionParams, animate};
 use cagecap_synth::performer::{Preset, performer, secondary_dynamics};
+use cagecap_synth::rig::{RigSpec, fit_ring_rig};
 use rayon::prelude::*;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -50,6 +58,12 @@ pub struct Args {
 
 /// Frames per second of the performance.
 const FPS: f64 = 30.0;
+
+/// Cameras of the demo's capture.
+pub const DEMO_CAMERAS: usize = 4;
+
+/// Image size of the demo's capture.
+pub const DEMO_SIZE: (u32, u32) = (800, 600);
 
 pub fn run(args: Args) -> crate::CliResult {
     let start = Instant::now();
@@ -89,6 +103,27 @@ pub fn run(args: Args) -> crate::CliResult {
         cage.vertex_count()
     );
 
+    // The capture the reconstruction is compared with (§3.3.4).
+    let stage = Instant::now();
+    let rig = RigSpec::new(DEMO_CAMERAS, DEMO_SIZE.0, DEMO_SIZE.1);
+    let cameras = fit_ring_rig(&frames, &rig).map_err(|e| format!("rig: {e}"))?;
+    let capture_dir = args.output.join("capture");
+    let indexed: Vec<(usize, Vec<[f64; 3]>)> = frames.iter().cloned().enumerate().collect();
+    write_capture(
+        &capture_dir,
+        &template,
+        &indexed,
+        &clay_albedo(&template),
+        &cameras,
+        false,
+        &|_, _| {},
+    )
+    .map_err(|e| format!("capture: {e}"))?;
+    drop(indexed);
+    let capture = cagecap_vision::capture::Capture::open(&capture_dir)
+        .map_err(|e| format!("capture: {e}"))?;
+    let seconds_capture = stage.elapsed().as_secs_f64();
+
     let names: Vec<PathBuf> = (0..frames.len())
         .map(|f| PathBuf::from(format!("{f:06}.obj")))
         .collect();
@@ -101,8 +136,10 @@ pub fn run(args: Args) -> crate::CliResult {
         alpha: None,
         cotangent: false,
         keep_weights: 16,
+        compression: Coding::DEFAULT,
+        compression_tolerance: CompressionTolerance::Relative(0.02),
         refine: args.refine.then_some(50),
-        capture: None,
+        capture: Some(capture),
     };
     let done = convert_to_folder(
         &template,
@@ -120,26 +157,35 @@ pub fn run(args: Args) -> crate::CliResult {
         report["output"] = args.output.display().to_string().into();
         report["stage_seconds"]["synth"] = seconds_synth.into();
         report["stage_seconds"]["autocage"] = seconds_autocage.into();
+        report["stage_seconds"]["capture"] = seconds_capture.into();
         report["seconds"] = total.into();
         println!("{report}");
     }
+    let number = |key: &str| done.report[key].as_f64().unwrap_or(f64::NAN);
     eprintln!(
         "  fidelity: E_RMS {:.3}, mean {:.5} / max {:.5} of the diagonal, {} of {} vertices constrained\n  \
-         cage: {} vertices, {} floats per frame; {} → {} bytes ({:.1}× compression)\n  \
-         seconds: synth {:.2}, autocage {:.2}, bind {:.2}, factorize {:.2}, frames {:.2}, compress {:.2}, total {:.2}\n  \
+         silhouettes: {:.3} % XOR (mean over {} frames × {} cameras, max {:.3} %)\n  \
+         cage: {} vertices, {} floats per frame; {} → {} bytes ({:.1}× compression, E_RMS {:.3} decoded)\n  \
+         seconds: synth {:.2}, autocage {:.2}, capture {:.2}, bind {:.2}, factorize {:.2}, frames {:.2}, compress {:.2}, total {:.2}\n  \
          written to {}",
         fid.e_rms,
         fid.mean_rel,
         fid.max_rel,
         done.constraints,
         template.vertex_count(),
+        number("xor_percent"),
+        frames.len(),
+        DEMO_CAMERAS,
+        number("xor_percent_max"),
         cage.vertex_count(),
         cage.vertex_count() * 3,
         done.bytes_raw,
         done.bytes_compressed,
         done.bytes_raw as f64 / done.bytes_compressed as f64,
+        number("e_rms_decoded"),
         seconds_synth,
         seconds_autocage,
+        seconds_capture,
         done.seconds_bind,
         done.seconds_factorize,
         done.seconds_frames,
