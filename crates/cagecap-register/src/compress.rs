@@ -339,7 +339,10 @@ pub fn encode(
         bytes.extend_from_slice(&trajectories);
         let crc = crc32(&bytes);
         bytes.extend_from_slice(&crc.to_le_bytes());
-        let decoded = decode(&bytes)?;
+        let decoded = decode_with(
+            &bytes,
+            Some((&decoded_weights, keep, header.len() - prefix.len())),
+        )?;
         let err_sq = mesh_error_sq(weights, cages, &decoded_weights, &decoded.cages)?;
         if err_sq <= budget_sq {
             let rms = |sq: f64| {
@@ -1105,6 +1108,13 @@ fn read_weights(r: &mut Reader, npts: usize, n: usize, k: usize) -> Result<Spars
 /// Decodes a container written by [`encode`]; a bad magic, version,
 /// checksum or size is [`Error::Corrupt`] with the byte offset.
 pub fn decode(bytes: &[u8]) -> Result<Decoded> {
+    decode_with(bytes, None)
+}
+
+/// [`decode`], taking the weights from `known` (what the encoder already
+/// read back from the same weight section, with that section's length)
+/// instead of rebuilding them.
+fn decode_with(bytes: &[u8], known: Option<(&Weights, usize, usize)>) -> Result<Decoded> {
     if bytes.len() < 4 {
         return Err(corrupt(bytes.len(), "truncated magic"));
     }
@@ -1150,7 +1160,13 @@ pub fn decode(bytes: &[u8]) -> Result<Decoded> {
     }
     let max_rms = r.f64("tolerance")?;
     let weights_at = r.at;
-    let (weights, keep) = read_weight_section(&mut r, npts, n)?;
+    let (weights, keep) = match known {
+        Some((w, keep, len)) => {
+            r.take(len, "weights")?;
+            (w.clone(), keep)
+        }
+        None => read_weight_section(&mut r, npts, n)?,
+    };
     let weight_bytes = r.at - weights_at;
 
     let trajectory_at = r.at;

@@ -11,7 +11,10 @@
 //! - [`metrics`]: E_RMS (Kavan et al. 2010) and the other fidelity numbers;
 //! - [`refine`]: `--refine`, alternating cage fits with a local, sparse,
 //!   non-negative re-fit of the weights (beyond the book);
-//! - [`compress`]: checksummed container of delta- or PCA-coded cage trajectories and sparsified weights.
+//! - [`compress`]: checksummed container whose error is bounded on the
+//!   mesh: trajectories quantized, delta- or PCA-coded in the metric of the
+//!   decoded weights (recomputed mean value coordinates or stored sparse
+//!   weights).
 //!
 //! - [`drag`]: screen-space drags (§2.3.3) from the rasterizer's
 //!   barycentric map.

@@ -252,20 +252,6 @@ fn measure(name: &str) {
         rest_cage: &cage,
         points: template.positions(),
     };
-    match encode(
-        &cages,
-        &w,
-        WeightCoding::Sparse { keep: 16 },
-        Coding::Delta,
-        max_rms,
-    ) {
-        Ok(e) => eprintln!(
-            "{name}: stored sparse weights: {} kept per point, {} B",
-            e.keep,
-            e.bytes.len()
-        ),
-        Err(e) => eprintln!("{name}: stored sparse weights: {e}"),
-    }
     for coding in CODINGS {
         let e = encode(&cages, &w, weights, coding, max_rms).unwrap();
         let d = decode(&e.bytes).unwrap();
