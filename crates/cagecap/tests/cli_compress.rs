@@ -109,7 +109,8 @@ fn bad_compression_options_are_errors() {
     let (seq, cage) = sequence(&dir);
     let out_dir = dir.join("out");
     for bad in ["0%", "-1", "lots", "nan%"] {
-        let out = convert(&seq, &cage, &out_dir, &["--compression-tolerance", bad]);
+        let option = format!("--compression-tolerance={bad}");
+        let out = convert(&seq, &cage, &out_dir, &[option.as_str()]);
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(1), "{bad}: {stderr}");
         assert_eq!(stderr.trim().lines().count(), 1, "{bad}: {stderr}");

@@ -74,9 +74,32 @@ fn demo_writes_the_conversion_and_a_sane_report() {
     let max_rel = report["max_rel"].as_f64().unwrap();
     assert!(max_rel.is_finite() && max_rel < 0.2, "max_rel {max_rel}");
     assert!(report["compression_ratio"].as_f64().unwrap() > 1.0);
+    // The container adds at most 2 % to E_RMS (its default tolerance).
+    let decoded = report["e_rms_decoded"].as_f64().unwrap();
+    assert!(decoded <= 1.02 * e_rms, "E_RMS {e_rms} → {decoded} decoded");
+    // Silhouettes of the reconstruction against the demo's capture.
+    let xor = report["xor_percent"].as_f64().unwrap();
+    let xor_max = report["xor_percent_max"].as_f64().unwrap();
+    assert!(
+        xor > 0.0 && xor <= xor_max && xor_max < 20.0,
+        "XOR {xor} % (max {xor_max} %)"
+    );
+    assert!(stderr.contains("% XOR"), "{stderr}");
+    for cam in 0..4 {
+        assert!(
+            nonempty(
+                &dir.join("capture")
+                    .join("silhouettes")
+                    .join(format!("cam{cam}"))
+                    .join("000007.png")
+            ),
+            "capture silhouette of camera {cam}"
+        );
+    }
     for s in [
         "synth",
         "autocage",
+        "capture",
         "bind",
         "factorize",
         "frames",
