@@ -1199,6 +1199,10 @@ fn decode_with(bytes: &[u8], known: Option<(&Weights, usize, usize)>) -> Result<
         None => frames as u128 * width as u128,
         Some(_) => (width + rank * (frames + width)) as u128,
     };
+    // A PCA file's frames cost no bits of their own: bound what they ask for.
+    if frames as u128 * width as u128 > 1 << 32 {
+        return Err(corrupt(5, "implausible frame count"));
+    }
     if numbers > len as u128 * 8 {
         return Err(corrupt(start, "trajectory stream shorter than the frames"));
     }
