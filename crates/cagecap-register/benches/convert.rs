@@ -65,8 +65,9 @@ fn benches(c: &mut Criterion) {
     )
     .unwrap();
     let targets: Vec<[f64; 3]> = (0..16).map(|k| [0.01 * k as f64, 0.5, -0.2]).collect();
+    let mut cage_out = vec![[0.0; 3]; cage.mesh().vertex_count()];
     g.bench_function("crane_resolve_16_anchors", |b| {
-        b.iter(|| fit.solve(black_box(&targets)).unwrap())
+        b.iter(|| fit.solve_into(black_box(&targets), &mut cage_out).unwrap())
     });
     g.finish();
 }

@@ -15,12 +15,9 @@ use cagecap_cage::Weights;
 use cagecap_geom::TriMesh;
 use cagecap_geom::laplacian::{cotangent_laplacian, normalized_uniform_laplacian};
 use cagecap_geom::topology::Topology;
-use cagecap_solve::{Energy, Factorization, Method, Problem, SparseRows};
+use cagecap_solve::{DenseRows, Energy, Factorization, Method, Problem, Rows, SparseRows};
 use faer::linalg::matmul::matmul;
-use faer::linalg::triangular_solve::{
-    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
-};
-use faer::{Accum, Par, reborrow::ReborrowMut};
+use faer::{Accum, Par};
 use rayon::prelude::*;
 
 /// Which cage Laplacian regularizes the fit (§2.3.1).
@@ -167,30 +164,19 @@ impl Default for FitOptions {
 }
 
 /// A factorized cage fit for one constraint set: solve it for any targets.
+///
+/// The stacked energies (constraint rows with their weights γ, and the
+/// cage Laplacian when α > 0) are factorized once by cagecap-solve's
+/// [`Factorization`]; dense constraint rows (dense weights of template
+/// vertices, anchors over dense weights) go in as [`DenseRows`], so the
+/// normal matrix is one symmetric rank-k update and a new set of targets
+/// costs one product `AᵀΓP` plus the two triangular solves.
 pub struct CageFit {
     n_cage: usize,
     n_constraints: usize,
-    solver: Solver,
-}
-
-enum Solver {
-    /// Dense constraint rows: `G = AᵀΓA + α L_CᵀL_C` formed by matrix
-    /// products and factorized `G = LLᵀ` here (faer), so a batch of frames
-    /// costs one product `(ΓA)ᵀ P` and two triangular solves.
-    Dense {
-        /// `(ΓA)ᵀ`, cage × constraints.
-        at: faer::Mat<f64>,
-        /// The Cholesky factor `L` of `G`.
-        l: faer::Mat<f64>,
-        /// `α L_Cᵀ δ`, the frame-independent part of the right-hand side.
-        base: Vec<f64>,
-    },
-    /// Sparse rows: cagecap-solve's factorization of the stacked energies.
-    General {
-        factorization: Factorization,
-        /// `δ` when α > 0, else empty.
-        delta: Vec<f64>,
-    },
+    factorization: Factorization,
+    /// `δ` (cage × 3) when α > 0, else empty: the Laplacian energy's targets.
+    delta: Vec<f64>,
 }
 
 impl std::fmt::Debug for CageFit {
@@ -198,7 +184,7 @@ impl std::fmt::Debug for CageFit {
         f.debug_struct("CageFit")
             .field("n_cage", &self.n_cage)
             .field("n_constraints", &self.n_constraints)
-            .field("dense", &matches!(self.solver, Solver::Dense { .. }))
+            .field("dense", &self.factorization.is_dense())
             .finish()
     }
 }
@@ -212,10 +198,16 @@ fn check_alpha(alpha: f64) -> Result<()> {
     Ok(())
 }
 
+/// Largest constraint matrix (entries) stored densely; above it the rows
+/// stay sparse.
+const DENSE_ENTRIES: usize = 50_000_000;
+
 impl CageFit {
     /// Factorizes the fit for constraint rows `rows` (one per constraint,
     /// over the cage vertices; see [`vertex_rows`], [`anchor_rows`]) with
     /// per-constraint weights `gammas` (empty: all 1) around `rest_cage`.
+    /// Rows with at least a quarter of their entries filled are stored
+    /// densely for the solve.
     ///
     /// A constraint set that leaves cage vertices undetermined is
     /// [`Error::Solve`] naming them (add constraints or raise α).
@@ -245,23 +237,16 @@ impl CageFit {
                 "constraint weight {g} must be finite and ≥ 0"
             )));
         }
-        if rows.nnz() * 4 >= m * n_cage && m * n_cage <= 50_000_000 {
-            let mut a = faer::Mat::<f64>::zeros(n_cage, m);
-            for k in 0..m {
-                let (cs, vs) = rows.row(k);
-                for (&c, &v) in cs.iter().zip(vs) {
-                    a[(c as usize, k)] += v;
-                }
-            }
-            if let Some(fit) = Self::dense(a, &gammas, rest_cage, options)? {
-                return Ok(fit);
-            }
-        }
-        Self::general(rows, gammas, rest_cage, options)
+        let rows: Rows = if rows.nnz() * 4 >= m * n_cage && m * n_cage <= DENSE_ENTRIES {
+            DenseRows::from_sparse(&rows).into()
+        } else {
+            rows.into()
+        };
+        Self::factorize(rows, gammas, rest_cage, options)
     }
 
     /// [`CageFit::new`] for template vertices `vertices` as constraints
-    /// (all weights 1): with dense weights the constraint matrix is copied
+    /// (all weights 1): with dense weights the constraint rows are copied
     /// straight from the weight rows.
     pub fn for_vertices(
         weights: &Weights,
@@ -272,26 +257,19 @@ impl CageFit {
         check_alpha(options.alpha)?;
         let n_cage = rest_cage.vertex_count();
         match weights {
-            Weights::Dense(d) if d.cols == n_cage && vertices.len() * n_cage <= 50_000_000 => {
+            Weights::Dense(d) if d.cols == n_cage && vertices.len() * n_cage <= DENSE_ENTRIES => {
                 if let Some(&v) = vertices.iter().find(|&&v| v >= d.rows) {
                     return Err(Error::Invalid(format!(
                         "constraint vertex {v} out of range ({} vertices)",
                         d.rows
                     )));
                 }
-                let mut a = faer::Mat::<f64>::zeros(n_cage, vertices.len());
-                for (k, &v) in vertices.iter().enumerate() {
-                    a.col_as_slice_mut(k).copy_from_slice(d.row(v));
+                let mut a = Vec::with_capacity(vertices.len() * n_cage);
+                for &v in vertices {
+                    a.extend_from_slice(d.row(v));
                 }
-                match Self::dense(a, &[], rest_cage, options)? {
-                    Some(fit) => Ok(fit),
-                    None => Self::general(
-                        vertex_rows(weights, vertices)?,
-                        Vec::new(),
-                        rest_cage,
-                        options,
-                    ),
-                }
+                let rows = DenseRows::new(vertices.len(), n_cage, a)?;
+                Self::factorize(rows.into(), Vec::new(), rest_cage, options)
             }
             _ => Self::new(
                 vertex_rows(weights, vertices)?,
@@ -302,95 +280,10 @@ impl CageFit {
         }
     }
 
-    /// The dense path from `a = Aᵀ` (cage × constraints): `None` when `G`
-    /// is not numerically positive definite (the general path then names
-    /// the undetermined cage vertices).
-    fn dense(
-        mut a: faer::Mat<f64>,
-        gammas: &[f64],
-        rest_cage: &TriMesh,
-        options: FitOptions,
-    ) -> Result<Option<Self>> {
-        let (n, m) = (a.nrows(), a.ncols());
-        if a.col_iter().any(|c| c.iter().any(|v| !v.is_finite())) {
-            return Err(Error::Invalid(
-                "constraint rows have a non-finite weight".into(),
-            ));
-        }
-        let mut g = faer::Mat::<f64>::zeros(n, n);
-        if gammas.is_empty() {
-            matmul(
-                g.as_mut(),
-                Accum::Replace,
-                a.as_ref(),
-                a.transpose(),
-                1.0,
-                Par::Seq,
-            );
-        } else {
-            let mut scaled = a.clone();
-            for (k, &gk) in gammas.iter().enumerate() {
-                scaled.col_as_slice_mut(k).iter_mut().for_each(|v| *v *= gk);
-            }
-            matmul(
-                g.as_mut(),
-                Accum::Replace,
-                scaled.as_ref(),
-                a.transpose(),
-                1.0,
-                Par::Seq,
-            );
-            a = scaled;
-        }
-        let mut base = vec![0.0; n * 3];
-        if options.alpha > 0.0 {
-            let lap = cage_laplacian(rest_cage, options.laplacian)?;
-            let mut l = faer::Mat::<f64>::zeros(n, n);
-            for i in 0..n {
-                let (cs, vs) = lap.row(i);
-                for (&c, &v) in cs.iter().zip(vs) {
-                    l[(i, c as usize)] += v;
-                }
-            }
-            matmul(
-                g.as_mut(),
-                Accum::Add,
-                l.transpose(),
-                l.as_ref(),
-                options.alpha,
-                Par::Seq,
-            );
-            // base = α Lᵀ L c_rest.
-            let c = faer::MatRef::from_row_major_slice(rest_cage.positions().as_flattened(), n, 3);
-            let delta = &l * c;
-            let b = faer::MatMut::from_row_major_slice_mut(&mut base, n, 3);
-            matmul(
-                b,
-                Accum::Replace,
-                l.transpose(),
-                delta.as_ref(),
-                options.alpha,
-                Par::Seq,
-            );
-        }
-        let max_diag = (0..n).map(|i| g[(i, i)]).fold(0.0f64, f64::max);
-        let Ok(llt) = g.llt(faer::Side::Lower) else {
-            return Ok(None);
-        };
-        let l = llt.L().to_owned();
-        // A pivot this small means G is singular up to rounding.
-        if (0..n).any(|i| !(l[(i, i)].powi(2) > 1e-12 * max_diag)) {
-            return Ok(None);
-        }
-        Ok(Some(CageFit {
-            n_cage: n,
-            n_constraints: m,
-            solver: Solver::Dense { at: a, l, base },
-        }))
-    }
-
-    fn general(
-        rows: SparseRows,
+    /// The problem `γ`-weighted constraint rows + `α` cage Laplacian,
+    /// factorized (targets are given per solve).
+    fn factorize(
+        rows: Rows,
         gammas: Vec<f64>,
         rest_cage: &TriMesh,
         options: FitOptions,
@@ -413,10 +306,8 @@ impl CageFit {
         Ok(CageFit {
             n_cage,
             n_constraints,
-            solver: Solver::General {
-                factorization,
-                delta,
-            },
+            factorization,
+            delta,
         })
     }
 
@@ -437,9 +328,9 @@ impl CageFit {
         Ok(out)
     }
 
-    /// [`CageFit::solve`] into `out` (one per cage vertex); with dense rows
-    /// (CageIK's anchors) it allocates nothing: `out ← α L_Cᵀδ + (ΓA)ᵀ P`,
-    /// then the two triangular solves in place.
+    /// [`CageFit::solve`] into `out` (one per cage vertex): the right-hand
+    /// side `(ΓA)ᵀ P + α L_Cᵀ δ` is formed in `out` and solved there
+    /// ([`Factorization::solve_into`]), the interactive CageIK re-solve.
     pub fn solve_into(&self, targets: &[[f64; 3]], out: &mut [[f64; 3]]) -> Result<()> {
         if targets.len() != self.n_constraints || out.len() != self.n_cage {
             return Err(Error::Invalid(format!(
@@ -456,30 +347,14 @@ impl CageFit {
                 "a target has a non-finite coordinate".into(),
             ));
         }
-        match &self.solver {
-            Solver::Dense { at, l, base } => {
-                let out = out.as_flattened_mut();
-                out.copy_from_slice(base);
-                let mut x = faer::MatMut::from_row_major_slice_mut(out, self.n_cage, 3);
-                let p = faer::MatRef::from_row_major_slice(flat, self.n_constraints, 3);
-                matmul(x.rb_mut(), Accum::Add, at.as_ref(), p, 1.0, Par::Seq);
-                solve_lower_triangular_in_place(l.as_ref(), x.rb_mut(), Par::Seq);
-                solve_upper_triangular_in_place(l.transpose(), x.rb_mut(), Par::Seq);
-                Ok(())
-            }
-            Solver::General {
-                factorization,
-                delta,
-            } => {
-                let x = if delta.is_empty() {
-                    factorization.solve_with(&[flat], &[])?
-                } else {
-                    factorization.solve_with(&[flat, delta], &[])?
-                };
-                out.as_flattened_mut().copy_from_slice(&x);
-                Ok(())
-            }
+        let out = out.as_flattened_mut();
+        if self.delta.is_empty() {
+            self.factorization.solve_into(&[flat], &[], out)?;
+        } else {
+            self.factorization
+                .solve_into(&[flat, &self.delta], &[], out)?;
         }
+        Ok(())
     }
 }
 
@@ -505,36 +380,26 @@ impl CageFit {
     }
 
     /// Cages for `count` target sets, target `k` of set `f` being
-    /// `target(f, k)`. With dense constraint rows, a batch's right-hand
-    /// sides are one product `(ΓA)ᵀ [P_1 … P_B] + α L_Cᵀ δ` and the two
-    /// triangular solves take all `3B` columns together; otherwise each set
-    /// is solved on its own (sparse `AᵀΓP`).
+    /// `target(f, k)`: each batch of `B` sets is one multi-right-hand-side
+    /// solve with `3B` columns (targets `m × 3B`, `δ` repeated `B` times),
+    /// so dense rows cost one product `(ΓA)ᵀ [P_1 … P_B]` and the two
+    /// triangular solves take all `3B` columns together.
     fn solve_batched(
         &self,
         count: usize,
         target: &(dyn Fn(usize, usize) -> [f64; 3] + Sync),
     ) -> Result<Vec<Vec<[f64; 3]>>> {
         let (n, m) = (self.n_cage, self.n_constraints);
-        let Solver::Dense { at, l, base } = &self.solver else {
-            return (0..count)
-                .into_par_iter()
-                .map(|f| {
-                    let t: Vec<[f64; 3]> = (0..m).map(|k| target(f, k)).collect();
-                    self.solve(&t)
-                })
-                .collect();
-        };
         let batches: Vec<usize> = (0..count).step_by(BATCH).collect();
         let parts: Vec<Vec<Vec<[f64; 3]>>> = batches
             .par_iter()
             .map(|&first| {
                 let b = BATCH.min(count - first);
-                // P: m × 3B column-major, column 3f+d = coordinate d of set f.
-                let mut p = vec![0.0; m * 3 * b];
-                for (f, cols) in p.chunks_exact_mut(3 * m).enumerate() {
-                    let (x, rest) = cols.split_at_mut(m);
-                    let (y, z) = rest.split_at_mut(m);
-                    for k in 0..m {
+                let w = 3 * b;
+                // P: m × 3B row-major, column 3f+d = coordinate d of set f.
+                let mut p = vec![0.0; m * w];
+                for f in 0..b {
+                    for (k, row) in p.chunks_exact_mut(w).enumerate() {
                         let t = target(first + f, k);
                         if !(t[0].is_finite() && t[1].is_finite() && t[2].is_finite()) {
                             return Err(Error::Invalid(format!(
@@ -542,23 +407,25 @@ impl CageFit {
                                 first + f
                             )));
                         }
-                        (x[k], y[k], z[k]) = (t[0], t[1], t[2]);
+                        row[3 * f..3 * f + 3].copy_from_slice(&t);
                     }
                 }
-                let p = faer::MatRef::from_column_major_slice(&p, m, 3 * b);
-                // X = base + (ΓA)ᵀ P, then L Lᵀ X = that, all 3B columns.
-                let mut x = faer::Mat::<f64>::from_fn(n, 3 * b, |i, j| base[i * 3 + j % 3]);
-                matmul(x.as_mut(), Accum::Add, at.as_ref(), p, 1.0, Par::Seq);
-                solve_lower_triangular_in_place(l.as_ref(), x.as_mut(), Par::Seq);
-                solve_upper_triangular_in_place(l.transpose(), x.as_mut(), Par::Seq);
+                let mut x = vec![0.0; n * w];
+                if self.delta.is_empty() {
+                    self.factorization.solve_into(&[&p], &[], &mut x)?;
+                } else {
+                    let d: Vec<f64> = self
+                        .delta
+                        .chunks_exact(3)
+                        .flat_map(|di| std::iter::repeat_n(di, b).flatten().copied())
+                        .collect();
+                    self.factorization.solve_into(&[&p, &d], &[], &mut x)?;
+                }
                 Ok((0..b)
                     .map(|f| {
-                        let (cx, cy, cz) = (
-                            x.col_as_slice(3 * f),
-                            x.col_as_slice(3 * f + 1),
-                            x.col_as_slice(3 * f + 2),
-                        );
-                        (0..n).map(|i| [cx[i], cy[i], cz[i]]).collect()
+                        x.chunks_exact(w)
+                            .map(|xi| [xi[3 * f], xi[3 * f + 1], xi[3 * f + 2]])
+                            .collect()
                     })
                     .collect())
             })

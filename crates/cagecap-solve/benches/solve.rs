@@ -3,7 +3,10 @@
 //! exactly, so both sides factor identical matrices.
 //!
 //! - `cage/*`: n = 141 unknown points, 4 000 data rows of 141 dense weights
-//!   (or the top 16 per row), plus a cage Laplacian energy (β = 0.1);
+//!   ([`DenseRows`]) or the top 16 per row (sparse rows), plus a cage
+//!   Laplacian energy (β = 0.1); `resolve_*` re-solve for new targets with
+//!   the factorization kept (`resolve_dense_into`: into a kept buffer, the
+//!   interactive path);
 //! - `harmonic/*`: 7-point grid Laplacian of the ball inscribed in an s³
 //!   grid (s = 60: ≈ 97 000 interior unknowns, the size of crane's
 //!   harmonic-coordinate system at 128 nodes), 141 right-hand sides, by
@@ -13,7 +16,9 @@
 
 use cagecap_solve::grid::{GridLaplacian, grid_laplacian};
 use cagecap_solve::multigrid::{Block, GridOperator, LANES, Multigrid};
-use cagecap_solve::{Energy, Factorization, Method, Problem, SparseCholesky, SparseRows};
+use cagecap_solve::{
+    DenseRows, Energy, Factorization, Method, Problem, Rows, SparseCholesky, SparseRows,
+};
 use criterion::{Criterion, criterion_group, criterion_main};
 use rayon::prelude::*;
 use std::hint::black_box;
@@ -57,13 +62,21 @@ fn laplacian() -> SparseRows {
     SparseRows::from_rows(N, &rows).unwrap()
 }
 
+/// The cage system: with `top`, the data rows are sparse (`top` weights
+/// each); without, the 141 dense weights per row as [`DenseRows`].
 fn cage_problem(top: Option<usize>) -> Problem {
-    let rows: Vec<Vec<(usize, f64)>> = (0..M).map(|k| weights(k, top)).collect();
+    let data: Rows = match top {
+        Some(_) => {
+            let rows: Vec<Vec<(usize, f64)>> = (0..M).map(|k| weights(k, top)).collect();
+            SparseRows::from_rows(N, &rows).unwrap().into()
+        }
+        None => {
+            let values = (0..M).flat_map(|k| weights(k, None).into_iter().map(|e| e.1));
+            DenseRows::new(M, N, values.collect()).unwrap().into()
+        }
+    };
     Problem::new(N, 3)
-        .with_energy(Energy::new(
-            SparseRows::from_rows(N, &rows).unwrap(),
-            targets(0.0),
-        ))
+        .with_energy(Energy::new(data, targets(0.0)))
         .with_energy(Energy::new(laplacian(), vec![0.0; N * 3]).with_weight(0.1))
 }
 
@@ -108,6 +121,14 @@ fn cage(c: &mut Criterion) {
     });
     g.bench_function("resolve_dense_full", |b| {
         b.iter(|| f.solve(black_box(&moved)).unwrap())
+    });
+    let moved_targets: Vec<&[f64]> = moved.energies.iter().map(|e| &e.rhs[..]).collect();
+    let mut x = vec![0.0; N * 3];
+    g.bench_function("resolve_dense_into", |b| {
+        b.iter(|| {
+            f.solve_into(black_box(&moved_targets), &[], &mut x)
+                .unwrap()
+        })
     });
     let f16 = Factorization::new(&top16, Method::Dense).unwrap();
     let mut moved16 = top16.clone();

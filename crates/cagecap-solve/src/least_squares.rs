@@ -3,20 +3,26 @@
 //! §4.3.4 for ICP-like registration), solved through the normal equations
 //! `(Σ_e w_e A_eᵀ Γ_e A_e) X = Σ_e w_e A_eᵀ Γ_e B_e` by Cholesky.
 
-use crate::rows::SparseRows;
+use crate::dense;
+use crate::rows::{DenseRows, Rows};
 use crate::symmetric::{SparseCholesky, SymmetricMatrix, check_finite};
 use crate::{Error, Result};
-use faer::linalg::matmul::triangular::{BlockStructure, matmul};
-use faer::{Accum, Mat, Par};
+use faer::linalg::matmul::matmul;
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
+use faer::reborrow::ReborrowMut;
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-/// One weighted linear energy `w Σ_k γ_k ‖a_k · X − b_k‖²`: sparse rows
-/// `a_k` over the unknowns, their targets `b_k` (one per right-hand side),
-/// per-row weights `γ_k` and one energy weight `w` (the book's α, β).
+/// One weighted linear energy `w Σ_k γ_k ‖a_k · X − b_k‖²`: rows `a_k`
+/// over the unknowns (sparse or dense), their targets `b_k` (one per
+/// right-hand side), per-row weights `γ_k` and one energy weight `w` (the
+/// book's α, β).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Energy {
     /// The rows `A_e`.
-    pub rows: SparseRows,
+    pub rows: Rows,
     /// Targets `B_e`, `nrows × r` row-major.
     pub rhs: Vec<f64>,
     /// Per-row weights `γ_k ≥ 0`; empty means all ones.
@@ -27,9 +33,9 @@ pub struct Energy {
 
 impl Energy {
     /// An energy of weight 1 with unit row weights.
-    pub fn new(rows: SparseRows, rhs: Vec<f64>) -> Self {
+    pub fn new(rows: impl Into<Rows>, rhs: Vec<f64>) -> Self {
         Energy {
-            rows,
+            rows: rows.into(),
             rhs,
             row_weights: Vec::new(),
             weight: 1.0,
@@ -111,10 +117,11 @@ impl Problem {
                 .validate()
                 .map_err(|err| Error::Invalid(format!("energy {i}: {err}")))?;
             let m = e.rows.nrows();
-            if e.rows.ncols != self.n_unknowns {
+            if e.rows.ncols() != self.n_unknowns {
                 return Err(Error::Invalid(format!(
                     "energy {i} has {} columns but the problem has {} unknowns",
-                    e.rows.ncols, self.n_unknowns
+                    e.rows.ncols(),
+                    self.n_unknowns
                 )));
             }
             if e.rhs.len() != m * r {
@@ -201,8 +208,9 @@ pub fn energy_residuals(problem: &Problem, x: &[f64]) -> Vec<f64> {
 pub enum Method {
     /// Dense Cholesky for up to [`DENSE_LIMIT`] free unknowns, sparse above.
     Auto,
-    /// Dense Cholesky (faer `cholesky_in_place`), normal matrix assembled by a
-    /// blocked symmetric rank-k update for dense rows.
+    /// Dense Cholesky (faer `cholesky_in_place`); dense rows assembled by a
+    /// blocked symmetric rank-k update, sparse rows by scattered outer
+    /// products.
     Dense,
     /// Sparse supernodal Cholesky with AMD ordering (faer), symbolic analysis
     /// kept for refactorization.
@@ -233,12 +241,23 @@ struct Columns {
 }
 
 enum Factor {
-    /// Cholesky factor `L`, row-major `n × n` (lower triangle used).
+    /// Cholesky factor `L`, column-major `n_free × n_free`, lower triangle.
     Dense(Vec<f64>),
     Sparse {
         chol: SparseCholesky,
         normal: SymmetricMatrix,
     },
+}
+
+/// An energy the dense path assembles by a rank-k update from dense rows
+/// (given dense, or sparse rows that are mostly filled), kept (shared, not
+/// copied) so that its part of a new right-hand side, `A_eᵀ Γ_e B_e`, is one
+/// matrix product.
+#[derive(Debug, Clone)]
+struct Block {
+    rows: DenseRows,
+    /// The row weight `w γ_k` when it is the same for every row.
+    uniform: Option<f64>,
 }
 
 /// The Cholesky factorization of a problem's normal equations, kept to
@@ -257,16 +276,9 @@ pub struct Factorization {
     /// Per energy: (nrows, nnz) of its rows at factorization.
     shape: Vec<(usize, usize)>,
     factor: Factor,
-    /// Dense path: per energy assembled densely, its scaled transpose, so a
-    /// new right-hand side is one matrix product.
-    dense_at: Vec<Option<DenseRows>>,
-}
-
-/// `S = A_eᵀ Γ_e^½` over the free unknowns (`n_free × nrows_e`,
-/// column-major) and `Γ_e^½`: `A_eᵀ Γ_e B = S (Γ_e^½ B)`.
-struct DenseRows {
-    st: Mat<f64>,
-    sw: Vec<f64>,
+    /// Dense path: per energy, its dense rows when assembled by a rank-k
+    /// update.
+    blocks: Vec<Option<Block>>,
 }
 
 impl std::fmt::Debug for Factorization {
@@ -319,7 +331,7 @@ impl Factorization {
             weights: Vec::new(),
             shape: Vec::new(),
             factor: Factor::Dense(Vec::new()),
-            dense_at: Vec::new(),
+            blocks: Vec::new(),
         };
         this.build(problem, dense, true)?;
         Ok(this)
@@ -360,11 +372,6 @@ impl Factorization {
 
     fn build(&mut self, problem: &Problem, dense: bool, fresh: bool) -> Result<()> {
         let nf = self.free.len();
-        self.columns = problem
-            .energies
-            .iter()
-            .map(|e| self.columns_of(&e.rows, !(dense && dense_rows(e, nf))))
-            .collect();
         self.weights = problem
             .energies
             .iter()
@@ -375,48 +382,42 @@ impl Factorization {
             .iter()
             .map(|e| (e.rows.nrows(), e.rows.nnz()))
             .collect();
-        // Unknowns no weighted nonzero touches.
-        let mut touched = vec![false; nf];
-        for (e, w) in problem.energies.iter().zip(&self.weights) {
-            for k in 0..e.rows.nrows() {
-                if w[k] > 0.0 {
-                    let (cs, vs) = e.rows.row(k);
-                    for (&c, &v) in cs.iter().zip(vs) {
-                        let s = self.slot[c as usize];
-                        if s != u32::MAX && v != 0.0 {
-                            touched[s as usize] = true;
-                        }
-                    }
-                }
-            }
-        }
-        let untouched: Vec<usize> = (0..nf)
-            .filter(|&i| !touched[i])
-            .map(|i| self.free[i])
+        self.blocks = problem
+            .energies
+            .iter()
+            .zip(&self.weights)
+            .map(|(e, w)| if dense { block_of(e, w, nf) } else { None })
             .collect();
-        if !untouched.is_empty() {
-            return Err(Error::Unconstrained {
-                unknowns: untouched,
-            });
+        self.columns = problem
+            .energies
+            .iter()
+            .zip(&self.blocks)
+            .map(|(e, b)| self.columns_of(&e.rows, b.is_none()))
+            .collect();
+        if !dense {
+            self.check_touched(problem)?;
         }
         if nf == 0 {
             self.factor = Factor::Dense(Vec::new());
             return Ok(());
         }
         if dense {
-            let (mut a, dense_at) = self.dense_normal(problem);
-            self.dense_at = dense_at;
-            let diag: Vec<f64> = (0..nf).map(|i| a[(i, i)]).collect();
-            dense_cholesky(&mut a, &diag).map_err(|e| self.name_pivot(e))?;
-            let mut l = vec![0.0; nf * nf];
-            for j in 0..nf {
-                for (i, &v) in a.col_as_slice(j).iter().enumerate().skip(j) {
-                    l[i * nf + j] = v;
-                }
+            let mut g = self.dense_normal(problem);
+            let diag: Vec<f64> = (0..nf).map(|i| g[i * nf + i]).collect();
+            // N_ii = Σ w γ_k a_ki² is zero exactly when no weighted
+            // nonzero touches unknown i.
+            let untouched: Vec<usize> = (0..nf)
+                .filter(|&i| !(diag[i] > 0.0))
+                .map(|i| self.free[i])
+                .collect();
+            if !untouched.is_empty() {
+                return Err(Error::Unconstrained {
+                    unknowns: untouched,
+                });
             }
-            self.factor = Factor::Dense(l);
+            dense_cholesky(&mut g, nf, &diag).map_err(|e| self.name_pivot(e))?;
+            self.factor = Factor::Dense(g);
         } else {
-            self.dense_at.clear();
             let normal = self.sparse_normal(problem);
             let result = match &mut self.factor {
                 Factor::Sparse { chol, normal: old }
@@ -435,6 +436,37 @@ impl Factorization {
         Ok(())
     }
 
+    /// [`Error::Unconstrained`] naming the free unknowns no weighted
+    /// nonzero touches.
+    fn check_touched(&self, problem: &Problem) -> Result<()> {
+        let nf = self.free.len();
+        let mut touched = vec![false; nf];
+        for (e, w) in problem.energies.iter().zip(&self.weights) {
+            for k in 0..e.rows.nrows() {
+                if w[k] > 0.0 {
+                    let (cs, vs) = e.rows.row(k);
+                    for (&c, &v) in cs.iter().zip(vs) {
+                        let s = self.slot[c as usize];
+                        if s != u32::MAX && v != 0.0 {
+                            touched[s as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
+        let untouched: Vec<usize> = (0..nf)
+            .filter(|&i| !touched[i])
+            .map(|i| self.free[i])
+            .collect();
+        if untouched.is_empty() {
+            Ok(())
+        } else {
+            Err(Error::Unconstrained {
+                unknowns: untouched,
+            })
+        }
+    }
+
     fn name_pivot(&self, e: Error) -> Error {
         match e {
             // The normal matrix of non-negative weights is positive
@@ -451,9 +483,17 @@ impl Factorization {
 
     /// The rows' CSC over the free unknowns and their entries on fixed
     /// ones; with `transpose` false only the latter (the energy is assembled
-    /// densely and never read by column).
-    fn columns_of(&self, rows: &SparseRows, transpose: bool) -> Columns {
+    /// as a dense block and never read by column).
+    fn columns_of(&self, rows: &Rows, transpose: bool) -> Columns {
         let nf = self.free.len();
+        if !transpose && nf == self.n_unknowns {
+            return Columns {
+                ptr: vec![0; nf + 1],
+                row: Vec::new(),
+                val: Vec::new(),
+                fixed: Vec::new(),
+            };
+        }
         let mut count = vec![0usize; nf + 1];
         let mut fixed = Vec::new();
         for k in 0..rows.nrows() {
@@ -461,7 +501,9 @@ impl Factorization {
             for (&c, &v) in cs.iter().zip(vs) {
                 let s = self.slot[c as usize];
                 if s == u32::MAX {
-                    fixed.push((k as u32, c, v));
+                    if v != 0.0 {
+                        fixed.push((k as u32, c, v));
+                    }
                 } else {
                     count[s as usize + 1] += 1;
                 }
@@ -503,73 +545,21 @@ impl Factorization {
         }
     }
 
-    /// Dense `N` (lower triangle filled) and, per energy assembled densely,
-    /// `S_e = A_eᵀ Γ_e^½` with `Γ_e^½`. Dense-ish energies ([`dense_rows`]):
-    /// `S` as an `n_free × m` column-major block (one contiguous column per
-    /// row of `A_e`), then the symmetric rank-k update `N += S Sᵀ`, lower
-    /// triangle only (faer matmul, the ~`m n²` flops at BLAS-3 speed).
-    /// Sparse ones: each row's weighted outer product scattered into the
-    /// lower triangle.
-    fn dense_normal(&self, problem: &Problem) -> (Mat<f64>, Vec<Option<DenseRows>>) {
+    /// Dense `N` over the free unknowns, column-major, lower triangle
+    /// filled: dense blocks by [`add_gram`] (`N += A_{e,F}ᵀ Γ_e A_{e,F}`, a
+    /// symmetric rank-k update), sparse rows by [`add_outer_products`].
+    fn dense_normal(&self, problem: &Problem) -> Vec<f64> {
         let nf = self.free.len();
-        let mut a = Mat::<f64>::zeros(nf, nf);
-        let par = if nf >= 512 { Par::rayon(0) } else { Par::Seq };
-        let mut dense_at = Vec::with_capacity(problem.energies.len());
-        for (e, w) in problem.energies.iter().zip(&self.weights) {
-            let m = e.rows.nrows();
-            if dense_rows(e, nf) {
-                let sw: Vec<f64> = w.iter().map(|v| v.sqrt()).collect();
-                let mut st = Mat::<f64>::zeros(nf, m);
-                for k in 0..m {
-                    let (cs, vs) = e.rows.row(k);
-                    let sk = st.col_as_slice_mut(k);
-                    for (&c, &v) in cs.iter().zip(vs) {
-                        let f = self.slot[c as usize];
-                        if f != u32::MAX {
-                            sk[f as usize] += sw[k] * v;
-                        }
-                    }
-                }
-                matmul(
-                    a.as_mut(),
-                    BlockStructure::TriangularLower,
-                    Accum::Add,
-                    st.as_ref(),
-                    BlockStructure::Rectangular,
-                    st.transpose(),
-                    BlockStructure::Rectangular,
-                    1.0,
-                    par,
-                );
-                dense_at.push(Some(DenseRows { st, sw }));
-            } else {
-                let mut idx: Vec<(usize, f64)> = Vec::new();
-                for k in 0..m {
-                    if w[k] == 0.0 {
-                        continue;
-                    }
-                    let (cs, vs) = e.rows.row(k);
-                    idx.clear();
-                    idx.extend(cs.iter().zip(vs).filter_map(|(&c, &v)| {
-                        let f = self.slot[c as usize];
-                        (f != u32::MAX).then_some((f as usize, v))
-                    }));
-                    for &(j, vj) in &idx {
-                        let wv = w[k] * vj;
-                        let col = a.col_as_slice_mut(j);
-                        for &(i, vi) in &idx {
-                            if i >= j {
-                                col[i] += wv * vi;
-                            }
-                        }
-                    }
-                }
-                dense_at.push(None);
+        let mut g = vec![0.0; nf * nf];
+        let free = (nf < self.n_unknowns).then_some(&self.free[..]);
+        for ((e, w), b) in problem.energies.iter().zip(&self.weights).zip(&self.blocks) {
+            match b {
+                Some(b) => add_gram(&mut g, nf, &b.rows, w, b.uniform, free),
+                None => add_outer_products(&mut g, nf, &e.rows, w, &self.slot),
             }
         }
-        (a, dense_at)
+        g
     }
-
     /// Sparse `N` with both triangles, column by column in parallel; each
     /// column is one serial sum in a fixed order, so the result does not
     /// depend on the thread count.
@@ -662,13 +652,24 @@ impl Factorization {
 
     /// [`Factorization::normal_rhs`] from targets given per energy
     /// (`nrows_e × r` row-major each) and fixed values, without a
-    /// [`Problem`]: what per-frame solves in parallel call.
+    /// [`Problem`]: what per-frame solves in parallel call. The number of
+    /// right-hand sides `r` may differ from the problem's (e.g. `3B` for a
+    /// batch of `B` frames); it is read from the targets, and every energy
+    /// and fixed value must agree on it.
     pub fn normal_rhs_with(
         &self,
         targets: &[&[f64]],
         fixed: &[(usize, Vec<f64>)],
     ) -> Result<Vec<f64>> {
-        let r = self.n_rhs;
+        let r = self.rhs_width(targets)?;
+        let mut out = vec![0.0; self.free.len() * r];
+        self.normal_rhs_into(targets, fixed, r, &mut out)?;
+        Ok(out)
+    }
+
+    /// The number of right-hand sides of `targets`, checked against every
+    /// energy's row count, and the targets checked finite.
+    fn rhs_width(&self, targets: &[&[f64]]) -> Result<usize> {
         if targets.len() != self.columns.len() {
             return Err(Error::Invalid(format!(
                 "{} target arrays for {} energies",
@@ -676,6 +677,11 @@ impl Factorization {
                 self.columns.len()
             )));
         }
+        let r = targets
+            .iter()
+            .zip(&self.shape)
+            .find(|(_, s)| s.0 > 0)
+            .map_or(self.n_rhs, |(t, s)| (t.len() / s.0).max(1));
         for (i, (t, s)) in targets.iter().zip(&self.shape).enumerate() {
             if t.len() != s.0 * r {
                 return Err(Error::Invalid(format!(
@@ -692,25 +698,41 @@ impl Factorization {
                 )));
             }
         }
+        Ok(r)
+    }
+
+    /// Writes the normal right-hand side for `r` right-hand sides into
+    /// `out` (`n_free × r` row-major); targets checked by [`Self::rhs_width`].
+    fn normal_rhs_into(
+        &self,
+        targets: &[&[f64]],
+        fixed: &[(usize, Vec<f64>)],
+        r: usize,
+        out: &mut [f64],
+    ) -> Result<()> {
         if fixed.len() != self.n_unknowns - self.free.len() {
             return Err(Error::PatternChanged);
         }
+        let any_fixed_entries = self.columns.iter().any(|c| !c.fixed.is_empty());
         let mut fixed_value = vec![
             0.0;
-            if self.columns.iter().any(|c| !c.fixed.is_empty()) {
+            if any_fixed_entries {
                 self.n_unknowns * r
             } else {
                 0
             }
         ];
         for (u, v) in fixed {
-            if self.slot.get(*u) != Some(&u32::MAX)
-                || v.len() != r
-                || v.iter().any(|x| !x.is_finite())
-            {
+            if self.slot.get(*u) != Some(&u32::MAX) || v.len() != r {
                 return Err(Error::PatternChanged);
             }
-            if !fixed_value.is_empty() {
+            if let Some(p) = v.iter().position(|x| !x.is_finite()) {
+                return Err(Error::NonFinite(format!(
+                    "fixed unknown {u} value {p} is {}",
+                    v[p]
+                )));
+            }
+            if any_fixed_entries {
                 fixed_value[u * r..(u + 1) * r].copy_from_slice(v);
             }
         }
@@ -732,16 +754,14 @@ impl Factorization {
             })
             .collect();
         let nf = self.free.len();
-        let mut out = vec![0.0; nf * r];
-        let dense_at = |e: usize| self.dense_at.get(e).and_then(|d| d.as_ref());
+        out.fill(0.0);
         let fill = |j: usize, o: &mut [f64]| {
-            for (e, ((t, cs), (w, cb))) in targets
+            for ((t, cs), ((w, cb), blk)) in targets
                 .iter()
                 .zip(&self.columns)
-                .zip(self.weights.iter().zip(&corrected))
-                .enumerate()
+                .zip(self.weights.iter().zip(&corrected).zip(&self.blocks))
             {
-                if dense_at(e).is_some() {
+                if blk.is_some() {
                     continue;
                 }
                 let b = cb.as_deref().unwrap_or(t);
@@ -758,9 +778,9 @@ impl Factorization {
         let work: usize = self
             .columns
             .iter()
-            .enumerate()
-            .filter(|(e, _)| dense_at(*e).is_none())
-            .map(|(_, c)| c.row.len())
+            .zip(&self.blocks)
+            .filter(|(_, b)| b.is_none())
+            .map(|(c, _)| c.row.len())
             .sum::<usize>()
             * r;
         if work > 200_000 {
@@ -773,31 +793,61 @@ impl Factorization {
                 fill(j, o);
             }
         }
-        // Densely assembled energies: out += (A_eᵀ Γ_e) B_e, one product.
-        for (e, (t, cb)) in targets.iter().zip(&corrected).enumerate() {
-            if let Some(d) = dense_at(e) {
-                let b = cb.as_deref().unwrap_or(t);
-                let m = d.st.ncols();
-                let scaled: Vec<f64> = b
-                    .chunks_exact(r)
-                    .zip(&d.sw)
-                    .flat_map(|(bk, &s)| bk.iter().map(move |v| s * v))
-                    .collect();
-                faer::linalg::matmul::matmul(
-                    faer::MatMut::from_row_major_slice_mut(&mut out, nf, r),
+        // Dense blocks: out += A_{e,F}ᵀ (Γ_e B_e), one product each.
+        for ((t, cb), (blk, w)) in targets
+            .iter()
+            .zip(&corrected)
+            .zip(self.blocks.iter().zip(&self.weights))
+        {
+            let Some(blk) = blk else { continue };
+            let b = cb.as_deref().unwrap_or(t);
+            let (m, n) = (blk.rows.nrows(), blk.rows.ncols());
+            let scaled: Vec<f64>;
+            let (b, alpha) = match blk.uniform {
+                Some(u) => (b, u),
+                None => {
+                    scaled = b
+                        .chunks_exact(r)
+                        .zip(w)
+                        .flat_map(|(bk, &g)| bk.iter().map(move |v| g * v))
+                        .collect();
+                    (&scaled[..], 1.0)
+                }
+            };
+            let at = MatRef::from_column_major_slice(blk.rows.values(), n, m);
+            let bm = MatRef::from_row_major_slice(b, m, r);
+            if nf == n {
+                matmul(
+                    MatMut::from_row_major_slice_mut(out, nf, r),
                     Accum::Add,
-                    d.st.as_ref(),
-                    faer::MatRef::from_row_major_slice(&scaled, m, r),
-                    1.0,
+                    at,
+                    bm,
+                    alpha,
                     Par::Seq,
                 );
+            } else {
+                let mut all = vec![0.0; n * r];
+                matmul(
+                    MatMut::from_row_major_slice_mut(&mut all, n, r),
+                    Accum::Replace,
+                    at,
+                    bm,
+                    alpha,
+                    Par::Seq,
+                );
+                for (o, &u) in out.chunks_exact_mut(r).zip(&self.free) {
+                    for (x, y) in o.iter_mut().zip(&all[u * r..(u + 1) * r]) {
+                        *x += y;
+                    }
+                }
             }
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Solves the normal equations in place for a right-hand side over the
-    /// free unknowns (`n_free × r` row-major): the two triangular solves.
+    /// free unknowns (`n_free × r` row-major, any `r`): the two triangular
+    /// solves.
     pub fn solve_normal_in_place(&self, rhs: &mut [f64]) -> Result<()> {
         let nf = self.free.len();
         let r = rhs.len() / nf.max(1);
@@ -845,110 +895,191 @@ impl Factorization {
     /// their values) with `problem`'s current targets and fixed values and
     /// the weights of the last (re)factorization.
     pub fn solve(&self, problem: &Problem) -> Result<Vec<f64>> {
-        let y = self.normal_rhs(problem)?;
-        self.finish_solve(y, &problem.fixed)
+        if problem.energies.len() != self.columns.len() || problem.n_rhs != self.n_rhs {
+            return Err(Error::PatternChanged);
+        }
+        let targets: Vec<&[f64]> = problem.energies.iter().map(|e| &e.rhs[..]).collect();
+        self.solve_with(&targets, &problem.fixed)
     }
 
     /// [`Factorization::solve`] from targets per energy and fixed values,
-    /// without a [`Problem`] (see [`Factorization::normal_rhs_with`]).
+    /// without a [`Problem`] (see [`Factorization::normal_rhs_with`] for
+    /// the number of right-hand sides).
     pub fn solve_with(&self, targets: &[&[f64]], fixed: &[(usize, Vec<f64>)]) -> Result<Vec<f64>> {
-        let y = self.normal_rhs_with(targets, fixed)?;
-        self.finish_solve(y, fixed)
-    }
-
-    fn finish_solve(&self, mut y: Vec<f64>, fixed: &[(usize, Vec<f64>)]) -> Result<Vec<f64>> {
-        let r = self.n_rhs;
-        self.solve_normal_in_place(&mut y)?;
+        let r = self.rhs_width(targets)?;
         let mut x = vec![0.0; self.n_unknowns * r];
-        for (i, &u) in self.free.iter().enumerate() {
-            x[u * r..(u + 1) * r].copy_from_slice(&y[i * r..(i + 1) * r]);
-        }
-        for (u, v) in fixed {
-            x[u * r..(u + 1) * r].copy_from_slice(v);
-        }
+        self.solve_checked_into(targets, fixed, r, &mut x)?;
         Ok(x)
     }
+
+    /// [`Factorization::solve_with`] into `out` (`n_unknowns × r`
+    /// row-major). Without fixed unknowns the right-hand side is formed and
+    /// solved in `out` itself: an interactive re-solve (CageIK, §2.3.5)
+    /// allocates only the triangular solves' small scratch.
+    pub fn solve_into(
+        &self,
+        targets: &[&[f64]],
+        fixed: &[(usize, Vec<f64>)],
+        out: &mut [f64],
+    ) -> Result<()> {
+        let r = self.rhs_width(targets)?;
+        if out.len() != self.n_unknowns * r {
+            return Err(Error::Invalid(format!(
+                "output has {} values, expected {} unknowns × {r}",
+                out.len(),
+                self.n_unknowns
+            )));
+        }
+        self.solve_checked_into(targets, fixed, r, out)
+    }
+
+    fn solve_checked_into(
+        &self,
+        targets: &[&[f64]],
+        fixed: &[(usize, Vec<f64>)],
+        r: usize,
+        out: &mut [f64],
+    ) -> Result<()> {
+        let nf = self.free.len();
+        if nf == self.n_unknowns {
+            self.normal_rhs_into(targets, fixed, r, out)?;
+            return self.solve_normal_in_place(out);
+        }
+        let mut y = vec![0.0; nf * r];
+        self.normal_rhs_into(targets, fixed, r, &mut y)?;
+        self.solve_normal_in_place(&mut y)?;
+        for (i, &u) in self.free.iter().enumerate() {
+            out[u * r..(u + 1) * r].copy_from_slice(&y[i * r..(i + 1) * r]);
+        }
+        for (u, v) in fixed {
+            out[u * r..(u + 1) * r].copy_from_slice(v);
+        }
+        Ok(())
+    }
 }
 
-/// Whether the dense path assembles energy `e` by a rank-k update (at
-/// least 64 rows, a quarter of the entries over `nf` unknowns filled).
-fn dense_rows(e: &Energy, nf: usize) -> bool {
-    e.rows.nrows() >= 64 && e.rows.nnz() * 4 >= e.rows.nrows() * nf
+/// The dense block of energy `e` on the dense path: dense rows as they are,
+/// sparse rows when they have at least 64 rows with a quarter of the
+/// entries over `nf` unknowns filled (densified once; below that, scattered
+/// outer products cost less than the rank-k update over zeros).
+fn block_of(e: &Energy, w: &[f64], nf: usize) -> Option<Block> {
+    let rows = match &e.rows {
+        Rows::Dense(d) => d.clone(),
+        Rows::Sparse(s) if s.nrows() >= 64 && s.nnz() * 4 >= s.nrows() * nf => {
+            DenseRows::from_sparse(s)
+        }
+        Rows::Sparse(_) => return None,
+    };
+    let uniform = match w.first() {
+        Some(&w0) if w.iter().all(|&x| x == w0) => Some(w0),
+        Some(_) => None,
+        None => Some(0.0),
+    };
+    Some(Block { rows, uniform })
 }
 
-/// `x = (L Lᵀ)⁻¹ b` for `L` row-major `n × n` lower triangular and `b`
-/// (`n × r` row-major, overwritten): forward substitution by rows (dot
-/// products along a row of `L`), back substitution by columns of `Lᵀ`
-/// (axpys along the same rows), each right-hand side contiguous.
-fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
-    // Right-hand sides as contiguous columns; each row of L is read once per
-    // substitution for all of them (it stays in L1 while they use it).
-    let mut y = vec![0.0; n * r];
-    for i in 0..n {
-        for c in 0..r {
-            y[c * n + i] = b[i * r + c];
+/// `N += A_Fᵀ Γ A_F` (lower triangle of the column-major `nf × nf` `g`) for
+/// dense rows `a` (`m × n`) with row weights `w` (`uniform` when all equal),
+/// `free` the kept columns (`None`: all), by [`dense::syrk_lower`]. With
+/// every column kept the rows are read where they are stored; with fixed
+/// unknowns, from a copy restricted to the free columns.
+fn add_gram(
+    g: &mut [f64],
+    nf: usize,
+    a: &DenseRows,
+    w: &[f64],
+    uniform: Option<f64>,
+    free: Option<&[usize]>,
+) {
+    let m = a.nrows();
+    let w = if uniform.is_some() { None } else { Some(w) };
+    let u = uniform.unwrap_or(0.0);
+    match free {
+        None => dense::syrk_lower(g, nf, m, &|k| a.row(k).1, w, u),
+        Some(free) => {
+            let sub: Vec<f64> = (0..m)
+                .flat_map(|k| {
+                    let r = a.row(k).1;
+                    free.iter().map(move |&j| r[j])
+                })
+                .collect();
+            dense::syrk_lower(g, nf, m, &|k| &sub[k * nf..(k + 1) * nf], w, u);
         }
     }
-    for i in 0..n {
-        let row = &l[i * n..i * n + i];
-        let d = l[i * n + i];
-        for c in 0..r {
-            let yc = &mut y[c * n..(c + 1) * n];
-            let s = dot(row, &yc[..i]);
-            yc[i] = (yc[i] - s) / d;
+}
+
+/// `N += Σ_k w_k a_k a_kᵀ` (lower triangle of the column-major `nf × nf`
+/// `g`) for sparse rows, each row's outer product scattered: its entries on
+/// free unknowns sorted (duplicates merged), then for each entry `j` the
+/// entries `i ≥ j` added to column `j` — `nnz_k (nnz_k + 1) / 2` updates per
+/// row.
+fn add_outer_products(g: &mut [f64], nf: usize, rows: &Rows, w: &[f64], slot: &[u32]) {
+    let mut idx: Vec<(u32, f64)> = Vec::new();
+    for (k, &wk) in w.iter().enumerate() {
+        if wk == 0.0 {
+            continue;
         }
-    }
-    for i in (0..n).rev() {
-        let row = &l[i * n..i * n + i];
-        let d = l[i * n + i];
-        for c in 0..r {
-            let yc = &mut y[c * n..(c + 1) * n];
-            let xi = yc[i] / d;
-            yc[i] = xi;
-            for (v, &lik) in yc[..i].iter_mut().zip(row) {
-                *v -= lik * xi;
+        let (cs, vs) = rows.row(k);
+        idx.clear();
+        idx.extend(cs.iter().zip(vs).filter_map(|(&c, &v)| {
+            let f = slot[c as usize];
+            (f != u32::MAX && v != 0.0).then_some((f, v))
+        }));
+        if idx.windows(2).any(|p| p[0].0 >= p[1].0) {
+            idx.sort_unstable_by_key(|e| e.0);
+            idx.dedup_by(|b, a| {
+                let same = a.0 == b.0;
+                if same {
+                    a.1 += b.1;
+                }
+                same
+            });
+        }
+        for (a, &(j, vj)) in idx.iter().enumerate() {
+            let s = wk * vj;
+            let col = &mut g[j as usize * nf..(j as usize + 1) * nf];
+            for &(i, vi) in &idx[a..] {
+                col[i as usize] += s * vi;
             }
         }
     }
-    for i in 0..n {
-        for c in 0..r {
-            b[i * r + c] = y[c * n + i];
-        }
-    }
 }
 
-/// `Σ a_i b_i` with eight independent partial sums (vectorizes).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
+/// `x = (L Lᵀ)⁻¹ b` for `L` column-major `n × n` lower triangular and `b`
+/// (`n × r` row-major, overwritten). Few right-hand sides: each as a
+/// contiguous column, forward substitution by axpys down the columns of
+/// `L`, back substitution by dot products along them (each column of `L`
+/// read once per substitution for all right-hand sides). Many (a batch of
+/// frames): faer's blocked triangular solves.
+fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
+    let mut y = vec![0.0; n * r];
+    crate::symmetric::transpose(b, n, r, &mut y);
+    if r > 8 {
+        let lm = MatRef::from_column_major_slice(l, n, n);
+        let mut ym = MatMut::from_column_major_slice_mut(&mut y, n, r);
+        solve_lower_triangular_in_place(lm, ym.rb_mut(), Par::Seq);
+        solve_upper_triangular_in_place(lm.transpose(), ym, Par::Seq);
+    } else {
+        dense::llt_solve_columns(l, n, &mut y);
     }
-    let mut s = acc.iter().sum::<f64>();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
+    crate::symmetric::transpose(&y, r, n, b);
 }
 
-/// In-place dense Cholesky of the lower triangle of `a`; a pivot that is
-/// non-positive is [`Error::NotPositiveDefinite`], one that is positive but
-/// negligible against its diagonal (rank deficiency hidden by rounding) is
-/// [`Error::Singular`]. Indices are positions in `a`.
-fn dense_cholesky(a: &mut Mat<f64>, diag: &[f64]) -> Result<()> {
+/// In-place dense Cholesky of the lower triangle of the column-major
+/// `n × n` `g`; a pivot that is non-positive is
+/// [`Error::NotPositiveDefinite`], one that is positive but negligible
+/// against its diagonal (rank deficiency hidden by rounding) is
+/// [`Error::Singular`]. Indices are positions in `g`.
+fn dense_cholesky(g: &mut [f64], n: usize, diag: &[f64]) -> Result<()> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     use faer::linalg::cholesky::llt::factor::{
         LltError, cholesky_in_place, cholesky_in_place_scratch,
     };
-    let n = a.nrows();
     let par = if n >= 512 { Par::rayon(0) } else { Par::Seq };
     let mut mem = MemBuffer::try_new(cholesky_in_place_scratch::<f64>(n, par, Default::default()))
         .map_err(|_| Error::OutOfMemory)?;
     cholesky_in_place(
-        a.as_mut(),
+        MatMut::from_column_major_slice_mut(g, n, n),
         Default::default(),
         par,
         MemStack::new(&mut mem),
@@ -967,7 +1098,7 @@ fn dense_cholesky(a: &mut Mat<f64>, diag: &[f64]) -> Result<()> {
     })?;
     let tol = 64.0 * n as f64 * f64::EPSILON;
     for i in 0..n {
-        let p = a[(i, i)];
+        let p = g[i * n + i];
         if p * p <= tol * diag[i] {
             return Err(Error::Singular { unknown: Some(i) });
         }

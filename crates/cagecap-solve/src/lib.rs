@@ -3,8 +3,9 @@
 //! Stacked weighted linear least squares, the book's `min Σ_e w_e ‖A_e X − B_e‖²`
 //! (Savoye 2014, §2.3.4, §3.3.3, §4.3.4), over faer.
 //!
-//! - [`Problem`] of [`Energy`]s (sparse rows [`SparseRows`], targets, per-row
-//!   weights γ, energy weight w) and fixed unknowns (eliminated exactly);
+//! - [`Problem`] of [`Energy`]s ([`Rows`]: sparse [`SparseRows`] or dense
+//!   [`DenseRows`]; targets, per-row weights γ, energy weight w) and fixed
+//!   unknowns (eliminated exactly);
 //! - [`factorize`] / [`Factorization`]: Cholesky of the normal equations,
 //!   dense for cage-sized systems (blocked rank-k assembly), sparse with a
 //!   kept symbolic analysis otherwise; [`Factorization::refactorize`] when
@@ -21,6 +22,7 @@
 //! Diagnostics: [`Error::Unconstrained`] names unknowns no energy touches,
 //! [`Error::Singular`] a rank-deficient stack; no solve returns NaN.
 
+mod dense;
 mod error;
 pub mod grid;
 pub mod iterative;
@@ -33,5 +35,5 @@ pub use error::{Error, Result};
 pub use least_squares::{
     DENSE_LIMIT, Energy, Factorization, Method, Problem, energy_residuals, factorize,
 };
-pub use rows::SparseRows;
+pub use rows::{DenseRows, Rows, SparseRows};
 pub use symmetric::{SparseCholesky, SymmetricMatrix};

@@ -1,6 +1,9 @@
-//! Sparse rows (CSR) of an energy's matrix `A_e`.
+//! The rows of an energy's matrix `A_e`: sparse (CSR, [`SparseRows`]) or
+//! dense ([`DenseRows`], cage weights of every constrained point), both
+//! behind [`Rows`].
 
 use crate::{Error, Result};
+use std::sync::Arc;
 
 /// A sparse matrix stored by rows (CSR): row `i` holds the entries
 /// `cols[offsets[i]..offsets[i+1]]` with values `vals[...]`.
@@ -153,5 +156,175 @@ impl SparseRows {
             )));
         }
         Ok(())
+    }
+}
+
+/// Rows stored densely: a row-major `nrows × ncols` matrix (row `k` is
+/// `values[k·ncols..(k+1)·ncols]`), e.g. the dense generalized barycentric
+/// weights of every constrained template vertex (§3.3.3).
+///
+/// The values are shared: cloning is cheap, and a [`crate::Factorization`]
+/// keeps a clone to form `AᵀΓB` for new targets without copying `A`. The
+/// row-major storage is the column-major `Aᵀ`, so the normal matrix is one
+/// symmetric rank-k update `AᵀΓA` straight from it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseRows {
+    nrows: usize,
+    ncols: usize,
+    values: Arc<Vec<f64>>,
+    /// `0..ncols`, the column list of every row (see [`DenseRows::row`]).
+    iota: Arc<Vec<u32>>,
+}
+
+impl DenseRows {
+    /// Checked constructor: `values.len() == nrows · ncols`, all finite,
+    /// `ncols` fits a `u32` column index.
+    pub fn new(nrows: usize, ncols: usize, values: Vec<f64>) -> Result<Self> {
+        if Some(values.len()) != nrows.checked_mul(ncols) {
+            return Err(Error::Invalid(format!(
+                "dense rows have {} values, expected {nrows} × {ncols}",
+                values.len()
+            )));
+        }
+        if ncols > u32::MAX as usize {
+            return Err(Error::Invalid(format!("{ncols} columns are too many")));
+        }
+        if let Some(p) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite(format!(
+                "row {} column {} is {}",
+                p / ncols.max(1),
+                p % ncols.max(1),
+                values[p]
+            )));
+        }
+        Ok(DenseRows {
+            nrows,
+            ncols,
+            values: Arc::new(values),
+            iota: Arc::new((0..ncols as u32).collect()),
+        })
+    }
+
+    /// The dense form of sparse rows (duplicates added up).
+    pub fn from_sparse(rows: &SparseRows) -> Self {
+        let (m, n) = (rows.nrows(), rows.ncols);
+        let mut values = vec![0.0; m * n];
+        for (k, dst) in values.chunks_exact_mut(n.max(1)).enumerate().take(m) {
+            let (cs, vs) = rows.row(k);
+            for (&c, &v) in cs.iter().zip(vs) {
+                dst[c as usize] += v;
+            }
+        }
+        DenseRows {
+            nrows: m,
+            ncols: n,
+            values: Arc::new(values),
+            iota: Arc::new((0..n as u32).collect()),
+        }
+    }
+
+    /// Number of rows.
+    pub fn nrows(&self) -> usize {
+        self.nrows
+    }
+
+    /// Number of columns (unknowns).
+    pub fn ncols(&self) -> usize {
+        self.ncols
+    }
+
+    /// The row-major values.
+    pub fn values(&self) -> &[f64] {
+        &self.values
+    }
+
+    /// Row `i` in the sparse form: columns `0..ncols` and its values.
+    pub fn row(&self, i: usize) -> (&[u32], &[f64]) {
+        let n = self.ncols;
+        (&self.iota, &self.values[i * n..(i + 1) * n])
+    }
+}
+
+/// The rows `A_e` of an energy, sparse or dense.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Rows {
+    /// Sparse rows (CSR).
+    Sparse(SparseRows),
+    /// Dense rows (row-major).
+    Dense(DenseRows),
+}
+
+impl From<SparseRows> for Rows {
+    fn from(r: SparseRows) -> Self {
+        Rows::Sparse(r)
+    }
+}
+
+impl From<DenseRows> for Rows {
+    fn from(r: DenseRows) -> Self {
+        Rows::Dense(r)
+    }
+}
+
+impl Rows {
+    /// Number of columns (unknowns).
+    pub fn ncols(&self) -> usize {
+        match self {
+            Rows::Sparse(s) => s.ncols,
+            Rows::Dense(d) => d.ncols,
+        }
+    }
+
+    /// Number of rows.
+    pub fn nrows(&self) -> usize {
+        match self {
+            Rows::Sparse(s) => s.nrows(),
+            Rows::Dense(d) => d.nrows,
+        }
+    }
+
+    /// Number of stored entries (`nrows · ncols` when dense).
+    pub fn nnz(&self) -> usize {
+        match self {
+            Rows::Sparse(s) => s.nnz(),
+            Rows::Dense(d) => d.values.len(),
+        }
+    }
+
+    /// Columns and values of row `i`.
+    pub fn row(&self, i: usize) -> (&[u32], &[f64]) {
+        match self {
+            Rows::Sparse(s) => s.row(i),
+            Rows::Dense(d) => d.row(i),
+        }
+    }
+
+    /// `out = A x` for `x` of `ncols × r` and `out` of `nrows × r`, both
+    /// row-major.
+    pub fn mul(&self, x: &[f64], r: usize, out: &mut [f64]) {
+        match self {
+            Rows::Sparse(s) => s.mul(x, r, out),
+            Rows::Dense(d) => {
+                assert_eq!(x.len(), d.ncols * r, "x has the wrong size");
+                assert_eq!(out.len(), d.nrows * r, "out has the wrong size");
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_row_major_slice_mut(out, d.nrows, r),
+                    faer::Accum::Replace,
+                    faer::MatRef::from_row_major_slice(&d.values, d.nrows, d.ncols),
+                    faer::MatRef::from_row_major_slice(x, d.ncols, r),
+                    1.0,
+                    faer::Par::Seq,
+                );
+            }
+        }
+    }
+
+    /// Checks the invariants ([`SparseRows::validate`]; dense rows are
+    /// checked at construction and immutable).
+    pub fn validate(&self) -> Result<()> {
+        match self {
+            Rows::Sparse(s) => s.validate(),
+            Rows::Dense(_) => Ok(()),
+        }
     }
 }

@@ -228,3 +228,81 @@ fn residuals_are_per_energy_and_minimal_at_the_solution() {
         assert!(energy_residuals(&p, &y).iter().sum::<f64>() > total);
     }
 }
+
+#[test]
+fn dense_rows_match_their_sparse_form_and_qr() {
+    // 2 500 dense rows over 37 unknowns: several packed chunks and two
+    // independent partial sums of the rank-k update, a width that is not a
+    // multiple of the register tile; uniform and per-row weights, with and
+    // without a fixed unknown.
+    use cagecap_solve::DenseRows;
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    let (n, m) = (37, 2500);
+    let dense: Vec<f64> = (0..m * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let rhs: Vec<f64> = (0..m * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let g: Vec<f64> = (0..m).map(|_| rng.random_range(0.1..2.0)).collect();
+    let rows = DenseRows::new(m, n, dense.clone()).unwrap();
+    let sparse = SparseRows::from_dense(m, n, &dense).unwrap();
+    for (weights, fixed) in [(false, false), (true, false), (false, true), (true, true)] {
+        let make = |r: cagecap_solve::Rows| {
+            let mut e = Energy::new(r, rhs.clone()).with_weight(0.7);
+            if weights {
+                e = e.with_row_weights(g.clone());
+            }
+            let mut p = Problem::new(n, 3).with_energy(e);
+            if fixed {
+                p = p.with_fixed(30, vec![0.5, -0.25, 1.0]);
+            }
+            p
+        };
+        let p = make(rows.clone().into());
+        let reference = qr_reference(&make(sparse.clone().into()));
+        for method in [Method::Dense, Method::Sparse] {
+            let x = Factorization::new(&p, method).unwrap().solve(&p).unwrap();
+            assert!(
+                rel_diff(&x, &reference) < 1e-9,
+                "{method:?} weights {weights} fixed {fixed}: {}",
+                rel_diff(&x, &reference)
+            );
+        }
+    }
+}
+
+#[test]
+fn batched_right_hand_sides_and_solve_into_match_single_solves() {
+    // Two target sets side by side (6 columns, as a batch of two frames)
+    // give each set's own solution; `solve_into` writes the same numbers.
+    for method in [Method::Dense, Method::Sparse] {
+        let p = random_problem(31, 50, 90, 4, 3, 0);
+        let f = Factorization::new(&p, method).unwrap();
+        let mut q = p.clone();
+        for v in q.energies[0].rhs.iter_mut() {
+            *v = 1.0 - 2.0 * *v;
+        }
+        let (xp, xq) = (f.solve(&p).unwrap(), f.solve(&q).unwrap());
+        let side_by_side: Vec<Vec<f64>> = p
+            .energies
+            .iter()
+            .zip(&q.energies)
+            .map(|(a, b)| {
+                a.rhs
+                    .chunks_exact(3)
+                    .zip(b.rhs.chunks_exact(3))
+                    .flat_map(|(x, y)| x.iter().chain(y).copied())
+                    .collect()
+            })
+            .collect();
+        let targets: Vec<&[f64]> = side_by_side.iter().map(|t| &t[..]).collect();
+        let both = f.solve_with(&targets, &[]).unwrap();
+        for i in 0..50 {
+            assert!(rel_diff(&both[i * 6..i * 6 + 3], &xp[i * 3..i * 3 + 3]) < 1e-12);
+            assert!(rel_diff(&both[i * 6 + 3..i * 6 + 6], &xq[i * 3..i * 3 + 3]) < 1e-12);
+        }
+        let mut out = vec![0.0; 50 * 3];
+        let t: Vec<&[f64]> = p.energies.iter().map(|e| &e.rhs[..]).collect();
+        f.solve_into(&t, &[], &mut out).unwrap();
+        assert_eq!(out, xp);
+        assert!(f.solve_into(&t, &[], &mut out[..10]).is_err());
+    }
+}
