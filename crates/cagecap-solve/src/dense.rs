@@ -1,124 +1,102 @@
 //! Dense kernels of the cage-sized path: the symmetric rank-k update that
-//! forms a normal matrix from dense rows, and the triangular solves of its
-//! Cholesky factor for a few right-hand sides. Each is one
-//! `#[inline(always)]` kernel compiled for AVX-512F, for AVX2 + FMA, and
-//! for the baseline, picked at run time.
+//! forms a normal matrix from dense rows (blocked over faer's GEMM), and
+//! the triangular solves of its Cholesky factor for a few right-hand sides
+//! (one `#[inline(always)]` kernel compiled for AVX-512F, for AVX2 + FMA,
+//! and for the baseline, picked at run time).
 
+use faer::linalg::matmul::matmul;
+use faer::reborrow::ReborrowMut;
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-/// Register tile of [`syrk_lower`]: `MR` rows (two AVX-512 vectors) by
-/// `NR` columns, 16 accumulators.
-const MR: usize = 16;
-const NR: usize = 8;
-/// Rows per packed chunk (`KC × ⌈n/16⌉·16` doubles: L2-sized for cages).
+/// Rows per weighted chunk of [`syrk_lower`] (`KC × n` doubles, L2-sized
+/// for cages).
 const KC: usize = 256;
 /// Rows per independent partial sum (a fixed split, so the sum order and
 /// the result do not depend on the thread count).
 const PART: usize = 2048;
+/// Column panel width of [`panels`].
+const PANEL: usize = 48;
 
 /// `G += Σ_k w_k a_k a_kᵀ` on the lower triangle of the column-major
-/// `n × n` `g`, for rows `a_k = row(k)` (`m` of them, `n` values each,
+/// `n × n` `g`, for the rows `a_k` = columns of `s` (`n × m`, i.e. `Aᵀ`
 /// already restricted to the unknowns of `g`) and weights `w` (`None`: all
 /// `uniform`).
 ///
-/// A blocked SYRK: rows are packed by chunks of [`KC`] as `√w_k a_k` into a
-/// zero-padded buffer, and every `16 × 8` tile on or below the diagonal
-/// accumulates its chunk in registers (`Σ_k a_k[i0..i0+16] a_k[j0..j0+8]ᵀ`:
-/// two vector loads, eight broadcasts, sixteen FMAs per row). Parts of
+/// A blocked SYRK: with uniform weights straight from `s`, else by chunks
+/// of [`KC`] rows copied as `√w_k a_k`; each block goes through
+/// [`panels`] (rectangular GEMMs on the lower trapezoids only). Parts of
 /// [`PART`] rows run in parallel into their own sums, added in order.
-pub(crate) fn syrk_lower<'a>(
+pub(crate) fn syrk_lower(
     g: &mut [f64],
     n: usize,
-    m: usize,
-    row: &(dyn Fn(usize) -> &'a [f64] + Sync),
+    s: MatRef<'_, f64>,
     w: Option<&[f64]>,
     uniform: f64,
 ) {
+    let m = s.ncols();
     if n == 0 || m == 0 {
         return;
     }
-    let np = n.div_ceil(MR) * MR;
-    let parts: Vec<Vec<f64>> = (0..m.div_ceil(PART))
-        .into_par_iter()
-        .map(|p| {
-            let (k0, k1) = (p * PART, ((p + 1) * PART).min(m));
-            let mut acc = vec![0.0; np * np];
-            let mut buf = vec![0.0; KC.min(k1 - k0) * np];
+    let part = |k0: usize, k1: usize, acc: &mut [f64]| match w {
+        None => panels(acc, n, s.subcols(k0, k1 - k0), uniform),
+        Some(w) => {
+            let mut buf = vec![0.0; KC.min(k1 - k0) * n];
             for c0 in (k0..k1).step_by(KC) {
                 let kc = KC.min(k1 - c0);
-                for (k, dst) in (c0..c0 + kc).zip(buf.chunks_exact_mut(np)) {
-                    let s = w.map_or(uniform, |w| w[k]).sqrt();
-                    for (d, &v) in dst.iter_mut().zip(row(k)) {
-                        *d = s * v;
+                for (k, dst) in (c0..c0 + kc).zip(buf.chunks_exact_mut(n)) {
+                    let sq = w[k].sqrt();
+                    for (i, d) in dst.iter_mut().enumerate() {
+                        *d = sq * s[(i, k)];
                     }
                 }
-                tiles(&buf[..kc * np], np, kc, &mut acc);
+                panels(
+                    acc,
+                    n,
+                    MatRef::from_column_major_slice(&buf[..kc * n], n, kc),
+                    1.0,
+                );
             }
+        }
+    };
+    if m <= PART {
+        part(0, m, g);
+        return;
+    }
+    let sums: Vec<Vec<f64>> = (0..m.div_ceil(PART))
+        .into_par_iter()
+        .map(|p| {
+            let mut acc = vec![0.0; n * n];
+            part(p * PART, ((p + 1) * PART).min(m), &mut acc);
             acc
         })
         .collect();
-    for acc in &parts {
+    for acc in &sums {
         for j in 0..n {
-            let (dst, src) = (&mut g[j * n + j..(j + 1) * n], &acc[j * np + j..j * np + n]);
-            for (d, s) in dst.iter_mut().zip(src) {
-                *d += s;
+            for i in j..n {
+                g[j * n + i] += acc[j * n + i];
             }
         }
     }
 }
 
-fn tiles(s: &[f64], np: usize, kc: usize, acc: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            #[target_feature(enable = "avx512f,fma")]
-            fn wide(s: &[f64], np: usize, kc: usize, acc: &mut [f64]) {
-                tiles_kernel::<true>(s, np, kc, acc)
-            }
-            // SAFETY: the CPU supports AVX-512F and FMA (checked above).
-            return unsafe { wide(s, np, kc, acc) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            #[target_feature(enable = "avx2,fma")]
-            fn mid(s: &[f64], np: usize, kc: usize, acc: &mut [f64]) {
-                tiles_kernel::<true>(s, np, kc, acc)
-            }
-            // SAFETY: the CPU supports AVX2 and FMA (checked above).
-            return unsafe { mid(s, np, kc, acc) };
-        }
-    }
-    tiles_kernel::<false>(s, np, kc, acc)
-}
-
-/// Every `MR × NR` tile with rows `i0 ≥ ⌊j0/MR⌋·MR` of the padded
-/// `np × np` column-major `acc`, over the `kc` packed rows of `s`.
-#[inline(always)]
-fn tiles_kernel<const FMA: bool>(s: &[f64], np: usize, kc: usize, acc: &mut [f64]) {
-    for j0 in (0..np).step_by(NR) {
-        for i0 in (j0 / MR * MR..np).step_by(MR) {
-            let mut t = [[0.0f64; MR]; NR];
-            for k in 0..kc {
-                let r = &s[k * np..(k + 1) * np];
-                let a: &[f64; MR] = r[i0..i0 + MR].try_into().unwrap();
-                let b: &[f64; NR] = r[j0..j0 + NR].try_into().unwrap();
-                for c in 0..NR {
-                    for i in 0..MR {
-                        t[c][i] = if FMA {
-                            a[i].mul_add(b[c], t[c][i])
-                        } else {
-                            t[c][i] + a[i] * b[c]
-                        };
-                    }
-                }
-            }
-            for (c, tc) in t.iter().enumerate() {
-                let col = &mut acc[(j0 + c) * np + i0..(j0 + c) * np + i0 + MR];
-                for (x, y) in col.iter_mut().zip(tc) {
-                    *x += y;
-                }
-            }
-        }
+/// `G += α S Sᵀ` on the lower triangle of the column-major `n × n` `g` by
+/// column panels: panel `[j0, j0 + 48)` is one rectangular product
+/// `S[j0.., :] S[j0..j0+48, :]ᵀ` into `G[j0.., j0..j0+48]` (faer's GEMM),
+/// so about half the full product's flops. The diagonal blocks' upper
+/// parts get the same sums and are never read.
+fn panels(g: &mut [f64], n: usize, s: MatRef<'_, f64>, alpha: f64) {
+    let mut gm = MatMut::from_column_major_slice_mut(g, n, n);
+    for j0 in (0..n).step_by(PANEL) {
+        let jb = PANEL.min(n - j0);
+        matmul(
+            gm.rb_mut().submatrix_mut(j0, j0, n - j0, jb),
+            Accum::Add,
+            s.subrows(j0, n - j0),
+            s.subrows(j0, jb).transpose(),
+            alpha,
+            Par::Seq,
+        );
     }
 }
 

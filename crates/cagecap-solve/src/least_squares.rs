@@ -991,11 +991,17 @@ fn add_gram(
     uniform: Option<f64>,
     free: Option<&[usize]>,
 ) {
-    let m = a.nrows();
+    let (m, n) = (a.nrows(), a.ncols());
     let w = if uniform.is_some() { None } else { Some(w) };
     let u = uniform.unwrap_or(0.0);
     match free {
-        None => dense::syrk_lower(g, nf, m, &|k| a.row(k).1, w, u),
+        None => dense::syrk_lower(
+            g,
+            nf,
+            MatRef::from_column_major_slice(a.values(), n, m),
+            w,
+            u,
+        ),
         Some(free) => {
             let sub: Vec<f64> = (0..m)
                 .flat_map(|k| {
@@ -1003,7 +1009,7 @@ fn add_gram(
                     free.iter().map(move |&j| r[j])
                 })
                 .collect();
-            dense::syrk_lower(g, nf, m, &|k| &sub[k * nf..(k + 1) * nf], w, u);
+            dense::syrk_lower(g, nf, MatRef::from_column_major_slice(&sub, nf, m), w, u);
         }
     }
 }
