@@ -49,7 +49,9 @@ pub struct AutocageOptions {
     /// Target number of cage vertices (about 30 to 400).
     pub vertices: usize,
     /// Offset of the initial surface from the template, as a fraction of the
-    /// template's bounding-box diagonal; `None` picks one from `vertices`.
+    /// template's bounding-box diagonal; `None` picks
+    /// `min(0.015·141/N, 0.03·(141/N)^0.35)` clamped to `[0.012, 0.06]`
+    /// (N = `vertices`).
     pub offset: Option<f64>,
     /// Smallest allowed template-vertex-to-cage distance, as a fraction of
     /// the offset.
@@ -122,10 +124,19 @@ pub fn automatic_cage(
             "autocage: the template has no extent".into(),
         ));
     }
-    // Fewer vertices need more room to cut corners.
-    let rel = options
-        .offset
-        .unwrap_or_else(|| (0.03 * (141.0 / n_target as f64).powf(0.35)).clamp(0.012, 0.06));
+    // Fewer vertices need more room to cut corners. At N = 141 an offset of
+    // 0.015·diag (was 0.03) keeps gaps wider than 0.03·diag open (the offset
+    // surface merges parts closer than twice the offset): fixed-MVC
+    // conversion E_RMS with every vertex constrained fell from 11.0 to 7.8
+    // on crane and from 7.8 to 7.0 on horse-gallop; offsets 0.011–0.02 all
+    // measured better than 0.03 on both, though the error is not monotone
+    // in the offset. Below N ≈ 49 the old offset 0.03·(141/N)^0.35 stays
+    // (at N = 40 smaller offsets measured worse: 0.028 fell back to 1.5×
+    // after a failed attempt and gave 17.2 on horse-gallop instead of 14.3).
+    let rel = options.offset.unwrap_or_else(|| {
+        let n = 141.0 / n_target as f64;
+        (0.015 * n).min(0.03 * n.powf(0.35)).clamp(0.012, 0.06)
+    });
     let mut delta = rel * diag;
     let mut last_err = String::new();
     for _attempt in 0..5 {
