@@ -17,7 +17,6 @@
 
 use crate::{Error, Result, TriMesh};
 use rayon::prelude::*;
-use std::collections::HashMap;
 
 /// Samples of a scalar field at the nodes of a regular grid with cubic cells.
 ///
@@ -128,7 +127,8 @@ const TETS: [[u8; 4]; 6] = [
 ///
 /// Returns a closed, 2-manifold, outward-oriented mesh whenever the border
 /// samples are all `≥ iso` (see the module docs); an empty mesh when nothing
-/// is inside. Deterministic regardless of the thread count.
+/// is inside. Each vertex sits where the linear interpolant crosses `iso`
+/// on its lattice edge. Deterministic regardless of the thread count.
 pub fn extract_isosurface(grid: &ScalarGrid, iso: f64) -> Result<TriMesh> {
     grid.check()?;
     if !iso.is_finite() {
@@ -136,138 +136,347 @@ pub fn extract_isosurface(grid: &ScalarGrid, iso: f64) -> Result<TriMesh> {
             "isosurface level {iso} is not finite"
         )));
     }
-    let [nx, ny, nz] = grid.dims;
     let v = &grid.values;
-    let inside = |idx: usize| v[idx] < iso;
-    // Per z-slab of cells, triangles as triples of lattice-edge keys
-    // (lo node << 32 | hi node), in a fixed order.
-    let slabs: Vec<Vec<[u64; 3]>> = (0..nz - 1)
+    let bits = Bits::from_fn(grid.dims, |idx| v[idx] < iso);
+    march(&bits, |[i, j, k], d| {
+        let (a, b) = (
+            grid.index(i, j, k),
+            grid.index(i + dx(d), j + dy(d), k + dz(d)),
+        );
+        let (va, vb) = (v[a], v[b]);
+        // One end is < iso and the other ≥ iso, so va ≠ vb and t ∈ (0, 1].
+        let t = ((iso - va) / (vb - va)).clamp(1e-9, 1.0 - 1e-9);
+        let off = [dx(d), dy(d), dz(d)];
+        let n = [i, j, k];
+        std::array::from_fn(|c| grid.origin[c] + grid.spacing * (n[c] as f64 + t * off[c] as f64))
+    })
+}
+
+/// The boundary of a set of grid nodes: the level ½ of their indicator
+/// (1 at the nodes flagged in `inside`, `inside[i + dims[0]·(j + dims[1]·k)]`,
+/// 0 elsewhere) by the same marching tetrahedra as [`extract_isosurface`],
+/// so each vertex sits at the midpoint of a lattice edge between an inside
+/// and an outside node. Node `(i, j, k)` is at `origin + spacing·(i, j, k)`.
+/// Closed, 2-manifold and outward-oriented when no border node is inside;
+/// empty when none is. This is how voxel occupancy (a carved visual hull)
+/// becomes a watertight surface without a scalar field in memory.
+pub fn extract_boundary(
+    origin: [f64; 3],
+    spacing: f64,
+    dims: [usize; 3],
+    inside: &[bool],
+) -> Result<TriMesh> {
+    let [nx, ny, nz] = dims;
+    if nx < 2 || ny < 2 || nz < 2 {
+        return Err(Error::Invalid(format!(
+            "boundary grid {nx}×{ny}×{nz} needs at least 2 nodes along each axis"
+        )));
+    }
+    if nx.checked_mul(ny).and_then(|v| v.checked_mul(nz)) != Some(inside.len()) {
+        return Err(Error::Invalid(format!(
+            "boundary grid {nx}×{ny}×{nz} has {} flags",
+            inside.len()
+        )));
+    }
+    if !(spacing.is_finite() && spacing > 0.0) || !origin.iter().all(|c| c.is_finite()) {
+        return Err(Error::Invalid(
+            "boundary grid needs a finite origin and a positive spacing".into(),
+        ));
+    }
+    let bits = Bits::from_fn(dims, |idx| inside[idx]);
+    march(&bits, |[i, j, k], d| {
+        let n = [
+            i as f64 + 0.5 * dx(d) as f64,
+            j as f64 + 0.5 * dy(d) as f64,
+            k as f64 + 0.5 * dz(d) as f64,
+        ];
+        std::array::from_fn(|c| origin[c] + spacing * n[c])
+    })
+}
+
+#[inline]
+fn dx(d: u8) -> usize {
+    (d & 1) as usize
+}
+#[inline]
+fn dy(d: u8) -> usize {
+    (d >> 1 & 1) as usize
+}
+#[inline]
+fn dz(d: u8) -> usize {
+    (d >> 2 & 1) as usize
+}
+
+/// Triangles of one tetrahedron for one inside pattern, as lattice edges
+/// `(lower corner, direction)` of the cell, outward-oriented, and their
+/// number (0, 1 or 2).
+type TetCase = ([[(u8, u8); 3]; 2], u8);
+
+/// The marching-tetrahedra cases of every tetrahedron of [`TETS`]:
+/// `[tet][pattern]`, pattern bit `m` set when the tet's corner `m` is
+/// inside. Along each tet every corner's bits contain the previous one's,
+/// so every tet edge is a lattice edge `(corner, direction)` with a
+/// direction in `1..=7`. Orientation: away from the inside corners
+/// (towards larger values).
+fn tet_cases() -> [[TetCase; 16]; 6] {
+    let pos = |c: u8| [(c & 1) as f64, (c >> 1 & 1) as f64, (c >> 2 & 1) as f64];
+    let edge = |a: u8, b: u8| if a < b { (a, a ^ b) } else { (b, a ^ b) };
+    let mid = |a: u8, b: u8| {
+        let (p, q) = (pos(a), pos(b));
+        [0, 1, 2].map(|k| 0.5 * (p[k] + q[k]))
+    };
+    let mut cases = [[([[(0u8, 0u8); 3]; 2], 0u8); 16]; 6];
+    for (t, tet) in TETS.iter().enumerate() {
+        for pattern in 0u8..16 {
+            let ins: Vec<u8> = (0..4)
+                .filter(|m| pattern >> m & 1 == 1)
+                .map(|m| tet[m])
+                .collect();
+            let outs: Vec<u8> = (0..4)
+                .filter(|m| pattern >> m & 1 == 0)
+                .map(|m| tet[m])
+                .collect();
+            let case = &mut cases[t][pattern as usize];
+            match ins.len() {
+                1 | 3 => {
+                    // One corner apart from the others: a triangle around it.
+                    let (apex, others, apex_inside) = if ins.len() == 1 {
+                        (ins[0], [outs[0], outs[1], outs[2]], true)
+                    } else {
+                        (outs[0], [ins[0], ins[1], ins[2]], false)
+                    };
+                    let mut tri = others.map(|o| edge(apex, o));
+                    let q = others.map(|o| mid(apex, o));
+                    let towards_apex = dot(normal(q), sub(pos(apex), centroid(&q))) > 0.0;
+                    if towards_apex == apex_inside {
+                        tri.swap(1, 2);
+                    }
+                    *case = ([tri, tri], 1);
+                }
+                2 => {
+                    // The quad i0o0 – i0o1 – i1o1 – i1o0 is a cycle around the tet.
+                    let (i0, i1, o0, o1) = (ins[0], ins[1], outs[0], outs[1]);
+                    let quad = [edge(i0, o0), edge(i0, o1), edge(i1, o1), edge(i1, o0)];
+                    let q = [mid(i0, o0), mid(i0, o1), mid(i1, o1), mid(i1, o0)];
+                    let n = add(normal([q[0], q[1], q[2]]), normal([q[0], q[2], q[3]]));
+                    let dir = sub(mid(o0, o1), mid(i0, i1));
+                    let [a, b, c, d] = if dot(n, dir) > 0.0 {
+                        quad
+                    } else {
+                        [quad[0], quad[3], quad[2], quad[1]]
+                    };
+                    *case = ([[a, b, c], [a, c, d]], 2);
+                }
+                _ => {}
+            }
+        }
+    }
+    cases
+}
+
+/// Inside flags of a grid's nodes packed 64 per word, row by row
+/// (`words[(j + ny·k)·per_row + i/64]`, bit `i % 64`).
+struct Bits {
+    dims: [usize; 3],
+    per_row: usize,
+    words: Vec<u64>,
+}
+
+impl Bits {
+    fn from_fn(dims: [usize; 3], inside: impl Fn(usize) -> bool + Sync) -> Bits {
+        let [nx, ny, nz] = dims;
+        let per_row = nx.div_ceil(64);
+        let mut words = vec![0u64; per_row * ny * nz];
+        words
+            .par_chunks_mut(per_row)
+            .enumerate()
+            .for_each(|(r, w)| {
+                for i in 0..nx {
+                    w[i / 64] |= (inside(r * nx + i) as u64) << (i % 64);
+                }
+            });
+        Bits {
+            dims,
+            per_row,
+            words,
+        }
+    }
+
+    fn row(&self, j: usize, k: usize) -> &[u64] {
+        let r = (j + self.dims[1] * k) * self.per_row;
+        &self.words[r..r + self.per_row]
+    }
+
+    /// Word `w` of the row shifted so bit `i` holds node `i + dx`.
+    #[inline]
+    fn shifted(row: &[u64], w: usize, dx: usize) -> u64 {
+        if dx == 0 {
+            row[w]
+        } else {
+            row[w] >> 1 | row.get(w + 1).map_or(0, |n| n << 63)
+        }
+    }
+
+    /// Crossing bits of the lattice edges from the nodes of row `(j, k)` in
+    /// direction `d` (bit `i`: node `i` and node `i + d` differ).
+    fn crossings(&self, j: usize, k: usize, d: u8, out: &mut [u64]) {
+        let [nx, ny, nz] = self.dims;
+        if j + dy(d) >= ny || k + dz(d) >= nz {
+            out.fill(0);
+            return;
+        }
+        let (a, b) = (self.row(j, k), self.row(j + dy(d), k + dz(d)));
+        let valid = nx - dx(d);
+        for (w, o) in out.iter_mut().enumerate() {
+            let mut x = a[w] ^ Self::shifted(b, w, dx(d));
+            let lo = w * 64;
+            if valid <= lo {
+                x = 0;
+            } else if valid - lo < 64 {
+                x &= (1u64 << (valid - lo)) - 1;
+            }
+            *o = x;
+        }
+    }
+}
+
+/// Marching tetrahedra over the inside bits: only the cells whose corners
+/// disagree are visited (found word by word); vertices are numbered by
+/// lattice edge in the order `(z, y, direction, x)` and found by counting
+/// crossing bits, so nothing is hashed and the result does not depend on
+/// the thread count. `vertex(node, direction)` places the vertex of the
+/// lattice edge from `node` to `node + direction`.
+fn march(bits: &Bits, vertex: impl Fn([usize; 3], u8) -> [f64; 3] + Sync) -> Result<TriMesh> {
+    let [nx, ny, nz] = bits.dims;
+    let pr = bits.per_row;
+    // Crossing counts per (row, direction), then global bases in vertex order.
+    let counts: Vec<[u32; 7]> = (0..ny * nz)
         .into_par_iter()
-        .map(|k| {
+        .map(|r| {
+            let mut buf = vec![0u64; pr];
+            std::array::from_fn(|d| {
+                bits.crossings(r % ny, r / ny, d as u8 + 1, &mut buf);
+                buf.iter().map(|w| w.count_ones()).sum()
+            })
+        })
+        .collect();
+    let mut base = vec![[0u32; 7]; ny * nz];
+    let mut total = 0u64;
+    for (b, c) in base.iter_mut().zip(&counts) {
+        for d in 0..7 {
+            b[d] = total as u32;
+            total += c[d] as u64;
+        }
+    }
+    if total > u32::MAX as u64 {
+        return Err(Error::Invalid(
+            "the isosurface has more than 2³² vertices".into(),
+        ));
+    }
+    let positions: Vec<[f64; 3]> = (0..ny * nz)
+        .into_par_iter()
+        .flat_map_iter(|r| {
+            let (j, k) = (r % ny, r / ny);
+            let mut buf = vec![0u64; pr];
+            let mut out = Vec::with_capacity(counts[r].iter().sum::<u32>() as usize);
+            for d in 1..=7u8 {
+                bits.crossings(j, k, d, &mut buf);
+                for (w, &word) in buf.iter().enumerate() {
+                    let mut x = word;
+                    while x != 0 {
+                        let i = w * 64 + x.trailing_zeros() as usize;
+                        x &= x - 1;
+                        out.push(vertex([i, j, k], d));
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let cases = tet_cases();
+    let triangles: Vec<[u32; 3]> = (0..nz - 1)
+        .into_par_iter()
+        .flat_map_iter(|k| {
             let mut tris = Vec::new();
-            let mut corner = [0usize; 8];
+            // Per corner row (dy, dz) and direction: crossing words and
+            // their running popcounts, for O(1) vertex ids.
+            let mut cross = vec![0u64; 4 * 7 * pr];
+            let mut prefix = vec![0u32; 4 * 7 * pr];
+            let mut any = vec![0u64; pr];
+            let mut all = vec![0u64; pr];
             for j in 0..ny - 1 {
-                for i in 0..nx - 1 {
-                    let mut n_in = 0;
-                    for (c, slot) in corner.iter_mut().enumerate() {
-                        *slot = grid.index(i + (c & 1), j + ((c >> 1) & 1), k + ((c >> 2) & 1));
-                        n_in += inside(*slot) as usize;
+                let rows = [
+                    bits.row(j, k),
+                    bits.row(j + 1, k),
+                    bits.row(j, k + 1),
+                    bits.row(j + 1, k + 1),
+                ];
+                for w in 0..pr {
+                    any[w] = rows.iter().fold(0, |a, r| a | r[w]);
+                    all[w] = rows.iter().fold(!0, |a, r| a & r[w]);
+                }
+                if any.iter().all(|&a| a == 0) {
+                    continue;
+                }
+                for r in 0..4 {
+                    for d in 0..7 {
+                        let slot = (r * 7 + d) * pr;
+                        bits.crossings(
+                            j + (r & 1),
+                            k + (r >> 1),
+                            d as u8 + 1,
+                            &mut cross[slot..slot + pr],
+                        );
+                        let mut run = 0;
+                        for w in 0..pr {
+                            prefix[slot + w] = run;
+                            run += cross[slot + w].count_ones();
+                        }
                     }
-                    if n_in == 0 || n_in == 8 {
-                        continue;
+                }
+                let id = |r: usize, d: usize, i: usize| -> u32 {
+                    let slot = (r * 7 + d) * pr;
+                    let (w, b) = (i / 64, i % 64);
+                    let below = cross[slot + w] & ((1u64 << b) - 1);
+                    base[j + (r & 1) + ny * (k + (r >> 1))][d]
+                        + prefix[slot + w]
+                        + below.count_ones()
+                };
+                let bit = |r: usize, i: usize| rows[r][i / 64] >> (i % 64) & 1 == 1;
+                for w in 0..pr {
+                    // Cell i mixes inside and outside corners.
+                    let mut m = (any[w] | Bits::shifted(&any, w, 1))
+                        & !(all[w] & Bits::shifted(&all, w, 1));
+                    let lo = w * 64;
+                    if nx - 1 <= lo {
+                        m = 0;
+                    } else if nx - 1 - lo < 64 {
+                        m &= (1u64 << (nx - 1 - lo)) - 1;
                     }
-                    for tet in &TETS {
-                        polygonize_tet(tet.map(|c| corner[c as usize]), &inside, grid, &mut tris);
+                    while m != 0 {
+                        let i = lo + m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        let mut code = 0u8;
+                        for c in 0..8 {
+                            code |= (bit(c >> 1, i + (c & 1)) as u8) << c;
+                        }
+                        for (t, tet) in TETS.iter().enumerate() {
+                            let pattern = (0..4).fold(0u8, |p, m| p | (code >> tet[m] & 1) << m);
+                            let (tt, n) = &cases[t][pattern as usize];
+                            for tri in &tt[..*n as usize] {
+                                tris.push(tri.map(|(c, d)| {
+                                    let c = c as usize;
+                                    id(c >> 1, d as usize - 1, i + (c & 1))
+                                }));
+                            }
+                        }
                     }
                 }
             }
             tris
         })
         .collect();
-
-    // Weld: number the crossing edges in order of first use.
-    let total: usize = slabs.iter().map(Vec::len).sum();
-    let mut ids: HashMap<u64, u32> = HashMap::with_capacity(total);
-    let mut positions: Vec<[f64; 3]> = Vec::with_capacity(total / 2 + 16);
-    let mut triangles: Vec<[u32; 3]> = Vec::with_capacity(total);
-    for tri in slabs.iter().flatten() {
-        let t = tri.map(|key| {
-            *ids.entry(key).or_insert_with(|| {
-                positions.push(crossing(grid, iso, key));
-                (positions.len() - 1) as u32
-            })
-        });
-        triangles.push(t);
-    }
     TriMesh::new(positions, triangles)
-}
-
-#[inline]
-fn edge_key(a: usize, b: usize) -> u64 {
-    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
-    ((lo as u64) << 32) | hi as u64
-}
-
-fn node_of(grid: &ScalarGrid, idx: usize) -> [f64; 3] {
-    let [nx, ny, _] = grid.dims;
-    grid.node(idx % nx, (idx / nx) % ny, idx / (nx * ny))
-}
-
-/// The point where the linear interpolant crosses `iso` on the edge `key`.
-fn crossing(grid: &ScalarGrid, iso: f64, key: u64) -> [f64; 3] {
-    let (a, b) = ((key >> 32) as usize, (key & 0xffff_ffff) as usize);
-    let (va, vb) = (grid.values[a], grid.values[b]);
-    // One end is < iso and the other ≥ iso, so va ≠ vb and t ∈ (0, 1].
-    let t = ((iso - va) / (vb - va)).clamp(1e-9, 1.0 - 1e-9);
-    let (pa, pb) = (node_of(grid, a), node_of(grid, b));
-    std::array::from_fn(|c| pa[c] + t * (pb[c] - pa[c]))
-}
-
-fn polygonize_tet(
-    t: [usize; 4],
-    inside: &impl Fn(usize) -> bool,
-    grid: &ScalarGrid,
-    out: &mut Vec<[u64; 3]>,
-) {
-    let (mut ins, mut outs) = ([0usize; 4], [0usize; 4]);
-    let (mut ni, mut no) = (0, 0);
-    for &n in &t {
-        if inside(n) {
-            ins[ni] = n;
-            ni += 1;
-        } else {
-            outs[no] = n;
-            no += 1;
-        }
-    }
-    let p = |n: usize| node_of(grid, n);
-    match ni {
-        1 | 3 => {
-            // One vertex apart from the others: a triangle around it.
-            let (apex, others, apex_inside) = if ni == 1 {
-                (ins[0], [outs[0], outs[1], outs[2]], true)
-            } else {
-                (outs[0], [ins[0], ins[1], ins[2]], false)
-            };
-            let mut tri = others.map(|o| edge_key(apex, o));
-            // Outward = away from the inside vertex (towards larger values).
-            let q = others.map(&p);
-            let n = normal(q);
-            let c = centroid(&q);
-            let a = p(apex);
-            let towards_apex = dot(n, sub(a, c)) > 0.0;
-            if towards_apex == apex_inside {
-                tri.swap(1, 2);
-            }
-            out.push(tri);
-        }
-        2 => {
-            let [i0, i1] = [ins[0], ins[1]];
-            let [o0, o1] = [outs[0], outs[1]];
-            // The quad i0o0 – i0o1 – i1o1 – i1o0 is a cycle around the tet.
-            let quad = [
-                edge_key(i0, o0),
-                edge_key(i0, o1),
-                edge_key(i1, o1),
-                edge_key(i1, o0),
-            ];
-            let mid = |a: usize, b: usize| {
-                let (pa, pb) = (p(a), p(b));
-                std::array::from_fn(|c| 0.5 * (pa[c] + pb[c]))
-            };
-            let q = [mid(i0, o0), mid(i0, o1), mid(i1, o1), mid(i1, o0)];
-            let n = add(normal([q[0], q[1], q[2]]), normal([q[0], q[2], q[3]]));
-            let dir = sub(mid(o0, o1), mid(i0, i1));
-            let (a, b, c, d) = if dot(n, dir) > 0.0 {
-                (quad[0], quad[1], quad[2], quad[3])
-            } else {
-                (quad[0], quad[3], quad[2], quad[1])
-            };
-            out.push([a, b, c]);
-            out.push([a, c, d]);
-        }
-        _ => {}
-    }
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {

@@ -120,6 +120,8 @@ pub struct MaskTable {
     any: Vec<u32>,
     /// The same for tiles whose in-image pixels are all foreground.
     full: Vec<u32>,
+    /// Per tile, row-major: bit 0 = some foreground, bit 1 = all foreground.
+    pub(crate) flags: Vec<u8>,
 }
 
 impl MaskTable {
@@ -168,7 +170,18 @@ impl MaskTable {
             tiles: [tw, th],
             any: sat(1),
             full: sat(2),
+            flags,
         }
+    }
+
+    /// Image size in pixels.
+    pub(crate) fn size(&self) -> [usize; 2] {
+        [self.width, self.height]
+    }
+
+    /// Tiles per row and per column.
+    pub(crate) fn tiles(&self) -> [usize; 2] {
+        self.tiles
     }
 
     /// Whether the mask has any foreground pixel.
@@ -223,20 +236,63 @@ enum Mode {
     Cells,
 }
 
+/// A mask packed one bit per pixel (row-major, 64 pixels per word), a
+/// quarter of a cache line per 128 pixels for the carving lookups.
+pub(crate) struct BitMask {
+    width: usize,
+    height: usize,
+    per_row: usize,
+    words: Vec<u64>,
+}
+
+impl BitMask {
+    pub(crate) fn new(mask: &Mask) -> BitMask {
+        let (w, h) = (mask.width as usize, mask.height as usize);
+        let per_row = w.div_ceil(64);
+        let mut words = vec![0u64; per_row * h];
+        if w > 0 {
+            words
+                .par_chunks_mut(per_row)
+                .zip(mask.data.par_chunks(w))
+                .for_each(|(out, row)| {
+                    for (o, px) in out.iter_mut().zip(row.chunks(64)) {
+                        *o = px
+                            .iter()
+                            .enumerate()
+                            .fold(0u64, |a, (i, &p)| a | ((p >> 7) as u64) << i);
+                    }
+                });
+        }
+        BitMask {
+            width: w,
+            height: h,
+            per_row,
+            words,
+        }
+    }
+
+    /// Whether pixel `(x, y)` is foreground; `false` outside the image.
+    #[inline]
+    pub(crate) fn get(&self, x: i64, y: i64) -> bool {
+        if x < 0 || y < 0 || x >= self.width as i64 || y >= self.height as i64 {
+            return false;
+        }
+        let (x, y) = (x as usize, y as usize);
+        self.words[y * self.per_row + x / 64] >> (x % 64) & 1 == 1
+    }
+}
+
 pub(crate) struct Views<'a> {
     pub(crate) cams: &'a [Camera],
-    pub(crate) masks: &'a [Mask],
     pub(crate) tables: Vec<MaskTable>,
+    /// The masks one bit per pixel.
+    pub(crate) bits: Vec<BitMask>,
 }
 
 impl Views<'_> {
     /// Checks the cameras against their masks and builds the summed-area
-    /// tables (`with_tables`; point tests alone do not need them).
-    pub(crate) fn new<'a>(
-        cams: &'a [Camera],
-        masks: &'a [Mask],
-        with_tables: bool,
-    ) -> Result<Views<'a>> {
+    /// tables and the bit-packed masks.
+    pub(crate) fn new<'a>(cams: &'a [Camera], masks: &[Mask]) -> Result<Views<'a>> {
         if cams.len() != masks.len() || cams.is_empty() {
             return Err(Error::Invalid(format!(
                 "carving needs one mask per camera: {} cameras, {} masks",
@@ -264,30 +320,16 @@ impl Views<'_> {
                 ));
             }
         }
-        let tables: Vec<MaskTable> = if with_tables {
-            masks.par_iter().map(MaskTable::new).collect()
-        } else {
-            Vec::new()
-        };
-        let empty: Vec<bool> = if with_tables {
-            tables.iter().map(|t| !t.has_foreground()).collect()
-        } else {
-            masks
-                .par_iter()
-                .map(|m| !m.data.iter().any(|&v| v > 127))
-                .collect()
-        };
+        let tables: Vec<MaskTable> = masks.par_iter().map(MaskTable::new).collect();
+        let empty: Vec<bool> = tables.iter().map(|t| !t.has_foreground()).collect();
         if let Some(i) = empty.iter().position(|&e| e) {
             return Err(Error::camera(
                 &cams[i].name,
                 "the silhouette is empty, so the visual hull is empty",
             ));
         }
-        Ok(Views {
-            cams,
-            masks,
-            tables,
-        })
+        let bits = masks.par_iter().map(BitMask::new).collect();
+        Ok(Views { cams, tables, bits })
     }
 
     pub(crate) fn all(&self) -> u128 {
@@ -364,7 +406,7 @@ impl Views<'_> {
             bits &= bits - 1;
             match self.cams[v].project(p) {
                 Some([u, w]) => {
-                    if !self.masks[v].get(pixel_of(u), pixel_of(w)) {
+                    if !self.bits[v].get(pixel_of(u), pixel_of(w)) {
                         return false;
                     }
                 }
@@ -480,7 +522,7 @@ fn block(
 /// rig), then keeps the cells of a 32³ and a 64³ grid whose projections
 /// meet every silhouette, the box shrinking to their bounds each time.
 pub fn cone_bounds(cameras: &[Camera], masks: &[Mask]) -> Result<([f64; 3], [f64; 3])> {
-    cone_bounds_in(&Views::new(cameras, masks, true)?)
+    cone_bounds_in(&Views::new(cameras, masks)?)
 }
 
 fn cone_bounds_in(views: &Views) -> Result<([f64; 3], [f64; 3])> {
@@ -571,7 +613,7 @@ pub fn carve(
             "carving resolution {resolution} must be within 4..=2048"
         )));
     }
-    let views = Views::new(cameras, masks, true)?;
+    let views = Views::new(cameras, masks)?;
     let (lo, hi) = match bounds {
         Some(b) => b,
         None => cone_bounds_in(&views)?,

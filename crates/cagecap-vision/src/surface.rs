@@ -7,172 +7,21 @@
 //! draws the oriented points that registration fits to.
 
 use crate::camera::{Camera, cross, dot, norm, scale3, sub};
-use crate::carve::{Coverage, Views, VoxelGrid};
+use crate::carve::{Coverage, MaskTable, Views, VoxelGrid};
 use crate::mask::{Mask, pixel_of};
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
+use cagecap_geom::isosurface::extract_boundary;
 use rayon::prelude::*;
-
-/// The six Freudenthal tetrahedra of a cell as corner codes (bit 0 = +x,
-/// bit 1 = +y, bit 2 = +z), all sharing the diagonal from corner 0 to 7;
-/// along each, every corner's bits contain the previous one's, so every
-/// tetrahedron edge is a lattice edge `(node, direction)` with a direction
-/// in `1..=7` (the same triangulation as `cagecap_geom::isosurface`).
-const TETS: [[u8; 4]; 6] = [
-    [0, 1, 3, 7],
-    [0, 1, 5, 7],
-    [0, 2, 3, 7],
-    [0, 2, 6, 7],
-    [0, 4, 5, 7],
-    [0, 4, 6, 7],
-];
-
-/// Triangles of one tetrahedron for one inside pattern, as lattice edges
-/// `(lower corner, direction)` of the cell, outward-oriented.
-type TetCase = ([[(u8, u8); 3]; 2], u8);
-
-/// The marching-tetrahedra cases of every tetrahedron: `[tet][pattern]`,
-/// pattern bit `m` set when the tet's corner `m` is inside.
-fn tet_cases() -> [[TetCase; 16]; 6] {
-    let pos = |c: u8| [(c & 1) as f64, (c >> 1 & 1) as f64, (c >> 2 & 1) as f64];
-    let edge = |a: u8, b: u8| if a < b { (a, a ^ b) } else { (b, a ^ b) };
-    let mid = |a: u8, b: u8| {
-        let (p, q) = (pos(a), pos(b));
-        [0, 1, 2].map(|k| 0.5 * (p[k] + q[k]))
-    };
-    let normal = |q: [[f64; 3]; 3]| cross(sub(q[1], q[0]), sub(q[2], q[0]));
-    let mut cases = [[([[(0u8, 0u8); 3]; 2], 0u8); 16]; 6];
-    for (t, tet) in TETS.iter().enumerate() {
-        for pattern in 0u8..16 {
-            let ins: Vec<u8> = (0..4)
-                .filter(|m| pattern >> m & 1 == 1)
-                .map(|m| tet[m])
-                .collect();
-            let outs: Vec<u8> = (0..4)
-                .filter(|m| pattern >> m & 1 == 0)
-                .map(|m| tet[m])
-                .collect();
-            let case = &mut cases[t][pattern as usize];
-            match ins.len() {
-                1 | 3 => {
-                    let (apex, others, apex_inside) = if ins.len() == 1 {
-                        (ins[0], [outs[0], outs[1], outs[2]], true)
-                    } else {
-                        (outs[0], [ins[0], ins[1], ins[2]], false)
-                    };
-                    let mut tri = others.map(|o| edge(apex, o));
-                    let q = others.map(|o| mid(apex, o));
-                    let c = [0, 1, 2].map(|k| (q[0][k] + q[1][k] + q[2][k]) / 3.0);
-                    let towards_apex = dot(normal(q), sub(pos(apex), c)) > 0.0;
-                    if towards_apex == apex_inside {
-                        tri.swap(1, 2);
-                    }
-                    *case = ([tri, tri], 1);
-                }
-                2 => {
-                    let (i0, i1, o0, o1) = (ins[0], ins[1], outs[0], outs[1]);
-                    let quad = [edge(i0, o0), edge(i0, o1), edge(i1, o1), edge(i1, o0)];
-                    let q = [mid(i0, o0), mid(i0, o1), mid(i1, o1), mid(i1, o0)];
-                    let n = [normal([q[0], q[1], q[2]]), normal([q[0], q[2], q[3]])];
-                    let n = [0, 1, 2].map(|k| n[0][k] + n[1][k]);
-                    let dir = sub(mid(o0, o1), mid(i0, i1));
-                    let [a, b, c, d] = if dot(n, dir) > 0.0 {
-                        quad
-                    } else {
-                        [quad[0], quad[3], quad[2], quad[1]]
-                    };
-                    *case = ([[a, b, c], [a, c, d]], 2);
-                }
-                _ => {}
-            }
-        }
-    }
-    cases
-}
-
-/// The occupancy of a grid packed 64 voxels per word, row by row
-/// (`words[(j + ny·k)·per_row + i/64]`, bit `i % 64`).
-struct Bits {
-    dims: [usize; 3],
-    per_row: usize,
-    words: Vec<u64>,
-}
-
-impl Bits {
-    fn new(grid: &VoxelGrid) -> Bits {
-        let [nx, ny, nz] = grid.dims;
-        let per_row = nx.div_ceil(64);
-        let mut words = vec![0u64; per_row * ny * nz];
-        words
-            .par_chunks_mut(per_row)
-            .zip(grid.occupied.par_chunks(nx))
-            .for_each(|(w, row)| {
-                for (i, &o) in row.iter().enumerate() {
-                    w[i / 64] |= (o as u64) << (i % 64);
-                }
-            });
-        Bits {
-            dims: grid.dims,
-            per_row,
-            words,
-        }
-    }
-
-    fn row(&self, j: usize, k: usize) -> &[u64] {
-        let r = (j + self.dims[1] * k) * self.per_row;
-        &self.words[r..r + self.per_row]
-    }
-
-    /// Word `w` of the row shifted so bit `i` holds voxel `i + dx`.
-    #[inline]
-    fn shifted(row: &[u64], w: usize, dx: usize) -> u64 {
-        if dx == 0 {
-            row[w]
-        } else {
-            row[w] >> 1 | row.get(w + 1).map_or(0, |n| n << 63)
-        }
-    }
-
-    /// Crossing bits of the lattice edges from the nodes of row `(j, k)` in
-    /// direction `d` (bit `i`: node `i` and node `i + d` differ).
-    fn crossings(&self, j: usize, k: usize, d: u8, out: &mut [u64]) {
-        let [nx, ny, nz] = self.dims;
-        let (dx, dy, dz) = (
-            (d & 1) as usize,
-            (d >> 1 & 1) as usize,
-            (d >> 2 & 1) as usize,
-        );
-        if j + dy >= ny || k + dz >= nz {
-            out.fill(0);
-            return;
-        }
-        let (a, b) = (self.row(j, k), self.row(j + dy, k + dz));
-        let valid = nx - dx;
-        for (w, o) in out.iter_mut().enumerate() {
-            let mut x = a[w] ^ Self::shifted(b, w, dx);
-            let lo = w * 64;
-            if valid <= lo {
-                x = 0;
-            } else if valid - lo < 64 {
-                x &= (1u64 << (valid - lo)) - 1;
-            }
-            *o = x;
-        }
-    }
-}
 
 /// The boundary of the occupied voxels as a closed, 2-manifold,
 /// outward-oriented mesh: the level ½ of the occupancy indicator sampled at
 /// voxel centres, extracted by marching tetrahedra on the Freudenthal
-/// lattice (Doi & Koide 1991) so surface vertices sit at the midpoints of
-/// the lattice edges between kept and carved centres. The grid's empty
-/// outer layer guarantees closure; a PL level set of a triangulation is
-/// always a manifold.
-///
-/// Works on the occupancy packed into bits and visits only the cells whose
-/// corners disagree; vertices are numbered by lattice edge in the order
-/// `(z, y, direction, x)` and found by counting crossing bits, so nothing
-/// is hashed and the result does not depend on the thread count.
+/// lattice (Doi & Koide 1991; [`cagecap_geom::isosurface::extract_boundary`],
+/// bit-packed, visiting only the cells whose corners disagree) so surface
+/// vertices sit at the midpoints of the lattice edges between kept and
+/// carved centres. The grid's empty outer layer guarantees closure; a PL
+/// level set of a triangulation is always a manifold.
 pub fn polygonize(grid: &VoxelGrid) -> Result<TriMesh> {
     let [nx, ny, nz] = grid.dims;
     if nx < 2 || ny < 2 || nz < 2 || grid.occupied.len() != nx * ny * nz {
@@ -181,144 +30,13 @@ pub fn polygonize(grid: &VoxelGrid) -> Result<TriMesh> {
             grid.occupied.len()
         )));
     }
-    let bits = Bits::new(grid);
-    let pr = bits.per_row;
-    // Crossing counts per (row, direction), then global bases in vertex order.
-    let counts: Vec<[u32; 7]> = (0..ny * nz)
-        .into_par_iter()
-        .map(|r| {
-            let mut buf = vec![0u64; pr];
-            std::array::from_fn(|d| {
-                bits.crossings(r % ny, r / ny, d as u8 + 1, &mut buf);
-                buf.iter().map(|w| w.count_ones()).sum()
-            })
-        })
-        .collect();
-    let mut base = vec![[0u32; 7]; ny * nz];
-    let mut total = 0u64;
-    for (b, c) in base.iter_mut().zip(&counts) {
-        for d in 0..7 {
-            b[d] = total as u32;
-            total += c[d] as u64;
-        }
-    }
-    if total > u32::MAX as u64 {
-        return Err(Error::Invalid(
-            "the hull surface has more than 2³² vertices".into(),
-        ));
-    }
-    let s = grid.spacing;
-    let positions: Vec<[f64; 3]> = (0..ny * nz)
-        .into_par_iter()
-        .flat_map_iter(|r| {
-            let (j, k) = (r % ny, r / ny);
-            let mut buf = vec![0u64; pr];
-            let mut out = Vec::with_capacity(counts[r].iter().sum::<u32>() as usize);
-            for d in 1..=7u8 {
-                bits.crossings(j, k, d, &mut buf);
-                let h = [(d & 1) as f64, (d >> 1 & 1) as f64, (d >> 2 & 1) as f64].map(|v| 0.5 * v);
-                for (w, &word) in buf.iter().enumerate() {
-                    let mut x = word;
-                    while x != 0 {
-                        let i = w * 64 + x.trailing_zeros() as usize;
-                        x &= x - 1;
-                        let n = [i as f64 + h[0], j as f64 + h[1], k as f64 + h[2]];
-                        out.push([0, 1, 2].map(|a| grid.origin[a] + s * n[a]));
-                    }
-                }
-            }
-            out
-        })
-        .collect();
-    let cases = tet_cases();
-    let triangles: Vec<[u32; 3]> = (0..nz - 1)
-        .into_par_iter()
-        .flat_map_iter(|k| {
-            let mut tris = Vec::new();
-            // Per corner row (dy, dz) and direction: crossing words and
-            // their running popcounts, for O(1) vertex ids.
-            let mut cross = vec![0u64; 4 * 7 * pr];
-            let mut prefix = vec![0u32; 4 * 7 * pr];
-            let mut any = vec![0u64; pr];
-            let mut all = vec![0u64; pr];
-            for j in 0..ny - 1 {
-                let rows = [
-                    bits.row(j, k),
-                    bits.row(j + 1, k),
-                    bits.row(j, k + 1),
-                    bits.row(j + 1, k + 1),
-                ];
-                for w in 0..pr {
-                    any[w] = rows.iter().fold(0, |a, r| a | r[w]);
-                    all[w] = rows.iter().fold(!0, |a, r| a & r[w]);
-                }
-                if any.iter().all(|&a| a == 0) {
-                    continue;
-                }
-                for r in 0..4 {
-                    for d in 0..7 {
-                        let slot = (r * 7 + d) * pr;
-                        bits.crossings(
-                            j + (r & 1),
-                            k + (r >> 1),
-                            d as u8 + 1,
-                            &mut cross[slot..slot + pr],
-                        );
-                        let mut run = 0;
-                        for w in 0..pr {
-                            prefix[slot + w] = run;
-                            run += cross[slot + w].count_ones();
-                        }
-                    }
-                }
-                let id = |r: usize, d: usize, i: usize| -> u32 {
-                    let slot = (r * 7 + d) * pr;
-                    let (w, b) = (i / 64, i % 64);
-                    let below = cross[slot + w] & ((1u64 << b) - 1);
-                    base[j + (r & 1) + ny * (k + (r >> 1))][d]
-                        + prefix[slot + w]
-                        + below.count_ones()
-                };
-                let bit = |r: usize, i: usize| rows[r][i / 64] >> (i % 64) & 1 == 1;
-                for w in 0..pr {
-                    // Cell i mixes inside and outside corners.
-                    let mut m = (any[w] | Bits::shifted(&any, w, 1))
-                        & !(all[w] & Bits::shifted(&all, w, 1));
-                    let lo = w * 64;
-                    if nx - 1 <= lo {
-                        m = 0;
-                    } else if nx - 1 - lo < 64 {
-                        m &= (1u64 << (nx - 1 - lo)) - 1;
-                    }
-                    while m != 0 {
-                        let i = lo + m.trailing_zeros() as usize;
-                        m &= m - 1;
-                        let mut code = 0u8;
-                        for c in 0..8 {
-                            code |= (bit(c >> 1, i + (c & 1)) as u8) << c;
-                        }
-                        for (t, tet) in TETS.iter().enumerate() {
-                            let pattern = (0..4).fold(0u8, |p, m| p | (code >> tet[m] & 1) << m);
-                            let (tt, n) = &cases[t][pattern as usize];
-                            for tri in &tt[..*n as usize] {
-                                tris.push(tri.map(|(c, d)| {
-                                    let c = c as usize;
-                                    id(c >> 1, d as usize - 1, i + (c & 1))
-                                }));
-                            }
-                        }
-                    }
-                }
-            }
-            tris
-        })
-        .collect();
-    if triangles.is_empty() {
+    let mesh = extract_boundary(grid.origin, grid.spacing, grid.dims, &grid.occupied)?;
+    if mesh.face_count() == 0 {
         return Err(Error::Invalid(
             "the visual hull is empty: no voxel survived carving".into(),
         ));
     }
-    Ok(TriMesh::new(positions, triangles)?)
+    Ok(mesh)
 }
 
 /// Options of [`silhouette_aware_smoothing`].
@@ -333,12 +51,16 @@ pub struct SmoothingOptions {
     pub bisection_steps: usize,
 }
 
+/// Two rounds and a precision of `spacing / 32` (a tenth of a pixel for
+/// crane at 256³ in 1600×1200 views): on crane frame 0 at 256³ the XOR is
+/// 0.366 % against 0.357 % with three rounds to `spacing / 128`, at 0.65×
+/// the cost.
 impl Default for SmoothingOptions {
     fn default() -> Self {
         SmoothingOptions {
-            iterations: 3,
+            iterations: 2,
             lambda: 0.5,
-            bisection_steps: 6,
+            bisection_steps: 4,
         }
     }
 }
@@ -368,6 +90,131 @@ pub(crate) fn area_normals(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Ve
         .collect()
 }
 
+/// Pixels per side of a [`MaskTable`] tile, `2^TILE_SHIFT`.
+const TILE: i64 = 4;
+const TILE_SHIFT: u32 = 2;
+
+/// Tile classes of a [`TileDistance`].
+const EMPTY: u8 = 0;
+const FULL: u8 = 1;
+const MIXED: u8 = 2;
+
+/// Per 4×4-pixel tile of a mask (the tiles of its [`MaskTable`]): its class
+/// (no foreground / only foreground / both) and the chessboard distance, in
+/// tiles, to the nearest tile next to a tile of another class (computed by
+/// the two-pass chamfer transform with unit weights, exact for the
+/// chessboard metric; Rosenfeld & Pfaltz 1966). Outside the image counts
+/// as empty tiles. A tile at distance `k` sees only its own class within
+/// `k` tiles, so a pixel rectangle within `k` tiles of it is decided by
+/// one lookup; the summed-area table decides the rest the same way.
+struct TileDistance {
+    tiles: [usize; 2],
+    /// `class << 6 | min(distance, 63)` per tile, row-major.
+    code: Vec<u8>,
+}
+
+impl TileDistance {
+    fn new(table: &MaskTable) -> TileDistance {
+        let [w, h] = table.size();
+        let [tw, th] = table.tiles();
+        let class: Vec<u8> = (0..tw * th)
+            .map(|i| {
+                let (tx, ty) = (i % tw, i / tw);
+                let partial = (tx + 1) * TILE as usize > w || (ty + 1) * TILE as usize > h;
+                match table.flags[i] {
+                    0 => EMPTY,
+                    3 if !partial => FULL,
+                    _ => MIXED,
+                }
+            })
+            .collect();
+        let at = |x: i64, y: i64| {
+            if x < 0 || y < 0 || x >= tw as i64 || y >= th as i64 {
+                EMPTY
+            } else {
+                class[y as usize * tw + x as usize]
+            }
+        };
+        let mut d: Vec<u8> = (0..tw * th)
+            .map(|i| {
+                let (x, y) = ((i % tw) as i64, (i / tw) as i64);
+                let c = class[i];
+                let seed =
+                    c == MIXED || (-1..=1).any(|dy| (-1..=1).any(|dx| at(x + dx, y + dy) != c));
+                if seed { 0 } else { 63 }
+            })
+            .collect();
+        for y in 0..th {
+            for x in 0..tw {
+                let mut v = d[y * tw + x];
+                if x > 0 {
+                    v = v.min(d[y * tw + x - 1] + 1);
+                }
+                if y > 0 {
+                    let r = (y - 1) * tw;
+                    v = v.min(d[r + x] + 1);
+                    if x > 0 {
+                        v = v.min(d[r + x - 1] + 1);
+                    }
+                    if x + 1 < tw {
+                        v = v.min(d[r + x + 1] + 1);
+                    }
+                }
+                d[y * tw + x] = v.min(63);
+            }
+        }
+        for y in (0..th).rev() {
+            for x in (0..tw).rev() {
+                let mut v = d[y * tw + x];
+                if x + 1 < tw {
+                    v = v.min(d[y * tw + x + 1] + 1);
+                }
+                if y + 1 < th {
+                    let r = (y + 1) * tw;
+                    v = v.min(d[r + x] + 1);
+                    if x > 0 {
+                        v = v.min(d[r + x - 1] + 1);
+                    }
+                    if x + 1 < tw {
+                        v = v.min(d[r + x + 1] + 1);
+                    }
+                }
+                d[y * tw + x] = v.min(63);
+            }
+        }
+        TileDistance {
+            tiles: [tw, th],
+            code: class.iter().zip(&d).map(|(&c, &d)| c << 6 | d).collect(),
+        }
+    }
+
+    /// What columns `x0..=x1`, rows `y0..=y1` show, when the tile around
+    /// their centre is far enough from any change of class to tell;
+    /// `None` otherwise.
+    #[inline]
+    fn coverage(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> Option<Coverage> {
+        // ⌊x / 4⌋ and ⌊(a + b) / 2⌋ by arithmetic shifts.
+        let (tx0, tx1) = (x0 >> TILE_SHIFT, x1 >> TILE_SHIFT);
+        let (ty0, ty1) = (y0 >> TILE_SHIFT, y1 >> TILE_SHIFT);
+        let (cx, cy) = ((tx0 + tx1) >> 1, (ty0 + ty1) >> 1);
+        let [tw, th] = self.tiles;
+        if cx < 0 || cy < 0 || cx >= tw as i64 || cy >= th as i64 {
+            return None;
+        }
+        let k = (tx1 - cx).max(cy - ty0).max(ty1 - cy).max(cx - tx0);
+        let code = self.code[cy as usize * tw + cx as usize];
+        let (class, dist) = (code >> 6, (code & 63) as i64);
+        if class == MIXED || dist < k {
+            return None;
+        }
+        Some(if class == FULL {
+            Coverage::Full
+        } else {
+            Coverage::Empty
+        })
+    }
+}
+
 /// One view of a smoothing step's line `p + s·n`: the homogeneous pixel
 /// coordinates `h(s) = hp + s·hn` of its points (pinhole cameras; `None`
 /// for cameras with distortion, which project point by point).
@@ -383,6 +230,7 @@ struct LineView {
 /// it (no point of the segment is inside).
 fn line_views(
     views: &Views,
+    near: &[TileDistance],
     p: [f64; 3],
     n: [f64; 3],
     reach: f64,
@@ -412,7 +260,10 @@ fn line_views(
             let px = ends.map(|e| [pixel_of(e[0] / e[2]), pixel_of(e[1] / e[2])]);
             let (x0, x1) = (px[0][0].min(px[1][0]), px[0][0].max(px[1][0]));
             let (y0, y1) = (px[0][1].min(px[1][1]), px[0][1].max(px[1][1]));
-            match views.tables[v].coverage(x0, y0, x1, y1) {
+            let coverage = near[v]
+                .coverage(x0, y0, x1, y1)
+                .unwrap_or_else(|| views.tables[v].coverage(x0, y0, x1, y1));
+            match coverage {
                 Coverage::Full => continue,
                 Coverage::Empty => return None,
                 Coverage::Mixed => {}
@@ -431,6 +282,7 @@ fn line_views(
 /// bisection; returns `p` when no change lies in that range.
 fn project_to_cones(
     views: &Views,
+    near: &[TileDistance],
     p: [f64; 3],
     n: [f64; 3],
     step: f64,
@@ -438,7 +290,7 @@ fn project_to_cones(
     lines: &mut Vec<LineView>,
 ) -> [f64; 3] {
     let at = |s: f64| [p[0] + s * n[0], p[1] + s * n[1], p[2] + s * n[2]];
-    if line_views(views, p, n, 2.0 * step, lines).is_none() {
+    if line_views(views, near, p, n, 2.0 * step, lines).is_none() {
         return p;
     }
     let inside = |s: f64| {
@@ -449,7 +301,7 @@ fn project_to_cones(
                     let iz = 1.0 / z;
                     let u = (hp[0] + s * hn[0]) * iz;
                     let w = (hp[1] + s * hn[1]) * iz;
-                    views.masks[lv.view].get(pixel_of(u), pixel_of(w))
+                    views.bits[lv.view].get(pixel_of(u), pixel_of(w))
                 }
             }
             None => views.point_inside(at(s), 1u128 << lv.view),
@@ -537,7 +389,8 @@ pub fn silhouette_aware_smoothing(
             "voxel spacing {spacing} must be positive"
         )));
     }
-    let views = Views::new(cameras, masks, true)?;
+    let views = Views::new(cameras, masks)?;
+    let near: Vec<TileDistance> = views.tables.par_iter().map(TileDistance::new).collect();
     let tris = mesh.triangles();
     let (off, faces) = vertex_faces(mesh.vertex_count(), tris);
     let mut pos = mesh.positions().to_vec();
@@ -583,7 +436,7 @@ pub fn silhouette_aware_smoothing(
                     p
                 } else {
                     let n = scale3(n, 1.0 / l);
-                    project_to_cones(&views, p, n, spacing, options.bisection_steps, lines)
+                    project_to_cones(&views, &near, p, n, spacing, options.bisection_steps, lines)
                 }
             })
             .collect();
@@ -642,29 +495,56 @@ pub fn sample_oriented_points(mesh: &TriMesh, count: usize) -> (Vec<[f64; 3]>, V
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cagecap_geom::isosurface::{ScalarGrid, extract_isosurface};
     use std::collections::HashMap;
 
-    /// Triangles as position triples (in half-voxel units), each rotated to
-    /// start at its smallest corner (orientation kept), sorted.
-    fn canonical(mesh: &TriMesh, origin: [f64; 3], spacing: f64) -> Vec<[[i64; 3]; 3]> {
-        let key =
-            |p: [f64; 3]| [0, 1, 2].map(|a| ((p[a] - origin[a]) / spacing * 2.0).round() as i64);
-        let mut tris: Vec<[[i64; 3]; 3]> = mesh
-            .triangles()
-            .iter()
-            .map(|t| {
-                let k = t.map(|v| key(mesh.positions()[v as usize]));
-                let m = (0..3).min_by_key(|&i| k[i]).unwrap();
-                [k[m], k[(m + 1) % 3], k[(m + 2) % 3]]
-            })
-            .collect();
-        tris.sort();
-        tris
+    #[test]
+    fn tile_distance_decides_only_what_the_pixels_say() {
+        // Blobs and noise on an image whose size is not a multiple of 4.
+        let (w, h) = (61u32, 47u32);
+        let mut m = Mask::new(w, h);
+        let mut s = 99u64;
+        for y in 0..h {
+            for x in 0..w {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let (dx, dy) = (x as f64 - 25.0, y as f64 - 22.0);
+                let blob = dx * dx + dy * dy < 300.0 || (x > 48 && y < 10);
+                m.set(x, y, blob != ((s >> 33) % 97 == 0));
+            }
+        }
+        let table = MaskTable::new(&m);
+        let near = TileDistance::new(&table);
+        let mut decided = 0;
+        for y0 in -6..h as i64 + 2 {
+            for x0 in -6..w as i64 + 2 {
+                for (dx, dy) in [(0, 0), (2, 1), (5, 5), (11, 3), (17, 13)] {
+                    let (x1, y1) = (x0 + dx, y0 + dy);
+                    let Some(c) = near.coverage(x0, y0, x1, y1) else {
+                        continue;
+                    };
+                    decided += 1;
+                    let mut n = 0;
+                    for y in y0..=y1 {
+                        for x in x0..=x1 {
+                            n += m.get(x, y) as i64;
+                        }
+                    }
+                    match c {
+                        Coverage::Empty => assert_eq!(n, 0, "{x0} {y0} {x1} {y1}"),
+                        Coverage::Full => assert_eq!(n, (dx + 1) * (dy + 1), "{x0} {y0}"),
+                        Coverage::Mixed => unreachable!(),
+                    }
+                    assert_eq!(table.coverage(x0, y0, x1, y1), c);
+                }
+            }
+        }
+        assert!(decided > 1000, "{decided}");
     }
 
     #[test]
-    fn polygonize_matches_marching_tetrahedra_of_the_indicator() {
+    fn polygonize_gives_watertight_midpoint_surfaces() {
+        use cagecap_geom::topology::Topology;
         let mut s = 7u64;
         for (dims, fill) in [
             ([13, 11, 9], 2u64),
@@ -691,29 +571,22 @@ mod tests {
                 occupied,
             };
             let ours = polygonize(&grid).unwrap();
-            let sg = ScalarGrid {
-                origin: grid.origin,
-                spacing: grid.spacing,
-                dims,
-                values: grid
-                    .occupied
-                    .iter()
-                    .map(|&o| if o { -0.5 } else { 0.5 })
-                    .collect(),
-            };
-            let theirs = extract_isosurface(&sg, 0.0).unwrap();
-            assert_eq!(ours.vertex_count(), theirs.vertex_count(), "{dims:?}");
-            assert_eq!(
-                canonical(&ours, grid.origin, grid.spacing),
-                canonical(&theirs, grid.origin, grid.spacing),
-                "{dims:?}"
-            );
-            // Every vertex is used and sits at a lattice-edge midpoint once.
+            let topo = Topology::new(&ours);
+            assert!(topo.is_closed() && topo.is_manifold() && topo.is_oriented());
+            assert!(cagecap_geom::geometry::signed_volume(&ours) > 0.0);
+            // Every vertex is used and sits once at the midpoint of a
+            // lattice edge between a kept and a carved voxel centre.
             let mut seen = HashMap::new();
             for p in ours.positions() {
                 let k = [0, 1, 2]
                     .map(|a| ((p[a] - grid.origin[a]) / grid.spacing * 2.0).round() as i64);
                 assert!(seen.insert(k, ()).is_none());
+                let lo = k.map(|h| h.div_euclid(2) as usize);
+                let hi = k.map(|h| (h + 1).div_euclid(2) as usize);
+                assert_ne!(
+                    grid.occupied[grid.index(lo[0], lo[1], lo[2])],
+                    grid.occupied[grid.index(hi[0], hi[1], hi[2])]
+                );
             }
             let mut used = vec![false; ours.vertex_count()];
             for t in ours.triangles() {
