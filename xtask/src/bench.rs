@@ -189,6 +189,15 @@ const ROWS: &[Row] = &[
         inputs: &["dataset:crane:0"],
     },
     Row {
+        name: "rasterize-depth",
+        what: "depth buffer + face ids only of crane frame 0 at 1600×1200 into reused buffers (the peer's output; vs vectorized NumPy z-buffer)",
+        package: "cagecap-vision",
+        target: "rasterize",
+        id: "rasterize/crane_1600x1200_depth",
+        peer: "rasterize.py",
+        inputs: &["dataset:crane:0"],
+    },
+    Row {
         name: "carve128",
         what: "visual hull, 8 views 1600×1200, 128³, crane frame 0 (vs vectorized NumPy carve)",
         package: "cagecap-vision",

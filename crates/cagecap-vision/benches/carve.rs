@@ -29,6 +29,7 @@ fn bench(c: &mut Criterion) {
         });
     }
     let grid = carve(&cams, &masks, 256, None).unwrap();
+    g.bench_function("polygonize_256", |b| b.iter(|| polygonize(&grid).unwrap()));
     g.bench_function("surface_256", |b| {
         b.iter(|| {
             let raw = polygonize(&grid).unwrap();

@@ -1,13 +1,15 @@
 //! Rasterizing crane frame 0 (20 000 triangles) at 1600×1200, one view of
 //! the 8-camera ring rig: the full raster (depth, face ids, barycentric
-//! map) freshly allocated and into reused buffers, and the silhouette
-//! alone. Peer: `xtask/peers/rasterize.py`.
+//! map) freshly allocated and into reused buffers, the depth buffer and
+//! face ids alone into reused buffers (what the peer computes, and what
+//! the 3 ms target is about), and the silhouette alone.
+//! Peer: `xtask/peers/rasterize.py`.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
 
 use cagecap_geom::geometry::bounding_box;
-use cagecap_vision::raster::{Raster, rasterize_into};
+use cagecap_vision::raster::{Raster, rasterize_depth_into, rasterize_into};
 use cagecap_vision::{rasterize, render_silhouette};
 use criterion::{Criterion, criterion_group, criterion_main};
 
@@ -23,6 +25,9 @@ fn bench(c: &mut Criterion) {
     let mut buf = Raster::default();
     g.bench_function("crane_1600x1200_reuse", |b| {
         b.iter(|| rasterize_into(&mesh, &cams[0], &mut buf))
+    });
+    g.bench_function("crane_1600x1200_depth", |b| {
+        b.iter(|| rasterize_depth_into(&mesh, &cams[0], &mut buf))
     });
     g.bench_function("crane_1600x1200_silhouette", |b| {
         b.iter(|| render_silhouette(&mesh, &cams[0]))

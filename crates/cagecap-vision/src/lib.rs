@@ -25,7 +25,9 @@ pub use capture::Capture;
 pub use carve::{VoxelGrid, carve, cone_bounds};
 pub use error::{Error, Result};
 pub use mask::Mask;
-pub use raster::{NO_FACE, Raster, rasterize, render_silhouette, vertex_visibility};
+pub use raster::{
+    NO_FACE, Raster, rasterize, rasterize_depth_into, render_silhouette, vertex_visibility,
+};
 pub use silhouette::{SilhouetteError, silhouette_error};
 pub use surface::{
     SmoothingOptions, polygonize, sample_oriented_points, silhouette_aware_smoothing,

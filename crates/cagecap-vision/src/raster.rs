@@ -39,15 +39,19 @@ pub struct Raster {
 }
 
 impl Raster {
-    /// The surface point seen at a pixel, `Σ βᵢ·pᵢ`, or `None` where empty.
+    /// The surface point seen at a pixel, `Σ βᵢ·pᵢ`, or `None` where empty
+    /// or when the raster has no barycentric map ([`rasterize_depth_into`]).
     pub fn surface_point(&self, mesh: &TriMesh, u: u32, v: u32) -> Option<[f64; 3]> {
+        if u >= self.width || v >= self.height {
+            return None;
+        }
         let i = v as usize * self.width as usize + u as usize;
         let f = *self.face.get(i)?;
         if f == NO_FACE || f as usize >= mesh.face_count() {
             return None;
         }
         let [a, b, c] = mesh.face_corners(f as usize);
-        let [b1, b2] = self.bary[i].map(|x| x as f64);
+        let [b1, b2] = self.bary.get(i)?.map(|x| x as f64);
         let b0 = 1.0 - b1 - b2;
         Some([0, 1, 2].map(|k| b0 * a[k] + b1 * b[k] + b2 * c[k]))
     }
@@ -179,19 +183,12 @@ impl ScreenTri {
 /// the triangles binned per band, deterministic (equal depths keep the
 /// smaller face id).
 ///
-/// The depth test compares the screen-affine `1/z`; depth and the
-/// perspective-correct barycentric coordinates are resolved once per
-/// pixel, for the visible triangle only.
+/// The depth test compares the screen-affine `1/z` in a per-thread band
+/// buffer; depth and the perspective-correct barycentric coordinates are
+/// resolved once per pixel, for the visible triangle only, and every
+/// output pixel is written once.
 pub fn rasterize(mesh: &TriMesh, camera: &Camera) -> Raster {
-    let n = camera.width as usize * camera.height as usize;
-    // Zeroed allocations are lazy; every pixel is written below.
-    let mut r = Raster {
-        width: camera.width,
-        height: camera.height,
-        depth: vec![0.0; n],
-        face: vec![0; n],
-        bary: vec![[0.0; 2]; n],
-    };
+    let mut r = Raster::default();
     rasterize_into(mesh, camera, &mut r);
     r
 }
@@ -199,74 +196,135 @@ pub fn rasterize(mesh: &TriMesh, camera: &Camera) -> Raster {
 /// [`rasterize`] into caller-provided buffers (resized as needed), for
 /// loops that render many frames.
 pub fn rasterize_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
+    render(mesh, camera, out, true);
+}
+
+/// The depth buffer and face ids of [`rasterize_into`] without the
+/// barycentric map (`out.bary` is left empty, so
+/// [`Raster::surface_point`] answers `None`): what visibility, silhouettes
+/// and depth tests need, for about half the memory traffic. Depths and
+/// face ids equal [`rasterize`]'s.
+pub fn rasterize_depth_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
+    render(mesh, camera, out, false);
+}
+
+/// Per-thread band buffers of the depth test: the nearest `1/z` so far and
+/// the index of its screen triangle, all `0` / [`NO_FACE`] between bands.
+#[derive(Default)]
+struct BandScratch {
+    iz: Vec<f32>,
+    tri: Vec<u32>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<BandScratch> = std::cell::RefCell::default();
+}
+
+fn render(mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary: bool) {
     let (w, h) = (camera.width as usize, camera.height as usize);
     out.width = camera.width;
     out.height = camera.height;
-    if out.depth.len() != w * h {
-        out.depth = vec![0.0; w * h];
-        out.face = vec![0; w * h];
-        out.bary = vec![[0.0; 2]; w * h];
+    // Every pixel is written below: no clearing of reused buffers.
+    out.depth.resize(w * h, 0.0);
+    out.face.resize(w * h, 0);
+    if with_bary {
+        out.bary.resize(w * h, [0.0; 2]);
+    } else {
+        out.bary.clear();
     }
     if w == 0 || h == 0 {
         return;
     }
     let tris = setup(mesh, camera);
     let (start, bins) = bin(&tris, h);
+    let nb = h.div_ceil(BAND);
+    let mut bary: Vec<Option<&mut [[f32; 2]]>> = if with_bary {
+        out.bary.chunks_mut(BAND * w).map(Some).collect()
+    } else {
+        (0..nb).map(|_| None).collect()
+    };
     out.depth
         .par_chunks_mut(BAND * w)
         .zip(out.face.par_chunks_mut(BAND * w))
-        .zip(out.bary.par_chunks_mut(BAND * w))
+        .zip(bary.par_iter_mut())
         .enumerate()
         .for_each(|(b, ((depth, face), bary))| {
-            // Pass 1: nearest 1/z and the index of its screen triangle.
-            depth.fill(0.0);
-            face.fill(NO_FACE);
-            let y0 = (b * BAND) as i32;
-            let y1 = y0 + (depth.len() / w) as i32 - 1;
-            for &ti in &bins[start[b] as usize..start[b + 1] as usize] {
-                let t = &tris[ti as usize];
-                let p = &t.plane[0];
-                t.spans(y0, y1, |y, xa, xb| {
-                    let base = p[0] + p[2] * (y as f64 - t.origin[1]) - p[1] * t.origin[0];
-                    let row = (y - y0) as usize * w;
-                    let d = &mut depth[row + xa as usize..=row + xb as usize];
-                    let f = &mut face[row + xa as usize..=row + xb as usize];
-                    for (x, (d, f)) in (xa..=xb).zip(d.iter_mut().zip(f.iter_mut())) {
-                        let iz = (base + p[1] * x as f64) as f32;
-                        if iz > *d || (iz == *d && iz > 0.0 && t.face < tris[*f as usize].face) {
-                            *d = iz;
-                            *f = ti;
+            SCRATCH.with_borrow_mut(|s| {
+                if s.iz.len() < BAND * w {
+                    s.iz = vec![0.0; BAND * w];
+                    s.tri = vec![NO_FACE; BAND * w];
+                }
+                let y0 = (b * BAND) as i32;
+                let rows = depth.len() / w;
+                // Touched columns per row, inclusive.
+                let mut lo = [i32::MAX; BAND];
+                let mut hi = [-1i32; BAND];
+                for &ti in &bins[start[b] as usize..start[b + 1] as usize] {
+                    let t = &tris[ti as usize];
+                    let p = &t.plane[0];
+                    t.spans(y0, y0 + rows as i32 - 1, |y, xa, xb| {
+                        let r = (y - y0) as usize;
+                        lo[r] = lo[r].min(xa);
+                        hi[r] = hi[r].max(xb);
+                        let base = p[0] + p[2] * (y as f64 - t.origin[1]) - p[1] * t.origin[0];
+                        let row = r * w;
+                        let d = &mut s.iz[row + xa as usize..=row + xb as usize];
+                        let f = &mut s.tri[row + xa as usize..=row + xb as usize];
+                        for (x, (d, f)) in (xa..=xb).zip(d.iter_mut().zip(f.iter_mut())) {
+                            let iz = (base + p[1] * x as f64) as f32;
+                            if iz > *d || (iz == *d && iz > 0.0 && t.face < tris[*f as usize].face)
+                            {
+                                *d = iz;
+                                *f = ti;
+                            }
+                        }
+                    });
+                }
+                // Resolve: depth, face id and barycentric map of the winners.
+                for r in 0..rows {
+                    let o = r * w;
+                    let (drow, frow) = (&mut depth[o..o + w], &mut face[o..o + w]);
+                    let (a, z) = if lo[r] <= hi[r] {
+                        (lo[r] as usize, hi[r] as usize + 1)
+                    } else {
+                        (0, 0)
+                    };
+                    for range in [0..a, z..w] {
+                        drow[range.clone()].fill(f32::INFINITY);
+                        frow[range.clone()].fill(NO_FACE);
+                        if let Some(bary) = bary.as_deref_mut() {
+                            bary[o..o + w][range].fill([0.0; 2]);
                         }
                     }
-                });
-            }
-            // Pass 2: depth, face id and barycentric map of the winners.
-            for (r, ((depth, face), bary)) in depth
-                .chunks_mut(w)
-                .zip(face.chunks_mut(w))
-                .zip(bary.chunks_mut(w))
-                .enumerate()
-            {
-                let y = (y0 as usize + r) as f64;
-                for (x, ((d, f), bc)) in depth
-                    .iter_mut()
-                    .zip(face.iter_mut())
-                    .zip(bary.iter_mut())
-                    .enumerate()
-                {
-                    if *f == NO_FACE {
-                        *d = f32::INFINITY;
-                        *bc = [0.0; 2];
-                    } else {
-                        let t = &tris[*f as usize];
-                        let x = x as f64;
-                        let iz = t.attr(0, x, y);
-                        *d = (1.0 / iz) as f32;
-                        *bc = [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32];
-                        *f = t.face;
+                    let (iz, ti) = (&mut s.iz[o + a..o + z], &mut s.tri[o + a..o + z]);
+                    for (x, (d, f)) in (a..z).zip(drow[a..z].iter_mut().zip(&mut frow[a..z])) {
+                        let i = x - a;
+                        if ti[i] == NO_FACE {
+                            *d = f32::INFINITY;
+                            *f = NO_FACE;
+                        } else {
+                            *d = (1.0 / iz[i] as f64) as f32;
+                            *f = tris[ti[i] as usize].face;
+                        }
                     }
+                    if let Some(bary) = bary.as_deref_mut() {
+                        let y = (y0 as usize + r) as f64;
+                        for (x, bc) in (a..z).zip(&mut bary[o + a..o + z]) {
+                            let i = x - a;
+                            *bc = if ti[i] == NO_FACE {
+                                [0.0; 2]
+                            } else {
+                                let t = &tris[ti[i] as usize];
+                                let x = x as f64;
+                                let iz = t.attr(0, x, y);
+                                [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32]
+                            };
+                        }
+                    }
+                    iz.fill(0.0);
+                    ti.fill(NO_FACE);
                 }
-            }
+            })
         });
 }
 
@@ -631,6 +689,27 @@ mod tests {
         let vis = vertex_visibility(&m, &c, &r);
         assert!(!vis[3] && !vis[4] && !vis[5]);
         assert!(vis[6] && vis[7] && vis[8]);
+    }
+
+    #[test]
+    fn depth_only_raster_matches_the_full_one_and_reused_buffers_are_rewritten() {
+        let c = quad_camera();
+        let (p, t) = cagecap_testkit::shapes::uv_sphere(24, [0.0, 0.0, 0.0]);
+        let m = TriMesh::new(p, t).unwrap();
+        let full = rasterize(&m, &c);
+        assert!(full.face.iter().filter(|&&f| f != NO_FACE).count() > 200);
+        // Reused buffers holding another view are fully overwritten.
+        let mut r = rasterize(&m, &quad_camera());
+        r.face.fill(7);
+        r.depth.fill(-1.0);
+        r.bary.fill([9.0; 2]);
+        rasterize_into(&m, &c, &mut r);
+        assert_eq!(r, full);
+        rasterize_depth_into(&m, &c, &mut r);
+        assert_eq!(r.face, full.face);
+        assert_eq!(r.depth, full.depth);
+        assert!(r.bary.is_empty());
+        assert_eq!(r.surface_point(&m, 32, 24), None);
     }
 
     #[test]
