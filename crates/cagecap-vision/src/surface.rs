@@ -223,21 +223,58 @@ struct LineView {
     line: Option<([f64; 3], [f64; 3])>,
 }
 
-/// The carving predicate along the line `p + s·n` restricted to the views
-/// that can change along `s ∈ [−reach, reach]`: views whose silhouette is
-/// full over the bounding rectangle of the projected segment are dropped
-/// (they accept every point of it); `None` when some view is empty over
-/// it (no point of the segment is inside).
-fn line_views(
-    views: &Views,
-    near: &[TileDistance],
-    p: [f64; 3],
-    n: [f64; 3],
-    reach: f64,
-    out: &mut Vec<LineView>,
-) -> Option<()> {
-    out.clear();
+/// The views that can change the carving predicate within the ball of
+/// radius `rho` around `p`, as a bit set (cameras with distortion always
+/// count), or `None` when some view shows no foreground anywhere over the
+/// ball's projection (no point of the ball is inside). Views whose
+/// silhouette is full over it accept every point of it and are left out.
+///
+/// For a pinhole camera and camera-space centre `(x, y, z)`, `z > ρ`, a
+/// point `δ` away (`|δ| ≤ ρ`) moves in the image by at most
+/// `ρ·((|f_x| + |s|)·z + |f_x·x + s·y|) / (z·(z − ρ))` along `u` and
+/// `ρ·(|f_y|·z + |f_y·y|) / (z·(z − ρ))` along `v` (`s` the skew), which
+/// bounds the rectangle looked up.
+fn ball_views(views: &Views, near: &[TileDistance], p: [f64; 3], rho: f64) -> Option<u128> {
+    let mut mixed = 0u128;
     for (v, cam) in views.cams.iter().enumerate() {
+        let c = cam.to_camera(p);
+        let z = c[2];
+        if cam.distortion.is_some() || !(z > rho) {
+            mixed |= 1 << v;
+            continue;
+        }
+        let k = &cam.k;
+        let (fx, sk, fy) = (k[0][0], k[0][1], k[1][1]);
+        let iz = 1.0 / z;
+        let (a, b) = (fx * c[0] + sk * c[1], fy * c[1]);
+        let (u, w) = (a * iz + k[0][2], b * iz + k[1][2]);
+        // A hair wider than the bound, for its own rounding.
+        let g = rho * iz / (z - rho) * (1.0 + 1e-9);
+        let bu = ((fx.abs() + sk.abs()) * z + a.abs()) * g + 1e-9;
+        let bv = (fy.abs() * z + b.abs()) * g + 1e-9;
+        let (x0, x1) = (pixel_of(u - bu), pixel_of(u + bu));
+        let (y0, y1) = (pixel_of(w - bv), pixel_of(w + bv));
+        let coverage = near[v]
+            .coverage(x0, y0, x1, y1)
+            .unwrap_or_else(|| views.tables[v].coverage(x0, y0, x1, y1));
+        match coverage {
+            Coverage::Full => {}
+            Coverage::Empty => return None,
+            Coverage::Mixed => mixed |= 1 << v,
+        }
+    }
+    Some(mixed)
+}
+
+/// The lines `p + s·n` of the views in `mask`, in homogeneous pixel
+/// coordinates (pinhole cameras) or to be projected point by point.
+fn line_views(views: &Views, mask: u128, p: [f64; 3], n: [f64; 3], out: &mut Vec<LineView>) {
+    out.clear();
+    let mut bits = mask;
+    while bits != 0 {
+        let v = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        let cam = &views.cams[v];
         if cam.distortion.is_some() {
             out.push(LineView {
                 view: v,
@@ -254,45 +291,25 @@ fn line_views(
                 c[2],
             ]
         };
-        let (hp, hn) = (row(p, 1.0), row(n, 0.0));
-        let ends = [-reach, reach].map(|s| [0, 1, 2].map(|i| hp[i] + s * hn[i]));
-        if ends.iter().all(|e| e[2] > 0.0) {
-            let px = ends.map(|e| [pixel_of(e[0] / e[2]), pixel_of(e[1] / e[2])]);
-            let (x0, x1) = (px[0][0].min(px[1][0]), px[0][0].max(px[1][0]));
-            let (y0, y1) = (px[0][1].min(px[1][1]), px[0][1].max(px[1][1]));
-            let coverage = near[v]
-                .coverage(x0, y0, x1, y1)
-                .unwrap_or_else(|| views.tables[v].coverage(x0, y0, x1, y1));
-            match coverage {
-                Coverage::Full => continue,
-                Coverage::Empty => return None,
-                Coverage::Mixed => {}
-            }
-        }
         out.push(LineView {
             view: v,
-            line: Some((hp, hn)),
+            line: Some((row(p, 1.0), row(n, 0.0))),
         });
     }
-    Some(())
 }
 
 /// Moves `p` along `n` (outward) to where the carving predicate (inside
-/// every silhouette) changes, within `±2·step`, by bracketing and
-/// bisection; returns `p` when no change lies in that range.
+/// every silhouette of `lines`' views) changes, within `±2·step`, by
+/// bracketing and bisection; returns `p` when no change lies in that range.
 fn project_to_cones(
     views: &Views,
-    near: &[TileDistance],
     p: [f64; 3],
     n: [f64; 3],
     step: f64,
     bisections: usize,
-    lines: &mut Vec<LineView>,
+    lines: &[LineView],
 ) -> [f64; 3] {
     let at = |s: f64| [p[0] + s * n[0], p[1] + s * n[1], p[2] + s * n[2]];
-    if line_views(views, near, p, n, 2.0 * step, lines).is_none() {
-        return p;
-    }
     let inside = |s: f64| {
         lines.iter().all(|lv| match lv.line {
             Some((hp, hn)) => {
@@ -369,8 +386,13 @@ fn vertex_faces(vertices: usize, triangles: &[[u32; 3]]) -> (Vec<u32>, Vec<u32>)
 /// neighbour weighted by the faces it shares with the vertex: on a closed
 /// 2-manifold (what [`polygonize`] returns) every neighbour shares two, so
 /// this is the plain umbrella operator. Along each normal, views whose
-/// silhouette is full over the projected search segment are skipped
-/// (summed-area tables of the masks decide that in O(1)).
+/// silhouette is full over the projection of a ball of radius `4·spacing`
+/// around the vertex are skipped (one lookup in a distance transform of
+/// the mask tiles, else the summed-area tables); the ball and its views
+/// are kept for the next rounds while the vertex stays within `2·spacing`
+/// of its centre (the whole search segment stays inside the ball), so
+/// later rounds project to the few views that can matter. This leaves
+/// the result exactly that of testing every view.
 pub fn silhouette_aware_smoothing(
     mesh: &TriMesh,
     cameras: &[Camera],
@@ -394,6 +416,10 @@ pub fn silhouette_aware_smoothing(
     let tris = mesh.triangles();
     let (off, faces) = vertex_faces(mesh.vertex_count(), tris);
     let mut pos = mesh.positions().to_vec();
+    // Per vertex: the centre of a ball of radius 4·spacing and the views
+    // that can change the predicate in it, found once and kept for the
+    // following rounds while the vertex stays near the centre.
+    let mut views_near = vec![([f64::NAN; 3], None::<u128>); pos.len()];
     let lambda = options.lambda;
     for _ in 0..options.iterations {
         let smoothed: Vec<[f64; 3]> = (0..pos.len())
@@ -419,9 +445,10 @@ pub fn silhouette_aware_smoothing(
                 })
             })
             .collect();
-        pos = (0..smoothed.len())
-            .into_par_iter()
-            .map_init(Vec::new, |lines, v| {
+        pos = views_near
+            .par_iter_mut()
+            .enumerate()
+            .map_init(Vec::new, |lines, (v, (anchor, near_views))| {
                 let p = smoothed[v];
                 let mut n = [0.0; 3];
                 for &f in &faces[off[v] as usize..off[v + 1] as usize] {
@@ -436,7 +463,17 @@ pub fn silhouette_aware_smoothing(
                     p
                 } else {
                     let n = scale3(n, 1.0 / l);
-                    project_to_cones(&views, &near, p, n, spacing, options.bisection_steps, lines)
+                    // The search segment stays within the ball while the
+                    // vertex is within 2·spacing of the ball's centre.
+                    if !(norm(sub(p, *anchor)) <= 2.0 * spacing) {
+                        *anchor = p;
+                        *near_views = ball_views(&views, &near, p, 4.0 * spacing);
+                    }
+                    let Some(mask) = *near_views else {
+                        return p;
+                    };
+                    line_views(&views, mask, p, n, lines);
+                    project_to_cones(&views, p, n, spacing, options.bisection_steps, lines)
                 }
             })
             .collect();
