@@ -188,7 +188,16 @@ impl ScreenTri {
 /// resolved once per pixel, for the visible triangle only, and every
 /// output pixel is written once.
 pub fn rasterize(mesh: &TriMesh, camera: &Camera) -> Raster {
-    let mut r = Raster::default();
+    let n = camera.width as usize * camera.height as usize;
+    // Zeroed allocations are lazy (no pass over the memory before the
+    // one that writes every pixel).
+    let mut r = Raster {
+        width: camera.width,
+        height: camera.height,
+        depth: vec![0.0; n],
+        face: vec![0; n],
+        bary: vec![[0.0; 2]; n],
+    };
     rasterize_into(mesh, camera, &mut r);
     r
 }
