@@ -51,16 +51,15 @@ pub struct SmoothingOptions {
     pub bisection_steps: usize,
 }
 
-/// Two rounds and a precision of `spacing / 32` (a tenth of a pixel for
-/// crane at 256³ in 1600×1200 views): on crane frame 0 at 256³ the XOR is
-/// 0.366 % against 0.357 % with three rounds to `spacing / 128`, at 0.65×
-/// the cost.
+/// Three rounds to `spacing / 128`. (Two rounds to `spacing / 32` cost
+/// 0.65× on crane at 256³ for an XOR of 0.366 % instead of 0.357 %, but
+/// flipped some interpolated normals on the 64³ sphere of the CLI test.)
 impl Default for SmoothingOptions {
     fn default() -> Self {
         SmoothingOptions {
-            iterations: 2,
+            iterations: 3,
             lambda: 0.5,
-            bisection_steps: 4,
+            bisection_steps: 6,
         }
     }
 }
