@@ -1,12 +1,17 @@
 //! Criterion benchmarks of cagecap-synth: the whole tiny-preset capture
-//! (issue 6 target: ≤ 1 s), building the default performer, and rendering
-//! one default-preset frame for 8 cameras at 1600×1200 (a 60-frame default
-//! capture is 60 such frames, target ≤ 20 s in all).
+//! (issue 6 target: ≤ 1 s), building the default performer, rendering one
+//! default-preset frame for 8 cameras at 1600×1200 with its files (a
+//! 60-frame default capture is 60 such frames, target ≤ 20 s in all), and
+//! the per-view pipeline without I/O (rasterize, silhouette, shade, encode
+//! both PNGs: 480 of these make the default capture's CPU work).
 
 use cagecap_synth::capture::{PerformerOptions, synth_performer, write_capture};
 use cagecap_synth::motion::{Motion, MotionParams, animate};
 use cagecap_synth::performer::{Preset, performer, secondary_dynamics};
+use cagecap_synth::render::{encode_png, shade_into, silhouette_into};
 use cagecap_synth::rig::fit_ring_rig;
+use cagecap_vision::Raster;
+use cagecap_vision::raster::rasterize_into;
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn benches(c: &mut Criterion) {
@@ -52,6 +57,25 @@ fn benches(c: &mut Criterion) {
                 &|_, _| {},
             )
             .unwrap()
+        })
+    });
+    let mesh = {
+        let mut m = p.template.clone();
+        m.set_positions(frame[0].1.clone()).unwrap();
+        m
+    };
+    let normals = cagecap_geom::geometry::vertex_normals(&mesh);
+    let (mut raster, mut pixels) = (Raster::default(), Vec::new());
+    let path = std::path::Path::new("view.png");
+    g.bench_function("default_view_pipeline", |b| {
+        b.iter(|| {
+            let cam = &cams[1];
+            rasterize_into(&mesh, cam, &mut raster);
+            silhouette_into(&raster, &mut pixels);
+            let sil = encode_png(&pixels, cam.width, cam.height, 1, path).unwrap();
+            shade_into(&mesh, &normals, &p.colours, cam, &raster, &mut pixels);
+            let rgb = encode_png(&pixels, cam.width, cam.height, 3, path).unwrap();
+            (sil.len(), rgb.len())
         })
     });
     g.finish();

@@ -19,7 +19,7 @@
 
 use crate::motion::{Motion, MotionParams, animate};
 use crate::performer::{Preset, performer, secondary_dynamics};
-use crate::render::{shade, silhouette_pixels, write_png};
+use crate::render::{encode_png, shade_into, silhouette_into};
 use crate::rig::{RigSpec, fit_ring_rig};
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
@@ -165,10 +165,91 @@ fn frame_name(f: usize) -> String {
     format!("{f:06}")
 }
 
+/// Threads that write finished files. Each file is flushed to disk before
+/// its rename (`write_atomic`), which blocks for milliseconds without using
+/// the CPU, so the rendering threads hand their encoded files to these
+/// instead of waiting.
+const WRITERS: usize = 4;
+
+/// Finished files waiting for a writer, at most (bounds the memory held by
+/// encoded images when the disk is slower than the renderer).
+const WRITE_QUEUE: usize = 64;
+
+/// A file-writing task and its position in the capture (errors are reported
+/// for the first position that failed).
+type WriteTask<'a> = (usize, Box<dyn FnOnce() -> Result<()> + Send + 'a>);
+
+/// The queue of the I/O threads of [`with_file_writers`].
+struct FileWriters<'a> {
+    tx: std::sync::mpsc::SyncSender<WriteTask<'a>>,
+}
+
+impl<'a> FileWriters<'a> {
+    /// Queues `write` (position `at`), waiting while the queue is full.
+    fn submit(&self, at: usize, write: impl FnOnce() -> Result<()> + Send + 'a) -> Result<()> {
+        self.tx
+            .send((at, Box::new(write)))
+            .map_err(|_| Error::Invalid("the capture's file writers stopped".into()))
+    }
+}
+
+/// Runs `body` with [`WRITERS`] I/O threads taking the files it submits;
+/// returns when every file is written: `body`'s error if it failed, else
+/// the error of the first position whose file failed.
+fn with_file_writers<'a, R>(body: impl FnOnce(&FileWriters<'a>) -> Result<R>) -> Result<R> {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<WriteTask<'a>>(WRITE_QUEUE);
+    let rx = std::sync::Mutex::new(rx);
+    let failures = std::sync::Mutex::new(Vec::<(usize, Error)>::new());
+    let result = std::thread::scope(|scope| {
+        for _ in 0..WRITERS {
+            scope.spawn(|| {
+                loop {
+                    let task = rx.lock().unwrap_or_else(|e| e.into_inner()).recv();
+                    let Ok((at, write)) = task else { break };
+                    if let Err(e) = write() {
+                        failures
+                            .lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .push((at, e));
+                    }
+                }
+            });
+        }
+        // Dropping the queue on every way out of `body` stops the writers.
+        let writers = FileWriters { tx };
+        body(&writers)
+    });
+    let mut failures = failures.into_inner().unwrap_or_else(|e| e.into_inner());
+    failures.sort_by_key(|f| f.0);
+    let value = result?;
+    match failures.into_iter().next() {
+        Some((_, e)) => Err(e),
+        None => Ok(value),
+    }
+}
+
+/// Per-worker buffers reused across views (no per-view image allocation).
+#[derive(Default)]
+struct ViewBuffers {
+    raster: Raster,
+    pixels: Vec<u8>,
+}
+
+fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(path, |w| w.write_all(bytes))?;
+    Ok(())
+}
+
 /// Renders and writes every part of a capture common to both sources:
 /// `cameras.json`, `template.obj`, `gt/`, `silhouettes/` and (if asked)
 /// `images/`. `frames` pairs each frame position with its vertex positions
 /// (connectivity of `template`); `albedo` colours the images.
+///
+/// Each frame's mesh and normals are computed once for all its views; the
+/// views are rendered in parallel (one rasterization per view gives both
+/// the silhouette and the colour image) and their encoded PNGs are written
+/// by [`WRITERS`] I/O threads. Every file is a pure function of the
+/// arguments, so the bytes do not depend on the thread count or order.
 pub fn write_capture(
     out: &Path,
     template: &TriMesh,
@@ -177,6 +258,21 @@ pub fn write_capture(
     cameras: &[Camera],
     images: bool,
     progress: Progress,
+) -> Result<CaptureSummary> {
+    with_file_writers(|w| capture_into(w, out, template, frames, albedo, cameras, images, progress))
+}
+
+/// [`write_capture`] handing its files to `writers`.
+#[allow(clippy::too_many_arguments)]
+fn capture_into<'a>(
+    writers: &FileWriters<'a>,
+    out: &'a Path,
+    template: &'a TriMesh,
+    frames: &'a [(usize, Vec<[f64; 3]>)],
+    albedo: &'a [[f32; 3]],
+    cameras: &'a [Camera],
+    images: bool,
+    progress: Progress<'a>,
 ) -> Result<CaptureSummary> {
     if albedo.len() != template.vertex_count() {
         return Err(Error::Invalid(format!(
@@ -193,61 +289,74 @@ pub fn write_capture(
             create_dir(&out.join("images").join(&c.name))?;
         }
     }
-    write_cameras_json(out.join("cameras.json"), cameras)?;
-    write_mesh(out.join("template.obj"), template)?;
+    writers.submit(0, move || {
+        Ok(write_cameras_json(out.join("cameras.json"), cameras)?)
+    })?;
+    writers.submit(1, move || {
+        Ok(write_mesh(out.join("template.obj"), template)?)
+    })?;
     let total = frames.len() * (1 + cameras.len());
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let tick = || {
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let tick = move || {
         let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         progress(d, total);
     };
-    // Per frame: ground truth and normals; then every (frame, camera) view.
+    // Per frame: ground truth and normals, once for all its views.
     let meshes: Vec<(TriMesh, Vec<[f64; 3]>)> = frames
         .par_iter()
-        .map(|(f, pos)| {
+        .map(|(_, pos)| {
             let mut m = template.clone();
             m.set_positions(pos.clone())?;
-            write_mesh(out.join("gt").join(format!("{}.obj", frame_name(*f))), &m)?;
             let n = cagecap_geom::geometry::vertex_normals(&m);
-            tick();
             Ok((m, n))
         })
         .collect::<Result<_>>()?;
+    let meshes = std::sync::Arc::new(meshes);
+    for (i, (f, _)) in frames.iter().enumerate() {
+        let path = out.join("gt").join(format!("{}.obj", frame_name(*f)));
+        let (meshes, tick) = (meshes.clone(), tick.clone());
+        writers.submit(2 + i, move || {
+            write_mesh(path, &meshes[i].0)?;
+            tick();
+            Ok(())
+        })?;
+    }
     let jobs: Vec<(usize, usize)> = (0..frames.len())
         .flat_map(|i| (0..cameras.len()).map(move |c| (i, c)))
         .collect();
-    // One raster buffer per worker, reused across its views.
-    let covered: Vec<usize> = jobs
+    // Every (frame, camera) view; one set of buffers per worker.
+    let covered = jobs
         .par_iter()
-        .map_init(Raster::default, |raster, &(i, c)| {
+        .enumerate()
+        .map_init(ViewBuffers::default, |buf, (j, &(i, c))| {
             let cam = &cameras[c];
             let (mesh, normals) = &meshes[i];
-            rasterize_into(mesh, cam, raster);
-            let raster = &*raster;
+            rasterize_into(mesh, cam, &mut buf.raster);
             let name = format!("{}.png", frame_name(frames[i].0));
-            let sil = silhouette_pixels(raster);
-            let on = sil.iter().filter(|&&v| v != 0).count();
-            write_png(
-                &out.join("silhouettes").join(&cam.name).join(&name),
-                &sil,
-                cam.width,
-                cam.height,
-                1,
-            )?;
-            if images {
-                let rgb = shade(mesh, normals, albedo, cam, raster);
-                write_png(
-                    &out.join("images").join(&cam.name).join(&name),
-                    &rgb,
-                    cam.width,
-                    cam.height,
-                    3,
-                )?;
-            }
-            tick();
+            let sil_path = out.join("silhouettes").join(&cam.name).join(&name);
+            silhouette_into(&buf.raster, &mut buf.pixels);
+            let on = buf.pixels.iter().filter(|&&v| v != 0).count();
+            let sil = encode_png(&buf.pixels, cam.width, cam.height, 1, &sil_path)?;
+            let rgb = if images {
+                let path = out.join("images").join(&cam.name).join(&name);
+                shade_into(mesh, normals, albedo, cam, &buf.raster, &mut buf.pixels);
+                let bytes = encode_png(&buf.pixels, cam.width, cam.height, 3, &path)?;
+                Some((path, bytes))
+            } else {
+                None
+            };
+            let tick = tick.clone();
+            writers.submit(2 + frames.len() + j, move || {
+                write_bytes(&sil_path, &sil)?;
+                if let Some((path, bytes)) = rgb {
+                    write_bytes(&path, &bytes)?;
+                }
+                tick();
+                Ok(())
+            })?;
             Ok(on)
         })
-        .collect::<Result<_>>()?;
+        .collect::<Result<Vec<usize>>>()?;
     let pixels: f64 = cameras
         .iter()
         .map(|c| c.width as f64 * c.height as f64)
@@ -315,30 +424,31 @@ pub fn synth_performer(
         .collect();
     let all: Vec<Vec<[f64; 3]>> = positions.iter().map(|p| p.1.clone()).collect();
     let cameras = fit_ring_rig(&all, &opts.capture.rig)?;
-    let summary = write_capture(
-        out,
-        &perf.template,
-        &positions,
-        &perf.colours,
-        &cameras,
-        opts.capture.images,
-        progress,
-    )?;
-    crate::skeleton::write_bvh(
-        out.join("motion.bvh"),
-        &perf.skeleton,
-        &poses,
-        1.0 / opts.fps,
-    )?;
-    let mut files = summary.files + 2;
-    if opts.cage {
-        let cage = crate::cage::performer_cage(&perf)?;
-        write_mesh(out.join("cage.obj"), &cage)?;
-        files += 1;
-    }
-    write_json(
-        &out.join("synth.json"),
-        &serde_json::json!({
+    with_file_writers(|w| {
+        let summary = capture_into(
+            w,
+            out,
+            &perf.template,
+            &positions,
+            &perf.colours,
+            &cameras,
+            opts.capture.images,
+            progress,
+        )?;
+        // Positions after the capture's files, for the error order.
+        let at = 2 + positions.len() * (1 + cameras.len());
+        let (skeleton, poses) = (&perf.skeleton, &poses);
+        w.submit(at, move || {
+            crate::skeleton::write_bvh(out.join("motion.bvh"), skeleton, poses, 1.0 / opts.fps)
+        })?;
+        let mut files = summary.files + 2;
+        if opts.cage {
+            // Built while the writers finish the images.
+            let cage = crate::cage::performer_cage(&perf)?;
+            w.submit(at + 1, move || Ok(write_mesh(out.join("cage.obj"), &cage)?))?;
+            files += 1;
+        }
+        let json = serde_json::json!({
             "source": "performer",
             "preset": opts.preset.name(),
             "motion": opts.motion.name(),
@@ -349,9 +459,10 @@ pub fn synth_performer(
             "vertices": summary.vertices,
             "faces": summary.faces,
             "joints": perf.skeleton.joints.iter().map(|j| j.name.clone()).collect::<Vec<_>>(),
-        }),
-    )?;
-    Ok(CaptureSummary { files, ..summary })
+        });
+        w.submit(at + 2, move || write_json(&out.join("synth.json"), &json))?;
+        Ok(CaptureSummary { files, ..summary })
+    })
 }
 
 /// Procedural albedo for captures of meshes that have no colour: a light

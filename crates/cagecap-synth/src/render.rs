@@ -10,6 +10,7 @@
 
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
+use cagecap_vision::raster::NO_FACE;
 use cagecap_vision::{Camera, Raster};
 use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
@@ -18,25 +19,30 @@ use std::path::Path;
 /// The chroma-key green of the background, sRGB 8-bit.
 pub const GREEN_SCREEN: [u8; 3] = [0, 177, 64];
 
-/// The silhouette of a raster: 255 where a face covers the pixel, 0 elsewhere.
-pub fn silhouette_pixels(raster: &Raster) -> Vec<u8> {
-    raster
-        .face
-        .iter()
-        .map(|&f| if f == u32::MAX { 0 } else { 255 })
-        .collect()
+/// The silhouette of a raster into `out` (resized to the raster): 255 where
+/// a face covers the pixel, 0 elsewhere.
+pub fn silhouette_into(raster: &Raster, out: &mut Vec<u8>) {
+    out.clear();
+    out.extend(
+        raster
+            .face
+            .iter()
+            .map(|&f| if f == NO_FACE { 0 } else { 255 }),
+    );
 }
 
 /// A shaded RGB image (row-major, 3 bytes per pixel) of `mesh` as
 /// rasterized in `raster` by `camera`, with per-vertex `normals` and linear
-/// `albedo`; uncovered pixels are [`GREEN_SCREEN`].
-pub fn shade(
+/// `albedo`, into `out` (resized to the raster); uncovered pixels are
+/// [`GREEN_SCREEN`]. Only covered pixels are shaded.
+pub fn shade_into(
     mesh: &TriMesh,
     normals: &[[f64; 3]],
     albedo: &[[f32; 3]],
     camera: &Camera,
     raster: &Raster,
-) -> Vec<u8> {
+    out: &mut Vec<u8>,
+) {
     // Light direction in world coordinates: towards the camera, raised.
     let r = camera.r;
     let back = [-r[2][0], -r[2][1], -r[2][2]]; // minus the viewing direction
@@ -47,47 +53,75 @@ pub fn shade(
         l[i] = c * back[i] + s * upc[i];
     }
     let tris = mesh.triangles();
-    let mut out = vec![0u8; raster.face.len() * 3];
-    for (px, (&f, bary)) in raster.face.iter().zip(&raster.bary).enumerate() {
-        let rgb = if f == u32::MAX {
-            GREEN_SCREEN
-        } else {
-            let t = tris[f as usize];
-            let [b1, b2] = bary.map(f64::from);
-            let w = [1.0 - b1 - b2, b1, b2];
-            let mut n = [0.0; 3];
-            let mut a = [0.0; 3];
-            for k in 0..3 {
-                let v = t[k] as usize;
-                for i in 0..3 {
-                    n[i] += w[k] * normals[v][i];
-                    a[i] += w[k] * albedo[v][i] as f64;
-                }
-            }
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-12);
-            let ndl = ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / len).max(0.0);
-            let k = 0.3 + 0.7 * ndl;
-            a.map(|v| linear_to_srgb8(v * k))
-        };
-        out[px * 3..px * 3 + 3].copy_from_slice(&rgb);
+    let srgb = SrgbTable::get();
+    let shade_pixel = |f: u32, bary: &[f32; 2], rgb: &mut [u8]| {
+        let t = tris[f as usize].map(|v| v as usize);
+        let [b1, b2] = bary.map(f64::from);
+        let w = [1.0 - b1 - b2, b1, b2];
+        let (n0, n1, n2) = (&normals[t[0]], &normals[t[1]], &normals[t[2]]);
+        let (a0, a1, a2) = (&albedo[t[0]], &albedo[t[1]], &albedo[t[2]]);
+        let n: [f64; 3] = std::array::from_fn(|i| w[0] * n0[i] + w[1] * n1[i] + w[2] * n2[i]);
+        let a: [f64; 3] = std::array::from_fn(|i| {
+            w[0] * a0[i] as f64 + w[1] * a1[i] as f64 + w[2] * a2[i] as f64
+        });
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-12);
+        let ndl = ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / len).max(0.0);
+        let k = 0.3 + 0.7 * ndl;
+        rgb.copy_from_slice(&a.map(|v| srgb.encode(v * k)));
+    };
+    // Green screen row by row (one copy per row), then the covered pixels,
+    // skipping runs of 16 empty pixels at a time (all ids NO_FACE = all bits set).
+    let row: Vec<u8> = GREEN_SCREEN.repeat(raster.width as usize);
+    out.clear();
+    out.reserve(raster.face.len() * 3);
+    for _ in 0..raster.height {
+        out.extend_from_slice(&row);
     }
-    out
+    const RUN: usize = 16;
+    for (run, faces) in raster.face.chunks(RUN).enumerate() {
+        if faces.iter().fold(NO_FACE, |a, &f| a & f) == NO_FACE {
+            continue;
+        }
+        for (k, &f) in faces.iter().enumerate() {
+            if f == NO_FACE {
+                continue;
+            }
+            let px = run * RUN + k;
+            shade_pixel(f, &raster.bary[px], &mut out[px * 3..px * 3 + 3]);
+        }
+    }
 }
 
 /// Linear `[0, 1]` to 8-bit sRGB (IEC 61966-2-1 transfer curve):
 /// `s = 12.92·v` for `v ≤ 0.0031308`, else `1.055·v^(1/2.4) − 0.055`, then
-/// `⌊255·s + ½⌋`. Evaluated by binary search over the 255 thresholds where
-/// the 8-bit value steps up (found once, exactly, by bisection on the
-/// curve), so each call costs eight comparisons and returns exactly the
-/// curve's value.
+/// `⌊255·s + ½⌋`. Evaluated on the 255 thresholds where the 8-bit value
+/// steps up (found once, exactly, by bisection on the curve), so it returns
+/// exactly the curve's value without a power per call.
 pub fn linear_to_srgb8(v: f64) -> u8 {
-    static STEPS: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
-    let steps = STEPS.get_or_init(|| {
-        (1..=255u32)
-            .map(|k| {
+    SrgbTable::get().encode(v)
+}
+
+/// Bins of the sRGB threshold table: `v · BINS` is exact (a power of two),
+/// and bins are narrower than the closest two thresholds (1/3 295 apart,
+/// the curve's steepest slope being 12.92·255), so a bin holds at most one.
+const SRGB_BINS: usize = 4096;
+
+/// The 255 thresholds of [`linear_to_srgb8`] and, per bin of `[0, 1]`, how
+/// many thresholds lie at or below the bin's start.
+struct SrgbTable {
+    steps: [f64; 255],
+    below: Vec<u8>,
+}
+
+impl SrgbTable {
+    fn get() -> &'static SrgbTable {
+        static TABLE: std::sync::OnceLock<SrgbTable> = std::sync::OnceLock::new();
+        TABLE.get_or_init(|| {
+            let steps: [f64; 255] = std::array::from_fn(|i| {
+                let k = i as u32 + 1;
                 // Smallest v in [0, 1] with srgb8_curve(v) ≥ k.
                 let (mut lo, mut hi) = (0.0f64, 1.0f64);
-                while hi - lo > 0.0 {
+                loop {
                     let mid = lo + 0.5 * (hi - lo);
                     if mid == lo || mid == hi {
                         break;
@@ -99,10 +133,28 @@ pub fn linear_to_srgb8(v: f64) -> u8 {
                     }
                 }
                 if srgb8_curve(lo) as u32 >= k { lo } else { hi }
-            })
-            .collect()
-    });
-    steps.partition_point(|&t| t <= v) as u8
+            });
+            let below = (0..=SRGB_BINS)
+                .map(|b| {
+                    let x = b as f64 / SRGB_BINS as f64;
+                    steps.partition_point(|&t| t <= x) as u8
+                })
+                .collect();
+            SrgbTable { steps, below }
+        })
+    }
+
+    /// The number of thresholds `≤ v` (NaN and negatives: 0).
+    #[inline]
+    fn encode(&self, v: f64) -> u8 {
+        // Saturating cast: NaN and negatives give bin 0, beyond 1 the last.
+        let bin = ((v * SRGB_BINS as f64) as usize).min(SRGB_BINS);
+        let mut k = self.below[bin] as usize;
+        while k < 255 && self.steps[k] <= v {
+            k += 1;
+        }
+        k as u8
+    }
 }
 
 /// The transfer curve of [`linear_to_srgb8`] evaluated directly.
@@ -117,7 +169,10 @@ fn srgb8_curve(v: f64) -> u8 {
 }
 
 /// PNG bytes of an 8-bit grey (`channels` 1) or RGB (`channels` 3) image,
-/// with fixed compression (fast) and filter (adaptive) settings.
+/// with fixed settings: fast compression (fdeflate), the Up filter for grey
+/// masks and Paeth for colour. Measured on default-preset views these are
+/// the fastest fixed filters at the adaptive filter's size (grey masks
+/// 15.0 kB either way; colour 124.7 kB vs 125.5 kB adaptive, half its time).
 pub fn encode_png(
     pixels: &[u8],
     width: u32,
@@ -125,9 +180,9 @@ pub fn encode_png(
     channels: u8,
     path: &Path,
 ) -> Result<Vec<u8>> {
-    let colour = match channels {
-        1 => image::ExtendedColorType::L8,
-        3 => image::ExtendedColorType::Rgb8,
+    let (colour, filter) = match channels {
+        1 => (image::ExtendedColorType::L8, FilterType::Up),
+        3 => (image::ExtendedColorType::Rgb8, FilterType::Paeth),
         _ => {
             return Err(Error::Invalid(format!(
                 "{channels} channels: PNG output takes 1 or 3"
@@ -135,20 +190,13 @@ pub fn encode_png(
         }
     };
     let mut bytes = Vec::new();
-    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, filter)
         .write_image(pixels, width, height, colour)
         .map_err(|e| Error::Image {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
     Ok(bytes)
-}
-
-/// Encodes and writes a PNG atomically (see [`encode_png`]).
-pub fn write_png(path: &Path, pixels: &[u8], width: u32, height: u32, channels: u8) -> Result<()> {
-    let bytes = encode_png(pixels, width, height, channels, path)?;
-    cagecap_geom::io::write_atomic(path, |w| w.write_all(&bytes))?;
-    Ok(())
 }
 
 #[cfg(test)]
