@@ -918,31 +918,7 @@ mod tests {
     /// operator).
     #[test]
     fn cage_faces_through_grid_nodes() {
-        let outline = [
-            [0.0, 0.0],
-            [2.0, 0.0],
-            [2.0, 1.0],
-            [1.0, 1.0],
-            [1.0, 2.0],
-            [0.0, 2.0],
-        ];
-        let mut p = Vec::new();
-        for z in [0.0, 1.0] {
-            for o in outline {
-                p.push([o[0], o[1], z]);
-            }
-        }
-        let mut f: Vec<[u32; 3]> = Vec::new();
-        for t in [[0u32, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]] {
-            f.push([t[0], t[2], t[1]]);
-            f.push([t[0] + 6, t[1] + 6, t[2] + 6]);
-        }
-        for a in 0..6u32 {
-            let b = (a + 1) % 6;
-            f.push([a, b, b + 6]);
-            f.push([a, b + 6, a + 6]);
-        }
-        let (cage, _) = Cage::new(cagecap_geom::TriMesh::new(p, f).unwrap()).unwrap();
+        let (cage, _) = Cage::new(crate::mvc::tests::l_prism()).unwrap();
         let pts = [[0.5, 0.5, 0.5], [1.5, 0.4, 0.7], [0.3, 1.6, 0.2]];
         let opts = GridOptions {
             resolution: 48,

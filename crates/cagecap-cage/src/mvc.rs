@@ -649,7 +649,7 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::cage::tests::box_cage;
     use cagecap_geom::TriMesh;
@@ -791,36 +791,9 @@ mod tests {
         }
     }
 
-    /// L-shaped prism: the square [0,2]² minus [1,2]², extruded over z ∈ [0,1].
+    /// [`cagecap_testkit::shapes::l_prism`] as a mesh.
     pub(crate) fn l_prism() -> TriMesh {
-        let outline = [
-            [0.0, 0.0],
-            [2.0, 0.0],
-            [2.0, 1.0],
-            [1.0, 1.0],
-            [1.0, 2.0],
-            [0.0, 2.0],
-        ];
-        let mut p = Vec::new();
-        for z in [0.0, 1.0] {
-            for o in outline {
-                p.push([o[0], o[1], z]);
-            }
-        }
-        let mut f: Vec<[u32; 3]> = Vec::new();
-        // Caps: fan from vertex 0 works for this L (star-shaped from (0,0)?
-        // no: use an explicit triangulation).
-        let cap = [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]];
-        for t in cap {
-            f.push([t[0], t[2], t[1]]); // bottom, facing -z
-            f.push([t[0] + 6, t[1] + 6, t[2] + 6]); // top
-        }
-        for k in 0..6u32 {
-            let a = k;
-            let b = (k + 1) % 6;
-            f.push([a, b, b + 6]);
-            f.push([a, b + 6, a + 6]);
-        }
+        let (p, f) = cagecap_testkit::shapes::l_prism();
         TriMesh::new(p, f).unwrap()
     }
 }

@@ -13,32 +13,9 @@ use cagecap_cage::{Cage, GridOptions, bounded_biharmonic_weights};
 use cagecap_geom::TriMesh;
 use serde_json::json;
 
-/// The L-shaped prism `([0,2]² minus (1,2]²) × [0,1]`, outward oriented.
+/// The L-shaped prism of [`cagecap_testkit::shapes::l_prism`].
 fn l_prism() -> TriMesh {
-    let outline = [
-        [0.0, 0.0],
-        [2.0, 0.0],
-        [2.0, 1.0],
-        [1.0, 1.0],
-        [1.0, 2.0],
-        [0.0, 2.0],
-    ];
-    let mut p = Vec::new();
-    for z in [0.0, 1.0] {
-        for o in outline {
-            p.push([o[0], o[1], z]);
-        }
-    }
-    let mut f: Vec<[u32; 3]> = Vec::new();
-    for t in [[0u32, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]] {
-        f.push([t[0], t[2], t[1]]);
-        f.push([t[0] + 6, t[1] + 6, t[2] + 6]);
-    }
-    for a in 0..6u32 {
-        let b = (a + 1) % 6;
-        f.push([a, b, b + 6]);
-        f.push([a, b + 6, a + 6]);
-    }
+    let (p, f) = cagecap_testkit::shapes::l_prism();
     TriMesh::new(p, f).unwrap()
 }
 
