@@ -20,8 +20,8 @@
 
 use crate::cage::Cage;
 use crate::harmonic::{
-    Cut, GridOptions, GridReport, Term, build_grid, cells_near_cage, harmonic_operator,
-    interpolation_plan,
+    Cut, GridOptions, GridReport, Term, build_grid, cells_near_cage, evaluate_plan,
+    harmonic_operator, interpolation_plan,
 };
 use crate::weights::DenseWeights;
 use crate::{Error, Result};
@@ -577,30 +577,7 @@ pub(crate) fn biharmonic_grid(
                     acc
                 })
                 .collect();
-            let vals = plan
-                .iter()
-                .map(|terms| {
-                    let mut out = ZERO;
-                    for &(t, w) in terms {
-                        match t {
-                            Term::Node(u) => {
-                                for (o, &v) in out.iter_mut().zip(&x[u as usize]) {
-                                    *o += w * v;
-                                }
-                            }
-                            Term::Surface(verts, bary) => {
-                                for (&v, &b) in verts.iter().zip(&bary) {
-                                    let lane = (v as usize).wrapping_sub(j0);
-                                    if lane < LANES {
-                                        out[lane] += w * b;
-                                    }
-                                }
-                            }
-                        }
-                    }
-                    out
-                })
-                .collect();
+            let vals = evaluate_plan(&plan, &x, j0);
             Ok((vals, it, res, sums))
         })
         .collect::<Result<_>>()?;

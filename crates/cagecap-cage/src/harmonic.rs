@@ -492,6 +492,36 @@ fn cell_of(grid: &Grid, p: [f64; 3]) -> ([usize; 3], DVec3) {
 /// corner crosses the cage, in which case the first face crossed says
 /// (leaving through it means inside); grazing or on-surface cases fall back
 /// to the exact winding number.
+/// The interpolated weights of the cage vertices `j0 .. j0 + LANES` at
+/// every point of `plan` (from [`interpolation_plan`]), given the grid
+/// solution `x` for those vertices: node terms read `x`, surface terms the
+/// hat functions' barycentric values directly.
+pub(crate) fn evaluate_plan(plan: &[Vec<(Term, f64)>], x: &[Block], j0: usize) -> Vec<Block> {
+    plan.iter()
+        .map(|terms| {
+            let mut out = ZERO;
+            for &(t, w) in terms {
+                match t {
+                    Term::Node(u) => {
+                        for (o, &v) in out.iter_mut().zip(&x[u as usize]) {
+                            *o += w * v;
+                        }
+                    }
+                    Term::Surface(verts, bary) => {
+                        for (&v, &b) in verts.iter().zip(&bary) {
+                            let lane = (v as usize).wrapping_sub(j0);
+                            if lane < LANES {
+                                out[lane] += w * b;
+                            }
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect()
+}
+
 pub(crate) fn interpolation_plan(
     grid: &Grid,
     bvh: &cagecap_geom::bvh::TriangleBvh,
@@ -697,30 +727,7 @@ fn harmonic_grid(
             let mut x = vec![ZERO; nu];
             mg.solve_cycles(&rhs, &mut x, cycles)?;
             let residual = mg.relative_residual(&rhs, &x);
-            let vals = plan
-                .iter()
-                .map(|terms| {
-                    let mut out = [0f64; LANES];
-                    for &(t, w) in terms {
-                        match t {
-                            Term::Node(u) => {
-                                for (o, &v) in out.iter_mut().zip(&x[u as usize]) {
-                                    *o += w * v;
-                                }
-                            }
-                            Term::Surface(verts, bary) => {
-                                for (&v, &b) in verts.iter().zip(&bary) {
-                                    let lane = (v as usize).wrapping_sub(j0);
-                                    if lane < LANES {
-                                        out[lane] += w * b;
-                                    }
-                                }
-                            }
-                        }
-                    }
-                    out
-                })
-                .collect();
+            let vals = evaluate_plan(&plan, &x, j0);
             Ok((vals, residual))
         })
         .collect::<std::result::Result<_, cagecap_solve::Error>>()

@@ -8,31 +8,12 @@
 use cagecap_cage::{Cage, mean_value_coordinates};
 use cagecap_geom::TriMesh;
 
-/// A non-convex cage: an L-shaped prism whose top is lifted unevenly.
+/// A non-convex cage: [`cagecap_testkit::shapes::l_prism`] with its top
+/// lifted unevenly (`z += 0.3·x·y/4`).
 fn l_prism() -> TriMesh {
-    let outline = [
-        [0.0, 0.0],
-        [2.0, 0.0],
-        [2.0, 1.0],
-        [1.0, 1.0],
-        [1.0, 2.0],
-        [0.0, 2.0],
-    ];
-    let mut p = Vec::new();
-    for (z, lift) in [(0.0, 0.0), (1.0, 0.3)] {
-        for o in outline {
-            p.push([o[0], o[1], z + lift * o[0] * o[1] / 4.0]);
-        }
-    }
-    let mut f: Vec<[u32; 3]> = Vec::new();
-    for t in [[0u32, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]] {
-        f.push([t[0], t[2], t[1]]);
-        f.push([t[0] + 6, t[1] + 6, t[2] + 6]);
-    }
-    for a in 0..6u32 {
-        let b = (a + 1) % 6;
-        f.push([a, b, b + 6]);
-        f.push([a, b + 6, a + 6]);
+    let (mut p, f) = cagecap_testkit::shapes::l_prism();
+    for q in &mut p[6..] {
+        q[2] += 0.3 * q[0] * q[1] / 4.0;
     }
     TriMesh::new(p, f).unwrap()
 }
