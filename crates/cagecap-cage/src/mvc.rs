@@ -61,24 +61,35 @@ pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [
         return;
     }
     let prep = Prepared::new(cage);
+    let (ne, nf) = (prep.ea.len(), prep.tri.len());
     out.par_chunks_mut(m * 64)
         .zip(points.par_chunks(64))
         .for_each_init(
-            || (Scratch::new(m, prep.ea.len()), Lanes::new(m, prep.ea.len())),
-            |(scratch, lanes), (rows, pts)| {
-                for (rows4, pts4) in rows.chunks_mut(m * LANES).zip(pts.chunks(LANES)) {
-                    if pts4.len() == LANES {
-                        let xs: [[f64; 3]; LANES] = pts4.try_into().unwrap();
-                        let regular = mvc_lanes_dispatch(&prep, xs, lanes, rows4);
-                        for (l, ok) in regular.into_iter().enumerate() {
-                            if !ok {
-                                let row = &mut rows4[l * m..(l + 1) * m];
-                                mvc_point(&prep, v3(xs[l]), scratch, row);
-                            }
-                        }
+            || {
+                (
+                    Scratch::new(m, ne, nf),
+                    Lanes::new(m, ne, nf),
+                    vec![0.0; m * LANES],
+                )
+            },
+            |(scratch, lanes, pad), (rows, pts)| {
+                for (rows8, pts8) in rows.chunks_mut(m * LANES).zip(pts.chunks(LANES)) {
+                    // A last group of fewer than `LANES` points is padded
+                    // with copies of its last point (into a spare buffer).
+                    let n = pts8.len();
+                    let xs: [[f64; 3]; LANES] = std::array::from_fn(|l| pts8[l.min(n - 1)]);
+                    let buf = if n == LANES {
+                        &mut rows8[..]
                     } else {
-                        for (row, &x) in rows4.chunks_mut(m).zip(pts4) {
-                            mvc_point(&prep, v3(x), scratch, row);
+                        &mut pad[..]
+                    };
+                    let regular = mvc_lanes_dispatch(&prep, xs, lanes, buf);
+                    if n < LANES {
+                        rows8.copy_from_slice(&pad[..n * m]);
+                    }
+                    for l in 0..n {
+                        if !regular[l] {
+                            mvc_point(&prep, v3(xs[l]), scratch, &mut rows8[l * m..(l + 1) * m]);
                         }
                     }
                 }
@@ -105,7 +116,7 @@ fn mvc_lanes_dispatch(
             s: &mut Lanes,
             rows: &mut [f64],
         ) -> [bool; LANES] {
-            mvc_lanes(prep, xs, s, rows)
+            mvc_lanes::<true>(prep, xs, s, rows)
         }
         // SAFETY: the CPU supports the feature the function is compiled for.
         return unsafe { avx512(prep, xs, s, rows) };
@@ -119,12 +130,12 @@ fn mvc_lanes_dispatch(
             s: &mut Lanes,
             rows: &mut [f64],
         ) -> [bool; LANES] {
-            mvc_lanes(prep, xs, s, rows)
+            mvc_lanes::<false>(prep, xs, s, rows)
         }
         // SAFETY: the CPU supports the feature the function is compiled for.
         return unsafe { avx2(prep, xs, s, rows) };
     }
-    mvc_lanes(prep, xs, s, rows)
+    mvc_lanes::<false>(prep, xs, s, rows)
 }
 
 /// Points evaluated together by [`mvc_lanes`].
@@ -140,12 +151,17 @@ trait Real:
     + std::ops::Div<Output = Self>
 {
     fn splat(v: f64) -> Self;
+    fn abs(self) -> Self;
 }
 
 impl Real for f64 {
     #[inline(always)]
     fn splat(v: f64) -> Self {
         v
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        f64::abs(self)
     }
 }
 
@@ -154,17 +170,18 @@ impl Real for f64 {
 #[derive(Clone, Copy)]
 struct L([f64; LANES]);
 
-impl L {
-    #[inline(always)]
-    fn abs(self) -> Self {
-        L(self.0.map(f64::abs))
-    }
-}
-
 impl Real for L {
     #[inline(always)]
     fn splat(v: f64) -> Self {
         L([v; LANES])
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        let mut out = self.0;
+        for v in &mut out {
+            *v = v.abs();
+        }
+        L(out)
     }
 }
 
@@ -174,7 +191,13 @@ macro_rules! lane_op {
             type Output = L;
             #[inline(always)]
             fn $f(self, o: L) -> L {
-                L(std::array::from_fn(|k| self.0[k] $op o.0[k]))
+                // A loop, not `array::from_fn`: its closure would not inherit
+                // the caller's target features.
+                let mut out = self.0;
+                for k in 0..LANES {
+                    out[k] = out[k] $op o.0[k];
+                }
+                L(out)
             }
         }
     };
@@ -196,10 +219,12 @@ struct Lanes {
     hc: Vec<[f64; LANES]>,
     th: Vec<[f64; LANES]>,
     acc: Vec<[f64; LANES]>,
+    /// Per face, the rounding bound of [`face_terms`].
+    bound: Vec<[f64; LANES]>,
 }
 
 impl Lanes {
-    fn new(m: usize, ne: usize) -> Self {
+    fn new(m: usize, ne: usize, nf: usize) -> Self {
         let z = [0.0; LANES];
         Lanes {
             ux: vec![z; m],
@@ -211,21 +236,25 @@ impl Lanes {
             hc: vec![z; ne],
             th: vec![z; ne],
             acc: vec![z; m],
+            bound: vec![z; nf],
         }
     }
 }
 
 /// [`mvc_point`]'s regular case for `LANES` points at once, the lanes of
 /// every array being the points (so every loop is straight-line SIMD
-/// without gathers across lanes), with one division per face: with
-/// `P = sin θ₀ sin θ₁ sin θ₂` and `C_k = cos θ_k − cos θ_{k+1} cos θ_{k−1}`
-/// (so `c_k = C_k sin θ_k / P`), face `f` adds to vertex `k`
-/// `(θ_k P − C_{k+1} sin θ_{k+1} θ_{k−1} − C_{k−1} sin θ_{k−1} θ_{k+1}) ·
-/// sin θ_k / (d_k · P · D)`. Returns, per lane, whether the point was
-/// regular (no cage vertex within `1e-12·diag`, no face seen nearly edge-on, no
-/// vanishing arc); irregular lanes are left for [`mvc_point`].
+/// without gathers across lanes), with one division per face (see
+/// [`face_terms`]). Returns, per lane, whether the point was regular (no
+/// cage vertex within `1e-12·diag`, no face with a vanishing determinant or
+/// arc); irregular lanes are left for [`mvc_point`].
+///
+/// Where the rounding bound of a lane's numerators exceeds what
+/// `1e-12·diag` allows (faces seen nearly edge-on, whose numerators cancel),
+/// the faces that carry most of the bound (each more than its share of the
+/// allowance, so the faces kept stay within it) are corrected by
+/// [`robust_correction`].
 #[inline(always)]
-fn mvc_lanes(
+fn mvc_lanes<const FAST: bool>(
     prep: &Prepared,
     xs: [[f64; 3]; LANES],
     s: &mut Lanes,
@@ -234,87 +263,80 @@ fn mvc_lanes(
     let m = prep.px.len();
     let mut ok = [true; LANES];
     for j in 0..m {
+        let mut dx = [0.0; LANES];
+        let mut dy = [0.0; LANES];
+        let mut dz = [0.0; LANES];
+        let mut d2 = [0.0; LANES];
+        for l in 0..LANES {
+            dx[l] = prep.px[j] - xs[l][0];
+            dy[l] = prep.py[j] - xs[l][1];
+            dz[l] = prep.pz[j] - xs[l][2];
+            d2[l] = dx[l] * dx[l] + dy[l] * dy[l] + dz[l] * dz[l];
+        }
+        let (d, inv_d) = sqrt_and_inverse::<FAST>(L(d2));
         let mut ux = [0.0; LANES];
         let mut uy = [0.0; LANES];
         let mut uz = [0.0; LANES];
-        let mut inv_d = [0.0; LANES];
         for l in 0..LANES {
-            let (dx, dy, dz) = (
-                prep.px[j] - xs[l][0],
-                prep.py[j] - xs[l][1],
-                prep.pz[j] - xs[l][2],
-            );
-            let d = (dx * dx + dy * dy + dz * dz).sqrt();
-            ok[l] &= d >= prep.eps_vertex;
-            let inv = 1.0 / d;
-            inv_d[l] = inv;
-            ux[l] = dx * inv;
-            uy[l] = dy * inv;
-            uz[l] = dz * inv;
+            ok[l] &= d.0[l] >= prep.eps_vertex;
+            ux[l] = dx[l] * inv_d.0[l];
+            uy[l] = dy[l] * inv_d.0[l];
+            uz[l] = dz[l] * inv_d.0[l];
         }
         s.ux[j] = ux;
         s.uy[j] = uy;
         s.uz[j] = uz;
-        s.inv_d[j] = inv_d;
+        s.inv_d[j] = inv_d.0;
     }
     for e in 0..prep.ea.len() {
         let (a, b) = (prep.ea[e] as usize, prep.eb[e] as usize);
         let (ax, ay, az) = (s.ux[a], s.uy[a], s.uz[a]);
         let (bx, by, bz) = (s.ux[b], s.uy[b], s.uz[b]);
-        let mut sn = [0.0; LANES];
-        let mut hs = [0.0; LANES];
-        let mut hc = [0.0; LANES];
-        let mut th = [0.0; LANES];
+        // As `arc`, lane-wise.
+        let mut dd = [0.0; LANES];
+        let mut ss = [0.0; LANES];
         for l in 0..LANES {
-            let [half_sin, half_cos, theta, sine] = arc(ax[l], ay[l], az[l], bx[l], by[l], bz[l]);
-            hs[l] = half_sin;
-            hc[l] = half_cos;
-            th[l] = theta;
-            sn[l] = sine;
+            let (dx, dy, dz) = (ax[l] - bx[l], ay[l] - by[l], az[l] - bz[l]);
+            let (sx, sy, sz) = (ax[l] + bx[l], ay[l] + by[l], az[l] + bz[l]);
+            dd[l] = dx * dx + dy * dy + dz * dz;
+            ss[l] = sx * sx + sy * sy + sz * sz;
         }
-        s.sn[e] = sn;
-        s.hs[e] = hs;
-        s.hc[e] = hc;
-        s.th[e] = th;
+        let half = L::splat(0.5);
+        let hs = half * sqrt_and_inverse::<FAST>(L(dd)).0;
+        let hc = half * sqrt_and_inverse::<FAST>(L(ss)).0;
+        let th = L::splat(2.0) * atan2_lanes::<FAST>(hs, hc);
+        s.sn[e] = (L::splat(2.0) * hs * hc).0;
+        s.hs[e] = hs.0;
+        s.hc[e] = hc.0;
+        s.th[e] = th.0;
     }
     s.acc.fill([0.0; LANES]);
-    // Σ over faces and corners of |terms| · |sin θ_k / (P D)|: the rounding
-    // error of the numerators, in units of the position error times `sum`.
-    let mut bound = L::splat(0.0);
     let mut bad = [false; LANES];
-    for (t, fa) in prep.tri.iter().zip(&prep.arc) {
-        let i = [t[0] as usize, t[1] as usize, t[2] as usize];
-        let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
+    for f in 0..prep.tri.len() {
+        let (t, fa) = (prep.tri[f], prep.arc[f]);
+        let (i0, i1, i2) = (t[0] as usize, t[1] as usize, t[2] as usize);
+        let (e0, e1, e2) = (fa[0] as usize, fa[1] as usize, fa[2] as usize);
         // Every quantity below is one value per lane (point), so each
-        // operation is one vector instruction.
-        let sn = e.map(|e| L(s.sn[e]));
-        let hs = e.map(|e| L(s.hs[e]));
-        let hc = e.map(|e| L(s.hc[e]));
-        let th = e.map(|e| L(s.th[e]));
-        let [ux, uy, uz] = [&s.ux, &s.uy, &s.uz].map(|c| i.map(|i| L(c[i])));
-        // D = u₀ · (u₁ × u₂).
-        let det = ux[0] * (uy[1] * uz[2] - uy[2] * uz[1])
-            + uy[0] * (uz[1] * ux[2] - uz[2] * ux[1])
-            + uz[0] * (ux[1] * uy[2] - ux[2] * uy[1]);
+        // operation is one vector instruction. (Array literals, not
+        // closures: a closure does not inherit the caller's target
+        // features and is not inlined into it.)
+        let sn = [L(s.sn[e0]), L(s.sn[e1]), L(s.sn[e2])];
+        let hs = [L(s.hs[e0]), L(s.hs[e1]), L(s.hs[e2])];
+        let hc = [L(s.hc[e0]), L(s.hc[e1]), L(s.hc[e2])];
+        let th = [L(s.th[e0]), L(s.th[e1]), L(s.th[e2])];
+        let ux = [L(s.ux[i0]), L(s.ux[i1]), L(s.ux[i2])];
+        let uy = [L(s.uy[i0]), L(s.uy[i1]), L(s.uy[i2])];
+        let uz = [L(s.uz[i0]), L(s.uz[i1]), L(s.uz[i2])];
+        let det = determinant(ux, uy, uz);
         let pp = sn[0] * sn[1] * sn[2];
         for l in 0..LANES {
             bad[l] |= !(det.0[l].abs() >= 1e-14 && pp.0[l] > 1e-300);
         }
-        let r = L::splat(1.0) / (pp * det);
-        let cn = angle_cosine_numerators(hs, hc, sn);
-        let cc = [cn[0] * sn[0], cn[1] * sn[1], cn[2] * sn[2]];
-        for k in 0..3 {
-            let kp = (k + 1) % 3;
-            let km = (k + 2) % 3;
-            let (a, b, c) = (th[k] * pp, cc[kp] * th[km], cc[km] * th[kp]);
-            let f = sn[k] * r;
-            let acc = &mut s.acc[i[k]];
-            *acc = (L(*acc) + (a - b - c) * f * L(s.inv_d[i[k]])).0;
-            bound = bound + (a.abs() + b.abs() + c.abs()) * f.abs();
-        }
-    }
-    for l in 0..LANES {
-        ok[l] &= !bad[l];
+        let (terms, bound) = face_terms(sn, hs, hc, th, pp, recip::<FAST>(pp * det));
+        s.acc[i0] = (L(s.acc[i0]) + terms[0] * L(s.inv_d[i0])).0;
+        s.acc[i1] = (L(s.acc[i1]) + terms[1] * L(s.inv_d[i1])).0;
+        s.acc[i2] = (L(s.acc[i2]) + terms[2] * L(s.inv_d[i2])).0;
+        s.bound[f] = bound.0;
     }
     let mut sum = [0.0; LANES];
     for a in &s.acc {
@@ -322,16 +344,48 @@ fn mvc_lanes(
             sum[l] += a[l];
         }
     }
+    let mut total = [0.0; LANES];
+    for b in &s.bound {
+        for l in 0..LANES {
+            total[l] += b[l];
+        }
+    }
     for l in 0..LANES {
-        // The numerators cancel where a face is seen nearly edge-on (they
-        // vanish quadratically with the distance to its plane): when their
-        // rounding could move the point by more than 1e-12·diag, the point
-        // takes `mvc_point`, whose `robust_numerators` do not cancel.
-        ok[l] &= sum[l] != 0.0
-            && sum[l].is_finite()
-            && 4.0 * f64::EPSILON * bound.0[l] <= prep.eps_vertex * sum[l].abs();
+        ok[l] &= !bad[l] && sum[l] != 0.0 && sum[l].is_finite();
         if !ok[l] {
             continue;
+        }
+        // The numerators cancel where a face is seen nearly edge-on (they
+        // vanish quadratically with the distance to its plane): when their
+        // rounding could move the point by more than 1e-12·diag, the faces
+        // that carry the bound are evaluated again without cancellation.
+        let allowance = prep.eps_vertex * sum[l].abs() / (4.0 * f64::EPSILON);
+        if total[l] > allowance {
+            let per_face = allowance / prep.tri.len() as f64;
+            for f in 0..prep.tri.len() {
+                if s.bound[f][l] > per_face {
+                    let (t, fa) = (prep.tri[f], prep.arc[f]);
+                    let i = [t[0] as usize, t[1] as usize, t[2] as usize];
+                    let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
+                    let delta = robust_correction(
+                        [s.sn[e[0]][l], s.sn[e[1]][l], s.sn[e[2]][l]],
+                        [s.hs[e[0]][l], s.hs[e[1]][l], s.hs[e[2]][l]],
+                        [s.hc[e[0]][l], s.hc[e[1]][l], s.hc[e[2]][l]],
+                        [s.th[e[0]][l], s.th[e[1]][l], s.th[e[2]][l]],
+                        [s.ux[i[0]][l], s.ux[i[1]][l], s.ux[i[2]][l]],
+                        [s.uy[i[0]][l], s.uy[i[1]][l], s.uy[i[2]][l]],
+                        [s.uz[i[0]][l], s.uz[i[1]][l], s.uz[i[2]][l]],
+                    );
+                    for k in 0..3 {
+                        s.acc[i[k]][l] += delta[k] * s.inv_d[i[k]][l];
+                    }
+                }
+            }
+            sum[l] = s.acc.iter().map(|a| a[l]).sum();
+            if sum[l] == 0.0 || !sum[l].is_finite() {
+                ok[l] = false;
+                continue;
+            }
         }
         let inv = 1.0 / sum[l];
         for (w, a) in rows[l * m..(l + 1) * m].iter_mut().zip(&s.acc) {
@@ -339,6 +393,257 @@ fn mvc_lanes(
         }
     }
     ok
+}
+
+/// What [`robust_numerators`] change in one face's [`face_terms`] (the
+/// faces of a point whose rounding bound is too large), from the same
+/// inputs for one point.
+#[cold]
+fn robust_correction(
+    sn: [f64; 3],
+    hs: [f64; 3],
+    hc: [f64; 3],
+    th: [f64; 3],
+    ux: [f64; 3],
+    uy: [f64; 3],
+    uz: [f64; 3],
+) -> [f64; 3] {
+    let det = determinant(ux, uy, uz);
+    let fast = {
+        let pp = sn[0] * sn[1] * sn[2];
+        face_terms(sn, hs, hc, th, pp, 1.0 / (pp * det)).0
+    };
+    let num = robust_numerators(hs, hc, th, sn, det);
+    let inv_det = 1.0 / det;
+    [
+        num[0] * sn[0] * inv_det - fast[0],
+        num[1] * sn[1] * inv_det - fast[1],
+        num[2] * sn[2] * inv_det - fast[2],
+    ]
+}
+
+/// `D = u₀ · (u₁ × u₂)` for the three corners' unit vectors.
+#[inline(always)]
+fn determinant<T: Real>(ux: [T; 3], uy: [T; 3], uz: [T; 3]) -> T {
+    ux[0] * (uy[1] * uz[2] - uy[2] * uz[1])
+        + uy[0] * (uz[1] * ux[2] - uz[2] * ux[1])
+        + uz[0] * (ux[1] * uy[2] - ux[2] * uy[1])
+}
+
+/// One face's contributions `(θ_k − c_{k+1} θ_{k−1} − c_{k−1} θ_{k+1}) ·
+/// sin θ_k / D` to its corners `k` (before the division by `d_k`), with one
+/// division: with `P = sin θ₀ sin θ₁ sin θ₂` and `C_k` from
+/// [`angle_cosine_numerators`] (so `c_k = C_k sin θ_k / P`), the
+/// contribution is `(θ_k P − C_{k+1} sin θ_{k+1} θ_{k−1} − C_{k−1}
+/// sin θ_{k−1} θ_{k+1}) · sin θ_k / (P D)`, `r = 1/(P D)` given. Also returns the rounding bound
+/// `Σ_k (|terms|) · |sin θ_k / (P D)|` of the numerators, in units of the
+/// position error they cause times the weights' sum.
+#[inline(always)]
+fn face_terms<T: Real>(sn: [T; 3], hs: [T; 3], hc: [T; 3], th: [T; 3], pp: T, r: T) -> ([T; 3], T) {
+    let cn = angle_cosine_numerators(hs, hc, sn);
+    let cc = [cn[0] * sn[0], cn[1] * sn[1], cn[2] * sn[2]];
+    let mut out = [T::splat(0.0); 3];
+    let mut bound = T::splat(0.0);
+    for k in 0..3 {
+        let kp = (k + 1) % 3;
+        let km = (k + 2) % 3;
+        let (a, b, c) = (th[k] * pp, cc[kp] * th[km], cc[km] * th[kp]);
+        let f = sn[k] * r;
+        out[k] = (a - b - c) * f;
+        bound = bound + (a.abs() + b.abs() + c.abs()) * f.abs();
+    }
+    (out, bound)
+}
+
+/// `(√x, 1/√x)` lane-wise: with `FAST` (the AVX-512 path) from the
+/// hardware estimate `vrsqrt14pd` (relative error below 2⁻¹⁴) and two
+/// coupled Newton (Goldschmidt) steps with FMA, which square the error
+/// (2⁻²⁸, then below 2⁻⁵²), and a last residual correction of the square
+/// root; otherwise libm's correctly rounded `sqrt` and a division. `√0 = 0`.
+#[inline(always)]
+fn sqrt_and_inverse<const FAST: bool>(x: L) -> (L, L) {
+    #[cfg(target_arch = "x86_64")]
+    if FAST {
+        // SAFETY: `FAST` is only instantiated by the AVX-512 path.
+        return unsafe { avx512::sqrt_and_inverse(x) };
+    }
+    let mut r = x.0;
+    let mut inv = x.0;
+    for l in 0..LANES {
+        r[l] = x.0[l].sqrt();
+        inv[l] = 1.0 / r[l];
+    }
+    (L(r), L(inv))
+}
+
+/// `a / b` lane-wise: with `FAST` from the estimate `vrcp14pd` refined by
+/// two Newton steps and one residual correction of the quotient (FMA);
+/// otherwise a division.
+#[inline(always)]
+fn div<const FAST: bool>(a: L, b: L) -> L {
+    #[cfg(target_arch = "x86_64")]
+    if FAST {
+        // SAFETY: `FAST` is only instantiated by the AVX-512 path.
+        return unsafe { avx512::div(a, b) };
+    }
+    a / b
+}
+
+/// `1 / b` lane-wise, as [`div`].
+#[inline(always)]
+fn recip<const FAST: bool>(b: L) -> L {
+    #[cfg(target_arch = "x86_64")]
+    if FAST {
+        // SAFETY: `FAST` is only instantiated by the AVX-512 path.
+        return unsafe { avx512::recip(b) };
+    }
+    L::splat(1.0) / b
+}
+
+/// [`atan2_nonneg`] lane-wise with [`div`] for its two divisions.
+#[inline(always)]
+fn atan2_lanes<const FAST: bool>(y: L, x: L) -> L {
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    let mut zn = [0.0; LANES];
+    let mut zd = [1.0; LANES];
+    let mut off = [0.0; LANES];
+    for l in 0..LANES {
+        let ax = x.0[l].abs();
+        let (num, den) = if y.0[l] > ax {
+            (ax, y.0[l])
+        } else {
+            (y.0[l], ax)
+        };
+        let big = num > 0.66 * den;
+        (zn[l], zd[l], off[l]) = if big {
+            (num - den, num + den, FRAC_PI_4)
+        } else {
+            (num, den, 0.0)
+        };
+    }
+    let q = div::<FAST>(L(zn), L(zd));
+    let mut z = [0.0; LANES];
+    for l in 0..LANES {
+        z[l] = if zd[l] > 0.0 { q.0[l] } else { 0.0 };
+    }
+    let z = L(z);
+    let z2 = z * z;
+    let (p, q) = atan_rational(z2);
+    let r = L(off) + z + div::<FAST>(z * z2 * p, q);
+    let mut out = [0.0; LANES];
+    for l in 0..LANES {
+        let ax = x.0[l].abs();
+        let r = if y.0[l] > ax {
+            FRAC_PI_2 - r.0[l]
+        } else {
+            r.0[l]
+        };
+        out[l] = if x.0[l] < 0.0 { PI - r } else { r };
+    }
+    L(out)
+}
+
+/// Cephes' `P₄(z²)` and `Q₅(z²)` of `atan z ≈ z + z³ P/Q` (see
+/// [`atan2_nonneg`]).
+#[inline(always)]
+fn atan_rational<T: Real>(z2: T) -> (T, T) {
+    const P: [f64; 5] = [
+        -8.750_608_600_031_904_122_785e-1,
+        -1.615_753_718_733_365_076_637e1,
+        -7.500_855_792_314_704_667_340e1,
+        -1.228_866_684_490_136_173_410e2,
+        -6.485_021_904_942_025_371_773e1,
+    ];
+    const Q: [f64; 5] = [
+        2.485_846_490_142_306_297_962e1,
+        1.650_270_098_316_988_542_046e2,
+        4.328_810_604_912_902_668_951e2,
+        4.853_903_996_359_136_964_868e2,
+        1.945_506_571_482_613_964_425e2,
+    ];
+    let c = T::splat;
+    let p = (((c(P[0]) * z2 + c(P[1])) * z2 + c(P[2])) * z2 + c(P[3])) * z2 + c(P[4]);
+    let q = ((((z2 + c(Q[0])) * z2 + c(Q[1])) * z2 + c(Q[2])) * z2 + c(Q[3])) * z2 + c(Q[4]);
+    (p, q)
+}
+
+/// The AVX-512 path's square roots and divisions from the hardware
+/// estimates plus Newton steps (FMA): the divider unit (about 16 cycles per
+/// 8-lane `vdivpd`/`vsqrtpd`) was the kernel's bottleneck, four of them per
+/// cage edge.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{L, LANES};
+    use std::arch::x86_64::*;
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn load(x: L) -> __m512d {
+        // SAFETY: `x.0` holds `LANES` = 8 values.
+        unsafe { _mm512_loadu_pd(x.0.as_ptr()) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn store(v: __m512d) -> L {
+        let mut out = [0.0; LANES];
+        // SAFETY: `out` holds `LANES` = 8 values.
+        unsafe { _mm512_storeu_pd(out.as_mut_ptr(), v) };
+        L(out)
+    }
+
+    /// See [`super::sqrt_and_inverse`].
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn sqrt_and_inverse(x: L) -> (L, L) {
+        let x = load(x);
+        let half = _mm512_set1_pd(0.5);
+        let y = _mm512_rsqrt14_pd(x);
+        let mut g = _mm512_mul_pd(x, y);
+        let mut h = _mm512_mul_pd(half, y);
+        for _ in 0..2 {
+            let r = _mm512_fnmadd_pd(g, h, half);
+            g = _mm512_fmadd_pd(g, r, g);
+            h = _mm512_fmadd_pd(h, r, h);
+        }
+        let res = _mm512_fnmadd_pd(g, g, x);
+        g = _mm512_fmadd_pd(res, h, g);
+        // √0 = 0 (the estimate of 1/√0 is ∞, and 0·∞ is NaN).
+        let pos = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(x, _mm512_setzero_pd());
+        g = _mm512_maskz_mov_pd(pos, g);
+        (store(g), store(_mm512_add_pd(h, h)))
+    }
+
+    /// `1/b` after two Newton steps.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn reciprocal(b: __m512d) -> __m512d {
+        let one = _mm512_set1_pd(1.0);
+        let mut r = _mm512_rcp14_pd(b);
+        for _ in 0..2 {
+            let e = _mm512_fnmadd_pd(b, r, one);
+            r = _mm512_fmadd_pd(r, e, r);
+        }
+        r
+    }
+
+    /// See [`super::recip`].
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn recip(b: L) -> L {
+        store(reciprocal(load(b)))
+    }
+
+    /// See [`super::div`].
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn div(a: L, b: L) -> L {
+        let (a, b) = (load(a), load(b));
+        let r = reciprocal(b);
+        let q = _mm512_mul_pd(a, r);
+        let res = _mm512_fnmadd_pd(b, q, a);
+        store(_mm512_fmadd_pd(res, r, q))
+    }
 }
 
 /// Per-cage data shared by every point, as flat arrays.
@@ -400,23 +705,29 @@ struct Scratch {
     uy: Vec<f64>,
     uz: Vec<f64>,
     d: Vec<f64>,
+    inv_d: Vec<f64>,
     sn: Vec<f64>,
     hs: Vec<f64>,
     hc: Vec<f64>,
     th: Vec<f64>,
+    /// Per face, the rounding bound of [`face_terms`] (negative for a face
+    /// that contributes nothing).
+    bound: Vec<f64>,
 }
 
 impl Scratch {
-    fn new(m: usize, ne: usize) -> Self {
+    fn new(m: usize, ne: usize, nf: usize) -> Self {
         Scratch {
             ux: vec![0.0; m],
             uy: vec![0.0; m],
             uz: vec![0.0; m],
             d: vec![0.0; m],
+            inv_d: vec![0.0; m],
             sn: vec![0.0; ne],
             hs: vec![0.0; ne],
             hc: vec![0.0; ne],
             th: vec![0.0; ne],
+            bound: vec![0.0; nf],
         }
     }
 }
@@ -441,22 +752,7 @@ pub(crate) fn atan2_nonneg(y: f64, x: f64) -> f64 {
     };
     let z = if zd > 0.0 { zn / zd } else { 0.0 };
     let z2 = z * z;
-    const P: [f64; 5] = [
-        -8.750_608_600_031_904_122_785e-1,
-        -1.615_753_718_733_365_076_637e1,
-        -7.500_855_792_314_704_667_340e1,
-        -1.228_866_684_490_136_173_410e2,
-        -6.485_021_904_942_025_371_773e1,
-    ];
-    const Q: [f64; 5] = [
-        2.485_846_490_142_306_297_962e1,
-        1.650_270_098_316_988_542_046e2,
-        4.328_810_604_912_902_668_951e2,
-        4.853_903_996_359_136_964_868e2,
-        1.945_506_571_482_613_964_425e2,
-    ];
-    let p = (((P[0] * z2 + P[1]) * z2 + P[2]) * z2 + P[3]) * z2 + P[4];
-    let q = ((((z2 + Q[0]) * z2 + Q[1]) * z2 + Q[2]) * z2 + Q[3]) * z2 + Q[4];
+    let (p, q) = atan_rational(z2);
     let r = off + z + z * z2 * p / q;
     let r = if y > ax { FRAC_PI_2 - r } else { r };
     if x < 0.0 { PI - r } else { r }
@@ -571,7 +867,10 @@ fn robust_numerators(hs: [f64; 3], hc: [f64; 3], th: [f64; 3], sn: [f64; 3], det
 }
 
 /// Mean value coordinates of one point into `row` (see
-/// [`mean_value_coordinates`]).
+/// [`mean_value_coordinates`]): the points [`mvc_lanes`] leaves (near a
+/// cage vertex, on a face's plane, vanishing arcs). Faces go through
+/// [`face_terms`] and, when the rounding bound exceeds what `1e-12·diag`
+/// allows, those carrying it through [`robust_correction`], as in the lanes.
 fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
     let m = prep.px.len();
     let mut nearest = (f64::INFINITY, 0usize);
@@ -583,6 +882,7 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
         }
         s.d[j] = dj;
         let inv = 1.0 / dj;
+        s.inv_d[j] = inv;
         s.ux[j] = dx * inv;
         s.uy[j] = dy * inv;
         s.uz[j] = dz * inv;
@@ -601,7 +901,9 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
         s.sn[e] = sn;
     }
     row.fill(0.0);
-    for (t, fa) in prep.tri.iter().zip(&prep.arc) {
+    let mut total = 0.0;
+    for f in 0..prep.tri.len() {
+        let (t, fa) = (prep.tri[f], prep.arc[f]);
         let i = [t[0] as usize, t[1] as usize, t[2] as usize];
         let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
         // Arc opposite vertex k: between u_{k+1} and u_{k-1}.
@@ -609,8 +911,11 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
         let hs = [s.hs[e[0]], s.hs[e[1]], s.hs[e[2]]];
         let hc = [s.hc[e[0]], s.hc[e[1]], s.hc[e[2]]];
         let th = [s.th[e[0]], s.th[e[1]], s.th[e[2]]];
-        let u = |k: usize| DVec3::new(s.ux[i[k]], s.uy[i[k]], s.uz[i[k]]);
-        let det = u(0).dot(u(1).cross(u(2)));
+        let ux = [s.ux[i[0]], s.ux[i[1]], s.ux[i[2]]];
+        let uy = [s.uy[i[0]], s.uy[i[1]], s.uy[i[2]]];
+        let uz = [s.uz[i[0]], s.uz[i[1]], s.uz[i[2]]];
+        let det = determinant(ux, uy, uz);
+        s.bound[f] = -1.0;
         if det.abs() < 1e-14 {
             let h = 0.5 * (th[0] + th[1] + th[2]);
             if PI - h < 1e-7 {
@@ -630,13 +935,39 @@ fn mvc_point(prep: &Prepared, x: DVec3, s: &mut Scratch, row: &mut [f64]) {
             // In the face's plane, outside it: no contribution.
             continue;
         }
-        if sn[0] <= 1e-300 || sn[1] <= 1e-300 || sn[2] <= 1e-300 {
+        let pp = sn[0] * sn[1] * sn[2];
+        if pp <= 1e-300 {
             continue;
         }
-        let num = robust_numerators(hs, hc, th, sn, det);
-        let inv_det = 1.0 / det;
+        let (terms, bound) = face_terms(sn, hs, hc, th, pp, 1.0 / (pp * det));
+        s.bound[f] = bound;
+        total += bound;
         for k in 0..3 {
-            row[i[k]] += num[k] * sn[k] * inv_det / s.d[i[k]];
+            row[i[k]] += terms[k] * s.inv_d[i[k]];
+        }
+    }
+    let sum: f64 = row.iter().sum();
+    let allowance = prep.eps_vertex * sum.abs() / (4.0 * f64::EPSILON);
+    if total > allowance {
+        let per_face = allowance / prep.tri.len() as f64;
+        for f in 0..prep.tri.len() {
+            if s.bound[f] > per_face {
+                let (t, fa) = (prep.tri[f], prep.arc[f]);
+                let i = [t[0] as usize, t[1] as usize, t[2] as usize];
+                let e = [fa[0] as usize, fa[1] as usize, fa[2] as usize];
+                let delta = robust_correction(
+                    [s.sn[e[0]], s.sn[e[1]], s.sn[e[2]]],
+                    [s.hs[e[0]], s.hs[e[1]], s.hs[e[2]]],
+                    [s.hc[e[0]], s.hc[e[1]], s.hc[e[2]]],
+                    [s.th[e[0]], s.th[e[1]], s.th[e[2]]],
+                    [s.ux[i[0]], s.ux[i[1]], s.ux[i[2]]],
+                    [s.uy[i[0]], s.uy[i[1]], s.uy[i[2]]],
+                    [s.uz[i[0]], s.uz[i[1]], s.uz[i[2]]],
+                );
+                for k in 0..3 {
+                    row[i[k]] += delta[k] * s.inv_d[i[k]];
+                }
+            }
         }
     }
     let sum: f64 = row.iter().sum();
