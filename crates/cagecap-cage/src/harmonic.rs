@@ -799,8 +799,11 @@ pub fn biharmonic_coordinates(
 /// `w_j = argmin ½ ‖K w − d_j‖²` (the discrete bi-Laplacian energy of
 /// [`biharmonic_coordinates`]) subject to `w_j = φ_j` on the cage and
 /// `0 ≤ w_j ≤ 1` at every grid node, solved by a primal–dual active-set
-/// method (Hintermüller, Ito, Kunisch 2002) whose equality-constrained
-/// steps are the same preconditioned CG. As in the paper, partition of
+/// method (Hintermüller, Ito, Kunisch 2002, at most 12 rounds) whose
+/// equality-constrained steps are the same preconditioned CG, warm-started
+/// from the previous round, to a loose 1e-3 while the active set still
+/// moves and to [`GridOptions::tolerance`] once it settles and for the last
+/// step. As in the paper, partition of
 /// unity is left out of the optimization and the weights are normalized
 /// afterwards, so they are non-negative, at most 1, sum to one and
 /// interpolate the hat functions on the cage, but where a bound is active

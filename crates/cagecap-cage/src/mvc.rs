@@ -31,8 +31,9 @@ use std::f64::consts::PI;
 /// outside it contributes nothing, and one seen nearly edge-on (where the
 /// numerators cancel: they vanish like the square of the distance to the
 /// face's plane) is evaluated by cancellation-free numerators (see
-/// `robust_numerators`); the vectorized path bounds its own rounding error
-/// and hands a point over when that bound exceeds `1e-12·diag`. Outside the cage the same formula is the
+/// `robust_numerators`); the vectorized path bounds the rounding error of
+/// every face's numerators and evaluates those faces again without
+/// cancellation where the bound exceeds `1e-12·diag`. Outside the cage the same formula is the
 /// smooth extrapolation of the coordinates (partition of unity and linear
 /// precision still hold there; positivity does not, even inside non-convex
 /// cages).
@@ -99,8 +100,13 @@ pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [
 
 /// [`mvc_lanes`] compiled for AVX-512 when the CPU has it (all eight `f64`
 /// lanes in one instruction), else AVX2 (two instructions of four), else
-/// the baseline target. All compile the same operations (no FMA
-/// contraction), so the results are identical.
+/// the baseline target. The AVX2 and baseline builds compile the same
+/// operations (no FMA contraction) and give identical results; the AVX-512
+/// build takes its square roots and divisions from the hardware estimates
+/// refined by Newton steps (see `sqrt_and_inverse`), within an ulp or two
+/// of the correctly rounded ones, so its weights differ from theirs in the
+/// last digits. On a given machine the result never depends on the thread
+/// count.
 fn mvc_lanes_dispatch(
     prep: &Prepared,
     xs: [[f64; 3]; LANES],
