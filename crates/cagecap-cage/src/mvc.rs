@@ -1091,6 +1091,67 @@ pub(crate) mod tests {
         assert!(worst < 2e-15, "worst error {worst:e}");
     }
 
+    /// The lane helpers of the AVX-512 path (hardware estimates refined by
+    /// Newton steps) against libm, where the CPU has AVX-512: square roots,
+    /// their inverses and quotients within 2 ulp, the lanes' `atan2` within
+    /// 2e-15 like the scalar one. Elsewhere the exact path is checked.
+    #[test]
+    fn lane_helpers_match_libm() {
+        fn run<const FAST: bool>() {
+            let mut worst = [0.0f64; 4];
+            for i in 0..4000 {
+                let t = i as f64 / 4000.0;
+                let x = L(std::array::from_fn(|l| {
+                    (t + l as f64 * 0.37).fract() * 10f64.powi(l as i32 - 4)
+                }));
+                let y = L(std::array::from_fn(|l| {
+                    0.1 + (t * 7.0 + l as f64 * 0.11).fract()
+                }));
+                let (r, inv) = sqrt_and_inverse::<FAST>(x);
+                let q = div::<FAST>(y, x);
+                let rc = recip::<FAST>(y);
+                for l in 0..LANES {
+                    let rel = |a: f64, b: f64| {
+                        if b == 0.0 {
+                            a.abs()
+                        } else {
+                            (a / b - 1.0).abs()
+                        }
+                    };
+                    let e = x.0[l].sqrt();
+                    worst[0] = worst[0].max(rel(r.0[l], e));
+                    if x.0[l] > 0.0 {
+                        worst[1] = worst[1].max(rel(inv.0[l], 1.0 / e));
+                        worst[2] = worst[2].max(rel(q.0[l], y.0[l] / x.0[l]));
+                    }
+                    worst[2] = worst[2].max(rel(rc.0[l], 1.0 / y.0[l]));
+                }
+                let a = L(std::array::from_fn(|l| {
+                    std::f64::consts::PI * (t + l as f64 / 8.0).fract()
+                }));
+                let (sy, sx) = (L(a.0.map(|v| v.sin().abs())), L(a.0.map(f64::cos)));
+                let at = atan2_lanes::<FAST>(sy, sx);
+                for l in 0..LANES {
+                    worst[3] = worst[3].max((at.0[l] - sy.0[l].atan2(sx.0[l])).abs());
+                }
+            }
+            let ulp = f64::EPSILON;
+            assert!(
+                worst[0] <= 2.0 * ulp && worst[1] <= 2.0 * ulp,
+                "sqrt {worst:?}"
+            );
+            assert!(worst[2] <= 2.0 * ulp, "division {worst:?}");
+            assert!(worst[3] < 2e-15, "atan2 {worst:?}");
+            let (z, _) = sqrt_and_inverse::<FAST>(L::splat(0.0));
+            assert!(z.0.iter().all(|&v| v == 0.0));
+        }
+        run::<false>();
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            run::<true>();
+        }
+    }
+
     #[test]
     fn interior_of_convex_cage_is_positive() {
         let (cage, _) = Cage::new(box_cage([0.0; 3], [1.0, 2.0, 0.5])).unwrap();
