@@ -40,46 +40,6 @@ fn benches(c: &mut Criterion) {
     });
     g.finish();
 
-    let mut g = c.benchmark_group("mvc");
-    g.sample_size(20);
-    g.bench_function("crane141", |b| {
-        b.iter(|| mean_value_coordinates(&cage, pts))
-    });
-    g.finish();
-
-    let mut g = c.benchmark_group("harmonic");
-    g.sample_size(10);
-    for res in [64, 128] {
-        let opts = GridOptions {
-            resolution: res,
-            ..Default::default()
-        };
-        let (w, rep) = harmonic_coordinates(&cage, pts, &opts).unwrap();
-        let diag = cagecap_geom::geometry::bounding_box_diagonal(pts);
-        let worst = (0..pts.len())
-            .map(|i| {
-                let mut p = [0.0; 3];
-                for (j, &v) in w.row(i).iter().enumerate() {
-                    for k in 0..3 {
-                        p[k] += v * cage.positions()[j][k];
-                    }
-                }
-                ((p[0] - pts[i][0]).powi(2)
-                    + (p[1] - pts[i][1]).powi(2)
-                    + (p[2] - pts[i][2]).powi(2))
-                .sqrt()
-            })
-            .fold(0.0, f64::max);
-        eprintln!(
-            "harmonic {res}: {rep:?}, linear precision {:.2e} of diag",
-            worst / diag
-        );
-        g.bench_function(format!("crane141_{res}"), |b| {
-            b.iter(|| harmonic_coordinates(&cage, pts, &opts).unwrap())
-        });
-    }
-    g.finish();
-
     let linear = |w: &DenseWeights| {
         let diag = cagecap_geom::geometry::bounding_box_diagonal(pts);
         let worst = (0..pts.len())
@@ -98,6 +58,35 @@ fn benches(c: &mut Criterion) {
             .fold(0.0, f64::max);
         worst / diag
     };
+    eprintln!(
+        "mvc: linear precision {:.2e} of the mesh diagonal",
+        linear(&mean_value_coordinates(&cage, pts))
+    );
+    let mut g = c.benchmark_group("mvc");
+    g.sample_size(20);
+    g.bench_function("crane141", |b| {
+        b.iter(|| mean_value_coordinates(&cage, pts))
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("harmonic");
+    g.sample_size(10);
+    for res in [64, 128] {
+        let opts = GridOptions {
+            resolution: res,
+            ..Default::default()
+        };
+        let (w, rep) = harmonic_coordinates(&cage, pts, &opts).unwrap();
+        eprintln!(
+            "harmonic {res}: {rep:?}, linear precision {:.2e} of diag",
+            linear(&w)
+        );
+        g.bench_function(format!("crane141_{res}"), |b| {
+            b.iter(|| harmonic_coordinates(&cage, pts, &opts).unwrap())
+        });
+    }
+    g.finish();
+
     let peak = || {
         std::fs::read_to_string("/proc/self/status")
             .ok()

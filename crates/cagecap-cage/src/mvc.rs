@@ -104,8 +104,10 @@ pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [
 /// operations (no FMA contraction) and give identical results; the AVX-512
 /// build takes its square roots and divisions from the hardware estimates
 /// refined by Newton steps (see `sqrt_and_inverse`), within an ulp or two
-/// of the correctly rounded ones, so its weights differ from theirs in the
-/// last digits. On a given machine the result never depends on the thread
+/// of the correctly rounded ones, and evaluates the arctangent's
+/// polynomials with fused multiply-adds, so its weights differ from theirs
+/// in the last digits (7e-14 at most on crane frame 0 in its 141-vertex
+/// cage). On a given machine the result never depends on the thread
 /// count.
 fn mvc_lanes_dispatch(
     prep: &Prepared,
@@ -534,7 +536,11 @@ fn atan2_lanes<const FAST: bool>(y: L, x: L) -> L {
     }
     let z = L(z);
     let z2 = z * z;
-    let (p, q) = atan_rational(z2);
+    let (p, q) = if FAST {
+        atan_rational_fma(z2)
+    } else {
+        atan_rational(z2)
+    };
     let r = L(off) + z + div::<FAST>(z * z2 * p, q);
     let mut out = [0.0; LANES];
     for l in 0..LANES {
@@ -549,28 +555,56 @@ fn atan2_lanes<const FAST: bool>(y: L, x: L) -> L {
     L(out)
 }
 
+/// Cephes' coefficients of `P₄` (see [`atan_rational`]).
+const ATAN_P: [f64; 5] = [
+    -8.750_608_600_031_904_122_785e-1,
+    -1.615_753_718_733_365_076_637e1,
+    -7.500_855_792_314_704_667_340e1,
+    -1.228_866_684_490_136_173_410e2,
+    -6.485_021_904_942_025_371_773e1,
+];
+/// Cephes' coefficients of the monic `Q₅` (see [`atan_rational`]).
+const ATAN_Q: [f64; 5] = [
+    2.485_846_490_142_306_297_962e1,
+    1.650_270_098_316_988_542_046e2,
+    4.328_810_604_912_902_668_951e2,
+    4.853_903_996_359_136_964_868e2,
+    1.945_506_571_482_613_964_425e2,
+];
+
 /// Cephes' `P₄(z²)` and `Q₅(z²)` of `atan z ≈ z + z³ P/Q` (see
 /// [`atan2_nonneg`]).
 #[inline(always)]
 fn atan_rational<T: Real>(z2: T) -> (T, T) {
-    const P: [f64; 5] = [
-        -8.750_608_600_031_904_122_785e-1,
-        -1.615_753_718_733_365_076_637e1,
-        -7.500_855_792_314_704_667_340e1,
-        -1.228_866_684_490_136_173_410e2,
-        -6.485_021_904_942_025_371_773e1,
-    ];
-    const Q: [f64; 5] = [
-        2.485_846_490_142_306_297_962e1,
-        1.650_270_098_316_988_542_046e2,
-        4.328_810_604_912_902_668_951e2,
-        4.853_903_996_359_136_964_868e2,
-        1.945_506_571_482_613_964_425e2,
-    ];
+    const P: [f64; 5] = ATAN_P;
+    const Q: [f64; 5] = ATAN_Q;
     let c = T::splat;
     let p = (((c(P[0]) * z2 + c(P[1])) * z2 + c(P[2])) * z2 + c(P[3])) * z2 + c(P[4]);
     let q = ((((z2 + c(Q[0])) * z2 + c(Q[1])) * z2 + c(Q[2])) * z2 + c(Q[3])) * z2 + c(Q[4]);
     (p, q)
+}
+
+/// [`atan_rational`] with fused multiply-adds (the AVX-512 path).
+#[inline(always)]
+fn atan_rational_fma(z2: L) -> (L, L) {
+    const P: [f64; 5] = ATAN_P;
+    const Q: [f64; 5] = ATAN_Q;
+    let mut p = [0.0; LANES];
+    let mut q = [0.0; LANES];
+    for l in 0..LANES {
+        let z = z2.0[l];
+        let mut a = P[0];
+        for &c in &P[1..] {
+            a = a.mul_add(z, c);
+        }
+        p[l] = a;
+        let mut b = z + Q[0];
+        for &c in &Q[1..] {
+            b = b.mul_add(z, c);
+        }
+        q[l] = b;
+    }
+    (L(p), L(q))
 }
 
 /// The AVX-512 path's square roots and divisions from the hardware
