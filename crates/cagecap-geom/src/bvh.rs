@@ -678,20 +678,27 @@ impl TriangleBvh {
     /// the hierarchical sum on crane). The crossing predicate is the
     /// orientation of the ray's line against each triangle edge, a triple
     /// product whose sign flips exactly between the two faces of a shared
-    /// edge (no crack, no double count). Whenever a crossing is ambiguous —
-    /// the line passes within a relative 1e-10 of an edge or vertex, or the
-    /// point lies within that of a crossed face's plane — another direction
-    /// is tried (three in all), and after that the point is decided by the
-    /// hierarchical [`winding_number`](Self::winding_number), which is exact
-    /// near the surface. Open surfaces always use the winding number.
+    /// edge (no crack, no double count). A point on a face (within a
+    /// relative 1e-10 of its plane, clearly inside it) gets the exact
+    /// winding number there, the mean of the two sides' (½ on a closed
+    /// outward surface), so points on the surface count as inside (the
+    /// hierarchical sum there is ½ only up to its truncation error, and
+    /// costs ≈ 20× the ray walk). Whenever a crossing is
+    /// ambiguous — the line passes within a relative 1e-10 of an edge or
+    /// vertex, or the point lies within that of a crossed face's plane
+    /// without being on the face — another direction is tried (three in
+    /// all), and after that the point is decided by the hierarchical
+    /// [`winding_number`](Self::winding_number), which is exact near the
+    /// surface. Open surfaces always use the winding number.
     pub fn contains(&self, p: [f64; 3]) -> bool {
         if !p.iter().all(|c| c.is_finite()) {
             return false;
         }
         if self.closed {
             for dir in self.ray_directions(p).into_iter().take(3) {
-                if let Some(w) = self.signed_crossings(p, dir) {
-                    return w >= 1;
+                // Twice the winding number: w ≥ ½.
+                if let Some(w2) = self.signed_crossings(p, dir) {
+                    return w2 >= 1;
                 }
             }
         }
@@ -721,9 +728,11 @@ impl TriangleBvh {
         })
     }
 
-    /// Signed number of crossings of the ray `p + t·dir`, t > 0, with the
-    /// triangles (+1 where the ray leaves through the front of a face), or
-    /// `None` when a crossing is ambiguous (see [`contains`](Self::contains)).
+    /// Twice the signed number of crossings of the ray `p + t·dir`, t > 0,
+    /// with the triangles (+2 where the ray leaves through the front of a
+    /// face, ±1 for a face that `p` lies on, see [`line_crossing`]): twice
+    /// the winding number at `p`. `None` when a crossing is ambiguous (see
+    /// [`contains`](Self::contains)).
     fn signed_crossings(&self, p: [f64; 3], dir: [f64; 3]) -> Option<i64> {
         let ray = Ray::new(p, dir, f64::INFINITY)?;
         let mut count = 0i64;
@@ -1000,9 +1009,10 @@ fn sah_partition(
 /// Relative size below which a crossing predicate counts as ambiguous.
 const CROSSING_TOLERANCE: f64 = 1e-10;
 
-/// How the ray `p + t·dir` (t > 0) meets triangle `t`: +1 when it crosses
-/// the face towards its front (`dir · n > 0`), −1 towards its back, 0 when
-/// it misses, `None` when that is ambiguous.
+/// How the ray `p + t·dir` (t > 0) meets triangle `t`, as twice its
+/// contribution to the winding number at `p`: +2 when it crosses the face
+/// towards its front (`dir · n > 0`), −2 towards its back, 0 when it misses,
+/// ±1 when `p` lies on the face, `None` when that is ambiguous.
 ///
 /// With a, b, c the corners relative to `p`, the ray's line passes through
 /// the triangle when the three edge orientations `dir · (a × b)`,
@@ -1012,9 +1022,17 @@ const CROSSING_TOLERANCE: f64 = 1e-10;
 /// sign too. A shared edge gets exactly opposite orientations in its two
 /// faces (the cross product of swapped floats is negated exactly), so a ray
 /// near an edge crosses exactly one of them; orientations within a relative
-/// [`CROSSING_TOLERANCE`] of 0 (the line grazes an edge or vertex), and a
-/// crossing with `p` that close to the face's plane, are reported as
-/// ambiguous instead.
+/// [`CROSSING_TOLERANCE`] of 0 (the line grazes an edge or vertex) are
+/// reported as ambiguous.
+///
+/// When the line crosses the face with `p` within that relative tolerance
+/// of its plane, and `p` projects clearly inside the face (the orientations
+/// `n · (a × b)`, `n · (b × c)`, `n · (c × a)` all clear and positive), `p`
+/// is on the face's interior, where the winding number is the mean of its
+/// values on the two sides (½ on a closed outward surface, Jacobson et al.
+/// 2013): the ray from just behind the face crosses it once more than the
+/// ray from just in front of it, so the face counts half (±1 here). Any
+/// other crossing that close to the plane is ambiguous.
 #[inline]
 fn line_crossing(p: [f64; 3], dir: [f64; 3], t: &[[f64; 3]; 3]) -> Option<i8> {
     const TOL2: f64 = CROSSING_TOLERANCE * CROSSING_TOLERANCE;
@@ -1022,11 +1040,13 @@ fn line_crossing(p: [f64; 3], dir: [f64; 3], t: &[[f64; 3]; 3]) -> Option<i8> {
     let b = sub(t[1], p);
     let c = sub(t[2], p);
     let bc = cross(b, c);
-    let s = [dot(dir, cross(a, b)), dot(dir, bc), dot(dir, cross(c, a))];
+    let (ab, ca) = (cross(a, b), cross(c, a));
+    let s = [dot(dir, ab), dot(dir, bc), dot(dir, ca)];
     let (la2, lb2, lc2) = (dot(a, a), dot(b, b), dot(c, c));
     let ld2 = dot(dir, dir);
     // |s_i| > tol·|dir|·|u|·|v|, compared squared.
-    let bound = [la2 * lb2, lb2 * lc2, lc2 * la2].map(|x| TOL2 * ld2 * x);
+    let pairs = [la2 * lb2, lb2 * lc2, lc2 * la2];
+    let bound = pairs.map(|x| TOL2 * ld2 * x);
     let clear = [0, 1, 2].map(|i| s[i] * s[i] > bound[i]);
     let clear_pos = (0..3).any(|i| clear[i] && s[i] > 0.0);
     let clear_neg = (0..3).any(|i| clear[i] && s[i] < 0.0);
@@ -1038,14 +1058,19 @@ fn line_crossing(p: [f64; 3], dir: [f64; 3], t: &[[f64; 3]; 3]) -> Option<i8> {
     }
     // The line crosses the triangle's interior, towards its front when
     // dir · n = Σ s_i > 0.
+    let front = s[0] > 0.0;
     let vol = dot(a, bc);
     if vol * vol <= TOL2 * la2 * lb2 * lc2 {
-        return None;
+        // p on the plane: on the face when it projects inside it.
+        let n = add(add(ab, bc), ca);
+        let ln2 = dot(n, n);
+        let o = [dot(n, ab), dot(n, bc), dot(n, ca)];
+        let inside = (0..3).all(|i| o[i] > 0.0 && o[i] * o[i] > TOL2 * ln2 * pairs[i]);
+        return inside.then_some(if front { 1 } else { -1 });
     }
-    let front = s[0] > 0.0;
     Some(match (front, vol > 0.0) {
-        (true, true) => 1,
-        (false, false) => -1,
+        (true, true) => 2,
+        (false, false) => -2,
         _ => 0,
     })
 }
@@ -1496,7 +1521,7 @@ mod tests {
         // Inside: +1 crossing; outside through the middle of two faces: 0.
         assert_eq!(
             bvh.signed_crossings([0.1, 0.2, 0.3], [1.0, 0.01, 0.02]),
-            Some(1)
+            Some(2)
         );
         assert_eq!(
             bvh.signed_crossings([-1.0, 0.2, 0.3], [1.0, 0.01, 0.02]),

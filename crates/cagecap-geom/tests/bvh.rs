@@ -514,9 +514,14 @@ fn contains_matches_exact_winding_number() {
             let d = bvh.closest_point(*p).unwrap().distance;
             if d > 1e-9 {
                 assert_eq!(g, e >= 0.5, "{name} {p:?}: exact w = {e}");
-            } else {
-                // On the surface the answer is the hierarchical winding number's.
+            } else if name == "open torus" {
+                // On an open surface the answer is the hierarchical winding number's.
                 assert_eq!(g, bvh.winding_number(*p) >= 0.5, "{name} {p:?}");
+            } else {
+                // On a closed surface: inside on a face (exact w = ½), the
+                // hierarchical winding number's answer where every tried ray
+                // grazes an edge or vertex.
+                assert!(g || bvh.winding_number(*p) < 0.5, "{name} {p:?}");
             }
             inside += g as usize;
         }
@@ -525,6 +530,26 @@ fn contains_matches_exact_winding_number() {
             "{name}: {inside}"
         );
         assert_eq!(bvh.contains(p_nan()), false);
+    }
+    // Points on the cube's faces (off its grid lines and diagonals) are
+    // inside, points just off them outside.
+    let b = TriangleBvh::new(&cube).unwrap();
+    for p in [
+        [0.0, 0.07, 0.52],
+        [1.0, 0.07, 0.52],
+        [0.52, 0.07, 1.0],
+        [0.31, 0.0, 0.93],
+    ] {
+        assert!(b.contains(p), "{p:?} on the cube");
+        for k in 0..3 {
+            if p[k] == 0.0 || p[k] == 1.0 {
+                let mut q = p;
+                q[k] += if p[k] == 0.0 { -1e-6 } else { 1e-6 };
+                assert!(!b.contains(q), "{q:?} just off the cube");
+                q[k] = p[k] + if p[k] == 0.0 { 1e-6 } else { -1e-6 };
+                assert!(b.contains(q), "{q:?} just inside the cube");
+            }
+        }
     }
     let b = TriangleBvh::new(&two).unwrap();
     assert!(b.contains([0.4, 0.0, 0.0]));
