@@ -8,7 +8,7 @@
 //! Written: `v` and `f` only, coordinates in Rust's shortest round-trip
 //! decimal form, so `f64` positions survive a write/read exactly.
 
-use super::{line_of, parse_f64, parse_i64, show, tokens};
+use super::{line_of, parse_f64, parse_i64, show};
 use crate::{Error, Location, Result, TriMesh};
 use std::io::Write;
 use std::path::Path;
@@ -88,6 +88,36 @@ pub fn parse_obj(bytes: &[u8], path: &Path) -> Result<TriMesh> {
         .map_err(|e| Error::parse(path, Location::File, e.to_string()))
 }
 
+/// The whitespace-separated tokens of a line up to its first `#` (the
+/// comment), in one pass: the same tokens as cutting the line at `#` and
+/// splitting it at ASCII whitespace.
+struct Tokens<'a> {
+    rest: &'a [u8],
+}
+
+impl<'a> Iterator for Tokens<'a> {
+    type Item = &'a [u8];
+    #[inline]
+    fn next(&mut self) -> Option<&'a [u8]> {
+        let r = self.rest;
+        let mut i = 0;
+        while i < r.len() && r[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        let start = i;
+        while i < r.len() && !r[i].is_ascii_whitespace() && r[i] != b'#' {
+            i += 1;
+        }
+        if i < r.len() && r[i] == b'#' {
+            // Nothing after the comment mark.
+            self.rest = &[];
+        } else {
+            self.rest = &r[i..];
+        }
+        (i > start).then(|| &r[start..i])
+    }
+}
+
 struct ObjState {
     positions: Vec<[f64; 3]>,
     triangles: Vec<[u32; 3]>,
@@ -99,11 +129,7 @@ struct ObjState {
 
 impl ObjState {
     fn line(&mut self, line: &[u8], line_no: usize) -> std::result::Result<(), String> {
-        let line = match line.iter().position(|&b| b == b'#') {
-            Some(c) => &line[..c],
-            None => line,
-        };
-        let mut it = tokens(line);
+        let mut it = Tokens { rest: line };
         match it.next() {
             Some(b"v") => {
                 let mut p = [0.0; 3];
@@ -175,4 +201,37 @@ pub fn write_obj_to(w: &mut dyn Write, mesh: &TriMesh) -> std::io::Result<()> {
         writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One-pass tokens equal cutting at `#` and splitting at whitespace.
+    #[test]
+    fn tokens_match_cut_and_split() {
+        let alphabet = [b' ', b'\t', b'#', b'1', b'v', b'/', b'\r', b'\x0c', b'-'];
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..20_000 {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            let len = (state >> 60) as usize;
+            let mut s = state >> 8;
+            let line: Vec<u8> = (0..len)
+                .map(|_| {
+                    let c = alphabet[(s % alphabet.len() as u64) as usize];
+                    s /= alphabet.len() as u64;
+                    c
+                })
+                .collect();
+            let cut = match line.iter().position(|&b| b == b'#') {
+                Some(c) => &line[..c],
+                None => &line[..],
+            };
+            let expect: Vec<&[u8]> = super::super::tokens(cut).collect();
+            let got: Vec<&[u8]> = Tokens { rest: &line }.collect();
+            assert_eq!(got, expect, "{:?}", String::from_utf8_lossy(&line));
+        }
+    }
 }
