@@ -109,7 +109,8 @@ pub enum Coverage {
 /// mask, counting the tiles that hold any foreground and those that are all
 /// foreground. A pixel rectangle is then decided all-out / all-in / mixed in
 /// four lookups each, conservatively: the tiles it touches must all agree.
-/// Built in one pass over the mask bytes (32 bits at a time).
+/// Built from the mask packed one bit per pixel ([`BitMask`]), sixteen
+/// tiles of a row of tiles per 64-bit word.
 #[derive(Debug, Clone)]
 pub struct MaskTable {
     width: usize,
@@ -127,30 +128,39 @@ pub struct MaskTable {
 impl MaskTable {
     /// Builds the tables: `S(x, y) = Σ_{x'<x, y'<y} tile(x', y')`.
     pub fn new(mask: &Mask) -> MaskTable {
-        let (w, h) = (mask.width as usize, mask.height as usize);
+        MaskTable::from_bits(&BitMask::new(mask))
+    }
+
+    /// [`MaskTable::new`] from the packed mask: per row of tiles, the OR and
+    /// the AND of its (up to) four pixel rows, word by word, then one nibble
+    /// per tile (pixels beyond the right edge count as foreground for "all").
+    pub(crate) fn from_bits(bits: &BitMask) -> MaskTable {
+        let (w, h) = (bits.width, bits.height);
         let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
-        // Per tile: bit 0 = some foreground, bit 1 = all foreground.
+        let pr = bits.per_row;
+        // Bits of the last word of a row that lie beyond the image.
+        let pad = if w % 64 == 0 { 0 } else { u64::MAX << (w % 64) };
         let mut flags = vec![0u8; tw * th];
         flags
             .par_chunks_mut(tw.max(1))
             .enumerate()
             .for_each(|(ty, out)| {
                 let rows = (ty * TILE)..((ty + 1) * TILE).min(h);
-                for (tx, f) in out.iter_mut().enumerate() {
-                    let (x0, x1) = (tx * TILE, ((tx + 1) * TILE).min(w));
-                    let (mut any, mut all) = (false, true);
+                for q in 0..pr {
+                    let (mut or, mut and) = (0u64, u64::MAX);
                     for y in rows.clone() {
-                        let px = &mask.data[y * w + x0..y * w + x1];
-                        if px.len() == TILE {
-                            let v = u32::from_le_bytes([px[0], px[1], px[2], px[3]]) & 0x8080_8080;
-                            any |= v != 0;
-                            all &= v == 0x8080_8080;
-                        } else {
-                            any |= px.iter().any(|&p| p > 127);
-                            all &= px.iter().all(|&p| p > 127);
-                        }
+                        let word = bits.words[y * pr + q];
+                        or |= word;
+                        and &= word;
                     }
-                    *f = any as u8 | ((all as u8) << 1);
+                    if q + 1 == pr {
+                        and |= pad;
+                    }
+                    for (n, f) in out.iter_mut().skip(16 * q).take(16).enumerate() {
+                        let any = (or >> (4 * n)) & 0xF != 0;
+                        let all = (and >> (4 * n)) & 0xF == 0xF;
+                        *f = any as u8 | ((all as u8) << 1);
+                    }
                 }
             });
         let sat = |bit: u8| {
@@ -236,13 +246,24 @@ enum Mode {
     Cells,
 }
 
-/// A mask packed one bit per pixel (row-major, 64 pixels per word), a
-/// quarter of a cache line per 128 pixels for the carving lookups.
+/// A mask packed one bit per pixel (row-major, 64 pixels per word, pixel
+/// `x` at bit `x mod 64`), a quarter of a cache line per 128 pixels for the
+/// carving lookups.
 pub(crate) struct BitMask {
     width: usize,
     height: usize,
     per_row: usize,
     words: Vec<u64>,
+}
+
+/// The high bits of eight mask bytes as one byte (byte `i` → bit `i`): the
+/// bits sit 8 apart after the shift, and the product by
+/// `Σ_i 2^(56 − 7i)` moves bit `8i` to `56 + i` with no two partial products
+/// on one bit (so no carries reach the top byte).
+#[inline]
+fn pack8(px: [u8; 8]) -> u64 {
+    let x = (u64::from_le_bytes(px) >> 7) & 0x0101_0101_0101_0101;
+    x.wrapping_mul(0x0102_0408_1020_4080) >> 56
 }
 
 impl BitMask {
@@ -256,10 +277,16 @@ impl BitMask {
                 .zip(mask.data.par_chunks(w))
                 .for_each(|(out, row)| {
                     for (o, px) in out.iter_mut().zip(row.chunks(64)) {
-                        *o = px
-                            .iter()
-                            .enumerate()
-                            .fold(0u64, |a, (i, &p)| a | ((p >> 7) as u64) << i);
+                        let mut eights = px.chunks_exact(8);
+                        let mut word = 0u64;
+                        for (i, e) in eights.by_ref().enumerate() {
+                            word |= pack8(e.try_into().expect("8 bytes")) << (8 * i);
+                        }
+                        let done = px.len() - eights.remainder().len();
+                        for (i, &p) in eights.remainder().iter().enumerate() {
+                            word |= ((p >> 7) as u64) << (done + i);
+                        }
+                        *o = word;
                     }
                 });
         }
@@ -320,7 +347,8 @@ impl Views<'_> {
                 ));
             }
         }
-        let tables: Vec<MaskTable> = masks.par_iter().map(MaskTable::new).collect();
+        let bits: Vec<BitMask> = masks.par_iter().map(BitMask::new).collect();
+        let tables: Vec<MaskTable> = bits.par_iter().map(MaskTable::from_bits).collect();
         let empty: Vec<bool> = tables.iter().map(|t| !t.has_foreground()).collect();
         if let Some(i) = empty.iter().position(|&e| e) {
             return Err(Error::camera(
@@ -328,7 +356,6 @@ impl Views<'_> {
                 "the silhouette is empty, so the visual hull is empty",
             ));
         }
-        let bits = masks.par_iter().map(BitMask::new).collect();
         Ok(Views { cams, tables, bits })
     }
 
@@ -730,6 +757,50 @@ mod tests {
                         Coverage::Full => assert_eq!(n, (dx + 1) * (dy + 1)),
                         Coverage::Mixed => {}
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn packed_masks_and_tile_flags_match_the_pixels() {
+        let mut s = 777u64;
+        for (w, h) in [(1u32, 1u32), (7, 5), (64, 4), (70, 9), (131, 6), (200, 3)] {
+            let mut m = Mask::new(w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    // Dense and sparse bands, so full and empty tiles occur.
+                    let p = if x % 40 < 20 { 9 } else { 2 };
+                    m.data[(y * w + x) as usize] = if (s >> 33) % p != 0 {
+                        128 + (s >> 40) as u8 % 128
+                    } else {
+                        (s >> 40) as u8 % 128
+                    };
+                }
+            }
+            let bits = BitMask::new(&m);
+            for y in -1..=h as i64 {
+                for x in -1..=w as i64 {
+                    assert_eq!(bits.get(x, y), m.get(x, y), "{w}x{h} ({x}, {y})");
+                }
+            }
+            let t = MaskTable::from_bits(&bits);
+            let [tw, th] = t.tiles();
+            for ty in 0..th as i64 {
+                for tx in 0..tw as i64 {
+                    let px: Vec<bool> = (4 * ty..(4 * ty + 4).min(h as i64))
+                        .flat_map(|y| (4 * tx..(4 * tx + 4).min(w as i64)).map(move |x| (x, y)))
+                        .map(|(x, y)| m.get(x, y))
+                        .collect();
+                    let want = px.iter().any(|&p| p) as u8 | ((px.iter().all(|&p| p) as u8) << 1);
+                    assert_eq!(
+                        t.flags[ty as usize * tw + tx as usize],
+                        want,
+                        "{w}x{h} tile ({tx}, {ty})"
+                    );
                 }
             }
         }
