@@ -183,7 +183,7 @@ pub fn extract_boundary(
             "boundary grid needs a finite origin and a positive spacing".into(),
         ));
     }
-    let bits = Bits::from_fn(dims, |idx| inside[idx]);
+    let bits = Bits::from_bools(dims, inside);
     march(&bits, |[i, j, k], d| {
         let n = [
             i as f64 + 0.5 * dx(d) as f64,
@@ -274,6 +274,37 @@ fn tet_cases() -> [[TetCase; 16]; 6] {
     cases
 }
 
+/// The triangles of the six tetrahedra of a cell, in [`TETS`] order, for
+/// each of the 256 inside patterns of its corners (bit `c` = corner `c`):
+/// `tris[start[code]..start[code + 1]]`.
+struct CellCases {
+    start: [u16; 257],
+    tris: Vec<[(u8, u8); 3]>,
+}
+
+impl CellCases {
+    fn new() -> CellCases {
+        let cases = tet_cases();
+        let mut start = [0u16; 257];
+        let mut tris = Vec::new();
+        for code in 0..256usize {
+            start[code] = tris.len() as u16;
+            for (t, tet) in TETS.iter().enumerate() {
+                let pattern = (0..4).fold(0u8, |p, m| p | ((code >> tet[m]) as u8 & 1) << m);
+                let (tt, n) = &cases[t][pattern as usize];
+                tris.extend_from_slice(&tt[..*n as usize]);
+            }
+        }
+        start[256] = tris.len() as u16;
+        CellCases { start, tris }
+    }
+
+    #[inline]
+    fn of(&self, code: u8) -> &[[(u8, u8); 3]] {
+        &self.tris[self.start[code as usize] as usize..self.start[code as usize + 1] as usize]
+    }
+}
+
 /// Inside flags of a grid's nodes packed 64 per word, row by row
 /// (`words[(j + ny·k)·per_row + i/64]`, bit `i % 64`).
 struct Bits {
@@ -293,6 +324,38 @@ impl Bits {
             .for_each(|(r, w)| {
                 for i in 0..nx {
                     w[i / 64] |= (inside(r * nx + i) as u64) << (i % 64);
+                }
+            });
+        Bits {
+            dims,
+            per_row,
+            words,
+        }
+    }
+
+    /// [`Bits::from_fn`] of a slice of flags, eight at a time: the flags'
+    /// bytes (0 or 1) gathered into one byte by a product by
+    /// `Σ_i 2^(56 − 7i)`, which moves bit `8i` to `56 + i` with no two
+    /// partial products on one bit.
+    fn from_bools(dims: [usize; 3], inside: &[bool]) -> Bits {
+        let [nx, ny, nz] = dims;
+        let per_row = nx.div_ceil(64);
+        let mut words = vec![0u64; per_row * ny * nz];
+        words
+            .par_chunks_mut(per_row)
+            .zip(inside.par_chunks(nx))
+            .for_each(|(w, row)| {
+                for (o, chunk) in w.iter_mut().zip(row.chunks(64)) {
+                    let mut word = 0u64;
+                    for (b, eight) in chunk.chunks(8).enumerate() {
+                        let mut bytes = [0u8; 8];
+                        for (x, &f) in bytes.iter_mut().zip(eight) {
+                            *x = f as u8;
+                        }
+                        let x = u64::from_le_bytes(bytes);
+                        word |= (x.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * b);
+                    }
+                    *o = word;
                 }
             });
         Bits {
@@ -393,7 +456,7 @@ fn march(bits: &Bits, vertex: impl Fn([usize; 3], u8) -> [f64; 3] + Sync) -> Res
             out
         })
         .collect();
-    let cases = tet_cases();
+    let cases = CellCases::new();
     let triangles: Vec<[u32; 3]> = (0..nz - 1)
         .into_par_iter()
         .flat_map_iter(|k| {
@@ -460,15 +523,11 @@ fn march(bits: &Bits, vertex: impl Fn([usize; 3], u8) -> [f64; 3] + Sync) -> Res
                         for c in 0..8 {
                             code |= (bit(c >> 1, i + (c & 1)) as u8) << c;
                         }
-                        for (t, tet) in TETS.iter().enumerate() {
-                            let pattern = (0..4).fold(0u8, |p, m| p | (code >> tet[m] & 1) << m);
-                            let (tt, n) = &cases[t][pattern as usize];
-                            for tri in &tt[..*n as usize] {
-                                tris.push(tri.map(|(c, d)| {
-                                    let c = c as usize;
-                                    id(c >> 1, d as usize - 1, i + (c & 1))
-                                }));
-                            }
+                        for tri in cases.of(code) {
+                            tris.push(tri.map(|(c, d)| {
+                                let c = c as usize;
+                                id(c >> 1, d as usize - 1, i + (c & 1))
+                            }));
                         }
                     }
                 }

@@ -314,6 +314,9 @@ pub(crate) struct Views<'a> {
     pub(crate) tables: Vec<MaskTable>,
     /// The masks one bit per pixel.
     pub(crate) bits: Vec<BitMask>,
+    /// Per camera `P = K·[R | t]` (pixels from homogeneous world points,
+    /// before distortion).
+    pub(crate) proj: Vec<[[f64; 4]; 3]>,
 }
 
 impl Views<'_> {
@@ -356,7 +359,13 @@ impl Views<'_> {
                 "the silhouette is empty, so the visual hull is empty",
             ));
         }
-        Ok(Views { cams, tables, bits })
+        let proj = cams.iter().map(Camera::projection_matrix).collect();
+        Ok(Views {
+            cams,
+            tables,
+            bits,
+            proj,
+        })
     }
 
     pub(crate) fn all(&self) -> u128 {

@@ -6,7 +6,7 @@
 //! the surface on the silhouette cones, and [`sample_oriented_points`]
 //! draws the oriented points that registration fits to.
 
-use crate::camera::{Camera, cross, dot, norm, scale3, sub};
+use crate::camera::{Camera, cross, norm, scale3, sub};
 use crate::carve::{Coverage, MaskTable, Views, VoxelGrid};
 use crate::mask::{Mask, pixel_of};
 use crate::{Error, Result};
@@ -42,24 +42,31 @@ pub fn polygonize(grid: &VoxelGrid) -> Result<TriMesh> {
 /// Options of [`silhouette_aware_smoothing`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct SmoothingOptions {
-    /// Rounds of (Laplacian step, projection onto the cones).
+    /// Rounds of (Laplacian steps, projection onto the cones).
     pub iterations: usize,
     /// Umbrella step size `λ` of each Laplacian step (0 < λ ≤ 1).
     pub lambda: f64,
-    /// Bisection steps of the projection along the normal (precision
-    /// `spacing / 2^steps`).
+    /// Umbrella steps per round, before its projection (at least 1).
+    pub laplacian_steps: usize,
+    /// Precision of the projection along the normal: the change of the
+    /// carving predicate is bracketed to `spacing / 2^bisection_steps`
+    /// (by bisection from the nearest bracket, 1/16 to 2 voxels wide).
     pub bisection_steps: usize,
 }
 
-/// Three rounds to `spacing / 128`. (Two rounds to `spacing / 32` cost
-/// 0.65× on crane at 256³ for an XOR of 0.366 % instead of 0.357 %, but
-/// flipped some interpolated normals on the 64³ sphere of the CLI test.)
+/// Two rounds of two umbrella steps and a projection to `spacing / 32`.
+/// One umbrella step per round leaves risers of the voxel staircase that
+/// face sideways or inward (the projection moves vertices along their
+/// normals, so it never straightens them): on the 64³ sphere of the CLI
+/// test 124 inward faces after two such rounds, 11 after three, none after
+/// two rounds of two steps (crane 256³ XOR 0.356 %, 128³ 0.562 %).
 impl Default for SmoothingOptions {
     fn default() -> Self {
         SmoothingOptions {
-            iterations: 3,
+            iterations: 2,
             lambda: 0.5,
-            bisection_steps: 6,
+            laplacian_steps: 2,
+            bisection_steps: 5,
         }
     }
 }
@@ -127,22 +134,27 @@ impl TileDistance {
                 }
             })
             .collect();
-        let at = |x: i64, y: i64| {
-            if x < 0 || y < 0 || x >= tw as i64 || y >= th as i64 {
-                EMPTY
-            } else {
-                class[y as usize * tw + x as usize]
+        // Classes with a border of empty tiles, so every tile has eight
+        // neighbours to compare with.
+        let pw = tw + 2;
+        let mut padded = vec![EMPTY; pw * (th + 2)];
+        for y in 0..th {
+            padded[(y + 1) * pw + 1..(y + 1) * pw + 1 + tw]
+                .copy_from_slice(&class[y * tw..(y + 1) * tw]);
+        }
+        let mut d = vec![63u8; tw * th];
+        for y in 0..th {
+            let rows = [y * pw, (y + 1) * pw, (y + 2) * pw].map(|r| &padded[r..r + pw]);
+            for (x, dv) in d[y * tw..(y + 1) * tw].iter_mut().enumerate() {
+                let c = rows[1][x + 1];
+                let differs = rows
+                    .iter()
+                    .any(|r| r[x] != c || r[x + 1] != c || r[x + 2] != c);
+                if c == MIXED || differs {
+                    *dv = 0;
+                }
             }
-        };
-        let mut d: Vec<u8> = (0..tw * th)
-            .map(|i| {
-                let (x, y) = ((i % tw) as i64, (i / tw) as i64);
-                let c = class[i];
-                let seed =
-                    c == MIXED || (-1..=1).any(|dy| (-1..=1).any(|dx| at(x + dx, y + dy) != c));
-                if seed { 0 } else { 63 }
-            })
-            .collect();
+        }
         for y in 0..th {
             for x in 0..tw {
                 let mut v = d[y * tw + x];
@@ -188,8 +200,10 @@ impl TileDistance {
     }
 
     /// What columns `x0..=x1`, rows `y0..=y1` show, when the tile around
-    /// their centre is far enough from any change of class to tell;
-    /// `None` otherwise.
+    /// their centre is far enough from any change of class to tell, or
+    /// [`Coverage::Mixed`] when that tile is mixed (or on the image border,
+    /// where the summed-area table could still call a rectangle full: the
+    /// answer is then only conservative); `None` otherwise.
     #[inline]
     fn coverage(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> Option<Coverage> {
         // ⌊x / 4⌋ and ⌊(a + b) / 2⌋ by arithmetic shifts.
@@ -203,7 +217,12 @@ impl TileDistance {
         let k = (tx1 - cx).max(cy - ty0).max(ty1 - cy).max(cx - tx0);
         let code = self.code[cy as usize * tw + cx as usize];
         let (class, dist) = (code >> 6, (code & 63) as i64);
-        if class == MIXED || dist < k {
+        if class == MIXED {
+            // The rectangle holds this tile, which has both (or lies on
+            // the image border): never decided.
+            return Some(Coverage::Mixed);
+        }
+        if dist < k {
             return None;
         }
         Some(if class == FULL {
@@ -281,15 +300,9 @@ fn line_views(views: &Views, mask: u128, p: [f64; 3], n: [f64; 3], out: &mut Vec
             });
             continue;
         }
-        let k = &cam.k;
-        let row = |x: [f64; 3], w: f64| {
-            let c = [0, 1, 2].map(|i| dot(cam.r[i], x) + w * cam.t[i]);
-            [
-                k[0][0] * c[0] + k[0][1] * c[1] + k[0][2] * c[2],
-                k[1][1] * c[1] + k[1][2] * c[2],
-                c[2],
-            ]
-        };
+        let m = &views.proj[v];
+        let row =
+            |x: [f64; 3], w: f64| m.map(|r| r[0] * x[0] + r[1] * x[1] + r[2] * x[2] + w * r[3]);
         out.push(LineView {
             view: v,
             line: Some((row(p, 1.0), row(n, 0.0))),
@@ -297,9 +310,17 @@ fn line_views(views: &Views, mask: u128, p: [f64; 3], n: [f64; 3], out: &mut Vec
     }
 }
 
+/// The offsets, in voxels, at which [`project_to_cones`] brackets the
+/// change of the predicate: doubling from 1/16 to 1, then up to 2.
+const BRACKETS: [f64; 7] = [0.0625, 0.125, 0.25, 0.5, 1.0, 1.5, 2.0];
+
 /// Moves `p` along `n` (outward) to where the carving predicate (inside
-/// every silhouette of `lines`' views) changes, within `±2·step`, by
-/// bracketing and bisection; returns `p` when no change lies in that range.
+/// every silhouette of `lines`' views) changes, within `±2·step`: the
+/// nearest of the [`BRACKETS`] offsets (in the direction that leaves the
+/// state of `p`) where the predicate differs brackets the change with the
+/// previous one, and bisection narrows the bracket to
+/// `step / 2^bisections`; the result is its midpoint. Returns `p` when no
+/// change lies in that range.
 fn project_to_cones(
     views: &Views,
     p: [f64; 3],
@@ -324,10 +345,12 @@ fn project_to_cones(
         })
     };
     let inside0 = inside(0.0);
-    let dir = if inside0 { 1.0 } else { -1.0 };
+    let dir = if inside0 { step } else { -step };
+    // Bracket outwards from the vertex, finest first: after a first round
+    // the change is usually within a small fraction of a voxel.
     let (mut a, mut b) = (0.0, f64::NAN);
-    for i in 1..=4 {
-        let s = dir * step * 0.5 * i as f64;
+    for f in BRACKETS {
+        let s = dir * f;
         if inside(s) != inside0 {
             b = s;
             break;
@@ -338,7 +361,8 @@ fn project_to_cones(
         return p;
     }
     // a keeps inside0's state, b the other one.
-    for _ in 0..bisections {
+    let tol = step * 0.5f64.powi(bisections.min(60) as i32);
+    while (b - a).abs() > tol {
         let m = 0.5 * (a + b);
         if inside(m) == inside0 {
             a = m;
@@ -347,6 +371,40 @@ fn project_to_cones(
         }
     }
     at(0.5 * (a + b))
+}
+
+/// One umbrella step `out = p + λ·(mean of the one-ring − p)`, the mean
+/// gathered over the faces around each vertex (each neighbour counts once
+/// per face it shares with the vertex, twice on a closed 2-manifold).
+fn umbrella(
+    pos: &[[f64; 3]],
+    out: &mut [[f64; 3]],
+    tris: &[[u32; 3]],
+    off: &[u32],
+    faces: &[u32],
+    lambda: f64,
+) {
+    out.par_iter_mut().enumerate().for_each(|(v, out)| {
+        let around = &faces[off[v] as usize..off[v + 1] as usize];
+        if around.is_empty() {
+            *out = pos[v];
+            return;
+        }
+        let mut m = [0.0; 3];
+        for &f in around {
+            for &u in &tris[f as usize] {
+                for a in 0..3 {
+                    m[a] += pos[u as usize][a];
+                }
+            }
+        }
+        // Each face adds v itself once besides its two neighbours.
+        let k = 1.0 / (2 * around.len()) as f64;
+        *out = [0, 1, 2].map(|a| {
+            let mean = (m[a] - around.len() as f64 * pos[v][a]) * k;
+            pos[v][a] + lambda * (mean - pos[v][a])
+        });
+    });
 }
 
 /// Per vertex, the faces around it (CSR: `faces[offsets[v]..offsets[v + 1]]`).
@@ -372,11 +430,12 @@ fn vertex_faces(vertices: usize, triangles: &[[u32; 3]]) -> (Vec<u32>, Vec<u32>)
 }
 
 /// Silhouette-aware smoothing of a hull surface (book §4.3.2): rounds of
-/// one umbrella Laplacian step, `p ← p + λ·(mean of the one-ring − p)`
-/// (Taubin 1995, Desbrun et al. 1999), which removes the voxel staircase,
-/// followed by a projection of every vertex along its normal onto the
-/// boundary of the silhouette cones (the point where "projects inside every
-/// silhouette" changes, found by bisection to `spacing / 2^steps`), which
+/// `laplacian_steps` umbrella Laplacian steps,
+/// `p ← p + λ·(mean of the one-ring − p)` (Taubin 1995, Desbrun et al.
+/// 1999), which remove the voxel staircase, followed by a projection of
+/// every vertex along its normal onto the boundary of the silhouette cones
+/// (the point where "projects inside every silhouette" changes, bracketed
+/// from 1/16 voxel outwards and bisected to `spacing / 2^bisection_steps`), which
 /// pulls the surface back onto the contours with subvoxel accuracy
 /// (Franco & Boyer, "Exact polyhedral visual hulls", BMVC 2003, reach the
 /// same boundary exactly). `spacing` is the voxel size of the carve.
@@ -405,6 +464,11 @@ pub fn silhouette_aware_smoothing(
             options.lambda
         )));
     }
+    if options.laplacian_steps == 0 {
+        return Err(Error::Invalid(
+            "smoothing needs at least one Laplacian step per round".into(),
+        ));
+    }
     if !(spacing > 0.0 && spacing.is_finite()) {
         return Err(Error::Invalid(format!(
             "voxel spacing {spacing} must be positive"
@@ -420,35 +484,19 @@ pub fn silhouette_aware_smoothing(
     // following rounds while the vertex stays near the centre.
     let mut views_near = vec![([f64::NAN; 3], None::<u128>); pos.len()];
     let lambda = options.lambda;
+    let mut smoothed = vec![[0.0; 3]; pos.len()];
     for _ in 0..options.iterations {
-        let smoothed: Vec<[f64; 3]> = (0..pos.len())
-            .into_par_iter()
-            .map(|v| {
-                let around = &faces[off[v] as usize..off[v + 1] as usize];
-                if around.is_empty() {
-                    return pos[v];
-                }
-                let mut m = [0.0; 3];
-                for &f in around {
-                    for &u in &tris[f as usize] {
-                        for a in 0..3 {
-                            m[a] += pos[u as usize][a];
-                        }
-                    }
-                }
-                // Each face adds v itself once besides its two neighbours.
-                let k = 1.0 / (2 * around.len()) as f64;
-                [0, 1, 2].map(|a| {
-                    let mean = (m[a] - around.len() as f64 * pos[v][a]) * k;
-                    pos[v][a] + lambda * (mean - pos[v][a])
-                })
-            })
-            .collect();
-        pos = views_near
-            .par_iter_mut()
+        umbrella(&pos, &mut smoothed, tris, &off, &faces, lambda);
+        for _ in 1..options.laplacian_steps {
+            umbrella(&smoothed, &mut pos, tris, &off, &faces, lambda);
+            std::mem::swap(&mut pos, &mut smoothed);
+        }
+        pos.par_iter_mut()
+            .zip(views_near.par_iter_mut())
             .enumerate()
-            .map_init(Vec::new, |lines, (v, (anchor, near_views))| {
+            .for_each_init(Vec::new, |lines, (v, (out, (anchor, near_views)))| {
                 let p = smoothed[v];
+                *out = p;
                 let mut n = [0.0; 3];
                 for &f in &faces[off[v] as usize..off[v + 1] as usize] {
                     let [a, b, c] = tris[f as usize].map(|i| smoothed[i as usize]);
@@ -458,9 +506,7 @@ pub fn silhouette_aware_smoothing(
                     }
                 }
                 let l = norm(n);
-                if l == 0.0 {
-                    p
-                } else {
+                if l > 0.0 {
                     let n = scale3(n, 1.0 / l);
                     // The search segment stays within the ball while the
                     // vertex is within 2·spacing of the ball's centre.
@@ -468,14 +514,13 @@ pub fn silhouette_aware_smoothing(
                         *anchor = p;
                         *near_views = ball_views(&views, &near, p, 4.0 * spacing);
                     }
-                    let Some(mask) = *near_views else {
-                        return p;
-                    };
-                    line_views(&views, mask, p, n, lines);
-                    project_to_cones(&views, p, n, spacing, options.bisection_steps, lines)
+                    if let Some(mask) = *near_views {
+                        line_views(&views, mask, p, n, lines);
+                        *out =
+                            project_to_cones(&views, p, n, spacing, options.bisection_steps, lines);
+                    }
                 }
-            })
-            .collect();
+            });
     }
     Ok(TriMesh::new(pos, tris.to_vec())?)
 }
@@ -551,7 +596,7 @@ mod tests {
         }
         let table = MaskTable::new(&m);
         let near = TileDistance::new(&table);
-        let mut decided = 0;
+        let (mut decided, mut mixed) = (0, 0);
         for y0 in -6..h as i64 + 2 {
             for x0 in -6..w as i64 + 2 {
                 for (dx, dy) in [(0, 0), (2, 1), (5, 5), (11, 3), (17, 13)] {
@@ -559,7 +604,6 @@ mod tests {
                     let Some(c) = near.coverage(x0, y0, x1, y1) else {
                         continue;
                     };
-                    decided += 1;
                     let mut n = 0;
                     for y in y0..=y1 {
                         for x in x0..=x1 {
@@ -569,13 +613,18 @@ mod tests {
                     match c {
                         Coverage::Empty => assert_eq!(n, 0, "{x0} {y0} {x1} {y1}"),
                         Coverage::Full => assert_eq!(n, (dx + 1) * (dy + 1), "{x0} {y0}"),
-                        Coverage::Mixed => unreachable!(),
+                        Coverage::Mixed => {
+                            // Undecided (always allowed: the view is tested).
+                            mixed += 1;
+                            continue;
+                        }
                     }
+                    decided += 1;
                     assert_eq!(table.coverage(x0, y0, x1, y1), c);
                 }
             }
         }
-        assert!(decided > 1000, "{decided}");
+        assert!(decided > 1000 && mixed > 100, "{decided} {mixed}");
     }
 
     #[test]

@@ -30,7 +30,7 @@ pub struct Args {
     #[arg(long, default_value_t = 20000)]
     point_count: usize,
     /// Rounds of silhouette-aware smoothing (0 keeps the raw voxel surface).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 2)]
     smoothing: usize,
     /// Print one JSON object on stdout.
     #[arg(long)]
