@@ -215,6 +215,15 @@ const ROWS: &[Row] = &[
         peer: "carve.py",
         inputs: &["dataset:crane:0", "256"],
     },
+    Row {
+        name: "surface256",
+        what: "polygonization + 2 rounds of silhouette-aware smoothing of the crane 256³ hull, 8 views (vs NumPy voxel faces + the same smoothing)",
+        package: "cagecap-vision",
+        target: "carve",
+        id: "carve/surface_256",
+        peer: "surface.py",
+        inputs: &["dataset:crane:0", "256"],
+    },
 ];
 
 pub fn run(args: &[String]) -> Result<(), String> {
