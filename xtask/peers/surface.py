@@ -3,8 +3,8 @@ polygonization plus silhouette-aware smoothing of the crane frame 0 visual
 hull from the 8-camera ring at 1600x1200, in vectorized NumPy / SciPy.
 Carving (as in carve.py) and the masks are not timed. Timed: the boundary
 faces of the occupied voxels as triangle pairs ("cuberille", vertices at
-voxel corners, merged by np.unique), then 2 rounds of one umbrella
-Laplacian step (lambda = 0.5, sparse adjacency) and a projection of every
+voxel corners, merged by np.unique), then 2 rounds of two umbrella
+Laplacian steps (lambda = 0.5, sparse adjacency) and a projection of every
 vertex along its area-weighted normal onto the silhouette cones: the
 nearest of the offsets 1/16, 1/8, 1/4, 1/2, 1, 3/2, 2 voxels where "inside
 every silhouette" changes brackets the change, bisection narrows it to
@@ -85,7 +85,8 @@ def smooth(P, T, rounds=2, lam=0.5):
     inc = sp.csr_matrix((np.ones(3 * len(T)), (T.ravel(), np.repeat(np.arange(len(T)), 3))), shape=(n, len(T)))
     brackets = np.array([0.0625, 0.125, 0.25, 0.5, 1.0, 1.5, 2.0]) * s
     for _ in range(rounds):
-        P = P + lam * ((A @ P) / deg[:, None] - P)
+        for _ in range(2):
+            P = P + lam * ((A @ P) / deg[:, None] - P)
         fn = np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]])
         N = inc @ fn
         N /= np.maximum(np.linalg.norm(N, axis=1), 1e-300)[:, None]
