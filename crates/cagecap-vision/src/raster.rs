@@ -81,8 +81,26 @@ const SHIFT: u32 = 12;
 /// `[-GUARD/2, size + GUARD/2]` (images up to 32 768 pixels a side).
 const GUARD: f64 = 65_536.0;
 
-/// Bounding boxes narrower than this many pixels are scanned pixel by pixel.
-const NARROW: i32 = 24;
+/// Horizontally adjacent pixels tested at once: edge functions, depth test
+/// and resolve run on fixed arrays of this many lanes, which LLVM turns
+/// into one AVX-512 register of `i32`/`f32` (two with AVX2).
+const LANES: usize = 16;
+
+/// Pixel-centre bounding boxes at most this many pixels wide take the
+/// small-triangle path (per-pixel edge tests over the box, [`small_mask`]);
+/// wider ones find each row's run first ([`ScreenTri::span`]).
+const SMALL_WIDTH: i32 = 4 * LANES as i32;
+
+/// `0.0, 1.0, …` per lane.
+const LANE_F64: [f64; LANES] = {
+    let mut a = [0.0; LANES];
+    let mut l = 0;
+    while l < LANES {
+        a[l] = l as f64;
+        l += 1;
+    }
+    a
+};
 
 /// One screen-space triangle ready for filling.
 #[derive(Clone, Copy)]
@@ -98,95 +116,226 @@ struct ScreenTri {
     plane: [[f64; 3]; 3],
     /// Inclusive pixel bounding box `[x0, x1, y0, y1]`, clipped to the image.
     bb: [i32; 4],
+    /// The small-triangle path applies: the box is at most [`SMALL_WIDTH`]
+    /// pixels wide and the edge functions at pixel centres, divided by
+    /// `SUB`, stay within `±2²⁹` over the box and a chunk beyond it.
+    small: bool,
 }
 
 impl ScreenTri {
+    /// The entry of a face with nothing to fill.
+    const EMPTY: ScreenTri = ScreenTri {
+        face: NO_FACE,
+        edge: [[0; 3]; 3],
+        origin: [0.0; 2],
+        plane: [[0.0; 3]; 3],
+        bb: [0, -1, 0, -1],
+        small: true,
+    };
+
     #[inline]
     fn attr(&self, k: usize, x: f64, y: f64) -> f64 {
         let p = &self.plane[k];
         p[0] + p[1] * (x - self.origin[0]) + p[2] * (y - self.origin[1])
     }
 
-    /// Calls `span(y, xa, xb)` for every row `y` of `y0..=y1` with the
-    /// inclusive run of pixel centres inside or on the triangle.
-    ///
-    /// Boxes narrower than [`NARROW`] pixels are scanned with the edge values
-    /// stepped exactly; on wider ones the run's ends are first estimated in
-    /// floating point from the edge lines, one pixel wider, then settled by
-    /// the exact edge tests. Either way pixels on a shared edge belong to
-    /// both triangles and none is lost.
-    #[inline]
-    fn spans(&self, y0: i32, y1: i32, mut span: impl FnMut(i32, i32, i32)) {
-        let ys = self.bb[2].max(y0);
-        let ye = self.bb[3].min(y1);
+    /// The screen-affine `1/z` of row `y` at `x = 0`: `1/z = base + ∂/∂x · x`.
+    #[inline(always)]
+    fn iz_row(&self, y: i32) -> f64 {
+        let p = &self.plane[0];
+        p[0] + p[2] * (y as f64 - self.origin[1]) - p[1] * self.origin[0]
+    }
+
+    /// The pixel-centre edge values `n_k = ⌊E_k(x·SUB, y·SUB) / SUB⌋` at
+    /// `(x, y)`: `E_k ≥ 0 ⇔ n_k ≥ 0` (pixel centres have subpixel
+    /// coordinates that are multiples of `SUB`, so `E_k = SUB·(A·x + B·y) + C`).
+    #[inline(always)]
+    fn pixel_edges(&self, x: i32, y: i32) -> [i64; 3] {
+        self.edge
+            .map(|e| e[0] * x as i64 + e[1] * y as i64 + (e[2] >> SHIFT))
+    }
+
+    /// The inclusive run `(xa, xb)` of pixel centres of row `y` inside or on
+    /// the triangle, within its box, if any: the run's ends are estimated
+    /// in floating point from the edge lines, one pixel wider, then settled
+    /// by the exact edge tests, so pixels on a shared edge belong to both
+    /// triangles and none is lost.
+    #[inline(always)]
+    fn span(&self, y: i32) -> Option<(i32, i32)> {
         let (xs, xe) = (self.bb[0], self.bb[1]);
-        let step = self.edge.map(|e| e[0] * SUB);
-        if xe - xs < NARROW {
-            // Narrow box: scan it with the edge values stepped exactly.
-            for y in ys..=ye {
-                let yy = y as i64 * SUB;
-                let mut e = self.edge.map(|c| c[1] * yy + c[2] + c[0] * SUB * xs as i64);
-                let mut x = xs;
-                while x <= xe && (e[0] | e[1] | e[2]) < 0 {
-                    x += 1;
-                    (0..3).for_each(|k| e[k] += step[k]);
-                }
-                let xa = x;
-                while x <= xe && (e[0] | e[1] | e[2]) >= 0 {
-                    x += 1;
-                    (0..3).for_each(|k| e[k] += step[k]);
-                }
-                if xa < x {
-                    span(y, xa, x - 1);
-                }
+        let r = self.pixel_edges(0, y);
+        let step = self.edge.map(|e| e[0]);
+        let mut lo = xs as f64;
+        let mut hi = xe as f64;
+        for k in 0..3 {
+            if step[k] > 0 {
+                lo = lo.max(-(r[k] as f64) / step[k] as f64);
+            } else if step[k] < 0 {
+                hi = hi.min(-(r[k] as f64) / step[k] as f64);
+            } else if r[k] < 0 {
+                return None;
             }
-            return;
         }
-        let inv = step.map(|a| if a != 0 { 1.0 / a as f64 } else { 0.0 });
+        if !(lo <= hi + 2.0) {
+            return None;
+        }
+        let inside = |x: i32| (0..3).all(|k| r[k] + step[k] * x as i64 >= 0);
+        // ⌈lo⌉ − 1 and ⌊hi⌋ + 1 (lo, hi are within the box).
+        let mut xa = ((-floor_i64(-lo)) as i32 - 1).max(xs);
+        let mut xb = (floor_i64(hi) as i32 + 1).min(xe);
+        while xa <= xb && !inside(xa) {
+            xa += 1;
+        }
+        while xb >= xa && !inside(xb) {
+            xb -= 1;
+        }
+        (xa <= xb).then_some((xa, xb))
+    }
+}
+
+/// Which of the [`LANES`] pixels `x + l` of a small triangle's row are
+/// inside or on it: `n` are its [`ScreenTri::pixel_edges`] at `x`, `a` their
+/// steps per pixel, `count` the pixels left in the box.
+#[inline(always)]
+fn small_mask(n: [i32; 3], a: [i32; 3], count: i32) -> [bool; LANES] {
+    let mut m = [false; LANES];
+    for (l, m) in m.iter_mut().enumerate() {
+        let l = l as i32;
+        // All three non-negative ⇔ the sign bit of their OR is clear.
+        *m = ((n[0] + a[0] * l) | (n[1] + a[1] * l) | (n[2] + a[2] * l)) >= 0 && l < count;
+    }
+    m
+}
+
+/// The first `count` lanes.
+#[inline(always)]
+fn run_mask(count: i32) -> [bool; LANES] {
+    std::array::from_fn(|l| (l as i32) < count)
+}
+
+/// Calls `chunk(row, x, inside)` for every run of [`LANES`] pixels
+/// `x..x + LANES` of row `row` (relative to `y0`) that a triangle may cover
+/// within rows `y0..y0 + rows`, with the lanes it covers, and records the
+/// touched columns per row in `lo`/`hi`.
+#[inline(always)]
+fn cover(
+    t: &ScreenTri,
+    y0: i32,
+    rows: usize,
+    lo: &mut [i32; BAND],
+    hi: &mut [i32; BAND],
+    mut chunk: impl FnMut(usize, i32, &[bool; LANES]),
+) {
+    let ys = t.bb[2].max(y0);
+    let ye = t.bb[3].min(y0 + rows as i32 - 1);
+    let (x0, x1) = (t.bb[0], t.bb[1]);
+    if t.small {
+        // The bounds of `small` keep every value below in i32.
+        let a = t.edge.map(|e| e[0] as i32);
         for y in ys..=ye {
-            let yy = y as i64 * SUB;
-            let r = self.edge.map(|e| e[1] * yy + e[2]);
-            let mut lo = xs as f64;
-            let mut hi = xe as f64;
-            for k in 0..3 {
-                if step[k] > 0 {
-                    lo = lo.max(-(r[k] as f64) * inv[k]);
-                } else if step[k] < 0 {
-                    hi = hi.min(-(r[k] as f64) * inv[k]);
-                } else if r[k] < 0 {
-                    hi = f64::NEG_INFINITY;
+            let r = (y - y0) as usize;
+            lo[r] = lo[r].min(x0);
+            hi[r] = hi[r].max(x1);
+            let n = t.pixel_edges(x0, y).map(|v| v as i32);
+            let mut x = x0;
+            while x <= x1 {
+                let k = x - x0;
+                let m = small_mask([0, 1, 2].map(|e| n[e] + a[e] * k), a, x1 - x + 1);
+                if m.iter().any(|&b| b) {
+                    chunk(r, x, &m);
                 }
+                x += LANES as i32;
             }
-            if !(lo <= hi + 2.0) {
-                continue;
-            }
-            let inside = |x: i32| (0..3).all(|k| r[k] + step[k] * x as i64 >= 0);
-            // ⌈lo⌉ − 1 and ⌊hi⌋ + 1 (lo, hi are within the box).
-            let mut xa = ((-floor_i64(-lo)) as i32 - 1).max(xs);
-            let mut xb = (floor_i64(hi) as i32 + 1).min(xe);
-            while xa <= xb && !inside(xa) {
-                xa += 1;
-            }
-            while xb >= xa && !inside(xb) {
-                xb -= 1;
-            }
-            if xa <= xb {
-                span(y, xa, xb);
+        }
+    } else {
+        for y in ys..=ye {
+            let Some((xa, xb)) = t.span(y) else { continue };
+            let r = (y - y0) as usize;
+            lo[r] = lo[r].min(xa);
+            hi[r] = hi[r].max(xb);
+            let mut x = xa;
+            while x <= xb {
+                chunk(r, x, &run_mask(xb - x + 1));
+                x += LANES as i32;
             }
         }
     }
+}
+
+/// Instruction sets the band kernels are compiled for. The kernels are the
+/// same plain loops in each (exact integer edge tests, IEEE `f64`/`f32`
+/// arithmetic without contraction), so every one gives the same pixels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Isa {
+    Portable,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Isa {
+    /// The widest instruction set this CPU has (runtime detection).
+    fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512bw")
+                && is_x86_feature_detected!("avx512dq")
+                && is_x86_feature_detected!("avx512vl")
+            {
+                return Isa::Avx512;
+            }
+            if is_x86_feature_detected!("avx2") {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Portable
+    }
+}
+
+/// `fn $name(isa, args…)`: `$imp(args…)` compiled for each [`Isa`] and
+/// dispatched on `isa`.
+macro_rules! multiversion {
+    ($name:ident => $imp:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+        fn $name(isa: Isa, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+                fn avx512($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                match isa {
+                    // SAFETY: `Isa::Avx512` and `Isa::Avx2` come only from
+                    // `Isa::detect`'s runtime checks of these features.
+                    Isa::Avx512 => return unsafe { avx512($($arg),*) },
+                    Isa::Avx2 => return unsafe { avx2($($arg),*) },
+                    Isa::Portable => {}
+                }
+            }
+            let _ = isa;
+            $imp($($arg),*)
+        }
+    };
 }
 
 /// Renders a mesh: depth, face ids and barycentric coordinates per pixel
 /// (z-buffer algorithm, Catmull 1974; integer edge functions, Pineda 1988,
 /// on corners snapped to 1/4096 pixel), parallel over bands of rows with
 /// the triangles binned per band, deterministic (equal depths keep the
-/// smaller face id).
+/// smaller face id; the same pixels for any thread count).
 ///
-/// The depth test compares the screen-affine `1/z` in a per-thread band
-/// buffer; depth and the perspective-correct barycentric coordinates are
-/// resolved once per pixel, for the visible triangle only, and every
-/// output pixel is written once.
+/// Coverage is tested [`LANES`] pixels at a time: small triangles (most of
+/// a detailed mesh's at camera resolution) test every pixel of their box,
+/// larger ones find each row's exact run first. The depth test compares
+/// the screen-affine `1/z` in a per-thread band buffer; depth and the
+/// perspective-correct barycentric coordinates are resolved once per
+/// pixel, for the visible triangle only, and every output pixel is written
+/// once.
 pub fn rasterize(mesh: &TriMesh, camera: &Camera) -> Raster {
     let n = camera.width as usize * camera.height as usize;
     // Zeroed allocations are lazy (no pass over the memory before the
@@ -205,7 +354,7 @@ pub fn rasterize(mesh: &TriMesh, camera: &Camera) -> Raster {
 /// [`rasterize`] into caller-provided buffers (resized as needed), for
 /// loops that render many frames.
 pub fn rasterize_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
-    render(mesh, camera, out, true);
+    render(Isa::detect(), mesh, camera, out, true);
 }
 
 /// The depth buffer and face ids of [`rasterize_into`] without the
@@ -214,22 +363,36 @@ pub fn rasterize_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
 /// and depth tests need, for about half the memory traffic. Depths and
 /// face ids equal [`rasterize`]'s.
 pub fn rasterize_depth_into(mesh: &TriMesh, camera: &Camera, out: &mut Raster) {
-    render(mesh, camera, out, false);
+    render(Isa::detect(), mesh, camera, out, false);
 }
 
-/// Per-thread band buffers of the depth test: the nearest `1/z` so far and
-/// the index of its screen triangle, all `0` / [`NO_FACE`] between bands.
+/// Per-thread band buffers (row stride `width + LANES`): the nearest `1/z`
+/// so far, its screen triangle's index plus one, and silhouette coverage;
+/// all zero between bands.
 #[derive(Default)]
 struct BandScratch {
     iz: Vec<f32>,
-    tri: Vec<u32>,
+    slot: Vec<u32>,
+    cover: Vec<u8>,
+}
+
+impl BandScratch {
+    fn ensure(&mut self, n: usize) {
+        if self.iz.len() < n {
+            *self = BandScratch {
+                iz: vec![0.0; n],
+                slot: vec![0; n],
+                cover: vec![0; n],
+            };
+        }
+    }
 }
 
 thread_local! {
     static SCRATCH: std::cell::RefCell<BandScratch> = std::cell::RefCell::default();
 }
 
-fn render(mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary: bool) {
+fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary: bool) {
     let (w, h) = (camera.width as usize, camera.height as usize);
     out.width = camera.width;
     out.height = camera.height;
@@ -245,7 +408,7 @@ fn render(mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary: bool) {
         return;
     }
     let tris = setup(mesh, camera);
-    let (start, bins) = bin(&tris, h);
+    let (start, bins) = bin(&tris, mesh.face_count(), h);
     let nb = h.div_ceil(BAND);
     let mut bary: Vec<Option<&mut [[f32; 2]]>> = if with_bary {
         out.bary.chunks_mut(BAND * w).map(Some).collect()
@@ -259,110 +422,438 @@ fn render(mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary: bool) {
         .enumerate()
         .for_each(|(b, ((depth, face), bary))| {
             SCRATCH.with_borrow_mut(|s| {
-                if s.iz.len() < BAND * w {
-                    s.iz = vec![0.0; BAND * w];
-                    s.tri = vec![NO_FACE; BAND * w];
-                }
-                let y0 = (b * BAND) as i32;
-                let rows = depth.len() / w;
-                // Touched columns per row, inclusive.
-                let mut lo = [i32::MAX; BAND];
-                let mut hi = [-1i32; BAND];
-                for &ti in &bins[start[b] as usize..start[b + 1] as usize] {
-                    let t = &tris[ti as usize];
-                    let p = &t.plane[0];
-                    t.spans(y0, y0 + rows as i32 - 1, |y, xa, xb| {
-                        let r = (y - y0) as usize;
-                        lo[r] = lo[r].min(xa);
-                        hi[r] = hi[r].max(xb);
-                        let base = p[0] + p[2] * (y as f64 - t.origin[1]) - p[1] * t.origin[0];
-                        let row = r * w;
-                        let d = &mut s.iz[row + xa as usize..=row + xb as usize];
-                        let f = &mut s.tri[row + xa as usize..=row + xb as usize];
-                        for (x, (d, f)) in (xa..=xb).zip(d.iter_mut().zip(f.iter_mut())) {
-                            let iz = (base + p[1] * x as f64) as f32;
-                            if iz > *d || (iz == *d && iz > 0.0 && t.face < tris[*f as usize].face)
-                            {
-                                *d = iz;
-                                *f = ti;
-                            }
-                        }
-                    });
-                }
-                // Resolve: depth, face id and barycentric map of the winners.
-                for r in 0..rows {
-                    let o = r * w;
-                    let (drow, frow) = (&mut depth[o..o + w], &mut face[o..o + w]);
-                    let (a, z) = if lo[r] <= hi[r] {
-                        (lo[r] as usize, hi[r] as usize + 1)
-                    } else {
-                        (0, 0)
-                    };
-                    for range in [0..a, z..w] {
-                        drow[range.clone()].fill(f32::INFINITY);
-                        frow[range.clone()].fill(NO_FACE);
-                        if let Some(bary) = bary.as_deref_mut() {
-                            bary[o..o + w][range].fill([0.0; 2]);
-                        }
-                    }
-                    let (iz, ti) = (&mut s.iz[o + a..o + z], &mut s.tri[o + a..o + z]);
-                    for (x, (d, f)) in (a..z).zip(drow[a..z].iter_mut().zip(&mut frow[a..z])) {
-                        let i = x - a;
-                        if ti[i] == NO_FACE {
-                            *d = f32::INFINITY;
-                            *f = NO_FACE;
-                        } else {
-                            *d = (1.0 / iz[i] as f64) as f32;
-                            *f = tris[ti[i] as usize].face;
-                        }
-                    }
-                    if let Some(bary) = bary.as_deref_mut() {
-                        let y = (y0 as usize + r) as f64;
-                        for (x, bc) in (a..z).zip(&mut bary[o + a..o + z]) {
-                            let i = x - a;
-                            *bc = if ti[i] == NO_FACE {
-                                [0.0; 2]
-                            } else {
-                                let t = &tris[ti[i] as usize];
-                                let x = x as f64;
-                                let iz = t.attr(0, x, y);
-                                [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32]
-                            };
-                        }
-                    }
-                    iz.fill(0.0);
-                    ti.fill(NO_FACE);
-                }
+                s.ensure(BAND * (w + LANES));
+                let list = &bins[start[b] as usize..start[b + 1] as usize];
+                let band = DepthBand {
+                    tris: &tris,
+                    pieces: tris.len() > mesh.face_count(),
+                    list,
+                    y0: (b * BAND) as i32,
+                    w,
+                };
+                depth_band(isa, &band, depth, face, bary.as_deref_mut(), s);
             })
         });
 }
 
-/// Triangle indices per band of [`BAND`] rows (CSR: `bins[start[b]..start[b + 1]]`),
-/// ascending within a band.
-fn bin(tris: &[ScreenTri], h: usize) -> (Vec<u32>, Vec<u32>) {
-    let nb = h.div_ceil(BAND);
-    let mut start = vec![0u32; nb + 1];
-    for t in tris {
-        for b in (t.bb[2] as usize / BAND)..=(t.bb[3] as usize / BAND) {
-            start[b + 1] += 1;
+/// The shared inputs of one band's depth pass.
+struct DepthBand<'a> {
+    tris: &'a [ScreenTri],
+    /// Some faces were clipped into pieces (triangle indices past the face
+    /// count); otherwise triangle `i` is face `i`.
+    pieces: bool,
+    /// The band's triangles, ascending.
+    list: &'a [u32],
+    /// First row of the band.
+    y0: i32,
+    w: usize,
+}
+
+/// Coverage of one band's triangles (`list`, ascending) over rows
+/// `y0..y0 + rows` into scratch rows of stride `ws` (`width + LANES`):
+/// with `DEPTH`, the nearest `1/z` and its slot (triangle index plus one)
+/// per pixel in `iz`/`slot` (ascending order and a strict `>` keep the
+/// smaller face id on equal depths), otherwise `0xFF` per covered pixel in
+/// `cov`; the touched columns per row in `lo`/`hi`.
+#[allow(clippy::too_many_arguments)]
+fn cover_band<const DEPTH: bool>(
+    isa: Isa,
+    tris: &[ScreenTri],
+    list: &[u32],
+    y0: i32,
+    rows: usize,
+    ws: usize,
+    iz: &mut [f32],
+    slot: &mut [u32],
+    cov: &mut [u8],
+    lo: &mut [i32; BAND],
+    hi: &mut [i32; BAND],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[allow(clippy::too_many_arguments)]
+        #[target_feature(enable = "avx2")]
+        fn avx2<const DEPTH: bool>(
+            tris: &[ScreenTri],
+            list: &[u32],
+            y0: i32,
+            rows: usize,
+            ws: usize,
+            iz: &mut [f32],
+            slot: &mut [u32],
+            cov: &mut [u8],
+            lo: &mut [i32; BAND],
+            hi: &mut [i32; BAND],
+        ) {
+            cover_band_portable::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi)
+        }
+        match isa {
+            // SAFETY: `Isa::Avx512` and `Isa::Avx2` come only from
+            // `Isa::detect`'s runtime checks of these features.
+            Isa::Avx512 => {
+                return unsafe {
+                    avx512::cover_band::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi)
+                };
+            }
+            Isa::Avx2 => {
+                return unsafe { avx2::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi) };
+            }
+            Isa::Portable => {}
         }
     }
+    let _ = isa;
+    cover_band_portable::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi)
+}
+
+/// [`cover_band`] as plain loops over [`LANES`]-pixel chunks.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn cover_band_portable<const DEPTH: bool>(
+    tris: &[ScreenTri],
+    list: &[u32],
+    y0: i32,
+    rows: usize,
+    ws: usize,
+    iz: &mut [f32],
+    slot: &mut [u32],
+    cov: &mut [u8],
+    lo: &mut [i32; BAND],
+    hi: &mut [i32; BAND],
+) {
+    for &ti in list {
+        let t = &tris[ti as usize];
+        let id = ti + 1;
+        let dx = t.plane[0][1];
+        cover(t, y0, rows, lo, hi, |r, x, m| {
+            let o = r * ws + x as usize;
+            if DEPTH {
+                let base = t.iz_row(y0 + r as i32);
+                let d: &mut [f32; LANES] = (&mut iz[o..o + LANES]).try_into().unwrap();
+                let f: &mut [u32; LANES] = (&mut slot[o..o + LANES]).try_into().unwrap();
+                let xf = x as f64;
+                for l in 0..LANES {
+                    let z = (base + dx * (xf + LANE_F64[l])) as f32;
+                    let win = m[l] & (z > d[l]);
+                    d[l] = if win { z } else { d[l] };
+                    f[l] = if win { id } else { f[l] };
+                }
+            } else {
+                let c: &mut [u8; LANES] = (&mut cov[o..o + LANES]).try_into().unwrap();
+                for l in 0..LANES {
+                    c[l] |= (m[l] as u8).wrapping_neg();
+                }
+            }
+        });
+    }
+}
+
+/// One band of [`render`]: coverage and depth test in the scratch buffers,
+/// then the resolve into the output rows, which clears the scratch again.
+fn depth_band(
+    isa: Isa,
+    band: &DepthBand,
+    depth: &mut [f32],
+    face: &mut [u32],
+    bary: Option<&mut [[f32; 2]]>,
+    s: &mut BandScratch,
+) {
+    let ws = band.w + LANES;
+    let rows = depth.len() / band.w;
+    // Touched columns per row, inclusive.
+    let mut lo = [i32::MAX; BAND];
+    let mut hi = [-1i32; BAND];
+    cover_band::<true>(
+        isa,
+        band.tris,
+        band.list,
+        band.y0,
+        rows,
+        ws,
+        &mut s.iz,
+        &mut s.slot,
+        &mut [],
+        &mut lo,
+        &mut hi,
+    );
+    resolve(isa, band, &lo, &hi, depth, face, bary, s);
+}
+
+multiversion!(resolve => resolve_impl(
+    band: &DepthBand,
+    lo: &[i32; BAND],
+    hi: &[i32; BAND],
+    depth: &mut [f32],
+    face: &mut [u32],
+    bary: Option<&mut [[f32; 2]]>,
+    s: &mut BandScratch,
+));
+
+/// Depth, face id and barycentric map of the winners of a band, every
+/// output pixel written once; the touched scratch is cleared.
+#[inline(always)]
+fn resolve_impl(
+    band: &DepthBand,
+    lo: &[i32; BAND],
+    hi: &[i32; BAND],
+    depth: &mut [f32],
+    face: &mut [u32],
+    mut bary: Option<&mut [[f32; 2]]>,
+    s: &mut BandScratch,
+) {
+    let (w, y0) = (band.w, band.y0);
+    let ws = w + LANES;
+    let rows = depth.len() / w;
+    for r in 0..rows {
+        let o = r * w;
+        let so = r * ws;
+        let (drow, frow) = (&mut depth[o..o + w], &mut face[o..o + w]);
+        let (a, z) = if lo[r] <= hi[r] {
+            (lo[r] as usize, hi[r] as usize + 1)
+        } else {
+            (0, 0)
+        };
+        for range in [0..a, z..w] {
+            drow[range.clone()].fill(f32::INFINITY);
+            frow[range.clone()].fill(NO_FACE);
+            if let Some(bary) = bary.as_deref_mut() {
+                bary[o..o + w][range].fill([0.0; 2]);
+            }
+        }
+        let (iz, slot) = (&mut s.iz[so + a..so + z], &mut s.slot[so + a..so + z]);
+        // An empty pixel has 1/z = 0: depth +∞.
+        for (d, &v) in drow[a..z].iter_mut().zip(iz.iter()) {
+            *d = (1.0 / v as f64) as f32;
+        }
+        if band.pieces {
+            for (f, &k) in frow[a..z].iter_mut().zip(slot.iter()) {
+                *f = band
+                    .tris
+                    .get(k.wrapping_sub(1) as usize)
+                    .map_or(NO_FACE, |t| t.face);
+            }
+        } else {
+            // Triangle index = face id (0 − 1 wraps to NO_FACE).
+            for (f, &k) in frow[a..z].iter_mut().zip(slot.iter()) {
+                *f = k.wrapping_sub(1);
+            }
+        }
+        if let Some(bary) = bary.as_deref_mut() {
+            let y = (y0 as usize + r) as f64;
+            for (x, (bc, &k)) in (a..z).zip(bary[o + a..o + z].iter_mut().zip(slot.iter())) {
+                *bc = if k == 0 {
+                    [0.0; 2]
+                } else {
+                    let t = &band.tris[k as usize - 1];
+                    let x = x as f64;
+                    let iz = t.attr(0, x, y);
+                    [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32]
+                };
+            }
+        }
+        iz.fill(0.0);
+        slot.fill(0);
+    }
+}
+
+/// The AVX-512 coverage kernel: [`cover`] with the [`LANES`] edge tests,
+/// the `1/z` planes and the depth test in registers and masked stores of
+/// the winners (the portable loops leave LLVM shuffling `bool` lanes).
+/// Same integer edge values and the same `f64` operations in the same
+/// order, rounded to `f32` the same way: the same pixels.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{BAND, LANES, ScreenTri};
+    use std::arch::x86_64::*;
+
+    /// How many triangles ahead [`cover_band`] prefetches.
+    const PREFETCH: usize = 6;
+
+    /// The first `count` lanes (`count ≥ 1`).
+    #[inline]
+    fn run(count: i32) -> u16 {
+        if count >= LANES as i32 {
+            u16::MAX
+        } else {
+            (1u16 << count) - 1
+        }
+    }
+
+    /// Coverage of one band's triangles (`list`, ascending) over rows
+    /// `y0..y0 + rows`, into scratch rows of stride `ws`: with `DEPTH`, the
+    /// nearest `1/z` and slot (`index + 1`) per pixel in `iz`/`slot`,
+    /// otherwise `0xFF` per covered pixel in `cov`; touched columns per row
+    /// in `lo`/`hi`.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+    pub(super) fn cover_band<const DEPTH: bool>(
+        tris: &[ScreenTri],
+        list: &[u32],
+        y0: i32,
+        rows: usize,
+        ws: usize,
+        iz: &mut [f32],
+        slot: &mut [u32],
+        cov: &mut [u8],
+        lo: &mut [i32; BAND],
+        hi: &mut [i32; BAND],
+    ) {
+        let lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let lane_lo = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let lane_hi = _mm512_setr_pd(8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0);
+        for (j, &ti) in list.iter().enumerate() {
+            // A band's triangles are scattered over the array: fetch the
+            // lines of one a few places ahead.
+            if let Some(&next) = list.get(j + PREFETCH) {
+                let p = tris.as_ptr().wrapping_add(next as usize).cast::<i8>();
+                for line in 0..std::mem::size_of::<ScreenTri>().div_ceil(64) {
+                    // Prefetching is a hint and never faults.
+                    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64 * line));
+                }
+            }
+            let t = &tris[ti as usize];
+            let ys = t.bb[2].max(y0);
+            let ye = t.bb[3].min(y0 + rows as i32 - 1);
+            let dx = _mm512_set1_pd(t.plane[0][1]);
+            let id = _mm512_set1_epi32(ti as i32 + 1);
+            // The test and stores of chunk `x..x + LANES` of scratch row `r`.
+            let mut chunk = |r: usize, x: i32, m: u16, base: f64| {
+                let o = r * ws + x as usize;
+                if DEPTH {
+                    let d = &mut iz[o..o + LANES];
+                    let s = &mut slot[o..o + LANES];
+                    let xf = _mm512_set1_pd(x as f64);
+                    let b = _mm512_set1_pd(base);
+                    let zl = _mm512_cvtpd_ps(_mm512_add_pd(
+                        b,
+                        _mm512_mul_pd(dx, _mm512_add_pd(xf, lane_lo)),
+                    ));
+                    let zh = _mm512_cvtpd_ps(_mm512_add_pd(
+                        b,
+                        _mm512_mul_pd(dx, _mm512_add_pd(xf, lane_hi)),
+                    ));
+                    let z = _mm512_insertf32x8::<1>(_mm512_castps256_ps512(zl), zh);
+                    // SAFETY: `d` and `s` hold LANES elements.
+                    unsafe {
+                        let cur = _mm512_loadu_ps(d.as_ptr());
+                        let win = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(m, z, cur);
+                        _mm512_mask_storeu_ps(d.as_mut_ptr(), win, z);
+                        _mm512_mask_storeu_epi32(s.as_mut_ptr().cast(), win, id);
+                    }
+                } else {
+                    let c = &mut cov[o..o + LANES];
+                    // SAFETY: `c` holds LANES bytes.
+                    unsafe { _mm_mask_storeu_epi8(c.as_mut_ptr().cast(), m, _mm_set1_epi8(-1)) };
+                }
+            };
+            if t.small {
+                // The bounds of `small` keep every value below in i32.
+                let (x0, x1) = (t.bb[0], t.bb[1]);
+                let a = t.edge.map(|e| e[0] as i32);
+                let b = t.edge.map(|e| e[1] as i32);
+                let va = a.map(|a| _mm512_mullo_epi32(_mm512_set1_epi32(a), lane));
+                let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
+                for y in ys..=ye {
+                    let r = (y - y0) as usize;
+                    lo[r] = lo[r].min(x0);
+                    hi[r] = hi[r].max(x1);
+                    let base = if DEPTH { t.iz_row(y) } else { 0.0 };
+                    let mut x = x0;
+                    while x <= x1 {
+                        let k = x - x0;
+                        let e =
+                            |i: usize| _mm512_add_epi32(_mm512_set1_epi32(n[i] + a[i] * k), va[i]);
+                        let v = _mm512_or_si512(_mm512_or_si512(e(0), e(1)), e(2));
+                        let m = _mm512_mask_cmpge_epi32_mask(
+                            run(x1 - x + 1),
+                            v,
+                            _mm512_setzero_si512(),
+                        );
+                        if m != 0 {
+                            chunk(r, x, m, base);
+                        }
+                        x += LANES as i32;
+                    }
+                    for i in 0..3 {
+                        n[i] += b[i];
+                    }
+                }
+            } else {
+                for y in ys..=ye {
+                    let Some((xa, xb)) = t.span(y) else { continue };
+                    let r = (y - y0) as usize;
+                    lo[r] = lo[r].min(xa);
+                    hi[r] = hi[r].max(xb);
+                    let base = if DEPTH { t.iz_row(y) } else { 0.0 };
+                    let mut x = xa;
+                    while x <= xb {
+                        chunk(r, x, run(xb - x + 1), base);
+                        x += LANES as i32;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Calls `f` with the index of every screen triangle of [`setup`] in face
+/// order: face `f`'s entry, then its clipped pieces.
+fn in_face_order(tris: &[ScreenTri], faces: usize, mut f: impl FnMut(usize)) {
+    let faces = faces.min(tris.len());
+    if faces == tris.len() {
+        (0..faces).for_each(f);
+        return;
+    }
+    let mut p = faces;
+    for i in 0..faces {
+        f(i);
+        while p < tris.len() && tris[p].face as usize == i {
+            f(p);
+            p += 1;
+        }
+    }
+}
+
+/// Triangle indices per band of [`BAND`] rows (CSR: `bins[start[b]..start[b + 1]]`),
+/// in face order within a band.
+fn bin(tris: &[ScreenTri], faces: usize, h: usize) -> (Vec<u32>, Vec<u32>) {
+    let nb = h.div_ceil(BAND);
+    // First and last band of each triangle, read once from the large
+    // records (in parallel) so the passes below touch a compact array.
+    let span: Vec<[u32; 2]> = tris
+        .par_iter()
+        .map(|t| {
+            if t.bb[0] > t.bb[1] {
+                [1, 0]
+            } else {
+                [t.bb[2], t.bb[3]].map(|y| y as u32 / BAND as u32)
+            }
+        })
+        .collect();
+    let bands = |i: usize| span[i][0] as usize..=span[i][1] as usize;
+    let mut start = vec![0u32; nb + 1];
+    in_face_order(tris, faces, |i| {
+        for b in bands(i) {
+            start[b + 1] += 1;
+        }
+    });
     for b in 0..nb {
         start[b + 1] += start[b];
     }
     let mut fill = start.clone();
     let mut bins = vec![0u32; start[nb] as usize];
-    for (i, t) in tris.iter().enumerate() {
-        for b in (t.bb[2] as usize / BAND)..=(t.bb[3] as usize / BAND) {
+    in_face_order(tris, faces, |i| {
+        for b in bands(i) {
             bins[fill[b] as usize] = i as u32;
             fill[b] += 1;
         }
-    }
+    });
     (start, bins)
 }
 
-/// Screen triangles of every face, in face order; faces crossing the near
-/// plane or reaching beyond the guard band follow, clipped.
+/// Screen triangles: entry `f` (below the face count) is face `f`'s, empty
+/// (`bb[0] > bb[1]`) when it covers no pixel centre or needs clipping; the
+/// pieces of faces clipped at the near plane or the guard band follow, in
+/// face order ([`in_face_order`]).
 fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
     let cam: Vec<[f64; 3]> = mesh
         .positions()
@@ -375,13 +866,15 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
     }
     let znear = zmax * 1e-6;
     let (w, h) = (camera.width as f64, camera.height as f64);
-    let pix: Vec<Option<[f64; 2]>> = cam
+    // Pixel and snapped subpixel position and 1/z of every vertex in front
+    // of the near plane and within the guard band.
+    let pix: Vec<Option<([f64; 2], [i64; 2], f64)>> = cam
         .par_iter()
         .map(|c| {
             if c[2] > znear {
                 let p = camera.normalized_to_pixel([c[0] / c[2], c[1] / c[2]]);
                 let ok = p[0].abs() < GUARD && p[1].abs() < GUARD;
-                ok.then_some(p)
+                ok.then(|| (p, snap(p), 1.0 / c[2]))
             } else {
                 None
             }
@@ -393,11 +886,16 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
     let mut out: Vec<ScreenTri> = tris
         .par_iter()
         .enumerate()
-        .filter_map(|(f, t)| {
+        .map(|(f, t)| {
             let idx = t.map(|i| i as usize);
-            let p = [pix[idx[0]]?, pix[idx[1]]?, pix[idx[2]]?];
-            let a = [0, 1, 2].map(|k| corner_attr[k].map(|v| v / cam[idx[k]][2]));
-            screen_tri(f as u32, p, a, bounds)
+            let v = [pix[idx[0]], pix[idx[1]], pix[idx[2]]];
+            let (Some(v0), Some(v1), Some(v2)) = (v[0], v[1], v[2]) else {
+                return ScreenTri::EMPTY;
+            };
+            // (1/z, β₁/z, β₂/z) at the corners.
+            let a = [[v0.2, 0.0, 0.0], [v1.2, v1.2, 0.0], [v2.2, 0.0, v2.2]];
+            let (p, q) = ([v0.0, v1.0, v2.0], [v0.1, v1.1, v2.1]);
+            screen_tri(f as u32, p, q, a, bounds).unwrap_or(ScreenTri::EMPTY)
         })
         .collect();
     // The rare rest: near-plane clipping in camera space (Sutherland–
@@ -451,7 +949,8 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
         }
         for k in 1..screen.len().saturating_sub(1) {
             let tri = [screen[0], screen[k], screen[k + 1]];
-            if let Some(s) = screen_tri(f as u32, tri.map(|t| t.0), tri.map(|t| t.1), bounds) {
+            let p = tri.map(|t| t.0);
+            if let Some(s) = screen_tri(f as u32, p, p.map(snap), tri.map(|t| t.1), bounds) {
                 out.push(s);
             }
         }
@@ -459,6 +958,10 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
     out
 }
 
+/// Corner snapped to `1/SUB` pixel.
+fn snap(p: [f64; 2]) -> [i64; 2] {
+    p.map(|v| floor_i64(v * SUB as f64 + 0.5))
+}
 /// Sutherland–Hodgman clipping of an image-plane polygon with attributes
 /// against `p[axis] ≤ limit` (`keep_below`) or `p[axis] ≥ limit`.
 fn clip_polygon(
@@ -491,12 +994,15 @@ fn clip_polygon(
     out
 }
 
-/// A screen triangle from pixel corners `p` (within the guard band) and
-/// their attributes `a` (`1/z`, `β₁/z`, `β₂/z`), or `None` when it is
-/// degenerate at subpixel precision or covers no pixel centre.
+/// A screen triangle from pixel corners `p` (within the guard band), the
+/// same snapped to `1/SUB` pixel (`q`, [`snap`]) and their attributes `a`
+/// (`1/z`, `β₁/z`, `β₂/z`), or `None` when it is degenerate at subpixel
+/// precision or covers no pixel centre.
+#[inline]
 fn screen_tri(
     face: u32,
     p: [[f64; 2]; 3],
+    q: [[i64; 2]; 3],
     a: [[f64; 3]; 3],
     (w, h): (i32, i32),
 ) -> Option<ScreenTri> {
@@ -507,14 +1013,13 @@ fn screen_tri(
     {
         return None;
     }
-    let q = p.map(|c| c.map(|v| floor_i64(v * SUB as f64 + 0.5)));
     let area =
         (q[1][0] - q[0][0]) * (q[2][1] - q[0][1]) - (q[2][0] - q[0][0]) * (q[1][1] - q[0][1]);
     if area == 0 {
         return None;
     }
-    let lo = |k: usize| q.iter().map(|c| c[k]).min().unwrap_or(0);
-    let hi = |k: usize| q.iter().map(|c| c[k]).max().unwrap_or(0);
+    let lo = |k: usize| q[0][k].min(q[1][k]).min(q[2][k]);
+    let hi = |k: usize| q[0][k].max(q[1][k]).max(q[2][k]);
     // Pixel centres inside the box, clamped to the image.
     // ⌈lo / SUB⌉ and ⌊hi / SUB⌋ by arithmetic shifts (SUB = 2¹²).
     let x0 = (lo(0) + SUB - 1) >> SHIFT;
@@ -528,11 +1033,15 @@ fn screen_tri(
     }
     let sign = area.signum();
     // Edge k runs from corner k+1 to corner k+2 and is positive at corner k.
-    let edge = [0, 1, 2].map(|k| {
-        let (i, j) = (q[(k + 1) % 3], q[(k + 2) % 3]);
+    let edge_of = |i: [i64; 2], j: [i64; 2]| {
         let (dx, dy) = (j[0] - i[0], j[1] - i[1]);
         [-dy * sign, dx * sign, (dy * i[0] - dx * i[1]) * sign]
-    });
+    };
+    let edge = [
+        edge_of(q[1], q[2]),
+        edge_of(q[2], q[0]),
+        edge_of(q[0], q[1]),
+    ];
     // Attribute planes through the exact (unsnapped) corners, so the
     // barycentric map is that of the true projection; the snapped corners
     // stand in for a triangle too thin to have a float area.
@@ -550,20 +1059,28 @@ fn screen_tri(
         (d1, d2, det) = diffs(&c);
     }
     let inv = 1.0 / det;
-    let plane = [0, 1, 2].map(|k| {
+    let plane_of = |k: usize| {
         let (a1, a2) = (a[1][k] - a[0][k], a[2][k] - a[0][k]);
         [
             a[0][k],
             (a1 * d2[1] - a2 * d1[1]) * inv,
             (a2 * d1[0] - a1 * d2[0]) * inv,
         ]
-    });
+    };
+    let plane = [plane_of(0), plane_of(1), plane_of(2)];
+    // |E| at the pixel centres of the box and of a chunk beyond it (x up to
+    // x1 + LANES − 1): at most W·(H + SUB) + H·(W + LANES·SUB) for the
+    // snapped extents W, H; below 2⁴¹ the values divided by SUB fit in i32.
+    let (ew, eh) = (hi(0) - lo(0), hi(1) - lo(1));
+    let reach = ew * (eh + SUB) + eh * (ew + LANES as i64 * SUB);
+    let small = x1 - x0 < SMALL_WIDTH as i64 && reach < 1 << 41;
     Some(ScreenTri {
         face,
         edge,
         origin: c[0],
         plane,
         bb: [x0 as i32, x1 as i32, y0 as i32, y1 as i32],
+        small,
     })
 }
 
@@ -571,27 +1088,66 @@ fn screen_tri(
 /// [`rasterize`] finds a face, computed by the same exact coverage without
 /// depths, face ids or barycentric coordinates.
 pub fn render_silhouette(mesh: &TriMesh, camera: &Camera) -> Mask {
+    silhouette(Isa::detect(), mesh, camera)
+}
+
+fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut mask = Mask::new(camera.width, camera.height);
     if w == 0 || h == 0 {
         return mask;
     }
     let tris = setup(mesh, camera);
-    let (start, bins) = bin(&tris, h);
+    let (start, bins) = bin(&tris, mesh.face_count(), h);
     mask.data
         .par_chunks_mut(BAND * w)
         .enumerate()
-        .for_each(|(b, band)| {
-            let y0 = (b * BAND) as i32;
-            let y1 = y0 + (band.len() / w) as i32 - 1;
-            for &ti in &bins[start[b] as usize..start[b + 1] as usize] {
-                tris[ti as usize].spans(y0, y1, |y, xa, xb| {
-                    let row = (y - y0) as usize * w;
-                    band[row + xa as usize..=row + xb as usize].fill(255);
-                });
-            }
+        .for_each(|(b, out)| {
+            SCRATCH.with_borrow_mut(|s| {
+                s.ensure(BAND * (w + LANES));
+                let list = &bins[start[b] as usize..start[b + 1] as usize];
+                silhouette_band(isa, &tris, list, (b * BAND) as i32, w, out, s);
+            })
         });
     mask
+}
+
+/// One band of [`render_silhouette`]: coverage of its triangles in the
+/// scratch buffer, copied into the (zeroed) output rows, scratch cleared.
+fn silhouette_band(
+    isa: Isa,
+    tris: &[ScreenTri],
+    list: &[u32],
+    y0: i32,
+    w: usize,
+    out: &mut [u8],
+    s: &mut BandScratch,
+) {
+    let ws = w + LANES;
+    let rows = out.len() / w;
+    let mut lo = [i32::MAX; BAND];
+    let mut hi = [-1i32; BAND];
+    cover_band::<false>(
+        isa,
+        tris,
+        list,
+        y0,
+        rows,
+        ws,
+        &mut [],
+        &mut [],
+        &mut s.cover,
+        &mut lo,
+        &mut hi,
+    );
+    for r in 0..rows {
+        if lo[r] <= hi[r] {
+            let (a, z) = (lo[r] as usize, hi[r] as usize + 1);
+            let c = &mut s.cover[r * ws + a..r * ws + z];
+            out[r * w + a..r * w + z].copy_from_slice(c);
+            c.fill(0);
+        }
+    }
 }
 
 /// Per-vertex visibility in a rendered view: a vertex is visible when it is
@@ -737,6 +1293,177 @@ mod tests {
                 let [b1, b2] = r.bary[i];
                 assert!(b1 >= -1e-4 && b2 >= -1e-4 && b1 + b2 <= 1.0 + 1e-4);
             }
+        }
+    }
+
+    /// A camera looking down +z from `z = −5` with 10 px per world unit on
+    /// the plane `z = 0` and pixel `(0, 0)` at world `(0, 0)`: world
+    /// `(u/10, v/10, 0)` projects exactly onto pixel centre `(u, v)`.
+    fn pixel_camera(width: u32, height: u32) -> Camera {
+        let mut c = Camera::look_at(
+            "p",
+            width,
+            height,
+            50.0,
+            [0.0, 0.0, -5.0],
+            [0.0; 3],
+            [0.0, -1.0, 0.0],
+        )
+        .unwrap();
+        c.k[0][2] = 0.0;
+        c.k[1][2] = 0.0;
+        c
+    }
+
+    /// A planar grid of `n × n` cells of `cell` pixels from pixel `(o, o)`,
+    /// interior vertices moved by whole pixels (so edges run through pixel
+    /// centres), cells split along alternating diagonals; returns the mesh
+    /// and the integer pixel corners of its faces.
+    fn pixel_grid(n: i64, cell: i64, o: i64) -> (TriMesh, Vec<[[i64; 2]; 3]>) {
+        let mut px = Vec::new();
+        for j in 0..=n {
+            for i in 0..=n {
+                let interior = i > 0 && j > 0 && i < n && j < n;
+                let jit = if interior {
+                    ((i * 7 + j * 3) % 3) - 1
+                } else {
+                    0
+                };
+                let jit2 = if interior {
+                    ((i * 5 + j * 11) % 3) - 1
+                } else {
+                    0
+                };
+                px.push([o + i * cell + jit, o + j * cell + jit2]);
+            }
+        }
+        let id = |i: i64, j: i64| (j * (n + 1) + i) as u32;
+        let mut faces = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let (a, b, c, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
+                if (i + j) % 2 == 0 {
+                    faces.extend([[a, b, c], [a, c, d]]);
+                } else {
+                    faces.extend([[a, b, d], [b, c, d]]);
+                }
+            }
+        }
+        let pos = px
+            .iter()
+            .map(|p| [p[0] as f64 / 10.0, p[1] as f64 / 10.0, 0.0])
+            .collect();
+        let corners = faces.iter().map(|f| f.map(|v| px[v as usize])).collect();
+        (TriMesh::new(pos, faces).unwrap(), corners)
+    }
+
+    /// Whether pixel centre `p` lies inside or on the triangle (exact).
+    fn contains(t: &[[i64; 2]; 3], p: [i64; 2]) -> bool {
+        let e = |a: [i64; 2], b: [i64; 2]| {
+            (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+        };
+        let s = [e(t[0], t[1]), e(t[1], t[2]), e(t[2], t[0])];
+        s.iter().all(|&v| v >= 0) || s.iter().all(|&v| v <= 0)
+    }
+
+    #[test]
+    fn shared_edges_leave_no_cracks_and_each_pixel_one_owner() {
+        // Small cells (the per-pixel path) and cells wider than
+        // SMALL_WIDTH (the run-per-row path); every depth is equal, so
+        // pixels on shared edges and corners go to the smallest face id.
+        for (n, cell, o, w, h) in [(10, 6, 3, 70, 70), (3, 90, 5, 290, 280)] {
+            let (m, corners) = pixel_grid(n, cell, o);
+            let c = pixel_camera(w, h);
+            let r = rasterize(&m, &c);
+            let sil = render_silhouette(&m, &c);
+            for v in 0..h as i64 {
+                for u in 0..w as i64 {
+                    let i = (v * w as i64 + u) as usize;
+                    let owner = corners.iter().position(|t| contains(t, [u, v]));
+                    let inside = (o..=o + n * cell).contains(&u) && (o..=o + n * cell).contains(&v);
+                    assert_eq!(owner.is_some(), inside, "pixel ({u}, {v})");
+                    let want = owner.map_or(NO_FACE, |f| f as u32);
+                    assert_eq!(r.face[i], want, "pixel ({u}, {v}) of the {cell}-px grid");
+                    assert_eq!(sil.data[i], if inside { 255 } else { 0 });
+                }
+            }
+        }
+    }
+
+    /// A scene with small, large, near-plane-clipped and overlapping
+    /// triangles over several bands.
+    fn busy_scene() -> (TriMesh, Camera) {
+        let c = Camera::look_at(
+            "b",
+            203,
+            150,
+            180.0,
+            [0.3, 0.2, -4.0],
+            [0.0; 3],
+            [0.0, -1.0, 0.0],
+        )
+        .unwrap();
+        let (mut p, mut t) = cagecap_testkit::shapes::uv_sphere(40, [0.0, 0.0, 0.0]);
+        let mut add = |q: [[f64; 3]; 3], p: &mut Vec<[f64; 3]>| {
+            let k = p.len() as u32;
+            p.extend(q);
+            t.push([k, k + 1, k + 2]);
+        };
+        // Large triangles behind and through the sphere, and one crossing
+        // the camera plane.
+        add(
+            [[-3.0, -3.0, 1.5], [3.0, -2.5, 0.5], [0.0, 3.0, 1.0]],
+            &mut p,
+        );
+        add(
+            [[-2.0, 1.0, -0.2], [2.0, 0.8, 0.3], [0.1, -0.4, 0.0]],
+            &mut p,
+        );
+        add(
+            [[-1.0, -1.0, -9.0], [1.0, -0.6, 0.5], [0.2, 1.2, 0.2]],
+            &mut p,
+        );
+        (TriMesh::new(p, t).unwrap(), c)
+    }
+
+    #[test]
+    fn every_instruction_set_gives_the_same_pixels() {
+        let (m, c) = busy_scene();
+        let mut isas = vec![Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx2") {
+                isas.push(Isa::Avx2);
+            }
+            if Isa::detect() == Isa::Avx512 {
+                isas.push(Isa::Avx512);
+            }
+        }
+        let mut want = Raster::default();
+        render(Isa::Portable, &m, &c, &mut want, true);
+        assert!(want.face.iter().filter(|&&f| f != NO_FACE).count() > 5000);
+        assert!(want.face.iter().any(|&f| f as usize == m.face_count() - 1));
+        for isa in isas {
+            let mut r = Raster::default();
+            render(isa, &m, &c, &mut r, true);
+            assert!(r == want, "{isa:?}");
+            assert_eq!(silhouette(isa, &m, &c), want.silhouette(), "{isa:?}");
+        }
+    }
+
+    #[test]
+    fn same_pixels_for_any_thread_count() {
+        let (m, c) = busy_scene();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| (rasterize(&m, &c), render_silhouette(&m, &c)))
+        };
+        let one = run(1);
+        for threads in [2, 3] {
+            assert!(run(threads) == one, "{threads} threads");
         }
     }
 }
