@@ -665,6 +665,9 @@ mod avx512 {
     use super::{BAND, LANES, ScreenTri};
     use std::arch::x86_64::*;
 
+    /// Lanes per row when two rows share a register.
+    const HALF: usize = LANES / 2;
+
     /// How many triangles ahead [`cover_band`] prefetches.
     const PREFETCH: usize = 6;
 
@@ -700,6 +703,8 @@ mod avx512 {
         let lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
         let lane_lo = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
         let lane_hi = _mm512_setr_pd(8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0);
+        let half_x = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
+        let half_y = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
         for (j, &ti) in list.iter().enumerate() {
             // A band's triangles are scattered over the array: fetch the
             // lines of one a few places ahead.
@@ -745,7 +750,89 @@ mod avx512 {
                     unsafe { _mm_mask_storeu_epi8(c.as_mut_ptr().cast(), m, _mm_set1_epi8(-1)) };
                 }
             };
-            if t.small {
+            if t.small && t.bb[1] - t.bb[0] < HALF as i32 {
+                // Boxes at most HALF pixels wide: two rows per register,
+                // row y in lanes 0–7 and row y + 1 in lanes 8–15.
+                let (x0, x1) = (t.bb[0], t.bb[1]);
+                let a = t.edge.map(|e| e[0] as i32);
+                let b = t.edge.map(|e| e[1] as i32);
+                let va = [0, 1, 2].map(|i| {
+                    _mm512_add_epi32(
+                        _mm512_mullo_epi32(_mm512_set1_epi32(a[i]), half_x),
+                        _mm512_mullo_epi32(_mm512_set1_epi32(b[i]), half_y),
+                    )
+                });
+                let cols = run(x1 - x0 + 1) & 0xFF;
+                let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
+                let xf = _mm512_add_pd(_mm512_set1_pd(x0 as f64), lane_lo);
+                let mut y = ys;
+                while y <= ye {
+                    let two = y < ye;
+                    let r = (y - y0) as usize;
+                    let rows_here = if two { 2 } else { 1 };
+                    for r in r..r + rows_here {
+                        lo[r] = lo[r].min(x0);
+                        hi[r] = hi[r].max(x1);
+                    }
+                    let v = _mm512_or_si512(
+                        _mm512_or_si512(
+                            _mm512_add_epi32(_mm512_set1_epi32(n[0]), va[0]),
+                            _mm512_add_epi32(_mm512_set1_epi32(n[1]), va[1]),
+                        ),
+                        _mm512_add_epi32(_mm512_set1_epi32(n[2]), va[2]),
+                    );
+                    let lanes = if two { cols | cols << HALF } else { cols };
+                    let m = _mm512_mask_cmpge_epi32_mask(lanes, v, _mm512_setzero_si512());
+                    if m != 0 {
+                        let o0 = r * ws + x0 as usize;
+                        // A lone last row pairs with itself, its lanes off.
+                        let o1 = if two { o0 + ws } else { o0 };
+                        if DEPTH {
+                            assert!(o1 + HALF <= iz.len() && o1 + HALF <= slot.len());
+                            let b0 = _mm512_set1_pd(t.iz_row(y));
+                            let b1 = if two {
+                                _mm512_set1_pd(t.iz_row(y + 1))
+                            } else {
+                                b0
+                            };
+                            let step = _mm512_mul_pd(dx, xf);
+                            let zl = _mm512_cvtpd_ps(_mm512_add_pd(b0, step));
+                            let zh = _mm512_cvtpd_ps(_mm512_add_pd(b1, step));
+                            let z = _mm512_insertf32x8::<1>(_mm512_castps256_ps512(zl), zh);
+                            let (dp, sp) = (iz.as_mut_ptr(), slot.as_mut_ptr().cast::<i32>());
+                            // SAFETY: rows o0 and o1 hold HALF elements
+                            // (asserted above); o0 ≤ o1.
+                            unsafe {
+                                let cur = _mm512_insertf32x8::<1>(
+                                    _mm512_castps256_ps512(_mm256_loadu_ps(dp.add(o0))),
+                                    _mm256_loadu_ps(dp.add(o1)),
+                                );
+                                let win = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(m, z, cur);
+                                let (w0, w1) = (win as u8, (win >> HALF) as u8);
+                                _mm256_mask_storeu_ps(dp.add(o0), w0, zl);
+                                _mm256_mask_storeu_ps(dp.add(o1), w1, zh);
+                                let id = _mm512_castsi512_si256(id);
+                                _mm256_mask_storeu_epi32(sp.add(o0), w0, id);
+                                _mm256_mask_storeu_epi32(sp.add(o1), w1, id);
+                            }
+                        } else {
+                            let ones = _mm_set1_epi8(-1);
+                            let c0 = &mut cov[o0..o0 + LANES];
+                            // SAFETY: `c0` holds LANES bytes.
+                            unsafe { _mm_mask_storeu_epi8(c0.as_mut_ptr().cast(), m & 0xFF, ones) };
+                            let c1 = &mut cov[o1..o1 + LANES];
+                            // SAFETY: `c1` holds LANES bytes.
+                            unsafe {
+                                _mm_mask_storeu_epi8(c1.as_mut_ptr().cast(), m >> HALF, ones)
+                            };
+                        }
+                    }
+                    for i in 0..3 {
+                        n[i] += 2 * b[i];
+                    }
+                    y += 2;
+                }
+            } else if t.small {
                 // The bounds of `small` keep every value below in i32.
                 let (x0, x1) = (t.bb[0], t.bb[1]);
                 let a = t.edge.map(|e| e[0] as i32);
@@ -1069,10 +1156,11 @@ fn screen_tri(
     };
     let plane = [plane_of(0), plane_of(1), plane_of(2)];
     // |E| at the pixel centres of the box and of a chunk beyond it (x up to
-    // x1 + LANES − 1): at most W·(H + SUB) + H·(W + LANES·SUB) for the
-    // snapped extents W, H; below 2⁴¹ the values divided by SUB fit in i32.
+    // x1 + LANES − 1, y up to y1 + 2, where the kernels' stepped values
+    // end): at most W·(H + 2·SUB) + H·(W + LANES·SUB) for the snapped
+    // extents W, H; below 2⁴¹ the values divided by SUB fit in i32.
     let (ew, eh) = (hi(0) - lo(0), hi(1) - lo(1));
-    let reach = ew * (eh + SUB) + eh * (ew + LANES as i64 * SUB);
+    let reach = ew * (eh + 2 * SUB) + eh * (ew + LANES as i64 * SUB);
     let small = x1 - x0 < SMALL_WIDTH as i64 && reach < 1 << 41;
     Some(ScreenTri {
         face,
