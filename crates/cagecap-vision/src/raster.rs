@@ -988,6 +988,9 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
     // The rare rest: near-plane clipping in camera space (Sutherland–
     // Hodgman against z = znear, carrying (β₁, β₂)), then guard-band
     // clipping in the image plane.
+    if pix.iter().all(Option::is_some) {
+        return out;
+    }
     for (f, t) in tris.iter().enumerate() {
         let idx = t.map(|i| i as usize);
         if idx.iter().all(|&i| pix[i].is_some()) {
