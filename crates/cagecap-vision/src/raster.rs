@@ -620,9 +620,11 @@ fn resolve_impl(
             }
         }
         let (iz, slot) = (&mut s.iz[so + a..so + z], &mut s.slot[so + a..so + z]);
-        // An empty pixel has 1/z = 0: depth +∞.
-        for (d, &v) in drow[a..z].iter_mut().zip(iz.iter()) {
-            *d = (1.0 / v as f64) as f32;
+        // An empty pixel has 1/z = 0: depth +∞. The scratch is cleared as it
+        // is read.
+        for (d, v) in drow[a..z].iter_mut().zip(iz.iter_mut()) {
+            *d = (1.0 / *v as f64) as f32;
+            *v = 0.0;
         }
         if band.pieces {
             for (f, &k) in frow[a..z].iter_mut().zip(slot.iter()) {
@@ -650,7 +652,6 @@ fn resolve_impl(
                 };
             }
         }
-        iz.fill(0.0);
         slot.fill(0);
     }
 }
