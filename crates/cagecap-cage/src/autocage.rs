@@ -27,7 +27,16 @@
 //!    over the current cage whose stale entries are versioned out.
 //!    Because every accepted step keeps these invariants, the result keeps
 //!    them too; the final cage is re-checked from scratch.
-//! 4. If the target count cannot be reached under the constraints (too
+//! 4. **Relax**: two sweeps of tangential smoothing of the cage vertices
+//!    (each move kept only under the same constraints) even out its
+//!    triangles. Fixed-MVC conversion E_RMS with every vertex constrained,
+//!    over offsets 0.011–0.019·diag at N = 141, fell at every offset
+//!    (horse-gallop mean 7.11 → 6.85, crane 9.32 → 9.10). The cage is not
+//!    pulled back towards the template afterwards: an earlier inward
+//!    shrink step under the margin made the cage tighter (horse 1.09×,
+//!    crane 1.58× the mesh volume at 0.015) but raised E_RMS at every
+//!    offset (without it: horse mean 6.82, crane 9.03).
+//! 5. If the target count cannot be reached under the constraints (too
 //!    tight an offset for so few vertices), the offset grows by 1.5× and the
 //!    pipeline restarts, up to four times.
 //!
@@ -185,8 +194,8 @@ fn attempt(
     let margin = margin_frac * delta;
     let mut s = Simplifier::new(&iso, &pts, margin, h);
     s.run(n_target);
-    // Tighten: pull vertices inwards while the constraints hold.
-    s.shrink(delta, 6);
+    // Even out the cage's triangles (see `relax`).
+    s.relax(2);
     let rejected = s.rejected;
     let mesh = s.into_mesh().map_err(|e| e.to_string())?;
     let nv = mesh.vertex_count();
@@ -467,7 +476,7 @@ impl Quadric {
     }
 }
 
-#[derive(PartialEq)]
+/// The best placement of one edge collapse and its quadric cost.
 struct Candidate {
     cost: f64,
     u: u32,
@@ -476,19 +485,43 @@ struct Candidate {
     pos: DVec3,
 }
 
-impl Eq for Candidate {}
-impl PartialOrd for Candidate {
+/// A queued collapse: 24 bytes instead of the whole [`Candidate`] (the heap
+/// sees hundreds of thousands of pushes and pops); the placement is
+/// recomputed when a still-valid entry is popped, which gives the same
+/// position since neither endpoint changed (their stamps match).
+#[derive(PartialEq, Eq)]
+struct Queued {
+    /// Bits of the non-negative cost (ordered like the costs).
+    key: u64,
+    u: u32,
+    v: u32,
+    stamp: (u32, u32),
+}
+
+impl Queued {
+    fn of(c: &Candidate) -> Self {
+        Queued {
+            key: c.cost.to_bits(),
+            u: c.u,
+            v: c.v,
+            stamp: c.stamp,
+        }
+    }
+}
+
+impl PartialOrd for Queued {
     fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
         Some(self.cmp(o))
     }
 }
-impl Ord for Candidate {
+impl Ord for Queued {
     fn cmp(&self, o: &Self) -> Ordering {
-        // Min-heap on cost, ties by vertex indices.
-        o.cost
-            .total_cmp(&self.cost)
+        // Min-heap on cost, ties by vertex indices (a total order).
+        o.key
+            .cmp(&self.key)
             .then(o.u.cmp(&self.u))
             .then(o.v.cmp(&self.v))
+            .then(o.stamp.cmp(&self.stamp))
     }
 }
 
@@ -742,26 +775,27 @@ impl<'a> Simplifier<'a> {
                 for k in 0..3 {
                     let (a, b) = (t[k], t[(k + 1) % 3]);
                     if a < b {
-                        heap.push(self.candidate(a, b));
+                        heap.push(Queued::of(&self.candidate(a, b)));
                     }
                 }
             }
             let mut done = 0usize;
             while self.alive_vertices > target {
-                let Some(c) = heap.pop() else { break };
-                let (u, v) = (c.u, c.v);
+                let Some(q) = heap.pop() else { break };
+                let (u, v) = (q.u, q.v);
                 if !self.vert_alive[u as usize]
                     || !self.vert_alive[v as usize]
-                    || c.stamp != (self.stamp[u as usize], self.stamp[v as usize])
+                    || q.stamp != (self.stamp[u as usize], self.stamp[v as usize])
                 {
                     continue;
                 }
+                let c = self.candidate(u, v);
                 let (pu, pv) = (self.pos[u as usize], self.pos[v as usize]);
                 let placements = [c.pos, 0.5 * (pu + pv), pu, pv];
                 if self.try_collapse(u, v, &placements) {
                     done += 1;
                     for w in self.neighbors(u) {
-                        heap.push(self.candidate(u, w));
+                        heap.push(Queued::of(&self.candidate(u, w)));
                     }
                 }
             }
@@ -1010,6 +1044,10 @@ impl<'a> Simplifier<'a> {
             }
         }
         self.face_buckets.query(nlo, nhi, &mut cand);
+        let tri_boxes: Vec<(DVec3, DVec3)> = new_tris
+            .iter()
+            .map(|a| (a[0].min(a[1]).min(a[2]), a[0].max(a[1]).max(a[2])))
+            .collect();
         for &g in &cand {
             if !self.face_alive[g as usize] || old.binary_search(&g).is_ok() {
                 continue;
@@ -1022,11 +1060,11 @@ impl<'a> Simplifier<'a> {
             }
             for (k, &(_, t)) in new_faces.iter().enumerate() {
                 let a = new_tris[k];
-                let (alo, ahi) = (a[0].min(a[1]).min(a[2]), a[0].max(a[1]).max(a[2]));
+                let (alo, ahi) = tri_boxes[k];
                 if alo.cmpgt(bhi).any() || blo.cmpgt(ahi).any() {
                     continue;
                 }
-                if crate::cage::faces_intersect(t, a, tg, b) {
+                if !plane_separates(t, &a, tg, &b) && crate::cage::faces_intersect(t, a, tg, b) {
                     ok = false;
                     break;
                 }
@@ -1061,10 +1099,14 @@ impl<'a> Simplifier<'a> {
         true
     }
 
-    /// Tightens the cage: every vertex in turn tries to move inwards along
-    /// its area-weighted normal by `step`, halving the step after each pass.
-    fn shrink(&mut self, mut step: f64, passes: usize) {
-        for _ in 0..passes {
+    /// Tangential relaxation: `iterations` sweeps in which every vertex in
+    /// turn moves towards the centroid of its neighbours projected onto its
+    /// tangent plane (area-weighted normal), `p ← p + s·(I − n nᵀ)(c̄ − p)`
+    /// with the first `s ∈ {½, ¼, ⅛}` that keeps every constraint of
+    /// [`Simplifier::ring_ok`] (a uniform-Laplacian smoothing restricted to
+    /// the tangent plane, as in isotropic remeshing: Botsch & Kobbelt 2004).
+    fn relax(&mut self, iterations: usize) {
+        for _ in 0..iterations {
             for u in 0..self.pos.len() as u32 {
                 if !self.vert_alive[u as usize] {
                     continue;
@@ -1077,10 +1119,18 @@ impl<'a> Simplifier<'a> {
                 if l == 0.0 {
                     continue;
                 }
-                let target = self.pos[u as usize] - n / l * step;
-                self.try_move(u, target);
+                let n = n / l;
+                let nb = self.neighbors(u);
+                let c = nb.iter().map(|&w| self.pos[w as usize]).sum::<DVec3>() / nb.len() as f64;
+                let p = self.pos[u as usize];
+                let d = c - p;
+                let d = d - n * d.dot(n);
+                for s in [0.5, 0.25, 0.125] {
+                    if self.try_move(u, p + s * d) {
+                        break;
+                    }
+                }
             }
-            step *= 0.5;
         }
     }
 
@@ -1102,6 +1152,31 @@ impl<'a> Simplifier<'a> {
             .collect();
         TriMesh::new(pos, faces)
     }
+}
+
+/// Whether two triangles without a shared corner are separated by the plane
+/// of one of them: every corner of the other lies strictly on one side, with
+/// a relative slack. Then no edge of either crosses the other, so the exact
+/// test ([`crate::cage::faces_intersect`]) would find nothing; this cheap
+/// rejection runs first for every candidate pair of a collapse. (Extending
+/// it to faces sharing a corner changed the cages: the exact test is
+/// conservative near shared corners.)
+fn plane_separates(ta: [u32; 3], a: &[DVec3; 3], tb: [u32; 3], b: &[DVec3; 3]) -> bool {
+    if ta.iter().any(|v| tb.contains(v)) {
+        return false;
+    }
+    let side = |p: &[DVec3; 3], q: &[DVec3; 3]| {
+        let n = (p[1] - p[0]).cross(p[2] - p[0]);
+        let scale = n.length()
+            * (q[0] - p[0])
+                .length()
+                .max((q[1] - p[0]).length())
+                .max((q[2] - p[0]).length());
+        let eps = 1e-9 * scale;
+        let d = q.map(|x| n.dot(x - p[0]));
+        d.iter().all(|&v| v > eps) || d.iter().all(|&v| v < -eps)
+    };
+    side(a, b) || side(b, a)
 }
 
 /// Whether `x` lies in the tetrahedron `(p, t)` or within a relative slack
