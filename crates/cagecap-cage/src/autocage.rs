@@ -29,13 +29,14 @@
 //!    them too; the final cage is re-checked from scratch.
 //! 4. **Relax**: two sweeps of tangential smoothing of the cage vertices
 //!    (each move kept only under the same constraints) even out its
-//!    triangles. Fixed-MVC conversion E_RMS with every vertex constrained,
-//!    over offsets 0.011–0.019·diag at N = 141, fell at every offset
-//!    (horse-gallop mean 7.11 → 6.85, crane 9.32 → 9.10). The cage is not
-//!    pulled back towards the template afterwards: an earlier inward
-//!    shrink step under the margin made the cage tighter (horse 1.09×,
-//!    crane 1.58× the mesh volume at 0.015) but raised E_RMS at every
-//!    offset (without it: horse mean 6.82, crane 9.03).
+//!    triangles. The cage is not pulled back towards the template
+//!    afterwards: an inward shrink under the margin made it tighter (horse
+//!    1.09×, crane 1.58× the mesh volume at offset 0.015) but fitted the
+//!    animations worse. Fixed-MVC conversion E_RMS with every vertex
+//!    constrained at N = 141, mean over offsets 0.011, 0.013, …, 0.019·diag
+//!    (value at 0.015): shrink, no relaxation (session 3) horse-gallop 7.11
+//!    (6.70), crane 9.32 (7.44); no shrink, relaxed horse 6.35 (6.32),
+//!    crane 8.88 (6.61), lower at 9 of the 10 offsets.
 //! 5. If the target count cannot be reached under the constraints (too
 //!    tight an offset for so few vertices), the offset grows by 1.5× and the
 //!    pipeline restarts, up to four times.
