@@ -64,3 +64,25 @@ fn real_mesh(name: &str, frame: usize) {
         }
     }
 }
+
+/// Generated shapes: a genus-1 torus (the hole must stay open) and two
+/// separate spheres (two components, one cage around both), at N = 40 and
+/// 80; the same checks as the real meshes.
+#[test]
+fn generated_shapes() {
+    use cagecap_testkit::shapes::{icosphere, torus};
+    let (tp, tf) = torus(1.0, 0.3, 48, 16);
+    let torus = TriMesh::new(tp, tf).unwrap();
+    let (mut sp, mut sf) = icosphere(3, 0.5);
+    let (p2, f2) = icosphere(3, 0.5);
+    let off = sp.len() as u32;
+    sp.extend(p2.iter().map(|p| [p[0] + 1.6, p[1], p[2]]));
+    sf.extend(f2.iter().map(|t| t.map(|i| i + off)));
+    let spheres = TriMesh::new(sp, sf).unwrap();
+    for (name, mesh) in [("torus", &torus), ("two spheres", &spheres)] {
+        for n in [40, 80] {
+            let (cage, _) = check(name, mesh, n);
+            oracle_contains(&cage, mesh.positions());
+        }
+    }
+}
