@@ -4,7 +4,7 @@
 //! `(Σ_e w_e A_eᵀ Γ_e A_e) X = Σ_e w_e A_eᵀ Γ_e B_e` by Cholesky.
 
 use crate::dense;
-use crate::rows::{DenseRows, Rows};
+use crate::rows::{DenseRows, Rows, SparseRows, all_finite, rows_strictly_increasing};
 use crate::symmetric::{SparseCholesky, SymmetricMatrix, check_finite};
 use crate::{Error, Result};
 use faer::linalg::matmul::matmul;
@@ -152,7 +152,10 @@ impl Problem {
                     e.row_weights[k]
                 )));
             }
-            if let Some(p) = e.rhs.iter().position(|v| !v.is_finite()) {
+            if let Some(p) = (!all_finite(&e.rhs))
+                .then(|| e.rhs.iter().position(|v| !v.is_finite()))
+                .flatten()
+            {
                 return Err(Error::NonFinite(format!(
                     "energy {i} target {} is {}",
                     p / r,
@@ -226,11 +229,17 @@ pub enum Method {
 /// 1 100 (k = 16); 800 sits between the two crossovers.
 pub const DENSE_LIMIT: usize = 800;
 
-/// An energy's rows restricted to the free unknowns, by column (CSC), plus
-/// the entries on fixed unknowns (moved to the right-hand side).
+/// What a factorization keeps of an energy's rows to form its part of a
+/// right-hand side, `A_{e,F}ᵀ Γ_e B_e`, and the entries on fixed unknowns
+/// (moved to the right-hand side).
+///
+/// The sparse path reads the rows restricted to the free unknowns by
+/// column (CSC: `ptr`, `row`, `val`), which it also assembles the normal
+/// matrix from; the dense path keeps sparse rows as given (`rows`, read row
+/// by row, no transposition) and dense blocks in their [`Block`].
 #[derive(Debug, Clone)]
 struct Columns {
-    /// Column starts over free unknowns.
+    /// Column starts over free unknowns (sparse path; else all 0).
     ptr: Vec<usize>,
     /// Row of each entry.
     row: Vec<u32>,
@@ -238,6 +247,8 @@ struct Columns {
     val: Vec<f64>,
     /// `(row, unknown, value)` of entries on fixed unknowns.
     fixed: Vec<(u32, u32, f64)>,
+    /// Dense path, sparse rows not assembled as a dense block: the rows.
+    rows: Option<SparseRows>,
 }
 
 enum Factor {
@@ -388,51 +399,66 @@ impl Factorization {
             .zip(&self.weights)
             .map(|(e, w)| if dense { block_of(e, w, nf) } else { None })
             .collect();
-        self.columns = problem
-            .energies
-            .iter()
-            .zip(&self.blocks)
-            .map(|(e, b)| self.columns_of(&e.rows, b.is_none()))
-            .collect();
-        if !dense {
-            self.check_touched(problem)?;
+        let columns = || -> Vec<Columns> {
+            problem
+                .energies
+                .iter()
+                .zip(&self.blocks)
+                .map(|(e, b)| {
+                    let mut c = self.columns_of(&e.rows, !dense);
+                    if let (true, None, Rows::Sparse(s)) = (dense, b, &e.rows) {
+                        c.rows = Some(s.clone());
+                    }
+                    c
+                })
+                .collect()
+        };
+        if dense && nf > 0 {
+            // The rows kept for right-hand sides are copied while the normal
+            // matrix is assembled.
+            let (columns, g) = rayon::join(columns, || self.dense_normal(problem));
+            self.columns = columns;
+            return self.factor_dense(g);
         }
+        self.columns = columns();
         if nf == 0 {
             self.factor = Factor::Dense(Vec::new());
             return Ok(());
         }
-        if dense {
-            let mut g = self.dense_normal(problem);
-            let diag: Vec<f64> = (0..nf).map(|i| g[i * nf + i]).collect();
-            // N_ii = Σ w γ_k a_ki² is zero exactly when no weighted
-            // nonzero touches unknown i.
-            let untouched: Vec<usize> = (0..nf)
-                .filter(|&i| !(diag[i] > 0.0))
-                .map(|i| self.free[i])
-                .collect();
-            if !untouched.is_empty() {
-                return Err(Error::Unconstrained {
-                    unknowns: untouched,
-                });
+        self.check_touched(problem)?;
+        let normal = self.sparse_normal(problem);
+        let result = match &mut self.factor {
+            Factor::Sparse { chol, normal: old }
+                if !fresh && old.cols == normal.cols && old.offsets == normal.offsets =>
+            {
+                let r = chol.refactorize(&normal);
+                *old = normal;
+                r
             }
-            dense_cholesky(&mut g, nf, &diag).map_err(|e| self.name_pivot(e))?;
-            self.factor = Factor::Dense(g);
-        } else {
-            let normal = self.sparse_normal(problem);
-            let result = match &mut self.factor {
-                Factor::Sparse { chol, normal: old }
-                    if !fresh && old.cols == normal.cols && old.offsets == normal.offsets =>
-                {
-                    let r = chol.refactorize(&normal);
-                    *old = normal;
-                    r
-                }
-                _ => SparseCholesky::factorize(&normal).map(|chol| {
-                    self.factor = Factor::Sparse { chol, normal };
-                }),
-            };
-            result.map_err(|e| self.name_pivot(e))?;
+            _ => SparseCholesky::factorize(&normal).map(|chol| {
+                self.factor = Factor::Sparse { chol, normal };
+            }),
+        };
+        result.map_err(|e| self.name_pivot(e))
+    }
+
+    /// Checks and factorizes the dense normal matrix `g` (lower triangle).
+    fn factor_dense(&mut self, mut g: Vec<f64>) -> Result<()> {
+        let nf = self.free.len();
+        let diag: Vec<f64> = (0..nf).map(|i| g[i * nf + i]).collect();
+        // N_ii = Σ w γ_k a_ki² is zero exactly when no weighted
+        // nonzero touches unknown i.
+        let untouched: Vec<usize> = (0..nf)
+            .filter(|&i| !(diag[i] > 0.0))
+            .map(|i| self.free[i])
+            .collect();
+        if !untouched.is_empty() {
+            return Err(Error::Unconstrained {
+                unknowns: untouched,
+            });
         }
+        dense_cholesky(&mut g, nf, &diag).map_err(|e| self.name_pivot(e))?;
+        self.factor = Factor::Dense(g);
         Ok(())
     }
 
@@ -482,8 +508,8 @@ impl Factorization {
     }
 
     /// The rows' CSC over the free unknowns and their entries on fixed
-    /// ones; with `transpose` false only the latter (the energy is assembled
-    /// as a dense block and never read by column).
+    /// ones; with `transpose` false only the latter (the dense path never
+    /// reads an energy by column).
     fn columns_of(&self, rows: &Rows, transpose: bool) -> Columns {
         let nf = self.free.len();
         if !transpose && nf == self.n_unknowns {
@@ -492,6 +518,7 @@ impl Factorization {
                 row: Vec::new(),
                 val: Vec::new(),
                 fixed: Vec::new(),
+                rows: None,
             };
         }
         let mut count = vec![0usize; nf + 1];
@@ -515,6 +542,7 @@ impl Factorization {
                 row: Vec::new(),
                 val: Vec::new(),
                 fixed,
+                rows: None,
             };
         }
         for i in 0..nf {
@@ -542,20 +570,23 @@ impl Factorization {
             row,
             val,
             fixed,
+            rows: None,
         }
     }
 
     /// Dense `N` over the free unknowns, column-major, lower triangle
     /// filled: dense blocks by [`add_gram`] (`N += A_{e,F}ᵀ Γ_e A_{e,F}`, a
-    /// symmetric rank-k update), sparse rows by [`add_outer_products`].
+    /// symmetric rank-k update), sparse rows by [`add_sparse_gram`].
     fn dense_normal(&self, problem: &Problem) -> Vec<f64> {
         let nf = self.free.len();
         let mut g = vec![0.0; nf * nf];
         let free = (nf < self.n_unknowns).then_some(&self.free[..]);
         for ((e, w), b) in problem.energies.iter().zip(&self.weights).zip(&self.blocks) {
-            match b {
-                Some(b) => add_gram(&mut g, nf, &b.rows, w, b.uniform, free),
-                None => add_outer_products(&mut g, nf, &e.rows, w, &self.slot),
+            match (b, &e.rows) {
+                (Some(b), _) => add_gram(&mut g, nf, &b.rows, w, b.uniform, free),
+                (None, Rows::Sparse(rows)) => add_sparse_gram(&mut g, nf, rows, w, &self.slot),
+                // (`block_of` makes a block of all dense rows.)
+                (None, Rows::Dense(d)) => add_gram(&mut g, nf, d, w, None, free),
             }
         }
         g
@@ -690,7 +721,10 @@ impl Factorization {
                     s.0
                 )));
             }
-            if let Some(p) = t.iter().position(|v| !v.is_finite()) {
+            if let Some(p) = (!all_finite(t))
+                .then(|| t.iter().position(|v| !v.is_finite()))
+                .flatten()
+            {
                 return Err(Error::NonFinite(format!(
                     "energy {i} target {} is {}",
                     p / r,
@@ -755,13 +789,37 @@ impl Factorization {
             .collect();
         let nf = self.free.len();
         out.fill(0.0);
+        // Sparse energies of the dense path, row by row: each `out_j`
+        // receives its terms in the order of the rows, as by column.
+        for ((t, cs), (w, cb)) in targets
+            .iter()
+            .zip(&self.columns)
+            .zip(self.weights.iter().zip(&corrected))
+        {
+            let Some(rows) = &cs.rows else { continue };
+            let b = cb.as_deref().unwrap_or(t);
+            for (k, (bk, &wk)) in b.chunks_exact(r).zip(w).enumerate() {
+                let (cols, vals) = rows.row(k);
+                for (&c, &v) in cols.iter().zip(vals) {
+                    let s = self.slot[c as usize];
+                    if s == u32::MAX {
+                        continue;
+                    }
+                    let wv = wk * v;
+                    let o = &mut out[s as usize * r..(s as usize + 1) * r];
+                    for (o, &bc) in o.iter_mut().zip(bk) {
+                        *o += wv * bc;
+                    }
+                }
+            }
+        }
         let fill = |j: usize, o: &mut [f64]| {
             for ((t, cs), ((w, cb), blk)) in targets
                 .iter()
                 .zip(&self.columns)
                 .zip(self.weights.iter().zip(&corrected).zip(&self.blocks))
             {
-                if blk.is_some() {
+                if blk.is_some() || cs.rows.is_some() {
                     continue;
                 }
                 let b = cb.as_deref().unwrap_or(t);
@@ -775,14 +833,7 @@ impl Factorization {
                 }
             }
         };
-        let work: usize = self
-            .columns
-            .iter()
-            .zip(&self.blocks)
-            .filter(|(_, b)| b.is_none())
-            .map(|(c, _)| c.row.len())
-            .sum::<usize>()
-            * r;
+        let work: usize = self.columns.iter().map(|c| c.row.len()).sum::<usize>() * r;
         if work > 200_000 {
             out.par_chunks_mut(r)
                 .enumerate()
@@ -1014,41 +1065,286 @@ fn add_gram(
     }
 }
 
+/// Rows per part of [`add_sparse_gram`] (parts run in parallel, each into
+/// its own normal matrix, added in order).
+const GRAM_PART_ROWS: usize = 1536;
+/// At most this many parts.
+const GRAM_PARTS: usize = 4;
+
 /// `N += Σ_k w_k a_k a_kᵀ` (lower triangle of the column-major `nf × nf`
-/// `g`) for sparse rows, each row's outer product scattered: its entries on
-/// free unknowns sorted (duplicates merged), then for each entry `j` the
-/// entries `i ≥ j` added to column `j` — `nnz_k (nnz_k + 1) / 2` updates per
-/// row.
-fn add_outer_products(g: &mut [f64], nf: usize, rows: &Rows, w: &[f64], slot: &[u32]) {
-    let mut idx: Vec<(u32, f64)> = Vec::new();
-    for (k, &wk) in w.iter().enumerate() {
-        if wk == 0.0 {
+/// `g`) for sparse rows (validated: columns below `slot.len()`).
+///
+/// Rows are grouped by their set of columns (on free unknowns, sorted,
+/// duplicates merged): top-k cage weights repeat the same handful of cage
+/// vertices over whole regions of the template (the 4 000 top-16 rows of the
+/// `cage_top16` benchmark have 141 distinct sets). Each group's normal
+/// block `Σ_k w_k v_k v_kᵀ` (`L × L` for rows of `L` entries) is summed
+/// densely, then its lower triangle is added to `g` once: `L (L + 1) / 2`
+/// scattered updates per group instead of per row.
+///
+/// Long stacks are cut into parts of [`GRAM_PART_ROWS`] rows (at most
+/// [`GRAM_PARTS`]; the cut depends on the row count only) summed in
+/// parallel into their own matrices, added to `g` in part order. Groups
+/// are numbered in order of first appearance and rows keep their order
+/// within a group, so the result does not depend on the thread count.
+fn add_sparse_gram(g: &mut [f64], nf: usize, rows: &SparseRows, w: &[f64], slot: &[u32]) {
+    let m = rows.nrows();
+    if nf == 0 || m == 0 {
+        return;
+    }
+    // The rows over free indices, sorted and merged: the rows themselves
+    // when every unknown is free and every row strictly increasing, else a
+    // compact copy.
+    let clean = nf == slot.len() && rows_strictly_increasing(&rows.offsets, &rows.cols);
+    let copy;
+    let (offsets, cols, vals) = if clean {
+        (&rows.offsets[..], &rows.cols[..], &rows.vals[..])
+    } else {
+        copy = compact_rows(rows, slot);
+        (&copy.0[..], &copy.1[..], &copy.2[..])
+    };
+    let rs = Csr {
+        offsets,
+        cols,
+        vals,
+    };
+    let parts = (m / GRAM_PART_ROWS).clamp(1, GRAM_PARTS);
+    if parts == 1 {
+        return grouped_gram(g, nf, &rs, w, 0..m);
+    }
+    let per = m.div_ceil(parts);
+    let sums: Vec<Vec<f64>> = (0..parts)
+        .into_par_iter()
+        .map(|p| {
+            let mut acc = vec![0.0; nf * nf];
+            grouped_gram(&mut acc, nf, &rs, w, p * per..((p + 1) * per).min(m));
+            acc
+        })
+        .collect();
+    for acc in &sums {
+        for j in 0..nf {
+            let (dst, src) = (
+                &mut g[j * nf + j..(j + 1) * nf],
+                &acc[j * nf + j..(j + 1) * nf],
+            );
+            for (x, &y) in dst.iter_mut().zip(src) {
+                *x += y;
+            }
+        }
+    }
+}
+
+/// [`add_sparse_gram`] for the rows `ks` of `rs`, grouped.
+fn grouped_gram(g: &mut [f64], nf: usize, rs: &Csr, w: &[f64], ks: std::ops::Range<usize>) {
+    let row = |k: usize| rs.row(k);
+    let (k0, m) = (ks.start, ks.len());
+    // Group of each row (u32::MAX: no weight or no entry), by open
+    // addressing on a hash of the column set, compared exactly.
+    let size = (2 * m).next_power_of_two().max(16);
+    let mask = size - 1;
+    let mut table = vec![u32::MAX; size];
+    let mut first: Vec<usize> = Vec::new();
+    let mut group = vec![u32::MAX; m];
+    for k in ks {
+        let cs = row(k).0;
+        if w[k] == 0.0 || cs.is_empty() {
             continue;
         }
+        let mut p = column_set_hash(cs) as usize & mask;
+        group[k - k0] = loop {
+            let id = table[p];
+            if id == u32::MAX {
+                table[p] = first.len() as u32;
+                first.push(k);
+                break table[p];
+            }
+            if row(first[id as usize]).0 == cs {
+                break id;
+            }
+            p = (p + 1) & mask;
+        };
+    }
+    // Rows by group (a counting sort keeps the row order inside a group).
+    let groups = first.len();
+    let mut start = vec![0usize; groups + 1];
+    for &id in &group {
+        if id != u32::MAX {
+            start[id as usize + 1] += 1;
+        }
+    }
+    for i in 0..groups {
+        start[i + 1] += start[i];
+    }
+    let mut next = start.clone();
+    let mut order = vec![0usize; start[groups]];
+    for (i, &id) in group.iter().enumerate() {
+        if id != u32::MAX {
+            order[next[id as usize]] = k0 + i;
+            next[id as usize] += 1;
+        }
+    }
+    let groups = Groups {
+        first: &first,
+        start: &start,
+        order: &order,
+    };
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            #[target_feature(enable = "avx512f")]
+            fn wide(g: &mut [f64], nf: usize, gr: &Groups, rs: &Csr, w: &[f64]) {
+                group_blocks(g, nf, gr, rs, w)
+            }
+            // SAFETY: the CPU supports AVX-512F (checked above).
+            return unsafe { wide(g, nf, &groups, rs, w) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            #[target_feature(enable = "avx2")]
+            fn mid(g: &mut [f64], nf: usize, gr: &Groups, rs: &Csr, w: &[f64]) {
+                group_blocks(g, nf, gr, rs, w)
+            }
+            // SAFETY: the CPU supports AVX2 (checked above).
+            return unsafe { mid(g, nf, &groups, rs, w) };
+        }
+    }
+    group_blocks(g, nf, &groups, rs, w)
+}
+
+/// Borrowed CSR rows.
+struct Csr<'a> {
+    offsets: &'a [usize],
+    cols: &'a [u32],
+    vals: &'a [f64],
+}
+
+impl Csr<'_> {
+    #[inline(always)]
+    fn row(&self, k: usize) -> (&[u32], &[f64]) {
+        let (a, b) = (self.offsets[k], self.offsets[k + 1]);
+        (&self.cols[a..b], &self.vals[a..b])
+    }
+}
+
+/// Rows grouped by column set: group `i`'s rows are
+/// `order[start[i]..start[i + 1]]`, the first of them `first[i]`.
+struct Groups<'a> {
+    first: &'a [usize],
+    start: &'a [usize],
+    order: &'a [usize],
+}
+
+/// Each group's block `Σ_k w_k v_k v_kᵀ`, summed densely (separate multiply
+/// and add, the same in every compiled variant), then its lower triangle
+/// added to `g`.
+#[inline(always)]
+fn group_blocks(g: &mut [f64], nf: usize, groups: &Groups, rs: &Csr, w: &[f64]) {
+    let mut local: Vec<f64> = Vec::new();
+    for (id, &f) in groups.first.iter().enumerate() {
+        let cs = rs.row(f).0;
+        let l = cs.len();
+        local.clear();
+        local.resize(l * l, 0.0);
+        let members = &groups.order[groups.start[id]..groups.start[id + 1]];
+        match l {
+            16 => group_block_fixed::<16>(&mut local, members, rs, w),
+            8 => group_block_fixed::<8>(&mut local, members, rs, w),
+            _ => {
+                for &k in members {
+                    let (wk, vs) = (w[k], rs.row(k).1);
+                    for (lt, &vt) in local.chunks_exact_mut(l).zip(vs) {
+                        let s = wk * vt;
+                        for (x, &vu) in lt.iter_mut().zip(vs) {
+                            *x += s * vu;
+                        }
+                    }
+                }
+            }
+        }
+        // Lower triangle: entry (cs[u], cs[t]) for u ≥ t, column cs[t].
+        for (t, lt) in local.chunks_exact(l).enumerate() {
+            let col = &mut g[cs[t] as usize * nf..(cs[t] as usize + 1) * nf];
+            for (&c, &x) in cs[t..].iter().zip(&lt[t..]) {
+                col[c as usize] += x;
+            }
+        }
+    }
+}
+
+/// [`group_blocks`]' dense block for rows of exactly `L` entries: four
+/// rows of the block at a time held in registers over all the group's rows
+/// (the same operations, in the same order, as the general loop).
+#[inline(always)]
+fn group_block_fixed<const L: usize>(local: &mut [f64], members: &[usize], rs: &Csr, w: &[f64]) {
+    const T: usize = 4;
+    for (t0, out) in (0..L).step_by(T).zip(local.chunks_exact_mut(T * L)) {
+        let mut acc = [[0.0f64; L]; T];
+        for &k in members {
+            let wk = w[k];
+            let Ok(vs) = <&[f64; L]>::try_from(rs.row(k).1) else {
+                continue;
+            };
+            for (tt, a) in acc.iter_mut().enumerate() {
+                let s = wk * vs[t0 + tt];
+                for u in 0..L {
+                    a[u] += s * vs[u];
+                }
+            }
+        }
+        for (o, a) in out.chunks_exact_mut(L).zip(&acc) {
+            o.copy_from_slice(a);
+        }
+    }
+}
+
+/// A hash of a sorted column set (four independent multiply–xor lanes,
+/// mixed at the end).
+fn column_set_hash(cs: &[u32]) -> u64 {
+    const K: u64 = 0x9e37_79b9_7f4a_7c15;
+    let mut h = [1u64, 2, 3, 4];
+    let chunks = cs.chunks_exact(4);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for l in 0..4 {
+            h[l] = (h[l] ^ u64::from(c[l])).wrapping_mul(K);
+        }
+    }
+    for (l, &c) in tail.iter().enumerate() {
+        h[l] = (h[l] ^ u64::from(c)).wrapping_mul(K);
+    }
+    let x = h[0] ^ h[1].rotate_left(16) ^ h[2].rotate_left(32) ^ h[3].rotate_left(48);
+    (x ^ (x >> 29) ^ cs.len() as u64).wrapping_mul(K) >> 7
+}
+
+/// `rows` over the free indices `slot` (entries on fixed unknowns and
+/// zeros dropped), each row sorted with duplicates added up, as CSR arrays.
+fn compact_rows(rows: &SparseRows, slot: &[u32]) -> (Vec<usize>, Vec<u32>, Vec<f64>) {
+    let mut offsets = Vec::with_capacity(rows.nrows() + 1);
+    offsets.push(0);
+    let mut idx: Vec<(u32, f64)> = Vec::with_capacity(rows.nnz());
+    for k in 0..rows.nrows() {
+        let start = idx.len();
         let (cs, vs) = rows.row(k);
-        idx.clear();
         idx.extend(cs.iter().zip(vs).filter_map(|(&c, &v)| {
             let f = slot[c as usize];
             (f != u32::MAX && v != 0.0).then_some((f, v))
         }));
-        if idx.windows(2).any(|p| p[0].0 >= p[1].0) {
-            idx.sort_unstable_by_key(|e| e.0);
-            idx.dedup_by(|b, a| {
-                let same = a.0 == b.0;
-                if same {
-                    a.1 += b.1;
+        let row = &mut idx[start..];
+        if row.windows(2).any(|p| p[0].0 >= p[1].0) {
+            row.sort_unstable_by_key(|e| e.0);
+            let mut merged: Vec<(u32, f64)> = Vec::with_capacity(row.len());
+            for &(c, v) in row.iter() {
+                match merged.last_mut() {
+                    Some(last) if last.0 == c => last.1 += v,
+                    _ => merged.push((c, v)),
                 }
-                same
-            });
-        }
-        for (a, &(j, vj)) in idx.iter().enumerate() {
-            let s = wk * vj;
-            let col = &mut g[j as usize * nf..(j as usize + 1) * nf];
-            for &(i, vi) in &idx[a..] {
-                col[i as usize] += s * vi;
             }
+            idx.truncate(start);
+            idx.extend(merged);
         }
+        offsets.push(idx.len());
     }
+    let (cols, vals) = idx.into_iter().unzip();
+    (offsets, cols, vals)
 }
 
 /// `x = (L Lᵀ)⁻¹ b` for `L` column-major `n × n` lower triangular and `b`
@@ -1110,4 +1406,109 @@ fn dense_cholesky(g: &mut [f64], n: usize, diag: &[f64]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Rows drawn from a few column sets (so they group), some of 16 or 8
+    /// entries (the unrolled kernels), some of other lengths, some unsorted
+    /// with duplicates, some of weight 0.
+    fn random_rows(rng: &mut ChaCha8Rng, n: usize, m: usize) -> (SparseRows, Vec<f64>) {
+        let sets: Vec<Vec<usize>> = (0..24)
+            .map(|s| {
+                let len = [16, 8, 5, 16, 1, 12][s % 6];
+                let mut cols: Vec<usize> = (0..n).collect();
+                for i in 0..len {
+                    let j = rng.random_range(i..n);
+                    cols.swap(i, j);
+                }
+                cols.truncate(len);
+                if s % 4 != 3 {
+                    cols.sort_unstable();
+                } else {
+                    cols.push(cols[0]);
+                }
+                cols
+            })
+            .collect();
+        let rows: Vec<Vec<(usize, f64)>> = (0..m)
+            .map(|k| {
+                let set = if k % 7 == 0 {
+                    &sets[rng.random_range(0..sets.len())]
+                } else {
+                    &sets[(k / 5) % sets.len()]
+                };
+                set.iter()
+                    .map(|&c| (c, rng.random_range(-1.0..1.0)))
+                    .collect()
+            })
+            .collect();
+        let w = (0..m)
+            .map(|k| {
+                if k % 11 == 0 {
+                    0.0
+                } else {
+                    rng.random_range(0.1..2.0)
+                }
+            })
+            .collect();
+        (SparseRows::from_rows(n, &rows).unwrap(), w)
+    }
+
+    /// The dense path's grouped assembly of sparse rows equals the sparse
+    /// path's column-by-column assembly (entry by entry, to 1e-12 of the
+    /// largest entry) for one part and for several parts, with and without
+    /// fixed unknowns.
+    #[test]
+    fn grouped_sparse_gram_matches_the_sparse_assembly() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for (n, m, fixed) in [(141, 4000, 0), (60, 700, 0), (90, 5000, 7), (30, 200, 3)] {
+            let (rows, w) = random_rows(&mut rng, n, m);
+            let mut problem = Problem::new(n, 3)
+                .with_energy(Energy::new(rows, vec![0.0; m * 3]).with_row_weights(w));
+            // A regularization so that every unknown is touched.
+            problem
+                .energies
+                .push(Energy::new(SparseRows::identity(n), vec![0.0; n * 3]).with_weight(1e-3));
+            for u in 0..fixed {
+                problem.fixed.push((u * 3 + 1, vec![0.5; 3]));
+            }
+            let dense = Factorization::new(&problem, Method::Dense).unwrap();
+            let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
+            let g = dense.dense_normal(&problem);
+            let s = sparse.sparse_normal(&problem);
+            let nf = dense.n_free();
+            let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let mut worst = 0.0f64;
+            for j in 0..nf {
+                for i in j..nf {
+                    let want = s.get(i, j).unwrap_or(0.0);
+                    worst = worst.max((g[j * nf + i] - want).abs());
+                }
+            }
+            assert!(
+                worst <= 1e-12 * scale,
+                "n {n} m {m}: {worst:e} of {scale:e}"
+            );
+            // And both paths solve alike.
+            let mut moved = problem.clone();
+            for (i, v) in moved.energies[0].rhs.iter_mut().enumerate() {
+                *v = (i as f64 * 0.37).sin();
+            }
+            let (xd, xs) = (dense.solve(&moved).unwrap(), sparse.solve(&moved).unwrap());
+            let norm = xs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let diff = xd
+                .iter()
+                .zip(&xs)
+                .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
+            assert!(
+                diff <= 1e-8 * norm,
+                "n {n} m {m}: solutions differ by {diff:e}"
+            );
+        }
+    }
 }

@@ -143,13 +143,22 @@ impl SparseRows {
                 self.vals.len()
             )));
         }
-        if let Some(p) = self.cols.iter().position(|&c| c as usize >= self.ncols) {
+        // Branch-free reductions first (they vectorize); the offending entry
+        // is searched only when there is one.
+        let max_col = max_u32(&self.cols);
+        if !self.cols.is_empty() && max_col as usize >= self.ncols {
+            let p = self
+                .cols
+                .iter()
+                .position(|&c| c as usize >= self.ncols)
+                .unwrap_or(0);
             return Err(Error::Invalid(format!(
                 "entry {p} has column {} but there are {} columns",
                 self.cols[p], self.ncols
             )));
         }
-        if let Some(p) = self.vals.iter().position(|v| !v.is_finite()) {
+        if !all_finite(&self.vals) {
+            let p = self.vals.iter().position(|v| !v.is_finite()).unwrap_or(0);
             return Err(Error::NonFinite(format!(
                 "matrix entry {p} is {}",
                 self.vals[p]
@@ -157,6 +166,64 @@ impl SparseRows {
         }
         Ok(())
     }
+}
+
+/// Runs `$body` compiled for AVX2 when the CPU has it, else for the
+/// baseline (branch-free reductions over long arrays).
+macro_rules! with_avx2 {
+    ($name:ident($($arg:ident: $ty:ty),*) -> $ret:ty $body:block) => {{
+        #[inline(always)]
+        fn $name($($arg: $ty),*) -> $ret $body
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                #[target_feature(enable = "avx2")]
+                fn wide($($arg: $ty),*) -> $ret {
+                    $name($($arg),*)
+                }
+                // SAFETY: the CPU supports AVX2 (checked above).
+                return unsafe { wide($($arg),*) };
+            }
+        }
+        $name($($arg),*)
+    }};
+}
+
+/// Whether every value is finite: the exponent bits of each value are
+/// all ones exactly for infinities and NaNs, OR-ed together without a
+/// branch.
+pub(crate) fn all_finite(values: &[f64]) -> bool {
+    with_avx2!(kernel(values: &[f64]) -> bool {
+        const EXP: u64 = 0x7ff0_0000_0000_0000;
+        let any = values
+            .iter()
+            .fold(0u64, |a, v| a | u64::from(v.to_bits() & EXP == EXP));
+        any == 0
+    })
+}
+
+/// The largest value (0 for none).
+pub(crate) fn max_u32(values: &[u32]) -> u32 {
+    with_avx2!(kernel(values: &[u32]) -> u32 {
+        values.iter().fold(0u32, |a, &c| a.max(c))
+    })
+}
+
+/// Whether every row of the CSR arrays has strictly increasing columns:
+/// descents over the whole array, minus those across row starts.
+pub(crate) fn rows_strictly_increasing(offsets: &[usize], cols: &[u32]) -> bool {
+    with_avx2!(kernel(offsets: &[usize], cols: &[u32]) -> bool {
+        let all: usize = cols
+            .windows(2)
+            .map(|p| usize::from(p[0] >= p[1]))
+            .sum();
+        let across: usize = offsets
+            .iter()
+            .filter(|&&s| s > 0 && s < cols.len())
+            .map(|&s| usize::from(cols[s - 1] >= cols[s]))
+            .sum();
+        all == across
+    })
 }
 
 /// Rows stored densely: a row-major `nrows × ncols` matrix (row `k` is
@@ -189,7 +256,10 @@ impl DenseRows {
         if ncols > u32::MAX as usize {
             return Err(Error::Invalid(format!("{ncols} columns are too many")));
         }
-        if let Some(p) = values.iter().position(|v| !v.is_finite()) {
+        if let Some(p) = (!all_finite(&values))
+            .then(|| values.iter().position(|v| !v.is_finite()))
+            .flatten()
+        {
             return Err(Error::NonFinite(format!(
                 "row {} column {} is {}",
                 p / ncols.max(1),
