@@ -2,9 +2,12 @@
 //! `f32` structure-of-arrays path for playback.
 //!
 //! Every point is a fixed-order dot product of its weight row with the cage
-//! coordinates, so results do not depend on the number of threads. The hot
-//! kernels are compiled twice, for the baseline target and for AVX2+FMA, and
-//! the faster one is picked at run time.
+//! coordinates, so results do not depend on the number of threads. The
+//! dense kernels are compiled for AVX-512F, for AVX2+FMA and for the
+//! baseline target, the widest one the CPU has being picked at run time
+//! (their lane counts differ, so their roundings may); the sparse `f64`
+//! kernel reads each cage vertex as one padded `[x, y, z, 0]` vector and
+//! adds the terms in row order, the same on every target.
 
 use crate::weights::{DenseWeights, SparseWeights, Weights};
 use crate::{Error, Result};
@@ -37,10 +40,12 @@ fn check_sizes(rows: usize, cols: usize, cage: usize, out: usize) -> Result<()> 
 /// linear cage deformation every coordinate but Green's uses).
 pub fn deform(weights: &Weights, cage: &[[f64; 3]], out: &mut [[f64; 3]]) -> Result<()> {
     check_sizes(weights.rows(), weights.cols(), cage.len(), out.len())?;
-    let (cx, cy, cz) = soa(cage);
     match weights {
-        Weights::Dense(d) => dense_f64(d, &cx, &cy, &cz, out),
-        Weights::Sparse(s) => sparse_f64(s, &cx, &cy, &cz, out),
+        Weights::Dense(d) => {
+            let (cx, cy, cz) = soa(cage);
+            dense_f64(d, &cx, &cy, &cz, out)
+        }
+        Weights::Sparse(s) => sparse_f64(s, &padded(cage), out),
     }
     Ok(())
 }
@@ -76,19 +81,24 @@ pub fn deform_trajectory(
     // is multiplied with them: the weights are read from memory once, not
     // once per frame.
     let cage_soa: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = cages.par_chunks(m).map(soa).collect();
+    let cage_aos: Vec<Vec<[f64; 4]>> = match weights {
+        Weights::Sparse(_) => cages.par_chunks(m).map(padded).collect(),
+        Weights::Dense(_) => Vec::new(),
+    };
     let mut frames_out: Vec<&mut [[f64; 3]]> = out.chunks_mut(n).collect();
     for g0 in (0..n).step_by(TRAJECTORY_ROWS) {
         let g1 = (g0 + TRAJECTORY_ROWS).min(n);
         frames_out
             .par_iter_mut()
             .zip(cage_soa.par_iter())
-            .for_each(|(o, (cx, cy, cz))| {
+            .enumerate()
+            .for_each(|(f, (o, (cx, cy, cz)))| {
                 for b0 in (g0..g1).step_by(BLOCK) {
                     let b1 = (b0 + BLOCK).min(g1);
                     let ob = &mut o[b0..b1];
                     match weights {
                         Weights::Dense(d) => dense_rows_f64(d, b0, cx, cy, cz, ob),
-                        Weights::Sparse(s) => sparse_rows_f64(s, b0, cx, cy, cz, ob),
+                        Weights::Sparse(s) => sparse_rows_f64(s, b0, &cage_aos[f], ob),
                     }
                 }
             });
@@ -104,16 +114,21 @@ fn soa(cage: &[[f64; 3]]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     )
 }
 
+/// The cage as padded `[x, y, z, 0]` rows (one vector load per vertex).
+fn padded(cage: &[[f64; 3]]) -> Vec<[f64; 4]> {
+    cage.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
+}
+
 fn dense_f64(d: &DenseWeights, cx: &[f64], cy: &[f64], cz: &[f64], out: &mut [[f64; 3]]) {
     out.par_chunks_mut(BLOCK)
         .enumerate()
         .for_each(|(b, ob)| dense_rows_f64(d, b * BLOCK, cx, cy, cz, ob));
 }
 
-fn sparse_f64(s: &SparseWeights, cx: &[f64], cy: &[f64], cz: &[f64], out: &mut [[f64; 3]]) {
+fn sparse_f64(s: &SparseWeights, cage: &[[f64; 4]], out: &mut [[f64; 3]]) {
     out.par_chunks_mut(BLOCK)
         .enumerate()
-        .for_each(|(b, ob)| sparse_rows_f64(s, b * BLOCK, cx, cy, cz, ob));
+        .for_each(|(b, ob)| sparse_rows_f64(s, b * BLOCK, cage, ob));
 }
 
 fn dense_rows_f64(
@@ -125,52 +140,87 @@ fn dense_rows_f64(
     out: &mut [[f64; 3]],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports the features the function is compiled for.
-        unsafe { kernels::dense_rows_f64_avx2(d, first, [cx, cy, cz], out) };
-        return;
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { kernels::dense_rows_f64_avx512(d, first, [cx, cy, cz], out) };
+            return;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { kernels::dense_rows_f64_avx2(d, first, [cx, cy, cz], out) };
+            return;
+        }
     }
-    kernels::dense_rows_f64(d, first, [cx, cy, cz], out)
+    kernels::dense_rows_f64::<4>(d, first, [cx, cy, cz], out)
 }
 
-fn sparse_rows_f64(
-    s: &SparseWeights,
-    first: usize,
-    cx: &[f64],
-    cy: &[f64],
-    cz: &[f64],
-    out: &mut [[f64; 3]],
-) {
-    for (r, o) in out.iter_mut().enumerate() {
-        let (c, v) = s.row(first + r);
-        let mut acc = [0.0; 3];
-        for (&j, &w) in c.iter().zip(v) {
-            let j = j as usize;
-            acc[0] += w * cx[j];
-            acc[1] += w * cy[j];
-            acc[2] += w * cz[j];
-        }
-        *o = acc;
+fn sparse_rows_f64(s: &SparseWeights, first: usize, cage: &[[f64; 4]], out: &mut [[f64; 3]]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports the features the function is compiled for.
+        unsafe { kernels::sparse_rows_f64_avx2(s, first, cage, out) };
+        return;
     }
+    kernels::sparse_rows_f64(s, first, cage, out)
 }
 
 mod kernels {
     use super::DenseWeights;
 
-    /// Lanes of the independent partial sums of one dot product (one AVX2
-    /// register of `f64`): the compiler vectorizes them without
-    /// reassociating a single sum.
-    const LANES: usize = 4;
+    use crate::weights::SparseWeights;
+
     /// Rows sharing each load of the cage coordinates (register blocking:
     /// per step, 3 cage loads and `R` weight loads feed `3R` FMAs).
     const R: usize = 4;
+
+    /// Sparse rows against the padded cage: per row one 4-wide product and
+    /// sum per stored weight, in row order (multiply, then add).
+    #[inline(always)]
+    pub(super) fn sparse_rows_f64(
+        s: &SparseWeights,
+        first: usize,
+        cage: &[[f64; 4]],
+        out: &mut [[f64; 3]],
+    ) {
+        for (r, o) in out.iter_mut().enumerate() {
+            let (c, v) = s.row(first + r);
+            let mut acc = [0.0f64; 4];
+            for (&j, &w) in c.iter().zip(v) {
+                let p = &cage[j as usize];
+                for l in 0..4 {
+                    acc[l] += w * p[l];
+                }
+            }
+            *o = [acc[0], acc[1], acc[2]];
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn sparse_rows_f64_avx2(
+        s: &SparseWeights,
+        first: usize,
+        cage: &[[f64; 4]],
+        out: &mut [[f64; 3]],
+    ) {
+        sparse_rows_f64(s, first, cage, out)
+    }
 
     /// `R` rows at once; row `r` of the block is `w[r*m..(r+1)*m]`. Every
     /// row's arithmetic (lane partial sums, fixed-order lane reduction,
     /// then the tail) is the same whatever `RR` is, so results do not depend
     /// on how rows are grouped.
+    /// `LANES`: the independent partial sums of one dot product (one
+    /// vector register of `f64`), vectorized without reassociating a sum.
     #[inline(always)]
-    fn dense_block_f64<const RR: usize>(w: &[f64], m: usize, c: [&[f64]; 3], out: &mut [[f64; 3]]) {
+    fn dense_block_f64<const RR: usize, const LANES: usize>(
+        w: &[f64],
+        m: usize,
+        c: [&[f64]; 3],
+        out: &mut [[f64; 3]],
+    ) {
         let full = m / LANES * LANES;
         let mut acc = [[[0.0f64; LANES]; 3]; RR];
         for k in (0..full).step_by(LANES) {
@@ -190,8 +240,7 @@ mod kernels {
             let row = &w[r * m..(r + 1) * m];
             let mut o = [0.0; 3];
             for d in 0..3 {
-                let a = acc[r][d];
-                let mut s = (a[0] + a[1]) + (a[2] + a[3]);
+                let mut s = reduce(acc[r][d]);
                 for k in full..m {
                     s = row[k].mul_add(c[d][k], s);
                 }
@@ -201,8 +250,22 @@ mod kernels {
         }
     }
 
+    /// Pairwise sum of the lanes, in a fixed tree.
     #[inline(always)]
-    pub(super) fn dense_rows_f64(
+    fn reduce<T: Copy + std::ops::Add<Output = T>, const LANES: usize>(a: [T; LANES]) -> T {
+        let mut v = a;
+        let mut w = LANES;
+        while w > 1 {
+            w /= 2;
+            for l in 0..w {
+                v[l] = v[2 * l] + v[2 * l + 1];
+            }
+        }
+        v[0]
+    }
+
+    #[inline(always)]
+    pub(super) fn dense_rows_f64<const LANES: usize>(
         d: &DenseWeights,
         first: usize,
         c: [&[f64]; 3],
@@ -213,11 +276,11 @@ mod kernels {
         let blocks = n / R * R;
         for r in (0..blocks).step_by(R) {
             let w = &d.values[(first + r) * m..(first + r + R) * m];
-            dense_block_f64::<R>(w, m, c, &mut out[r..r + R]);
+            dense_block_f64::<R, LANES>(w, m, c, &mut out[r..r + R]);
         }
         for r in blocks..n {
             let w = &d.values[(first + r) * m..(first + r + 1) * m];
-            dense_block_f64::<1>(w, m, c, &mut out[r..r + 1]);
+            dense_block_f64::<1, LANES>(w, m, c, &mut out[r..r + 1]);
         }
     }
 
@@ -229,30 +292,41 @@ mod kernels {
         c: [&[f64]; 3],
         out: &mut [[f64; 3]],
     ) {
-        dense_rows_f64(d, first, c, out)
+        dense_rows_f64::<4>(d, first, c, out)
     }
 
-    /// `f32` lanes for the playback kernel (one AVX2 register); rows are
-    /// padded to a multiple of this.
-    pub(super) const LANES32: usize = 8;
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn dense_rows_f64_avx512(
+        d: &DenseWeights,
+        first: usize,
+        c: [&[f64]; 3],
+        out: &mut [[f64; 3]],
+    ) {
+        dense_rows_f64::<8>(d, first, c, out)
+    }
+
+    /// Playback rows are padded to a multiple of this many `f32` (one
+    /// AVX-512 register; two AVX2 ones).
+    pub(super) const PAD32: usize = 16;
 
     #[inline(always)]
-    fn dense_block_f32<const RR: usize>(
+    fn dense_block_f32<const RR: usize, const LANES: usize>(
         w: &[f32],
         stride: usize,
         c: [&[f32]; 3],
         out: [&mut [f32]; 3],
     ) {
-        let mut acc = [[[0.0f32; LANES32]; 3]; RR];
-        for k in (0..stride).step_by(LANES32) {
-            let xk: [f32; LANES32] = c[0][k..k + LANES32].try_into().unwrap();
-            let yk: [f32; LANES32] = c[1][k..k + LANES32].try_into().unwrap();
-            let zk: [f32; LANES32] = c[2][k..k + LANES32].try_into().unwrap();
+        let mut acc = [[[0.0f32; LANES]; 3]; RR];
+        for k in (0..stride).step_by(LANES) {
+            let xk: [f32; LANES] = c[0][k..k + LANES].try_into().unwrap();
+            let yk: [f32; LANES] = c[1][k..k + LANES].try_into().unwrap();
+            let zk: [f32; LANES] = c[2][k..k + LANES].try_into().unwrap();
             for r in 0..RR {
-                let wk: [f32; LANES32] = w[r * stride + k..r * stride + k + LANES32]
+                let wk: [f32; LANES] = w[r * stride + k..r * stride + k + LANES]
                     .try_into()
                     .unwrap();
-                for l in 0..LANES32 {
+                for l in 0..LANES {
                     acc[r][0][l] = wk[l].mul_add(xk[l], acc[r][0][l]);
                     acc[r][1][l] = wk[l].mul_add(yk[l], acc[r][1][l]);
                     acc[r][2][l] = wk[l].mul_add(zk[l], acc[r][2][l]);
@@ -261,17 +335,14 @@ mod kernels {
         }
         let [ox, oy, oz] = out;
         for r in 0..RR {
-            let red = |a: [f32; LANES32]| {
-                ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
-            };
-            ox[r] = red(acc[r][0]);
-            oy[r] = red(acc[r][1]);
-            oz[r] = red(acc[r][2]);
+            ox[r] = reduce(acc[r][0]);
+            oy[r] = reduce(acc[r][1]);
+            oz[r] = reduce(acc[r][2]);
         }
     }
 
     #[inline(always)]
-    pub(super) fn dense_rows_f32(
+    pub(super) fn dense_rows_f32<const LANES: usize>(
         w: &[f32],
         stride: usize,
         first: usize,
@@ -283,7 +354,7 @@ mod kernels {
         let blocks = n / R * R;
         for r in (0..blocks).step_by(R) {
             let wr = &w[(first + r) * stride..(first + r + R) * stride];
-            dense_block_f32::<R>(
+            dense_block_f32::<R, LANES>(
                 wr,
                 stride,
                 c,
@@ -292,7 +363,7 @@ mod kernels {
         }
         for r in blocks..n {
             let wr = &w[(first + r) * stride..(first + r + 1) * stride];
-            dense_block_f32::<1>(
+            dense_block_f32::<1, LANES>(
                 wr,
                 stride,
                 c,
@@ -310,7 +381,19 @@ mod kernels {
         c: [&[f32]; 3],
         out: [&mut [f32]; 3],
     ) {
-        dense_rows_f32(w, stride, first, c, out)
+        dense_rows_f32::<8>(w, stride, first, c, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn dense_rows_f32_avx512(
+        w: &[f32],
+        stride: usize,
+        first: usize,
+        c: [&[f32]; 3],
+        out: [&mut [f32]; 3],
+    ) {
+        dense_rows_f32::<16>(w, stride, first, c, out)
     }
 
     #[inline(always)]
@@ -381,7 +464,7 @@ impl PlaybackWeights {
     pub fn new(weights: &Weights) -> Self {
         match weights {
             Weights::Dense(d) => {
-                let stride = d.cols.div_ceil(kernels::LANES32) * kernels::LANES32;
+                let stride = d.cols.div_ceil(kernels::PAD32) * kernels::PAD32;
                 let mut values = vec![0.0f32; d.rows * stride];
                 for i in 0..d.rows {
                     for (o, &v) in values[i * stride..].iter_mut().zip(d.row(i)) {
@@ -485,17 +568,25 @@ impl PlaybackWeights {
             .enumerate();
         match &self.layout {
             Layout::Dense { stride, values } => blocks.for_each(|(b, ((ox, oy), oz))| {
+                let out = [ox, oy, oz];
                 #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
                 {
-                    // SAFETY: the CPU supports the features the function is compiled for.
-                    unsafe {
-                        kernels::dense_rows_f32_avx2(values, *stride, b * BLOCK, c, [ox, oy, oz])
-                    };
-                    return;
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: the CPU supports the features the function is compiled for.
+                        unsafe {
+                            kernels::dense_rows_f32_avx512(values, *stride, b * BLOCK, c, out)
+                        };
+                        return;
+                    }
+                    if std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("fma")
+                    {
+                        // SAFETY: the CPU supports the features the function is compiled for.
+                        unsafe { kernels::dense_rows_f32_avx2(values, *stride, b * BLOCK, c, out) };
+                        return;
+                    }
                 }
-                kernels::dense_rows_f32(values, *stride, b * BLOCK, c, [ox, oy, oz])
+                kernels::dense_rows_f32::<8>(values, *stride, b * BLOCK, c, out)
             }),
             Layout::Sparse { k, index, values } => blocks.for_each(|(b, ((ox, oy), oz))| {
                 let first = b * BLOCK;
