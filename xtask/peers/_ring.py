@@ -83,3 +83,28 @@ def rasterize(V, F, cam, w, h):
     out = np.full(w * h, -1, dtype=np.int64)
     out[pix[first]] = faces[first]
     return out
+
+
+def carve_grid(V, res):
+    """The peers' voxel grid over the mesh's padded bounding box: cubic cells
+    of side `s` = longest extent / (res - 2), `dims` cells per axis (x, y, z)
+    and the centre of cell (0, 0, 0) at `origin`."""
+    lo, hi = V.min(0), V.max(0)
+    s = (hi - lo).max() / (res - 2)
+    dims = np.ceil((hi - lo) / s).astype(int) + 2
+    return lo - 0.5 * s, s, dims
+
+
+def inside_all(P, cams, masks, w, h):
+    """True where a point projects inside every silhouette (nearest pixel,
+    in front of the camera): the visual hull's membership test."""
+    occ = np.ones(len(P), dtype=bool)
+    for (K, R, t), m in zip(cams, masks):
+        pc = P @ R.T + t
+        u = np.floor(K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2] + 0.5).astype(np.int64)
+        v = np.floor(K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2] + 0.5).astype(np.int64)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (pc[:, 2] > 0)
+        hit = np.zeros(len(P), dtype=bool)
+        hit[ok] = m[v[ok], u[ok]]
+        occ &= hit
+    return occ

@@ -15,30 +15,18 @@ import json, os, sys, time
 import numpy as np
 import scipy.sparse as sp
 sys.path.insert(0, os.path.dirname(__file__))
-from _ring import load_obj, ring_rig, rasterize
+from _ring import carve_grid, inside_all, load_obj, ring_rig, rasterize
 
 V, F = load_obj(sys.argv[1])
 res = int(sys.argv[2]) if len(sys.argv) > 2 else 256
 W, H = 1600, 1200
 cams = ring_rig(V)
 masks = [(rasterize(V, F, c, W, H) >= 0).reshape(H, W) for c in cams]
-lo, hi = V.min(0), V.max(0)
-s = (hi - lo).max() / (res - 2)
-dims = np.ceil((hi - lo) / s).astype(int) + 2
-origin = lo - 0.5 * s
+origin, s, dims = carve_grid(V, res)
 
 
 def inside(P):
-    occ = np.ones(len(P), dtype=bool)
-    for (K, R, t), m in zip(cams, masks):
-        pc = P @ R.T + t
-        u = np.floor(K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2] + 0.5).astype(np.int64)
-        v = np.floor(K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2] + 0.5).astype(np.int64)
-        ok = (u >= 0) & (u < W) & (v >= 0) & (v < H) & (pc[:, 2] > 0)
-        hit = np.zeros(len(P), dtype=bool)
-        hit[ok] = m[v[ok], u[ok]]
-        occ &= hit
-    return occ
+    return inside_all(P, cams, masks, W, H)
 
 
 gx, gy, gz = [origin[a] + s * np.arange(dims[a]) for a in range(3)]
