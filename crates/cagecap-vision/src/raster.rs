@@ -102,35 +102,47 @@ const LANE_F64: [f64; LANES] = {
     a
 };
 
-/// One screen-space triangle ready for filling.
+/// One screen-space triangle ready for filling: the 128-byte record (two
+/// cache lines, aligned) that the coverage kernels read per triangle and
+/// band. The barycentric planes, needed only by the resolve of the visible
+/// triangles, live apart in [`Planes`].
 #[derive(Clone, Copy)]
+#[repr(C, align(64))]
 struct ScreenTri {
-    face: u32,
-    /// Edge `k` (opposite corner `k`) as `E(X, Y) = A·X + B·Y + C` over
-    /// subpixel coordinates, `≥ 0` inside; exact integers.
-    edge: [[i64; 3]; 3],
-    /// Corner 0 in pixels, the origin of the attribute planes.
-    origin: [f64; 2],
-    /// Affine screen-space planes `[value at origin, ∂/∂x, ∂/∂y]` of the
-    /// perspective-correct attributes `1/z`, `β₁/z`, `β₂/z`.
-    plane: [[f64; 3]; 3],
     /// Inclusive pixel bounding box `[x0, x1, y0, y1]`, clipped to the image.
     bb: [i32; 4],
+    /// Edge `k` (opposite corner `k`) as `E(X, Y) = A·X + B·Y + C` over
+    /// subpixel coordinates, `≥ 0` inside, exact: `[A, B]` (differences of
+    /// snapped corners within the guard band, below `2³⁰` in magnitude).
+    ab: [[i32; 2]; 3],
+    /// `⌊C / SUB⌋` of each edge (pixel centres are multiples of `SUB`).
+    c: [i64; 3],
+    /// The screen-affine `1/z` plane through corner 0 `(x₀, y₀)`:
+    /// `[1/z₀, ∂/∂y, y₀, ∂/∂x · x₀, ∂/∂x]`, so that row `y` has
+    /// `1/z = (1/z₀ + ∂/∂y · (y − y₀)) − ∂/∂x · x₀ + ∂/∂x · x`.
+    iz: [f64; 5],
+    face: u32,
     /// The small-triangle path applies: the box is at most [`SMALL_WIDTH`]
     /// pixels wide and the edge functions at pixel centres, divided by
     /// `SUB`, stay within `±2²⁹` over the box and a chunk beyond it.
     small: bool,
 }
 
-impl ScreenTri {
-    /// The entry of a face with nothing to fill.
-    const EMPTY: ScreenTri = ScreenTri {
-        face: NO_FACE,
-        edge: [[0; 3]; 3],
+/// The perspective-correct attribute planes of a screen triangle, read by
+/// the resolve for the barycentric map only.
+#[derive(Clone, Copy)]
+struct Planes {
+    /// Corner 0 in pixels, the origin of the planes.
+    origin: [f64; 2],
+    /// Affine screen-space planes `[value at origin, ∂/∂x, ∂/∂y]` of
+    /// `1/z`, `β₁/z`, `β₂/z`.
+    plane: [[f64; 3]; 3],
+}
+
+impl Planes {
+    const EMPTY: Planes = Planes {
         origin: [0.0; 2],
         plane: [[0.0; 3]; 3],
-        bb: [0, -1, 0, -1],
-        small: true,
     };
 
     #[inline]
@@ -138,12 +150,42 @@ impl ScreenTri {
         let p = &self.plane[k];
         p[0] + p[1] * (x - self.origin[0]) + p[2] * (y - self.origin[1])
     }
+}
+
+impl ScreenTri {
+    /// The entry of a face with nothing to fill.
+    const EMPTY: ScreenTri = ScreenTri {
+        bb: [0, -1, 0, -1],
+        ab: [[0; 2]; 3],
+        c: [0; 3],
+        iz: [0.0; 5],
+        face: NO_FACE,
+        small: true,
+    };
+
+    /// `∂(1/z)/∂x`.
+    #[inline(always)]
+    fn dx(&self) -> f64 {
+        self.iz[4]
+    }
 
     /// The screen-affine `1/z` of row `y` at `x = 0`: `1/z = base + ∂/∂x · x`.
     #[inline(always)]
     fn iz_row(&self, y: i32) -> f64 {
-        let p = &self.plane[0];
-        p[0] + p[2] * (y as f64 - self.origin[1]) - p[1] * self.origin[0]
+        let p = &self.iz;
+        p[0] + p[1] * (y as f64 - p[2]) - p[3]
+    }
+
+    /// The per-pixel steps `A` of the edge values.
+    #[inline(always)]
+    fn step_x(&self) -> [i32; 3] {
+        self.ab.map(|e| e[0])
+    }
+
+    /// The per-row steps `B` of the edge values.
+    #[inline(always)]
+    fn step_y(&self) -> [i32; 3] {
+        self.ab.map(|e| e[1])
     }
 
     /// The pixel-centre edge values `n_k = ⌊E_k(x·SUB, y·SUB) / SUB⌋` at
@@ -151,8 +193,8 @@ impl ScreenTri {
     /// coordinates that are multiples of `SUB`, so `E_k = SUB·(A·x + B·y) + C`).
     #[inline(always)]
     fn pixel_edges(&self, x: i32, y: i32) -> [i64; 3] {
-        self.edge
-            .map(|e| e[0] * x as i64 + e[1] * y as i64 + (e[2] >> SHIFT))
+        [0, 1, 2]
+            .map(|k| self.ab[k][0] as i64 * x as i64 + self.ab[k][1] as i64 * y as i64 + self.c[k])
     }
 
     /// The inclusive run `(xa, xb)` of pixel centres of row `y` inside or on
@@ -164,7 +206,7 @@ impl ScreenTri {
     fn span(&self, y: i32) -> Option<(i32, i32)> {
         let (xs, xe) = (self.bb[0], self.bb[1]);
         let r = self.pixel_edges(0, y);
-        let step = self.edge.map(|e| e[0]);
+        let step = self.step_x().map(i64::from);
         let mut lo = xs as f64;
         let mut hi = xe as f64;
         for k in 0..3 {
@@ -176,7 +218,8 @@ impl ScreenTri {
                 return None;
             }
         }
-        if !(lo <= hi + 2.0) {
+        // lo and hi are finite: integer quotients with nonzero divisors.
+        if lo > hi + 2.0 {
             return None;
         }
         let inside = |x: i32| (0..3).all(|k| r[k] + step[k] * x as i64 >= 0);
@@ -213,6 +256,15 @@ fn run_mask(count: i32) -> [bool; LANES] {
     std::array::from_fn(|l| (l as i32) < count)
 }
 
+/// Records columns `x0..=x1` of scratch rows `r0..=r1` as touched.
+#[inline(always)]
+fn touch(lo: &mut [i32; BAND], hi: &mut [i32; BAND], r0: usize, r1: usize, x0: i32, x1: i32) {
+    for (lo, hi) in lo[r0..=r1].iter_mut().zip(&mut hi[r0..=r1]) {
+        *lo = (*lo).min(x0);
+        *hi = (*hi).max(x1);
+    }
+}
+
 /// Calls `chunk(row, x, inside)` for every run of [`LANES`] pixels
 /// `x..x + LANES` of row `row` (relative to `y0`) that a triangle may cover
 /// within rows `y0..y0 + rows`, with the lanes it covers, and records the
@@ -229,13 +281,15 @@ fn cover(
     let ys = t.bb[2].max(y0);
     let ye = t.bb[3].min(y0 + rows as i32 - 1);
     let (x0, x1) = (t.bb[0], t.bb[1]);
+    if ys > ye {
+        return;
+    }
     if t.small {
         // The bounds of `small` keep every value below in i32.
-        let a = t.edge.map(|e| e[0] as i32);
+        let a = t.step_x();
+        touch(lo, hi, (ys - y0) as usize, (ye - y0) as usize, x0, x1);
         for y in ys..=ye {
             let r = (y - y0) as usize;
-            lo[r] = lo[r].min(x0);
-            hi[r] = hi[r].max(x1);
             let n = t.pixel_edges(x0, y).map(|v| v as i32);
             let mut x = x0;
             while x <= x1 {
@@ -407,8 +461,9 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
     if w == 0 || h == 0 {
         return;
     }
-    let tris = setup(mesh, camera);
-    let (start, bins) = bin(&tris, mesh.face_count(), h);
+    let screen = setup(mesh, camera, with_bary);
+    let tris = &screen.tris;
+    let (start, bins) = bin(tris, mesh.face_count(), h);
     let nb = h.div_ceil(BAND);
     let mut bary: Vec<Option<&mut [[f32; 2]]>> = if with_bary {
         out.bary.chunks_mut(BAND * w).map(Some).collect()
@@ -425,7 +480,8 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
                 s.ensure(BAND * (w + LANES));
                 let list = &bins[start[b] as usize..start[b + 1] as usize];
                 let band = DepthBand {
-                    tris: &tris,
+                    tris,
+                    planes: &screen.planes,
                     pieces: tris.len() > mesh.face_count(),
                     list,
                     y0: (b * BAND) as i32,
@@ -439,6 +495,8 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
 /// The shared inputs of one band's depth pass.
 struct DepthBand<'a> {
     tris: &'a [ScreenTri],
+    /// The attribute planes per triangle (empty without the barycentric map).
+    planes: &'a [Planes],
     /// Some faces were clipped into pieces (triangle indices past the face
     /// count); otherwise triangle `i` is face `i`.
     pieces: bool,
@@ -523,7 +581,7 @@ fn cover_band_portable<const DEPTH: bool>(
     for &ti in list {
         let t = &tris[ti as usize];
         let id = ti + 1;
-        let dx = t.plane[0][1];
+        let dx = t.dx();
         cover(t, y0, rows, lo, hi, |r, x, m| {
             let o = r * ws + x as usize;
             if DEPTH {
@@ -621,9 +679,11 @@ fn resolve_impl(
         }
         let (iz, slot) = (&mut s.iz[so + a..so + z], &mut s.slot[so + a..so + z]);
         // An empty pixel has 1/z = 0: depth +∞. The scratch is cleared as it
-        // is read.
+        // is read. The f32 quotient equals the f64 one rounded to f32
+        // (double rounding is innocuous for a quotient when the wide format
+        // has at least 2·24 + 2 bits: Figueroa 1995).
         for (d, v) in drow[a..z].iter_mut().zip(iz.iter_mut()) {
-            *d = (1.0 / *v as f64) as f32;
+            *d = 1.0 / *v;
             *v = 0.0;
         }
         if band.pieces {
@@ -645,7 +705,7 @@ fn resolve_impl(
                 *bc = if k == 0 {
                     [0.0; 2]
                 } else {
-                    let t = &band.tris[k as usize - 1];
+                    let t = &band.planes[k as usize - 1];
                     let x = x as f64;
                     let iz = t.attr(0, x, y);
                     [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32]
@@ -719,7 +779,10 @@ mod avx512 {
             let t = &tris[ti as usize];
             let ys = t.bb[2].max(y0);
             let ye = t.bb[3].min(y0 + rows as i32 - 1);
-            let dx = _mm512_set1_pd(t.plane[0][1]);
+            if ys > ye {
+                continue;
+            }
+            let dx = _mm512_set1_pd(t.dx());
             let id = _mm512_set1_epi32(ti as i32 + 1);
             // The test and stores of chunk `x..x + LANES` of scratch row `r`.
             let mut chunk = |r: usize, x: i32, m: u16, base: f64| {
@@ -755,8 +818,8 @@ mod avx512 {
                 // Boxes at most HALF pixels wide: two rows per register,
                 // row y in lanes 0–7 and row y + 1 in lanes 8–15.
                 let (x0, x1) = (t.bb[0], t.bb[1]);
-                let a = t.edge.map(|e| e[0] as i32);
-                let b = t.edge.map(|e| e[1] as i32);
+                let a = t.step_x();
+                let b = t.step_y();
                 let va = [0, 1, 2].map(|i| {
                     _mm512_add_epi32(
                         _mm512_mullo_epi32(_mm512_set1_epi32(a[i]), half_x),
@@ -766,15 +829,17 @@ mod avx512 {
                 let cols = run(x1 - x0 + 1) & 0xFF;
                 let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
                 let xf = _mm512_add_pd(_mm512_set1_pd(x0 as f64), lane_lo);
+                let step = _mm512_mul_pd(dx, xf);
+                super::touch(lo, hi, (ys - y0) as usize, (ye - y0) as usize, x0, x1);
+                // The farthest element any row below reaches.
+                let end = (ye - y0) as usize * ws + x0 as usize + HALF;
+                if DEPTH {
+                    assert!(end <= iz.len() && end <= slot.len());
+                }
                 let mut y = ys;
                 while y <= ye {
                     let two = y < ye;
                     let r = (y - y0) as usize;
-                    let rows_here = if two { 2 } else { 1 };
-                    for r in r..r + rows_here {
-                        lo[r] = lo[r].min(x0);
-                        hi[r] = hi[r].max(x1);
-                    }
                     let v = _mm512_or_si512(
                         _mm512_or_si512(
                             _mm512_add_epi32(_mm512_set1_epi32(n[0]), va[0]),
@@ -789,20 +854,18 @@ mod avx512 {
                         // A lone last row pairs with itself, its lanes off.
                         let o1 = if two { o0 + ws } else { o0 };
                         if DEPTH {
-                            assert!(o1 + HALF <= iz.len() && o1 + HALF <= slot.len());
                             let b0 = _mm512_set1_pd(t.iz_row(y));
                             let b1 = if two {
                                 _mm512_set1_pd(t.iz_row(y + 1))
                             } else {
                                 b0
                             };
-                            let step = _mm512_mul_pd(dx, xf);
                             let zl = _mm512_cvtpd_ps(_mm512_add_pd(b0, step));
                             let zh = _mm512_cvtpd_ps(_mm512_add_pd(b1, step));
                             let z = _mm512_insertf32x8::<1>(_mm512_castps256_ps512(zl), zh);
                             let (dp, sp) = (iz.as_mut_ptr(), slot.as_mut_ptr().cast::<i32>());
-                            // SAFETY: rows o0 and o1 hold HALF elements
-                            // (asserted above); o0 ≤ o1.
+                            // SAFETY: o0 ≤ o1 and o1 + HALF ≤ end, within
+                            // both buffers (asserted above).
                             unsafe {
                                 let cur = _mm512_insertf32x8::<1>(
                                     _mm512_castps256_ps512(_mm256_loadu_ps(dp.add(o0))),
@@ -836,14 +899,13 @@ mod avx512 {
             } else if t.small {
                 // The bounds of `small` keep every value below in i32.
                 let (x0, x1) = (t.bb[0], t.bb[1]);
-                let a = t.edge.map(|e| e[0] as i32);
-                let b = t.edge.map(|e| e[1] as i32);
+                let a = t.step_x();
+                let b = t.step_y();
                 let va = a.map(|a| _mm512_mullo_epi32(_mm512_set1_epi32(a), lane));
                 let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
+                super::touch(lo, hi, (ys - y0) as usize, (ye - y0) as usize, x0, x1);
                 for y in ys..=ye {
                     let r = (y - y0) as usize;
-                    lo[r] = lo[r].min(x0);
-                    hi[r] = hi[r].max(x1);
                     let base = if DEPTH { t.iz_row(y) } else { 0.0 };
                     let mut x = x0;
                     while x <= x1 {
@@ -938,11 +1000,25 @@ fn bin(tris: &[ScreenTri], faces: usize, h: usize) -> (Vec<u32>, Vec<u32>) {
     (start, bins)
 }
 
-/// Screen triangles: entry `f` (below the face count) is face `f`'s, empty
-/// (`bb[0] > bb[1]`) when it covers no pixel centre or needs clipping; the
-/// pieces of faces clipped at the near plane or the guard band follow, in
-/// face order ([`in_face_order`]).
-fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
+/// The screen triangles of a view and, for the barycentric map, their
+/// attribute planes.
+struct Screen {
+    /// Entry `f` (below the face count) is face `f`'s, empty
+    /// (`bb[0] > bb[1]`) when it covers no pixel centre or needs clipping;
+    /// the pieces of faces clipped at the near plane or the guard band
+    /// follow, in face order ([`in_face_order`]).
+    tris: Vec<ScreenTri>,
+    /// `planes[i]` belongs to `tris[i]`; empty unless asked for.
+    planes: Vec<Planes>,
+}
+
+/// Projects the mesh and sets up every triangle once (in parallel over the
+/// faces), with the barycentric planes when `with_planes`.
+fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
+    let mut out = Screen {
+        tris: Vec::new(),
+        planes: Vec::new(),
+    };
     let cam: Vec<[f64; 3]> = mesh
         .positions()
         .par_iter()
@@ -950,7 +1026,7 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
         .collect();
     let zmax = cam.iter().fold(0.0f64, |m, c| m.max(c[2]));
     if zmax <= 0.0 {
-        return Vec::new();
+        return out;
     }
     let znear = zmax * 1e-6;
     let (w, h) = (camera.width as f64, camera.height as f64);
@@ -971,21 +1047,36 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
     let bounds = (camera.width as i32, camera.height as i32);
     let corner_attr = [[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 1.0]];
     let tris = mesh.triangles();
-    let mut out: Vec<ScreenTri> = tris
-        .par_iter()
-        .enumerate()
-        .map(|(f, t)| {
-            let idx = t.map(|i| i as usize);
-            let v = [pix[idx[0]], pix[idx[1]], pix[idx[2]]];
-            let (Some(v0), Some(v1), Some(v2)) = (v[0], v[1], v[2]) else {
-                return ScreenTri::EMPTY;
-            };
-            // (1/z, β₁/z, β₂/z) at the corners.
-            let a = [[v0.2, 0.0, 0.0], [v1.2, v1.2, 0.0], [v2.2, 0.0, v2.2]];
-            let (p, q) = ([v0.0, v1.0, v2.0], [v0.1, v1.1, v2.1]);
-            screen_tri(f as u32, p, q, a, bounds).unwrap_or(ScreenTri::EMPTY)
-        })
-        .collect();
+    let face_tri = |f: usize, t: &[u32; 3]| {
+        let idx = t.map(|i| i as usize);
+        let (Some(v0), Some(v1), Some(v2)) = (pix[idx[0]], pix[idx[1]], pix[idx[2]]) else {
+            return None;
+        };
+        // (1/z, β₁/z, β₂/z) at the corners.
+        let a = [[v0.2, 0.0, 0.0], [v1.2, v1.2, 0.0], [v2.2, 0.0, v2.2]];
+        Some(([v0.0, v1.0, v2.0], [v0.1, v1.1, v2.1], a, f as u32))
+    };
+    if with_planes {
+        (out.tris, out.planes) = tris
+            .par_iter()
+            .enumerate()
+            .map(|(f, t)| {
+                face_tri(f, t)
+                    .and_then(|(p, q, a, f)| screen_tri::<true>(f, p, q, a, bounds))
+                    .unwrap_or((ScreenTri::EMPTY, Planes::EMPTY))
+            })
+            .unzip();
+    } else {
+        out.tris = tris
+            .par_iter()
+            .enumerate()
+            .map(|(f, t)| {
+                face_tri(f, t)
+                    .and_then(|(p, q, a, f)| screen_tri::<false>(f, p, q, a, bounds))
+                    .map_or(ScreenTri::EMPTY, |s| s.0)
+            })
+            .collect();
+    }
     // The rare rest: near-plane clipping in camera space (Sutherland–
     // Hodgman against z = znear, carrying (β₁, β₂)), then guard-band
     // clipping in the image plane.
@@ -1041,8 +1132,17 @@ fn setup(mesh: &TriMesh, camera: &Camera) -> Vec<ScreenTri> {
         for k in 1..screen.len().saturating_sub(1) {
             let tri = [screen[0], screen[k], screen[k + 1]];
             let p = tri.map(|t| t.0);
-            if let Some(s) = screen_tri(f as u32, p, p.map(snap), tri.map(|t| t.1), bounds) {
-                out.push(s);
+            let (q, a) = (p.map(snap), tri.map(|t| t.1));
+            let piece = if with_planes {
+                screen_tri::<true>(f as u32, p, q, a, bounds)
+            } else {
+                screen_tri::<false>(f as u32, p, q, a, bounds)
+            };
+            if let Some((t, planes)) = piece {
+                out.tris.push(t);
+                if with_planes {
+                    out.planes.push(planes);
+                }
             }
         }
     }
@@ -1087,16 +1187,17 @@ fn clip_polygon(
 
 /// A screen triangle from pixel corners `p` (within the guard band), the
 /// same snapped to `1/SUB` pixel (`q`, [`snap`]) and their attributes `a`
-/// (`1/z`, `β₁/z`, `β₂/z`), or `None` when it is degenerate at subpixel
-/// precision or covers no pixel centre.
+/// (`1/z`, `β₁/z`, `β₂/z`), with the planes of all three when `PLANES`
+/// (only that of `1/z` otherwise), or `None` when it is degenerate at
+/// subpixel precision or covers no pixel centre.
 #[inline]
-fn screen_tri(
+fn screen_tri<const PLANES: bool>(
     face: u32,
     p: [[f64; 2]; 3],
     q: [[i64; 2]; 3],
     a: [[f64; 3]; 3],
     (w, h): (i32, i32),
-) -> Option<ScreenTri> {
+) -> Option<(ScreenTri, Planes)> {
     if !p
         .iter()
         .flatten()
@@ -1158,7 +1259,11 @@ fn screen_tri(
             (a2 * d1[0] - a1 * d2[0]) * inv,
         ]
     };
-    let plane = [plane_of(0), plane_of(1), plane_of(2)];
+    let plane = if PLANES {
+        [plane_of(0), plane_of(1), plane_of(2)]
+    } else {
+        [plane_of(0), [0.0; 3], [0.0; 3]]
+    };
     // |E| at the pixel centres of the box and of a chunk beyond it (x up to
     // x1 + LANES − 1, y up to y1 + 2, where the kernels' stepped values
     // end): at most W·(H + 2·SUB) + H·(W + LANES·SUB) for the snapped
@@ -1166,14 +1271,21 @@ fn screen_tri(
     let (ew, eh) = (hi(0) - lo(0), hi(1) - lo(1));
     let reach = ew * (eh + 2 * SUB) + eh * (ew + LANES as i64 * SUB);
     let small = x1 - x0 < SMALL_WIDTH as i64 && reach < 1 << 41;
-    Some(ScreenTri {
-        face,
-        edge,
-        origin: c[0],
-        plane,
-        bb: [x0 as i32, x1 as i32, y0 as i32, y1 as i32],
-        small,
-    })
+    let iz = plane[0];
+    let origin = c[0];
+    Some((
+        ScreenTri {
+            bb: [x0 as i32, x1 as i32, y0 as i32, y1 as i32],
+            // |A|, |B| are differences of snapped corners within the guard
+            // band (below 2²⁹).
+            ab: edge.map(|e| [e[0] as i32, e[1] as i32]),
+            c: edge.map(|e| e[2] >> SHIFT),
+            iz: [iz[0], iz[2], origin[1], iz[1] * origin[0], iz[1]],
+            face,
+            small,
+        },
+        Planes { origin, plane },
+    ))
 }
 
 /// The silhouette of a mesh seen by a camera: foreground where
@@ -1189,7 +1301,7 @@ fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
     if w == 0 || h == 0 {
         return mask;
     }
-    let tris = setup(mesh, camera);
+    let tris = setup(mesh, camera, false).tris;
     let (start, bins) = bin(&tris, mesh.face_count(), h);
     mask.data
         .par_chunks_mut(BAND * w)
