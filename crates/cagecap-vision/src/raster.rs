@@ -463,7 +463,7 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
     }
     let screen = setup(mesh, camera, with_bary);
     let tris = &screen.tris;
-    let (start, bins) = bin(tris, mesh.face_count(), h);
+    let bins = bin(tris, mesh.face_count(), h);
     let nb = h.div_ceil(BAND);
     let mut bary: Vec<Option<&mut [[f32; 2]]>> = if with_bary {
         out.bary.chunks_mut(BAND * w).map(Some).collect()
@@ -478,12 +478,12 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
         .for_each(|(b, ((depth, face), bary))| {
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
-                let list = &bins[start[b] as usize..start[b + 1] as usize];
                 let band = DepthBand {
                     tris,
                     planes: &screen.planes,
                     pieces: tris.len() > mesh.face_count(),
-                    list,
+                    bins: &bins,
+                    b,
                     y0: (b * BAND) as i32,
                     w,
                 };
@@ -500,8 +500,9 @@ struct DepthBand<'a> {
     /// Some faces were clipped into pieces (triangle indices past the face
     /// count); otherwise triangle `i` is face `i`.
     pieces: bool,
-    /// The band's triangles, ascending.
-    list: &'a [u32],
+    /// The binned triangles and the band's index in them.
+    bins: &'a Bins,
+    b: usize,
     /// First row of the band.
     y0: i32,
     w: usize,
@@ -620,23 +621,40 @@ fn depth_band(
     // Touched columns per row, inclusive.
     let mut lo = [i32::MAX; BAND];
     let mut hi = [-1i32; BAND];
-    cover_band::<true>(
-        isa,
-        band.tris,
-        band.list,
-        band.y0,
-        rows,
-        ws,
-        &mut s.iz,
-        &mut s.slot,
-        &mut [],
-        &mut lo,
-        &mut hi,
-    );
-    resolve(isa, band, &lo, &hi, depth, face, bary, s);
+    for list in band.bins.band(band.b) {
+        cover_band::<true>(
+            isa,
+            band.tris,
+            list,
+            band.y0,
+            rows,
+            ws,
+            &mut s.iz,
+            &mut s.slot,
+            &mut [],
+            &mut lo,
+            &mut hi,
+        );
+    }
+    resolve(isa, isa_streams(isa), band, &lo, &hi, depth, face, bary, s);
+}
+
+/// Whether the resolve writes the background with streaming
+/// (non-temporal) stores: with AVX-512, where [`avx512::stream_fill`] exists.
+fn isa_streams(isa: Isa) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        isa == Isa::Avx512
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = isa;
+        false
+    }
 }
 
 multiversion!(resolve => resolve_impl(
+    stream: bool,
     band: &DepthBand,
     lo: &[i32; BAND],
     hi: &[i32; BAND],
@@ -647,9 +665,13 @@ multiversion!(resolve => resolve_impl(
 ));
 
 /// Depth, face id and barycentric map of the winners of a band, every
-/// output pixel written once; the touched scratch is cleared.
+/// output pixel written once (the background with streaming stores when
+/// `stream`: a view is mostly background, and those stores skip reading
+/// the lines they overwrite); the touched scratch is cleared.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn resolve_impl(
+    stream: bool,
     band: &DepthBand,
     lo: &[i32; BAND],
     hi: &[i32; BAND],
@@ -671,8 +693,21 @@ fn resolve_impl(
             (0, 0)
         };
         for range in [0..a, z..w] {
-            drow[range.clone()].fill(f32::INFINITY);
-            frow[range.clone()].fill(NO_FACE);
+            #[cfg(target_arch = "x86_64")]
+            if stream {
+                // SAFETY: `stream` only with `Isa::Avx512`, which comes
+                // from `Isa::detect`'s runtime checks.
+                unsafe { avx512::stream_fill(&mut drow[range.clone()], &mut frow[range.clone()]) };
+            } else {
+                drow[range.clone()].fill(f32::INFINITY);
+                frow[range.clone()].fill(NO_FACE);
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            {
+                let _ = stream;
+                drow[range.clone()].fill(f32::INFINITY);
+                frow[range.clone()].fill(NO_FACE);
+            }
             if let Some(bary) = bary.as_deref_mut() {
                 bary[o..o + w][range].fill([0.0; 2]);
             }
@@ -714,6 +749,13 @@ fn resolve_impl(
         }
         slot.fill(0);
     }
+    #[cfg(target_arch = "x86_64")]
+    if stream {
+        // Streaming stores are weakly ordered: fence them before the band
+        // is handed back to other threads.
+        // SAFETY: SSE is part of x86-64.
+        unsafe { std::arch::x86_64::_mm_sfence() };
+    }
 }
 
 /// The AVX-512 coverage kernel: [`cover`] with the [`LANES`] edge tests,
@@ -728,6 +770,31 @@ mod avx512 {
 
     /// Lanes per row when two rows share a register.
     const HALF: usize = LANES / 2;
+
+    /// `d.fill(∞)` and `f.fill(NO_FACE)` (equal lengths) with streaming
+    /// stores for the 64-byte-aligned middle; the caller fences
+    /// (`_mm_sfence`) before other threads read.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn stream_fill(d: &mut [f32], f: &mut [u32]) {
+        stream_u32(f, super::NO_FACE);
+        // SAFETY: f32 and u32 have the same size and alignment, and every
+        // u32 is a valid f32 bit pattern.
+        let d = unsafe { std::slice::from_raw_parts_mut(d.as_mut_ptr().cast::<u32>(), d.len()) };
+        stream_u32(d, f32::INFINITY.to_bits());
+    }
+
+    #[target_feature(enable = "avx512f")]
+    fn stream_u32(x: &mut [u32], v: u32) {
+        let head = x.as_ptr().align_offset(64).min(x.len());
+        let body = (x.len() - head) / LANES * LANES;
+        x[..head].fill(v);
+        let vv = _mm512_set1_epi32(v as i32);
+        for c in x[head..head + body].chunks_exact_mut(LANES) {
+            // SAFETY: `c` is LANES u32 = 64 bytes, 64-byte aligned.
+            unsafe { _mm512_stream_si512(c.as_mut_ptr().cast(), vv) };
+        }
+        x[head + body..].fill(v);
+    }
 
     /// How many triangles ahead [`cover_band`] prefetches.
     const PREFETCH: usize = 6;
@@ -947,7 +1014,7 @@ mod avx512 {
 
 /// Calls `f` with the index of every screen triangle of [`setup`] in face
 /// order: face `f`'s entry, then its clipped pieces.
-fn in_face_order(tris: &[ScreenTri], faces: usize, mut f: impl FnMut(usize)) {
+fn in_face_order(tris: &[ScreenTri], faces: usize, f: &mut dyn FnMut(usize)) {
     let faces = faces.min(tris.len());
     if faces == tris.len() {
         (0..faces).for_each(f);
@@ -963,26 +1030,47 @@ fn in_face_order(tris: &[ScreenTri], faces: usize, mut f: impl FnMut(usize)) {
     }
 }
 
-/// Triangle indices per band of [`BAND`] rows (CSR: `bins[start[b]..start[b + 1]]`),
-/// in face order within a band.
-fn bin(tris: &[ScreenTri], faces: usize, h: usize) -> (Vec<u32>, Vec<u32>) {
-    let nb = h.div_ceil(BAND);
-    // First and last band of each triangle, read once from the large
-    // records (in parallel) so the passes below touch a compact array.
-    let span: Vec<[u32; 2]> = tris
-        .par_iter()
-        .map(|t| {
-            if t.bb[0] > t.bb[1] {
-                [1, 0]
-            } else {
-                [t.bb[2], t.bb[3]].map(|y| y as u32 / BAND as u32)
-            }
-        })
-        .collect();
-    let bands = |i: usize| span[i][0] as usize..=span[i][1] as usize;
+/// Faces per binning chunk. Chunks are binned in parallel, each into its
+/// own per-band lists, and a band reads the chunks' lists one after the
+/// other: the triangles still arrive in face order, for any thread count.
+const BIN_CHUNK: usize = 2048;
+
+/// Triangle indices per band of [`BAND`] rows, in face order: per chunk,
+/// a CSR `(start, list)` with band `b`'s part `list[start[b]..start[b + 1]]`.
+struct Bins {
+    chunks: Vec<(Vec<u32>, Vec<u32>)>,
+}
+
+impl Bins {
+    /// Band `b`'s triangles, ascending, as the chunks' lists in order.
+    fn band(&self, b: usize) -> impl Iterator<Item = &[u32]> {
+        self.chunks
+            .iter()
+            .map(move |(start, list)| &list[start[b] as usize..start[b + 1] as usize])
+            .filter(|l| !l.is_empty())
+    }
+}
+
+/// The bands of `nb` that triangle `t` reaches (none when empty).
+#[inline]
+fn bands_of(t: &ScreenTri) -> std::ops::RangeInclusive<usize> {
+    if t.bb[0] > t.bb[1] {
+        1..=0
+    } else {
+        t.bb[2] as usize / BAND..=t.bb[3] as usize / BAND
+    }
+}
+
+/// The CSR of the triangles that `order` visits (in its order) over `nb`
+/// bands: a counting pass, prefix sums, a filling pass.
+fn bin_csr(
+    tris: &[ScreenTri],
+    nb: usize,
+    order: impl Fn(&mut dyn FnMut(usize)),
+) -> (Vec<u32>, Vec<u32>) {
     let mut start = vec![0u32; nb + 1];
-    in_face_order(tris, faces, |i| {
-        for b in bands(i) {
+    order(&mut |i| {
+        for b in bands_of(&tris[i]) {
             start[b + 1] += 1;
         }
     });
@@ -990,14 +1078,33 @@ fn bin(tris: &[ScreenTri], faces: usize, h: usize) -> (Vec<u32>, Vec<u32>) {
         start[b + 1] += start[b];
     }
     let mut fill = start.clone();
-    let mut bins = vec![0u32; start[nb] as usize];
-    in_face_order(tris, faces, |i| {
-        for b in bands(i) {
-            bins[fill[b] as usize] = i as u32;
+    let mut list = vec![0u32; start[nb] as usize];
+    order(&mut |i| {
+        for b in bands_of(&tris[i]) {
+            list[fill[b] as usize] = i as u32;
             fill[b] += 1;
         }
     });
-    (start, bins)
+    (start, list)
+}
+
+/// Bins the screen triangles of [`setup`] by band, in face order (faces
+/// in chunks of [`BIN_CHUNK`] in parallel; with clipped pieces, which
+/// follow their face, in one sequential pass).
+fn bin(tris: &[ScreenTri], faces: usize, h: usize) -> Bins {
+    let nb = h.div_ceil(BAND);
+    let chunks = if tris.len() > faces {
+        vec![bin_csr(tris, nb, |f| in_face_order(tris, faces, f))]
+    } else {
+        (0..tris.len().div_ceil(BIN_CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let range = c * BIN_CHUNK..((c + 1) * BIN_CHUNK).min(tris.len());
+                bin_csr(tris, nb, |f| range.clone().for_each(f))
+            })
+            .collect()
+    };
+    Bins { chunks }
 }
 
 /// The screen triangles of a view and, for the barycentric map, their
@@ -1302,15 +1409,14 @@ fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
         return mask;
     }
     let tris = setup(mesh, camera, false).tris;
-    let (start, bins) = bin(&tris, mesh.face_count(), h);
+    let bins = bin(&tris, mesh.face_count(), h);
     mask.data
         .par_chunks_mut(BAND * w)
         .enumerate()
         .for_each(|(b, out)| {
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
-                let list = &bins[start[b] as usize..start[b + 1] as usize];
-                silhouette_band(isa, &tris, list, (b * BAND) as i32, w, out, s);
+                silhouette_band(isa, &tris, bins.band(b), (b * BAND) as i32, w, out, s);
             })
         });
     mask
@@ -1318,10 +1424,10 @@ fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
 
 /// One band of [`render_silhouette`]: coverage of its triangles in the
 /// scratch buffer, copied into the (zeroed) output rows, scratch cleared.
-fn silhouette_band(
+fn silhouette_band<'a>(
     isa: Isa,
     tris: &[ScreenTri],
-    list: &[u32],
+    lists: impl Iterator<Item = &'a [u32]>,
     y0: i32,
     w: usize,
     out: &mut [u8],
@@ -1331,19 +1437,21 @@ fn silhouette_band(
     let rows = out.len() / w;
     let mut lo = [i32::MAX; BAND];
     let mut hi = [-1i32; BAND];
-    cover_band::<false>(
-        isa,
-        tris,
-        list,
-        y0,
-        rows,
-        ws,
-        &mut [],
-        &mut [],
-        &mut s.cover,
-        &mut lo,
-        &mut hi,
-    );
+    for list in lists {
+        cover_band::<false>(
+            isa,
+            tris,
+            list,
+            y0,
+            rows,
+            ws,
+            &mut [],
+            &mut [],
+            &mut s.cover,
+            &mut lo,
+            &mut hi,
+        );
+    }
     for r in 0..rows {
         if lo[r] <= hi[r] {
             let (a, z) = (lo[r] as usize, hi[r] as usize + 1);
@@ -1653,6 +1761,36 @@ mod tests {
             assert!(r == want, "{isa:?}");
             assert_eq!(silhouette(isa, &m, &c), want.silhouette(), "{isa:?}");
         }
+    }
+
+    #[test]
+    fn chunked_binning_keeps_face_order() {
+        // More faces than one binning chunk, none clipped: the chunks'
+        // lists of every band, read in order, are one pass's in face order.
+        let c = quad_camera();
+        let (p, t) = cagecap_testkit::shapes::uv_sphere(48, [0.0, 0.0, 0.0]);
+        let m = TriMesh::new(p, t).unwrap();
+        let tris = setup(&m, &c, false).tris;
+        assert_eq!(tris.len(), m.face_count());
+        let bins = bin(&tris, m.face_count(), c.height as usize);
+        assert!(bins.chunks.len() > 1, "{} faces", m.face_count());
+        let nb = (c.height as usize).div_ceil(BAND);
+        let (start, list) = bin_csr(&tris, nb, |f| (0..tris.len()).for_each(f));
+        let mut seen = 0;
+        for b in 0..nb {
+            let got: Vec<u32> = bins.band(b).flatten().copied().collect();
+            assert_eq!(
+                got,
+                list[start[b] as usize..start[b + 1] as usize],
+                "band {b}"
+            );
+            seen += got.len();
+        }
+        let filled = tris.iter().filter(|t| t.bb[0] <= t.bb[1]).count();
+        assert!(
+            filled > 500 && seen >= filled,
+            "{filled} filled, {seen} binned"
+        );
     }
 
     #[test]
