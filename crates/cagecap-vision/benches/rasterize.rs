@@ -2,7 +2,9 @@
 //! the 8-camera ring rig: the full raster (depth, face ids, barycentric
 //! map) freshly allocated and into reused buffers, the depth buffer and
 //! face ids alone into reused buffers (what the peer computes, and what
-//! the 3 ms target is about), and the silhouette alone.
+//! the 3 ms target is about), the silhouette alone, and the
+//! fixed cost of a call (one triangle into reused buffers: setup, binning
+//! and writing the 1.9 M background pixels).
 //! Peer: `xtask/peers/rasterize.py`.
 
 #[path = "../tests/common/mod.rs"]
@@ -31,6 +33,10 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("crane_1600x1200_silhouette", |b| {
         b.iter(|| render_silhouette(&mesh, &cams[0]))
+    });
+    let one = cagecap_geom::TriMesh::new(mesh.face_corners(0).to_vec(), vec![[0, 1, 2]]).unwrap();
+    g.bench_function("one_triangle_1600x1200_depth", |b| {
+        b.iter(|| rasterize_depth_into(&one, &cams[0], &mut buf))
     });
     g.finish();
 }

@@ -486,6 +486,7 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
                     b,
                     y0: (b * BAND) as i32,
                     w,
+                    stream: isa_streams(isa),
                 };
                 depth_band(isa, &band, depth, face, bary.as_deref_mut(), s);
             })
@@ -506,6 +507,8 @@ struct DepthBand<'a> {
     /// First row of the band.
     y0: i32,
     w: usize,
+    /// Write the background with streaming stores ([`isa_streams`]).
+    stream: bool,
 }
 
 /// Coverage of one band's triangles (`list`, ascending) over rows
@@ -636,7 +639,7 @@ fn depth_band(
             &mut hi,
         );
     }
-    resolve(isa, isa_streams(isa), band, &lo, &hi, depth, face, bary, s);
+    resolve(isa, band, (&lo, &hi), depth, face, bary, s);
 }
 
 /// Whether the resolve writes the background with streaming
@@ -654,10 +657,8 @@ fn isa_streams(isa: Isa) -> bool {
 }
 
 multiversion!(resolve => resolve_impl(
-    stream: bool,
     band: &DepthBand,
-    lo: &[i32; BAND],
-    hi: &[i32; BAND],
+    touched: (&[i32; BAND], &[i32; BAND]),
     depth: &mut [f32],
     face: &mut [u32],
     bary: Option<&mut [[f32; 2]]>,
@@ -666,21 +667,19 @@ multiversion!(resolve => resolve_impl(
 
 /// Depth, face id and barycentric map of the winners of a band, every
 /// output pixel written once (the background with streaming stores when
-/// `stream`: a view is mostly background, and those stores skip reading
-/// the lines they overwrite); the touched scratch is cleared.
-#[allow(clippy::too_many_arguments)]
+/// `band.stream`: a view is mostly background, and those stores skip
+/// reading the lines they overwrite); the touched scratch (columns
+/// `lo[r]..=hi[r]` of row `r` in `touched = (lo, hi)`) is cleared.
 #[inline(always)]
 fn resolve_impl(
-    stream: bool,
     band: &DepthBand,
-    lo: &[i32; BAND],
-    hi: &[i32; BAND],
+    (lo, hi): (&[i32; BAND], &[i32; BAND]),
     depth: &mut [f32],
     face: &mut [u32],
     mut bary: Option<&mut [[f32; 2]]>,
     s: &mut BandScratch,
 ) {
-    let (w, y0) = (band.w, band.y0);
+    let (w, y0, stream) = (band.w, band.y0, band.stream);
     let ws = w + LANES;
     let rows = depth.len() / w;
     for r in 0..rows {
@@ -1053,11 +1052,11 @@ impl Bins {
 
 /// The bands of `nb` that triangle `t` reaches (none when empty).
 #[inline]
-fn bands_of(t: &ScreenTri) -> std::ops::RangeInclusive<usize> {
+fn bands_of(t: &ScreenTri) -> std::ops::Range<usize> {
     if t.bb[0] > t.bb[1] {
-        1..=0
+        0..0
     } else {
-        t.bb[2] as usize / BAND..=t.bb[3] as usize / BAND
+        t.bb[2] as usize / BAND..t.bb[3] as usize / BAND + 1
     }
 }
 
@@ -1119,6 +1118,14 @@ struct Screen {
     planes: Vec<Planes>,
 }
 
+/// A projected vertex: pixel position, the same snapped ([`snap`]), `1/z`.
+#[derive(Clone, Copy)]
+struct Corner {
+    p: [f64; 2],
+    q: [i64; 2],
+    iz: f64,
+}
+
 /// Projects the mesh and sets up every triangle once (in parallel over the
 /// faces), with the barycentric planes when `with_planes`.
 fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
@@ -1139,13 +1146,17 @@ fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
     let (w, h) = (camera.width as f64, camera.height as f64);
     // Pixel and snapped subpixel position and 1/z of every vertex in front
     // of the near plane and within the guard band.
-    let pix: Vec<Option<([f64; 2], [i64; 2], f64)>> = cam
+    let pix: Vec<Option<Corner>> = cam
         .par_iter()
         .map(|c| {
             if c[2] > znear {
                 let p = camera.normalized_to_pixel([c[0] / c[2], c[1] / c[2]]);
                 let ok = p[0].abs() < GUARD && p[1].abs() < GUARD;
-                ok.then(|| (p, snap(p), 1.0 / c[2]))
+                ok.then(|| Corner {
+                    p,
+                    q: snap(p),
+                    iz: 1.0 / c[2],
+                })
             } else {
                 None
             }
@@ -1160,8 +1171,8 @@ fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
             return None;
         };
         // (1/z, β₁/z, β₂/z) at the corners.
-        let a = [[v0.2, 0.0, 0.0], [v1.2, v1.2, 0.0], [v2.2, 0.0, v2.2]];
-        Some(([v0.0, v1.0, v2.0], [v0.1, v1.1, v2.1], a, f as u32))
+        let a = [[v0.iz, 0.0, 0.0], [v1.iz, v1.iz, 0.0], [v2.iz, 0.0, v2.iz]];
+        Some(([v0.p, v1.p, v2.p], [v0.q, v1.q, v2.q], a, f as u32))
     };
     if with_planes {
         (out.tris, out.planes) = tris
