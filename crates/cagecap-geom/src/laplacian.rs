@@ -125,126 +125,216 @@ fn half_cotangents(p: [[f64; 3]; 3]) -> Option<[f64; 3]> {
 /// Obtuse triangles give negative weights (as they should); degenerate ones
 /// nothing (module docs).
 ///
-/// Built straight from the triangles, without a [`Topology`]: the 6 directed
-/// sides of every face are bucketed by column (a counting sort), each
-/// column's entries sorted by `(row, side)` so that equal rows are adjacent
-/// and in face order, and every stored entry is the sum of its sides'
-/// half-cotangents in face order. The half-cotangents and the columns (in
-/// fixed blocks of 1024) are computed in parallel (rayon); the result does
-/// not depend on the thread count. The matrix (pattern and every bit of every
-/// value) is the same as [`cotangent_laplacian_with`] on `Topology::new(mesh)`.
+/// Built straight from the triangles, without a [`Topology`], a hash map or
+/// a sort. The columns are cut into contiguous ranges, one per rayon thread;
+/// for its range, each task buckets the sides `{lo, hi}` (`lo < hi`) by
+/// column `hi`, rows `lo` kept ascending by insertion (a column holds a
+/// handful), repeats of a side adjacent and in face order. The
+/// half-cotangents of the faces are computed meanwhile. Then each task
+/// writes its columns: the entries above the diagonal from its own buckets,
+/// those below it by symmetry from the buckets of the columns to its right
+/// (visited in order, so rows come out ascending), and the diagonal. Every
+/// value is the sum of its sides' half-cotangents in face order and every
+/// diagonal the negated sum of its column in row order, whatever the ranges,
+/// so the matrix (pattern and every bit of every value) does not depend on
+/// the thread count and is the same as [`cotangent_laplacian_with`] on
+/// `Topology::new(mesh)`.
 pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
     let n = mesh.vertex_count();
     let triangles = mesh.triangles();
     let positions = mesh.positions();
+    if triangles.len() > (u32::MAX / 3) as usize {
+        // Side numbers would not fit the buckets' 32 bits.
+        return cotangent_from_parts(&Topology::new(mesh), positions);
+    }
+    let parts = rayon::current_num_threads().clamp(1, n / 1024 + 1);
+    let bounds: Vec<usize> = (0..=parts).map(|p| p * n / parts).collect();
     // ½ cot of each corner, i.e. of the side opposite it; 0 when degenerate.
-    let half_cot: Vec<[f64; 3]> = triangles
-        .par_iter()
-        .with_min_len(2048)
-        .map(|t| half_cotangents(t.map(|i| positions[i as usize])).unwrap_or([0.0; 3]))
-        .collect();
-    // Side s = 3f + i joins corners i+1 and i+2 of face f; it is stored at
-    // (row a, column b) and (row b, column a). Key: row << 32 | s.
-    let side = |t: &[u32; 3], i: usize| (t[(i + 1) % 3], t[(i + 2) % 3]);
-    let mut start = vec![0usize; n + 1];
-    for t in triangles {
-        for i in 0..3 {
-            let (a, b) = side(t, i);
-            if a != b {
-                start[a as usize + 1] += 1;
-                start[b as usize + 1] += 1;
-            }
+    let (half_cot, buckets) = rayon::join(
+        || {
+            triangles
+                .par_iter()
+                .with_min_len(2048)
+                .map(|t| half_cotangents(t.map(|i| positions[i as usize])).unwrap_or([0.0; 3]))
+                .collect::<Vec<[f64; 3]>>()
+        },
+        || {
+            (0..parts)
+                .into_par_iter()
+                .map(|p| ColumnSides::new(n, triangles, bounds[p], bounds[p + 1]))
+                .collect::<Vec<_>>()
+        },
+    );
+    let half_cot = half_cot.as_flattened();
+    // Distinct rows below the diagonal of each column, over all ranges.
+    let mut below = vec![0u32; n];
+    for b in &buckets {
+        for (c, &k) in below.iter_mut().zip(&b.below) {
+            *c += k;
         }
     }
-    for v in 0..n {
-        start[v + 1] += start[v];
-    }
-    let mut keys = vec![0u64; start[n]];
-    let mut fill = start.clone();
-    for (f, t) in triangles.iter().enumerate() {
-        for i in 0..3 {
-            let (a, b) = side(t, i);
-            if a != b {
-                let s = (3 * f + i) as u64;
-                keys[fill[b as usize]] = (a as u64) << 32 | s;
-                fill[b as usize] += 1;
-                keys[fill[a as usize]] = (b as u64) << 32 | s;
-                fill[a as usize] += 1;
-            }
-        }
-    }
-    drop(fill);
-    // Columns in fixed blocks (independent of the thread count), each block
-    // sorted and summed in parallel into its own buffers, then concatenated.
-    const BLOCK: usize = 1024;
-    let mut blocks: Vec<(usize, &mut [u64])> = Vec::with_capacity(n / BLOCK + 1);
-    let mut rest: &mut [u64] = &mut keys;
-    for j0 in (0..n).step_by(BLOCK) {
-        let j1 = (j0 + BLOCK).min(n);
-        let (head, tail) = rest.split_at_mut(start[j1] - start[j0]);
-        blocks.push((j0, head));
-        rest = tail;
-    }
-    let built: Vec<(Vec<usize>, Vec<usize>, Vec<f64>)> = blocks
-        .into_par_iter()
-        .map(|(j0, block_keys)| {
-            let j1 = (j0 + BLOCK).min(n);
-            let base = start[j0];
-            let mut counts = Vec::with_capacity(j1 - j0);
-            let mut rows = Vec::with_capacity(block_keys.len() / 2 + (j1 - j0));
-            let mut values = Vec::with_capacity(block_keys.len() / 2 + (j1 - j0));
-            for j in j0..j1 {
-                let column = &mut block_keys[start[j] - base..start[j + 1] - base];
-                column.sort_unstable();
-                let first = rows.len();
-                let mut diag_slot = None;
-                let mut sum = 0.0;
-                let mut k = 0;
-                while k < column.len() {
-                    let row = (column[k] >> 32) as usize;
-                    if diag_slot.is_none() && row > j {
-                        diag_slot = Some(values.len());
-                        rows.push(j);
-                        values.push(0.0);
-                    }
-                    let mut v = 0.0;
-                    while k < column.len() && (column[k] >> 32) as usize == row {
-                        let s = (column[k] & 0xffff_ffff) as usize;
-                        v += half_cot[s / 3][s % 3];
-                        k += 1;
-                    }
-                    sum += v;
-                    rows.push(row);
-                    values.push(v);
-                }
-                let slot = match diag_slot {
-                    Some(s) => s,
-                    None => {
-                        rows.push(j);
-                        values.push(0.0);
-                        values.len() - 1
-                    }
-                };
-                values[slot] = -sum;
-                counts.push(rows.len() - first);
-            }
-            (counts, rows, values)
-        })
-        .collect();
-    let nnz: usize = built.iter().map(|b| b.1.len()).sum();
     let mut col_ptr = Vec::with_capacity(n + 1);
-    let mut row_idx = Vec::with_capacity(nnz);
-    let mut values = Vec::with_capacity(nnz);
     col_ptr.push(0usize);
-    for (counts, rows, vals) in built {
-        for c in counts {
-            col_ptr.push(col_ptr.last().unwrap() + c);
+    for (b, part) in buckets.iter().enumerate() {
+        for (c, &above) in part.above.iter().enumerate() {
+            let j = bounds[b] + c;
+            col_ptr.push(col_ptr[j] + (above + 1 + below[j]) as usize);
         }
-        row_idx.extend_from_slice(&rows);
-        values.extend_from_slice(&vals);
     }
+    let nnz = col_ptr[n];
+    let mut row_idx = vec![0usize; nnz];
+    let mut values = vec![0.0f64; nnz];
+    // Each range's slice of the output.
+    let mut pieces = Vec::with_capacity(parts);
+    let (mut rows_rest, mut vals_rest) = (&mut row_idx[..], &mut values[..]);
+    for p in 0..parts {
+        let len = col_ptr[bounds[p + 1]] - col_ptr[bounds[p]];
+        let (r, rr) = rows_rest.split_at_mut(len);
+        let (v, vr) = vals_rest.split_at_mut(len);
+        pieces.push((p, r, v));
+        rows_rest = rr;
+        vals_rest = vr;
+    }
+    pieces.into_par_iter().for_each(|(p, rows, vals)| {
+        let (c0, c1) = (bounds[p], bounds[p + 1]);
+        let base = col_ptr[c0];
+        // Next free slot below the diagonal of each column of the range.
+        let mut below_fill = vec![0usize; c1 - c0];
+        for (q, part) in buckets.iter().enumerate().skip(p) {
+            for (c, column) in part.columns().enumerate() {
+                let j = bounds[q] + c;
+                let mut out = col_ptr[j].wrapping_sub(base);
+                for_each_row(column, half_cot, |lo, v| {
+                    if q == p {
+                        rows[out] = lo;
+                        vals[out] = v;
+                        out += 1;
+                    }
+                    // Entry (j, lo) below column lo's diagonal.
+                    if let Some(u) = below_fill.get_mut(lo.wrapping_sub(c0)) {
+                        rows[*u] = j;
+                        vals[*u] = v;
+                        *u += 1;
+                    }
+                });
+                if q == p {
+                    rows[out] = j;
+                    below_fill[c] = out + 1;
+                }
+            }
+        }
+        // Diagonals: the negated sum of each column in row order.
+        for (c, j) in (c0..c1).enumerate() {
+            let (lo, hi) = (col_ptr[j] - base, col_ptr[j + 1] - base);
+            let diag = lo + buckets[p].above[c] as usize;
+            let sum = vals[lo..diag]
+                .iter()
+                .chain(&vals[diag + 1..hi])
+                .fold(0.0, |s, &v| s + v);
+            vals[diag] = -sum;
+        }
+    });
     let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
     SparseColMat::new(symbolic, values)
+}
+
+/// Calls `f(lo, value)` for the distinct rows of a bucketed column (see
+/// [`ColumnSides`]) in ascending order, `value` the sum of the rows' sides'
+/// half-cotangents in face order.
+#[inline]
+fn for_each_row(column: &[u64], half_cot: &[f64], mut f: impl FnMut(usize, f64)) {
+    let mut k = 0;
+    while k < column.len() {
+        let lo = column[k] >> 32;
+        let mut v = 0.0;
+        while k < column.len() && column[k] >> 32 == lo {
+            v += half_cot[(column[k] & 0xffff_ffff) as usize];
+            k += 1;
+        }
+        f(lo as usize, v);
+    }
+}
+
+/// The sides of a mesh above the diagonal of the columns `c0..c1` of its
+/// cotangent Laplacian.
+struct ColumnSides {
+    /// Column `c0 + c`'s sides are `sides[start[c]..start[c + 1]]`.
+    start: Vec<u32>,
+    /// `lo << 32 | s` for side `s = 3f + i` (joining corners i+1 and i+2 of
+    /// face f) with corner indices `lo < hi`: ascending, i.e. by `lo` and
+    /// equal `lo` in face order.
+    sides: Vec<u64>,
+    /// Distinct rows `lo < hi` in each column `hi` of the range.
+    above: Vec<u32>,
+    /// For every vertex `lo` of the mesh, the distinct rows `hi > lo` of
+    /// column `lo` with `hi` in the range.
+    below: Vec<u32>,
+}
+
+impl ColumnSides {
+    /// Buckets the sides `{lo, hi}` of `triangles` with `c0 ≤ hi < c1`
+    /// (sides with equal ends skipped): a count, then an insertion into each
+    /// column's sorted list (keys grow with the face, so equal `lo` stay in
+    /// face order). Needs `3 · triangles.len() ≤ u32::MAX`.
+    fn new(n: usize, triangles: &[[u32; 3]], c0: usize, c1: usize) -> ColumnSides {
+        let width = c1 - c0;
+        // Column of the range (hi − c0) and lo of side i of t, when it
+        // belongs to the range.
+        let side = |t: &[u32; 3], i: usize| {
+            let (a, b) = (t[(i + 1) % 3], t[(i + 2) % 3]);
+            let (lo, hi) = (a.min(b), a.max(b) as usize);
+            let c = hi.wrapping_sub(c0);
+            (lo != hi as u32 && c < width).then_some((c, lo))
+        };
+        let mut start = vec![0u32; width + 1];
+        for t in triangles {
+            for i in 0..3 {
+                if let Some((c, _)) = side(t, i) {
+                    start[c + 1] += 1;
+                }
+            }
+        }
+        for c in 0..width {
+            start[c + 1] += start[c];
+        }
+        let mut sides = vec![0u64; start[width] as usize];
+        let mut len = vec![0u32; width];
+        let mut above = vec![0u32; width];
+        let mut below = vec![0u32; n];
+        for (f, t) in triangles.iter().enumerate() {
+            for i in 0..3 {
+                let Some((c, lo)) = side(t, i) else {
+                    continue;
+                };
+                let key = (lo as u64) << 32 | (3 * f + i) as u64;
+                let first = start[c] as usize;
+                let column = &mut sides[first..first + len[c] as usize + 1];
+                let mut p = column.len() - 1;
+                while p > 0 && column[p - 1] > key {
+                    column[p] = column[p - 1];
+                    p -= 1;
+                }
+                column[p] = key;
+                let new_row = p == 0 || column[p - 1] >> 32 != lo as u64;
+                len[c] += 1;
+                above[c] += new_row as u32;
+                below[lo as usize] += new_row as u32;
+            }
+        }
+        ColumnSides {
+            start,
+            sides,
+            above,
+            below,
+        }
+    }
+
+    /// The bucketed sides of each column of the range, in order.
+    fn columns(&self) -> impl Iterator<Item = &[u64]> {
+        self.start
+            .windows(2)
+            .map(|w| &self.sides[w[0] as usize..w[1] as usize])
+    }
 }
 
 /// [`cotangent_laplacian`] for another frame of an animation: the

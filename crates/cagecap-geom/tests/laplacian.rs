@@ -81,7 +81,31 @@ fn assert_matches(ours: &SparseMatrix, coo: &Value, what: &str) {
     eprintln!("{what}: worst relative difference {worst:.2e} (entries above 1e-6 × row max)");
 }
 
+/// Same pattern and the same bits in every value.
+fn assert_identical(a: &SparseMatrix, b: &SparseMatrix, what: &str) {
+    assert_eq!(a.nrows(), b.nrows(), "{what}: rows");
+    assert_eq!(a.col_ptr(), b.col_ptr(), "{what}: column pointers");
+    assert_eq!(a.row_idx(), b.row_idx(), "{what}: row indices");
+    let bits = |m: &SparseMatrix| m.val().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert!(bits(a) == bits(b), "{what}: values differ");
+}
+
+/// `cotangent_laplacian` gives, bit for bit, the matrix of the
+/// topology-based path, with 1, 2, 3 and 5 threads.
+fn assert_same_as_topology_path(mesh: &TriMesh, name: &str) {
+    let reference = cotangent_laplacian_with(&Topology::new(mesh), mesh.positions()).unwrap();
+    for threads in [1, 2, 3, 5] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let l = pool.install(|| cotangent_laplacian(mesh));
+        assert_identical(&l, &reference, &format!("{name}, {threads} threads"));
+    }
+}
+
 fn compare_with_libigl(mesh: &TriMesh, name: &str) {
+    assert_same_as_topology_path(mesh, name);
     let l = cotangent_laplacian(mesh);
     let mass = mass_matrix(mesh);
     assert!(max_relative_row_sum(&l) < 1e-12, "{name}: row sums");
@@ -146,6 +170,7 @@ fn degenerate_triangles_give_finite_matrices() {
         [0.0; 3],
     ];
     let m = TriMesh::new(p, vec![[0, 1, 2], [0, 0, 3], [0, 1, 3], [0, 4, 3]]).unwrap();
+    assert_same_as_topology_path(&m, "degenerate");
     let l = cotangent_laplacian(&m);
     let mass = mass_matrix(&m);
     assert!(l.val().iter().chain(&mass).all(|v| v.is_finite()));
@@ -155,6 +180,40 @@ fn degenerate_triangles_give_finite_matrices() {
     assert!((e[&(0, 1)] - 0.5).abs() < 1e-15 && (e[&(0, 3)] - 0.5).abs() < 1e-15);
     assert_eq!(e[&(1, 2)], 0.0);
     assert!((mass.iter().sum::<f64>() - 0.5).abs() < 1e-15);
+}
+
+#[test]
+fn large_non_manifold_mesh_any_thread_count() {
+    // 3 000 vertices (three column ranges from 3 threads on), 9 000 random
+    // faces: sides in up to many faces, repeated and degenerate faces.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        state >> 33
+    };
+    let n = 3000u64;
+    let positions: Vec<[f64; 3]> = (0..n)
+        .map(|_| [0, 1, 2].map(|_| (next() % 1000) as f64 / 997.0))
+        .collect();
+    let mut triangles = Vec::new();
+    for f in 0..9000u64 {
+        let a = next() % n;
+        // Mostly local faces, so that sides repeat.
+        let b = (a + 1 + next() % 7) % n;
+        let c = if f % 97 == 0 {
+            a
+        } else {
+            (a + 1 + next() % 9) % n
+        };
+        triangles.push([a, b, c].map(|i| i as u32));
+        if f % 13 == 0 {
+            triangles.push([b, c, a].map(|i| i as u32));
+        }
+    }
+    let mesh = TriMesh::new(positions, triangles).unwrap();
+    assert_same_as_topology_path(&mesh, "random 3000");
 }
 
 #[test]
@@ -209,6 +268,10 @@ proptest! {
     fn laplacian_rows_sum_to_zero(mesh in random_mesh()) {
         let t = Topology::new(&mesh);
         let cot = cotangent_laplacian(&mesh);
+        let reference = cotangent_laplacian_with(&t, mesh.positions()).unwrap();
+        prop_assert_eq!(cot.col_ptr(), reference.col_ptr());
+        prop_assert_eq!(cot.row_idx(), reference.row_idx());
+        prop_assert!(cot.val().iter().zip(reference.val()).all(|(a, b)| a.to_bits() == b.to_bits()));
         let uni = uniform_laplacian(&t);
         let nrm = normalized_uniform_laplacian(&t);
         prop_assert!(cot.val().iter().all(|v| v.is_finite()));
