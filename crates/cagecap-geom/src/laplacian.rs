@@ -200,27 +200,37 @@ pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
         let base = col_ptr[c0];
         // Next free slot below the diagonal of each column of the range.
         let mut below_fill = vec![0usize; c1 - c0];
-        for (q, part) in buckets.iter().enumerate().skip(p) {
+        // Own columns: entries above the diagonal, the diagonal's slot, and
+        // the entries below the diagonals of own columns to their left.
+        for (c, column) in buckets[p].columns().enumerate() {
+            let j = c0 + c;
+            let mut out = col_ptr[j] - base;
+            for_each_row(column, half_cot, |lo, v| {
+                rows[out] = lo;
+                vals[out] = v;
+                out += 1;
+                if let Some(u) = below_fill.get_mut(lo.wrapping_sub(c0)) {
+                    rows[*u] = j;
+                    vals[*u] = v;
+                    *u += 1;
+                }
+            });
+            rows[out] = j;
+            below_fill[c] = out + 1;
+        }
+        // Entries below the diagonals of own columns from the columns to the
+        // right of the range: their rows lo in c0..c1, ascending, come first.
+        for (q, part) in buckets.iter().enumerate().skip(p + 1) {
             for (c, column) in part.columns().enumerate() {
                 let j = bounds[q] + c;
-                let mut out = col_ptr[j].wrapping_sub(base);
-                for_each_row(column, half_cot, |lo, v| {
-                    if q == p {
-                        rows[out] = lo;
-                        vals[out] = v;
-                        out += 1;
-                    }
-                    // Entry (j, lo) below column lo's diagonal.
-                    if let Some(u) = below_fill.get_mut(lo.wrapping_sub(c0)) {
-                        rows[*u] = j;
-                        vals[*u] = v;
-                        *u += 1;
-                    }
+                let end = column.partition_point(|&e| ((e >> 32) as usize) < c1);
+                let begin = column[..end].partition_point(|&e| ((e >> 32) as usize) < c0);
+                for_each_row(&column[begin..end], half_cot, |lo, v| {
+                    let u = &mut below_fill[lo - c0];
+                    rows[*u] = j;
+                    vals[*u] = v;
+                    *u += 1;
                 });
-                if q == p {
-                    rows[out] = j;
-                    below_fill[c] = out + 1;
-                }
             }
         }
         // Diagonals: the negated sum of each column in row order.
