@@ -213,7 +213,7 @@ impl KdTree {
             return Vec::new();
         }
         let k = k.min(self.len());
-        let mut best = vec![(0.0, 0); k];
+        let mut best = vec![EMPTY; k];
         self.search_knn(q, &mut best, &mut Vec::new());
         best.into_iter().map(|(d2, i)| (i, d2.sqrt())).collect()
     }
@@ -248,8 +248,9 @@ impl KdTree {
             .zip(distances.par_chunks_mut(k))
             .zip(queries.par_iter())
             .for_each_init(
-                || (vec![(0.0, 0); k], Vec::new()),
+                || (vec![EMPTY; k], Vec::new()),
                 |(best, stack), ((idx, dist), &q)| {
+                    best.fill(EMPTY);
                     self.search_knn(q, best, stack);
                     for (j, &(d2, i)) in best.iter().enumerate() {
                         idx[j] = i;
@@ -305,9 +306,10 @@ impl KdTree {
         dist2([x[j], y[j], z[j]], q)
     }
 
-    /// k-nearest search from the root (k = `best.len()` ≤ number of points),
-    /// leaving in `best` the k smallest `(d², index)` pairs in ascending
-    /// order.
+    /// k-nearest search from the root into `best` (k = `best.len()` ≤ number
+    /// of points, every slot [`EMPTY`]), leaving there the k smallest
+    /// `(d², index)` pairs in ascending order. `best[k − 1].0` is the
+    /// pruning radius² throughout: ∞ until k points have been met.
     ///
     /// Depth-first, near child first, with an explicit stack of deferred far
     /// children. Each deferred child carries the squared distance from `q`
@@ -320,7 +322,6 @@ impl KdTree {
     /// the result is the unique k smallest `(d², index)` pairs.
     fn search_knn(&self, q: [f64; 3], best: &mut [(f64, u32)], stack: &mut Vec<Deferred>) {
         let k = best.len();
-        let mut len = 0usize;
         stack.clear();
         let mut cur = 0u32;
         let mut off = [0.0f64; 3];
@@ -335,22 +336,20 @@ impl KdTree {
                     bd[a] = (lo[a] - q[a]).max(q[a] - hi[a]).max(0.0);
                 }
                 let bound = bd[0] * bd[0] + bd[1] * bd[1] + bd[2] * bd[2];
-                if len < k || bound <= best[k - 1].0 {
-                    len = self.scan_leaf(node.lo as usize, node.hi as usize, q, best, len);
+                if bound <= best[k - 1].0 {
+                    self.scan_leaf(node.lo as usize, node.hi as usize, q, best);
                 }
             } else {
                 let axis = node.axis as usize;
                 let diff = q[axis] - node.split;
-                let (near, far) = if diff < 0.0 {
-                    (node.left, node.left + 1)
-                } else {
-                    (node.left + 1, node.left)
-                };
+                // Near child: left (0) when q is below the plane, else right.
+                let right = (diff >= 0.0) as u32;
+                let (near, far) = (node.left + right, node.left + 1 - right);
                 let mut far_off = off;
                 far_off[axis] = diff;
                 let bound =
                     far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
-                if len < k || bound <= best[k - 1].0 {
+                if bound <= best[k - 1].0 {
                     stack.push(Deferred {
                         node: far,
                         off: far_off,
@@ -363,10 +362,9 @@ impl KdTree {
             // Next deferred child still within reach.
             loop {
                 let Some(next) = stack.pop() else {
-                    debug_assert_eq!(len, k);
                     return;
                 };
-                if len < k || next.bound <= best[k - 1].0 {
+                if next.bound <= best[k - 1].0 {
                     cur = next.node;
                     off = next.off;
                     break;
@@ -375,18 +373,9 @@ impl KdTree {
         }
     }
 
-    /// Offers the points `lo..hi` (tree order) of a leaf to the sorted list
-    /// `best[..len]` of capacity `best.len()`; returns its new length.
+    /// Offers the points `lo..hi` (tree order) of a leaf to `best`.
     #[inline]
-    fn scan_leaf(
-        &self,
-        lo: usize,
-        hi: usize,
-        q: [f64; 3],
-        best: &mut [(f64, u32)],
-        mut len: usize,
-    ) -> usize {
-        let k = best.len();
+    fn scan_leaf(&self, lo: usize, hi: usize, q: [f64; 3], best: &mut [(f64, u32)]) {
         let [xs, ys, zs] = &self.coords;
         let (xs, ys, zs) = (&xs[lo..hi], &ys[lo..hi], &zs[lo..hi]);
         let n = hi - lo;
@@ -394,9 +383,9 @@ impl KdTree {
             // Leaves of coincident points may exceed LEAF_SIZE.
             for j in 0..n {
                 let p = [xs[j], ys[j], zs[j]];
-                len = offer(best, len, dist2(p, q), self.index[lo + j]);
+                offer(best, dist2(p, q), self.index[lo + j]);
             }
-            return len;
+            return;
         }
         // Lanes: the same expression as `dist2`, for every point at once,
         // then only the points no farther than the current k-th are offered.
@@ -407,11 +396,7 @@ impl KdTree {
         }
         // Candidates against the k-th distance on entry (it only shrinks:
         // `offer` checks each against the current one).
-        let worst = if len == k {
-            best[k - 1].0
-        } else {
-            f64::INFINITY
-        };
+        let worst = best[best.len() - 1].0;
         let mut mask = 0u32;
         for (l, &d) in d2.iter().enumerate() {
             mask |= ((d <= worst) as u32) << l;
@@ -420,26 +405,26 @@ impl KdTree {
         while mask != 0 {
             let j = mask.trailing_zeros() as usize;
             mask &= mask - 1;
-            len = offer(best, len, d2[j], self.index[lo + j]);
+            offer(best, d2[j], self.index[lo + j]);
         }
-        len
     }
 }
 
-/// Inserts `(d2, i)` into the sorted list `best[..len]` (capacity
-/// `best.len()`) when it is among the smallest; returns the new length.
+/// An empty slot of a k-best list: after every real pair.
+const EMPTY: (f64, u32) = (f64::INFINITY, u32::MAX);
+
+/// Inserts `(d2, i)` into the sorted k-best list `best` (empty slots
+/// [`EMPTY`] at its end) when it comes before the last pair, dropping that
+/// one. Insertion from the back: the list is short (k). A branch-free
+/// insertion (count the pairs before, shift every lane) and a
+/// `copy_within` shift were both measured slower for k = 10.
 #[inline]
-fn offer(best: &mut [(f64, u32)], mut len: usize, d2: f64, i: u32) -> usize {
-    let k = best.len();
-    if len == k {
-        let last = best[k - 1];
-        if !(d2 < last.0 || (d2 == last.0 && i < last.1)) {
-            return len;
-        }
-        len -= 1;
+fn offer(best: &mut [(f64, u32)], d2: f64, i: u32) {
+    let mut pos = best.len() - 1;
+    let last = best[pos];
+    if !(d2 < last.0 || (d2 == last.0 && i < last.1)) {
+        return;
     }
-    // Insertion from the back: the list is short (k).
-    let mut pos = len;
     while pos > 0 {
         let e = best[pos - 1];
         if e.0 < d2 || (e.0 == d2 && e.1 < i) {
@@ -449,7 +434,6 @@ fn offer(best: &mut [(f64, u32)], mut len: usize, d2: f64, i: u32) -> usize {
         pos -= 1;
     }
     best[pos] = (d2, i);
-    len + 1
 }
 
 /// A far child left for later by [`KdTree::search_knn`].
