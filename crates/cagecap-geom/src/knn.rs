@@ -417,7 +417,8 @@ const EMPTY: (f64, u32) = (f64::INFINITY, u32::MAX);
 /// [`EMPTY`] at its end) when it comes before the last pair, dropping that
 /// one. Insertion from the back: the list is short (k). A branch-free
 /// insertion (count the pairs before, shift every lane) and a
-/// `copy_within` shift were both measured slower for k = 10.
+/// `copy_within` shift were both measured slower for k = 10, and so were
+/// leaf blocks padded to a fixed 16 lanes.
 #[inline]
 fn offer(best: &mut [(f64, u32)], d2: f64, i: u32) {
     let mut pos = best.len() - 1;
@@ -425,12 +426,14 @@ fn offer(best: &mut [(f64, u32)], d2: f64, i: u32) {
     if !(d2 < last.0 || (d2 == last.0 && i < last.1)) {
         return;
     }
-    while pos > 0 {
-        let e = best[pos - 1];
-        if e.0 < d2 || (e.0 == d2 && e.1 < i) {
-            break;
-        }
-        best[pos] = e;
+    // Farther pairs first (one comparison each), then the rare equally far
+    // ones with a larger index.
+    while pos > 0 && best[pos - 1].0 > d2 {
+        best[pos] = best[pos - 1];
+        pos -= 1;
+    }
+    while pos > 0 && best[pos - 1].0 == d2 && best[pos - 1].1 > i {
+        best[pos] = best[pos - 1];
         pos -= 1;
     }
     best[pos] = (d2, i);
