@@ -328,15 +328,7 @@ impl KdTree {
         loop {
             let node = &self.nodes[cur as usize];
             if node.axis == LEAF {
-                // The leaf's tight box bounds its points' distances from
-                // below, rounded as `dist2` (monotone), so ties survive.
-                let [lo, hi] = &self.leaf_boxes[cur as usize];
-                let mut bd = [0.0f64; 3];
-                for a in 0..3 {
-                    bd[a] = (lo[a] - q[a]).max(q[a] - hi[a]).max(0.0);
-                }
-                let bound = bd[0] * bd[0] + bd[1] * bd[1] + bd[2] * bd[2];
-                if bound <= best[k - 1].0 {
+                if self.leaf_bound(cur as usize, q) <= best[k - 1].0 {
                     self.scan_leaf(node.lo as usize, node.hi as usize, q, best);
                 }
             } else {
@@ -347,8 +339,12 @@ impl KdTree {
                 let (near, far) = (node.left + right, node.left + 1 - right);
                 let mut far_off = off;
                 far_off[axis] = diff;
-                let bound =
+                let mut bound =
                     far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
+                if bound <= best[k - 1].0 && self.nodes[far as usize].axis == LEAF {
+                    // A far leaf is judged by its tight box straight away.
+                    bound = self.leaf_bound(far as usize, q);
+                }
                 if bound <= best[k - 1].0 {
                     stack.push(Deferred {
                         node: far,
@@ -371,6 +367,19 @@ impl KdTree {
                 }
             }
         }
+    }
+
+    /// Squared distance from `q` to the tight box of leaf `node`: a lower
+    /// bound of its points' distances, rounded as [`dist2`] (monotone), so
+    /// ties survive.
+    #[inline]
+    fn leaf_bound(&self, node: usize, q: [f64; 3]) -> f64 {
+        let [lo, hi] = &self.leaf_boxes[node];
+        let mut bd = [0.0f64; 3];
+        for a in 0..3 {
+            bd[a] = (lo[a] - q[a]).max(q[a] - hi[a]).max(0.0);
+        }
+        bd[0] * bd[0] + bd[1] * bd[1] + bd[2] * bd[2]
     }
 
     /// Offers the points `lo..hi` (tree order) of a leaf to `best`.
