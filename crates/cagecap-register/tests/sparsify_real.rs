@@ -1,0 +1,95 @@
+//! What sparsification costs in fidelity on a real animation (issue 4:
+//! "Sparsification cost measured with MVC on horse-gallop: top-16 +2 %
+//! E_RMS, top-8 +15 %, top-4 +72 %; keep the re-fit at least that good").
+//!
+//! Horse-gallop (48 frames) in its 141-vertex automatic cage, MVC weights,
+//! every vertex constrained: E_RMS of the dense weights against the top-k
+//! weights re-fitted by `sparsify` (linear precision kept). The 5 %
+//! density is printed for the log. α = 1e-6 keeps cage vertices that lose
+//! every weight at k = 4 or 8 determined (as `convert` does).
+
+use cagecap_cage::{
+    AutocageOptions, Weights, automatic_cage, deform, mean_value_coordinates, sparsify,
+};
+use cagecap_geom::TriMesh;
+use cagecap_geom::io::MeshSequence;
+use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
+use cagecap_register::metrics::FidelityAccumulator;
+use cagecap_register::selection::{Selection, select_constraints};
+
+fn e_rms(
+    w: &Weights,
+    cage: &TriMesh,
+    template: &TriMesh,
+    frames: &[Vec<[f64; 3]>],
+    fraction: f64,
+    alpha: f64,
+) -> f64 {
+    let constraints =
+        select_constraints(template.positions(), fraction, Selection::Farthest, 1, None).unwrap();
+    let options = FitOptions {
+        alpha,
+        laplacian: CageLaplacian::Uniform,
+    };
+    let fit = CageFit::for_vertices(w, &constraints, cage, options).unwrap();
+    let cages = convert_frames(&fit, &constraints, frames).unwrap();
+    let mut acc = FidelityAccumulator::new(template).unwrap();
+    let mut out = vec![[0.0; 3]; template.vertex_count()];
+    for (c, f) in cages.iter().zip(frames) {
+        deform(w, c, &mut out).unwrap();
+        acc.add_frame(f, &out).unwrap();
+    }
+    acc.finish().e_rms
+}
+
+#[test]
+fn horse_gallop_sparsification_cost() {
+    let Some(dir) = cagecap_testkit::dataset("horse-gallop") else {
+        return;
+    };
+    let seq = MeshSequence::open(&dir).unwrap();
+    let template = seq.template().clone();
+    let (cage, _) = automatic_cage(&template, &AutocageOptions::new(141)).unwrap();
+    let dense = mean_value_coordinates(&cage, template.positions());
+    let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
+    // The issue's reference increase per k at 100 % constraints.
+    let reference = [(16, 0.02), (8, 0.15), (4, 0.72)];
+    for (fraction, alpha) in [(1.0, 1e-6), (0.05, 0.01)] {
+        let base = e_rms(
+            &Weights::Dense(dense.clone()),
+            cage.mesh(),
+            &template,
+            &frames,
+            fraction,
+            alpha,
+        );
+        for (k, allowed) in reference {
+            let (s, rep) = sparsify(&dense, cage.positions(), k).unwrap();
+            let e = e_rms(
+                &Weights::Sparse(s),
+                cage.mesh(),
+                &template,
+                &frames,
+                fraction,
+                alpha,
+            );
+            let change = e / base - 1.0;
+            eprintln!(
+                "horse-gallop 141, {}% constraints: dense E_RMS {base:.3}, top-{k} {e:.3} ({:+.1} %; \
+                 reference +{:.0} % at 100 %), precision loss max {:.1e}·diag",
+                100.0 * fraction,
+                100.0 * change,
+                100.0 * allowed,
+                rep.max_precision_loss
+            );
+            if fraction == 1.0 {
+                assert!(
+                    change <= allowed,
+                    "top-{k} raises E_RMS by {:.1} % (reference {:.0} %)",
+                    100.0 * change,
+                    100.0 * allowed
+                );
+            }
+        }
+    }
+}
