@@ -152,7 +152,12 @@ impl Oracle {
 def out(v):\n    sys.stdout.write('\\n' + json.dumps(v, default=lambda o: o.tolist() if hasattr(o, 'tolist') else float(o)) + '\\n')\n";
         let dir = std::env::temp_dir().join(format!("cagecap-oracle-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join(format!("{:x}.py", hash(script)));
+        // One file per call: tests of one process run in parallel threads,
+        // and two of them running the same script must not rewrite the
+        // file the other's interpreter is reading.
+        static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = dir.join(format!("{:x}-{call}.py", hash(script)));
         std::fs::write(&path, format!("{prelude}{script}\n")).unwrap();
         let mut child = Command::new(&self.python)
             .arg(&path)
@@ -166,6 +171,7 @@ def out(v):\n    sys.stdout.write('\\n' + json.dumps(v, default=lambda o: o.toli
         let writer = std::thread::spawn(move || stdin.write_all(&body));
         let output = child.wait_with_output().unwrap();
         writer.join().unwrap().unwrap();
+        let _ = std::fs::remove_file(&path);
         assert!(
             output.status.success(),
             "oracle script failed:\n{}",
