@@ -266,6 +266,36 @@ fn pack8(px: [u8; 8]) -> u64 {
     x.wrapping_mul(0x0102_0408_1020_4080) >> 56
 }
 
+/// The high bits of 64 mask bytes as one word (byte `i` → bit `i`): four
+/// SSE2 byte-sign masks (`pmovmskb`, sixteen bytes each, part of every
+/// x86-64 CPU), or eight [`pack8`] products elsewhere.
+#[inline]
+fn pack64(px: &[u8; 64]) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m128i, _mm_loadu_si128, _mm_movemask_epi8};
+        let mut word = 0u64;
+        for q in 0..4 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, and the load
+            // reads bytes 16q..16q + 16 of the 64-byte array (unaligned
+            // loads allowed).
+            let bits = unsafe {
+                _mm_movemask_epi8(_mm_loadu_si128(px.as_ptr().add(16 * q) as *const __m128i))
+            };
+            word |= (bits as u32 as u64 & 0xFFFF) << (16 * q);
+        }
+        word
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut word = 0u64;
+        for (i, e) in px.chunks_exact(8).enumerate() {
+            word |= pack8(e.try_into().expect("8 bytes")) << (8 * i);
+        }
+        word
+    }
+}
+
 impl BitMask {
     pub(crate) fn new(mask: &Mask) -> BitMask {
         let (w, h) = (mask.width as usize, mask.height as usize);
@@ -277,6 +307,10 @@ impl BitMask {
                 .zip(mask.data.par_chunks(w))
                 .for_each(|(out, row)| {
                     for (o, px) in out.iter_mut().zip(row.chunks(64)) {
+                        if let Ok(px) = <&[u8; 64]>::try_from(px) {
+                            *o = pack64(px);
+                            continue;
+                        }
                         let mut eights = px.chunks_exact(8);
                         let mut word = 0u64;
                         for (i, e) in eights.by_ref().enumerate() {
@@ -301,10 +335,11 @@ impl BitMask {
     /// Whether pixel `(x, y)` is foreground; `false` outside the image.
     #[inline]
     pub(crate) fn get(&self, x: i64, y: i64) -> bool {
-        if x < 0 || y < 0 || x >= self.width as i64 || y >= self.height as i64 {
+        // Negative coordinates wrap to huge unsigned ones: one compare each.
+        let (x, y) = (x as u64 as usize, y as u64 as usize);
+        if x >= self.width || y >= self.height {
             return false;
         }
-        let (x, y) = (x as usize, y as usize);
         self.words[y * self.per_row + x / 64] >> (x % 64) & 1 == 1
     }
 }

@@ -365,8 +365,15 @@ pub fn fill_holes(mask: &mut Mask) {
 /// target has no SSE4.1 rounding instruction); `0` for NaN, like `as`.
 #[inline]
 pub(crate) fn floor_i64(x: f64) -> i64 {
-    let t = x as i64;
-    t.saturating_sub(((t as f64) > x) as i64)
+    if x.abs() < 4_503_599_627_370_496.0 {
+        // SAFETY: |x| < 2^52, so x is finite and its truncation fits an
+        // i64 (one cvttsd2si, without the saturation checks of `as`).
+        let t = unsafe { x.to_int_unchecked::<i64>() };
+        t - ((t as f64) > x) as i64
+    } else {
+        let t = x as i64;
+        t.saturating_sub(((t as f64) > x) as i64)
+    }
 }
 
 /// The pixel whose centre (integer coordinates, [`crate::camera`]) is
@@ -379,6 +386,39 @@ pub(crate) fn pixel_of(c: f64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_i64_is_the_saturating_floor() {
+        let mut s = 5u64;
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1e-300,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            -4_503_599_627_370_497.0,
+            1e19,
+            -1e19,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for _ in 0..20_000 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let m = (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+            xs.push(m * 10f64.powi((s % 40) as i32 - 10));
+        }
+        for x in xs {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
+        assert_eq!(floor_i64(f64::NAN), 0);
+    }
 
     #[test]
     fn chroma_key_recovers_a_disc_with_a_hole_and_specks() {

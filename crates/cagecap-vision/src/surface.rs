@@ -123,79 +123,79 @@ impl TileDistance {
     fn new(table: &MaskTable) -> TileDistance {
         let [w, h] = table.size();
         let [tw, th] = table.tiles();
-        let class: Vec<u8> = (0..tw * th)
-            .map(|i| {
-                let (tx, ty) = (i % tw, i / tw);
-                let partial = (tx + 1) * TILE as usize > w || (ty + 1) * TILE as usize > h;
-                match table.flags[i] {
-                    0 => EMPTY,
-                    3 if !partial => FULL,
-                    _ => MIXED,
-                }
-            })
-            .collect();
-        // Classes with a border of empty tiles, so every tile has eight
-        // neighbours to compare with.
+        // Classes with a border of empty tiles (outside the image), so
+        // every tile has eight neighbours to compare with.
         let pw = tw + 2;
-        let mut padded = vec![EMPTY; pw * (th + 2)];
-        for y in 0..th {
-            padded[(y + 1) * pw + 1..(y + 1) * pw + 1 + tw]
-                .copy_from_slice(&class[y * tw..(y + 1) * tw]);
-        }
-        let mut d = vec![63u8; tw * th];
-        for y in 0..th {
-            let rows = [y * pw, (y + 1) * pw, (y + 2) * pw].map(|r| &padded[r..r + pw]);
-            for (x, dv) in d[y * tw..(y + 1) * tw].iter_mut().enumerate() {
-                let c = rows[1][x + 1];
-                let differs = rows
-                    .iter()
-                    .any(|r| r[x] != c || r[x + 1] != c || r[x + 2] != c);
-                if c == MIXED || differs {
-                    *dv = 0;
-                }
+        let mut class = vec![EMPTY; pw * (th + 2)];
+        let partial_col = w % TILE as usize != 0;
+        for ty in 0..th {
+            let partial_row = (ty + 1) * TILE as usize > h;
+            let row = &mut class[(ty + 1) * pw + 1..(ty + 1) * pw + 1 + tw];
+            for (c, &f) in row.iter_mut().zip(&table.flags[ty * tw..(ty + 1) * tw]) {
+                *c = match f {
+                    0 => EMPTY,
+                    3 if !partial_row => FULL,
+                    _ => MIXED,
+                };
+            }
+            if partial_col && tw > 0 && row[tw - 1] == FULL {
+                row[tw - 1] = MIXED;
             }
         }
+        // Distances with a border of 63 (never lowers a neighbour, as if
+        // nothing propagated through the outside). Seeds (0): mixed tiles
+        // and tiles with a neighbour of another class.
+        let mut d = vec![63u8; pw * (th + 2)];
         for y in 0..th {
-            for x in 0..tw {
-                let mut v = d[y * tw + x];
-                if x > 0 {
-                    v = v.min(d[y * tw + x - 1] + 1);
-                }
-                if y > 0 {
-                    let r = (y - 1) * tw;
-                    v = v.min(d[r + x] + 1);
-                    if x > 0 {
-                        v = v.min(d[r + x - 1] + 1);
-                    }
-                    if x + 1 < tw {
-                        v = v.min(d[r + x + 1] + 1);
-                    }
-                }
-                d[y * tw + x] = v.min(63);
+            let (up, mid, down) = (
+                &class[y * pw..(y + 1) * pw],
+                &class[(y + 1) * pw..(y + 2) * pw],
+                &class[(y + 2) * pw..(y + 3) * pw],
+            );
+            let out = &mut d[(y + 1) * pw + 1..(y + 1) * pw + 1 + tw];
+            for (x, o) in out.iter_mut().enumerate() {
+                let c = mid[x + 1];
+                let differs = (c == MIXED)
+                    | (up[x] != c)
+                    | (up[x + 1] != c)
+                    | (up[x + 2] != c)
+                    | (mid[x] != c)
+                    | (mid[x + 2] != c)
+                    | (down[x] != c)
+                    | (down[x + 1] != c)
+                    | (down[x + 2] != c);
+                *o = if differs { 0 } else { 63 };
             }
         }
-        for y in (0..th).rev() {
-            for x in (0..tw).rev() {
-                let mut v = d[y * tw + x];
-                if x + 1 < tw {
-                    v = v.min(d[y * tw + x + 1] + 1);
-                }
-                if y + 1 < th {
-                    let r = (y + 1) * tw;
-                    v = v.min(d[r + x] + 1);
-                    if x > 0 {
-                        v = v.min(d[r + x - 1] + 1);
-                    }
-                    if x + 1 < tw {
-                        v = v.min(d[r + x + 1] + 1);
-                    }
-                }
-                d[y * tw + x] = v.min(63);
+        // The two chamfer passes of unit weights: from the row above
+        // (below) first, then the running scan along the row.
+        for y in 1..=th {
+            let (prev, cur) = d.split_at_mut(y * pw);
+            chamfer_from_row(&prev[(y - 1) * pw..], &mut cur[..pw]);
+            let row = &mut cur[1..=tw];
+            for x in 1..tw {
+                row[x] = row[x].min(row[x - 1] + 1);
             }
+        }
+        for y in (1..=th).rev() {
+            let (cur, next) = d.split_at_mut((y + 1) * pw);
+            chamfer_from_row(&next[..pw], &mut cur[y * pw..]);
+            let row = &mut cur[y * pw + 1..=y * pw + tw];
+            for x in (0..tw.saturating_sub(1)).rev() {
+                row[x] = row[x].min(row[x + 1] + 1);
+            }
+        }
+        let mut code = Vec::with_capacity(tw * th);
+        for y in 1..=th {
+            let (c, dd) = (
+                &class[y * pw + 1..=y * pw + tw],
+                &d[y * pw + 1..=y * pw + tw],
+            );
+            code.extend(c.iter().zip(dd).map(|(&c, &d)| c << 6 | d));
         }
         TileDistance {
             tiles: [tw, th],
-            code: class.iter().zip(&d).map(|(&c, &d)| c << 6 | d).collect(),
+            code,
         }
     }
 
@@ -230,6 +230,18 @@ impl TileDistance {
         } else {
             Coverage::Empty
         })
+    }
+}
+
+/// `cur[x] = min(cur[x], min(prev[x − 1], prev[x], prev[x + 1]) + 1)` for
+/// the inner entries of two padded rows of distances (≤ 63, so `+ 1` never
+/// overflows), the chamfer step from a neighbouring row.
+fn chamfer_from_row(prev: &[u8], cur: &mut [u8]) {
+    let n = cur.len().min(prev.len());
+    let (prev, cur) = (&prev[..n], &mut cur[..n]);
+    for x in 1..n - 1 {
+        let m = prev[x - 1].min(prev[x]).min(prev[x + 1]);
+        cur[x] = cur[x].min(m + 1);
     }
 }
 
@@ -318,15 +330,15 @@ const BRACKETS: [f64; 7] = [0.0625, 0.125, 0.25, 0.5, 1.0, 1.5, 2.0];
 /// every silhouette of `lines`' views) changes, within `±2·step`: the
 /// nearest of the [`BRACKETS`] offsets (in the direction that leaves the
 /// state of `p`) where the predicate differs brackets the change with the
-/// previous one, and bisection narrows the bracket to
-/// `step / 2^bisections`; the result is its midpoint. Returns `p` when no
+/// previous one, and bisection narrows the bracket to `tol`
+/// (`step / 2^bisection_steps`); the result is its midpoint. Returns `p` when no
 /// change lies in that range.
 fn project_to_cones(
     views: &Views,
     p: [f64; 3],
     n: [f64; 3],
     step: f64,
-    bisections: usize,
+    tol: f64,
     lines: &[LineView],
 ) -> [f64; 3] {
     let at = |s: f64| [p[0] + s * n[0], p[1] + s * n[1], p[2] + s * n[2]];
@@ -361,7 +373,6 @@ fn project_to_cones(
         return p;
     }
     // a keeps inside0's state, b the other one.
-    let tol = step * 0.5f64.powi(bisections.min(60) as i32);
     while (b - a).abs() > tol {
         let m = 0.5 * (a + b);
         if inside(m) == inside0 {
@@ -374,59 +385,65 @@ fn project_to_cones(
 }
 
 /// One umbrella step `out = p + λ·(mean of the one-ring − p)`, the mean
-/// gathered over the faces around each vertex (each neighbour counts once
-/// per face it shares with the vertex, twice on a closed 2-manifold).
-fn umbrella(
-    pos: &[[f64; 3]],
-    out: &mut [[f64; 3]],
-    tris: &[[u32; 3]],
-    off: &[u32],
-    faces: &[u32],
-    lambda: f64,
-) {
+/// over the two other corners of every face around the vertex (each
+/// neighbour counts once per face it shares with the vertex, twice on a
+/// closed 2-manifold: the plain mean).
+fn umbrella(pos: &[[f64; 3]], out: &mut [[f64; 3]], ring: &FaceRing, lambda: f64) {
     out.par_iter_mut().enumerate().for_each(|(v, out)| {
-        let around = &faces[off[v] as usize..off[v + 1] as usize];
+        let around = ring.around(v);
+        let p = pos[v];
         if around.is_empty() {
-            *out = pos[v];
+            *out = p;
             return;
         }
         let mut m = [0.0; 3];
-        for &f in around {
-            for &u in &tris[f as usize] {
-                for a in 0..3 {
-                    m[a] += pos[u as usize][a];
-                }
-            }
+        for &[a, b] in around {
+            let (qa, qb) = (pos[a as usize], pos[b as usize]);
+            m[0] += qa[0] + qb[0];
+            m[1] += qa[1] + qb[1];
+            m[2] += qa[2] + qb[2];
         }
-        // Each face adds v itself once besides its two neighbours.
         let k = 1.0 / (2 * around.len()) as f64;
-        *out = [0, 1, 2].map(|a| {
-            let mean = (m[a] - around.len() as f64 * pos[v][a]) * k;
-            pos[v][a] + lambda * (mean - pos[v][a])
-        });
+        *out = [0, 1, 2].map(|a| p[a] + lambda * (m[a] * k - p[a]));
     });
 }
 
-/// Per vertex, the faces around it (CSR: `faces[offsets[v]..offsets[v + 1]]`).
-fn vertex_faces(vertices: usize, triangles: &[[u32; 3]]) -> (Vec<u32>, Vec<u32>) {
-    let mut offsets = vec![0u32; vertices + 1];
-    for t in triangles {
-        for &v in t {
-            offsets[v as usize + 1] += 1;
+/// Per vertex, the faces around it as the pairs of their other two
+/// corners in the face's order (`[next, previous]` after the vertex), CSR:
+/// `corners[offsets[v]..offsets[v + 1]]`. Built once, so an umbrella step
+/// reads two positions per face and no triangle, and the face normal
+/// around `v` is `(p_next − p_v) × (p_prev − p_v)`.
+struct FaceRing {
+    offsets: Vec<u32>,
+    corners: Vec<[u32; 2]>,
+}
+
+impl FaceRing {
+    fn new(vertices: usize, triangles: &[[u32; 3]]) -> FaceRing {
+        let mut offsets = vec![0u32; vertices + 1];
+        for t in triangles {
+            for &v in t {
+                offsets[v as usize + 1] += 1;
+            }
         }
-    }
-    for v in 0..vertices {
-        offsets[v + 1] += offsets[v];
-    }
-    let mut fill = offsets.clone();
-    let mut faces = vec![0u32; offsets[vertices] as usize];
-    for (f, t) in triangles.iter().enumerate() {
-        for &v in t {
-            faces[fill[v as usize] as usize] = f as u32;
-            fill[v as usize] += 1;
+        for v in 0..vertices {
+            offsets[v + 1] += offsets[v];
         }
+        let mut fill = offsets.clone();
+        let mut corners = vec![[0u32; 2]; offsets[vertices] as usize];
+        for &[a, b, c] in triangles {
+            for (v, next, prev) in [(a, b, c), (b, c, a), (c, a, b)] {
+                corners[fill[v as usize] as usize] = [next, prev];
+                fill[v as usize] += 1;
+            }
+        }
+        FaceRing { offsets, corners }
     }
-    (offsets, faces)
+
+    #[inline]
+    fn around(&self, v: usize) -> &[[u32; 2]] {
+        &self.corners[self.offsets[v] as usize..self.offsets[v + 1] as usize]
+    }
 }
 
 /// Silhouette-aware smoothing of a hull surface (book §4.3.2): rounds of
@@ -477,18 +494,19 @@ pub fn silhouette_aware_smoothing(
     let views = Views::new(cameras, masks)?;
     let near: Vec<TileDistance> = views.tables.par_iter().map(TileDistance::new).collect();
     let tris = mesh.triangles();
-    let (off, faces) = vertex_faces(mesh.vertex_count(), tris);
+    let ring = FaceRing::new(mesh.vertex_count(), tris);
     let mut pos = mesh.positions().to_vec();
     // Per vertex: the centre of a ball of radius 4·spacing and the views
     // that can change the predicate in it, found once and kept for the
     // following rounds while the vertex stays near the centre.
     let mut views_near = vec![([f64::NAN; 3], None::<u128>); pos.len()];
     let lambda = options.lambda;
+    let tol = spacing * 0.5f64.powi(options.bisection_steps.min(60) as i32);
     let mut smoothed = vec![[0.0; 3]; pos.len()];
     for _ in 0..options.iterations {
-        umbrella(&pos, &mut smoothed, tris, &off, &faces, lambda);
+        umbrella(&pos, &mut smoothed, &ring, lambda);
         for _ in 1..options.laplacian_steps {
-            umbrella(&smoothed, &mut pos, tris, &off, &faces, lambda);
+            umbrella(&smoothed, &mut pos, &ring, lambda);
             std::mem::swap(&mut pos, &mut smoothed);
         }
         pos.par_iter_mut()
@@ -498,9 +516,8 @@ pub fn silhouette_aware_smoothing(
                 let p = smoothed[v];
                 *out = p;
                 let mut n = [0.0; 3];
-                for &f in &faces[off[v] as usize..off[v + 1] as usize] {
-                    let [a, b, c] = tris[f as usize].map(|i| smoothed[i as usize]);
-                    let fnrm = cross(sub(b, a), sub(c, a));
+                for &[a, b] in ring.around(v) {
+                    let fnrm = cross(sub(smoothed[a as usize], p), sub(smoothed[b as usize], p));
                     for i in 0..3 {
                         n[i] += fnrm[i];
                     }
@@ -515,9 +532,10 @@ pub fn silhouette_aware_smoothing(
                         *near_views = ball_views(&views, &near, p, 4.0 * spacing);
                     }
                     if let Some(mask) = *near_views {
-                        line_views(&views, mask, p, n, lines);
-                        *out =
-                            project_to_cones(&views, p, n, spacing, options.bisection_steps, lines);
+                        if mask != 0 {
+                            line_views(&views, mask, p, n, lines);
+                            *out = project_to_cones(&views, p, n, spacing, tol, lines);
+                        }
                     }
                 }
             });
