@@ -540,7 +540,11 @@ pub fn silhouette_aware_smoothing(
                 }
             });
     }
-    Ok(TriMesh::new(pos, tris.to_vec())?)
+    // Same connectivity as the input (already checked): only the new
+    // positions need checking.
+    let mut out = mesh.clone();
+    out.set_positions(pos)?;
+    Ok(out)
 }
 
 /// `count` points on a mesh with their unit normals, area-uniform and
