@@ -3,13 +3,14 @@
 //! biharmonic coordinates at 64 (bounded biharmonic weights at 64 and the
 //! 128-node biharmonic solve are timed once and printed, with the peak
 //! memory), dense
-//! and sparse deformation (f64 and the f32 playback path) and the automatic
+//! and sparse deformation (f64 and the playback paths: f32 and 16-bit fixed
+//! point weights, with their error against f64 printed) and the automatic
 //! cage itself. The cage is written to `target/cagecap-bench/crane_cage141.obj`
 //! so the Python peers (`xtask/peers/{mvc,harmonic}.py`) use the same one.
 
 use cagecap_cage::{
-    AutocageOptions, DenseWeights, GridOptions, PlaybackCage, PlaybackWeights, Weights,
-    automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights, deform,
+    AutocageOptions, DenseWeights, GridOptions, PlaybackCage, PlaybackPrecision, PlaybackWeights,
+    Weights, automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights, deform,
     harmonic_coordinates, mean_value_coordinates, sparsify,
 };
 use cagecap_geom::io;
@@ -147,12 +148,35 @@ fn benches(c: &mut Criterion) {
     g.bench_function("sparse8_f64", |b| {
         b.iter(|| deform(&sparse, cage.positions(), &mut out).unwrap())
     });
-    for (name, wts) in [("dense141_f32", &dense), ("sparse8_f32", &sparse)] {
-        let pb = PlaybackWeights::new(wts);
+    let diag = cagecap_geom::geometry::bounding_box_diagonal(pts);
+    for (name, wts, precision) in [
+        ("dense141_f32", &dense, PlaybackPrecision::F32),
+        ("dense141_fixed16", &dense, PlaybackPrecision::Fixed16),
+        ("sparse8_f32", &sparse, PlaybackPrecision::F32),
+    ] {
+        let pb = PlaybackWeights::with_precision(wts, precision).unwrap();
         let mut pc = PlaybackCage::default();
         pb.load_cage(cage.positions(), &mut pc).unwrap();
         let n = pts.len();
         let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        pb.deform(&pc, &mut x, &mut y, &mut z).unwrap();
+        deform(wts, cage.positions(), &mut out).unwrap();
+        let (mut worst, mut sq) = (0.0f64, 0.0f64);
+        for i in 0..n {
+            let e = [x[i], y[i], z[i]]
+                .iter()
+                .zip(&out[i])
+                .map(|(&a, &b)| (a as f64 - b).powi(2))
+                .sum::<f64>()
+                .sqrt()
+                / diag;
+            worst = worst.max(e);
+            sq += e * e;
+        }
+        eprintln!(
+            "{name}: playback vs f64 deformation max {worst:.2e}, rms {:.2e} of the mesh diagonal",
+            (sq / n as f64).sqrt()
+        );
         g.bench_function(name, |b| {
             b.iter(|| pb.deform(&pc, &mut x, &mut y, &mut z).unwrap())
         });

@@ -125,10 +125,16 @@ fn dense_f64(d: &DenseWeights, cx: &[f64], cy: &[f64], cz: &[f64], out: &mut [[f
         .for_each(|(b, ob)| dense_rows_f64(d, b * BLOCK, cx, cy, cz, ob));
 }
 
+/// Sparse rows are cheap (a few weights each): a few large tasks per
+/// thread, so scheduling does not dominate.
 fn sparse_f64(s: &SparseWeights, cage: &[[f64; 4]], out: &mut [[f64; 3]]) {
-    out.par_chunks_mut(BLOCK)
+    let rows = out
+        .len()
+        .div_ceil(4 * rayon::current_num_threads())
+        .max(BLOCK);
+    out.par_chunks_mut(rows)
         .enumerate()
-        .for_each(|(b, ob)| sparse_rows_f64(s, b * BLOCK, cage, ob));
+        .for_each(|(b, ob)| sparse_rows_f64(s, b * rows, cage, ob));
 }
 
 fn dense_rows_f64(
@@ -197,6 +203,10 @@ mod kernels {
         }
     }
 
+    /// [`sparse_rows_f64`] with explicit 4-wide vectors: one cage load, one
+    /// broadcast, one multiply and one add per stored weight (the same
+    /// operations in the same order, so the same bits), four rows of equal
+    /// length interleaved so their sums' latencies overlap.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn sparse_rows_f64_avx2(
@@ -205,7 +215,52 @@ mod kernels {
         cage: &[[f64; 4]],
         out: &mut [[f64; 3]],
     ) {
-        sparse_rows_f64(s, first, cage, out)
+        use std::arch::x86_64::*;
+        let n = out.len();
+        let rs = &s.row_start[first..first + n + 1];
+        let term = |acc: __m256d, w: f64, j: u32| {
+            let p = &cage[j as usize];
+            // SAFETY: `p` is a whole `[f64; 4]`; AVX is enabled here.
+            unsafe {
+                _mm256_add_pd(
+                    acc,
+                    _mm256_mul_pd(_mm256_set1_pd(w), _mm256_loadu_pd(p.as_ptr())),
+                )
+            }
+        };
+        let put = |o: &mut [f64; 3], acc: __m256d| {
+            let mut t = [0.0f64; 4];
+            // SAFETY: `t` holds four values; AVX is enabled here.
+            unsafe { _mm256_storeu_pd(t.as_mut_ptr(), acc) };
+            *o = [t[0], t[1], t[2]];
+        };
+        let mut r = 0;
+        while r < n {
+            let a = rs[r];
+            let len = rs[r + 1] - a;
+            if r + 4 <= n && (1..=4).all(|q| rs[r + q] - a == q * len) {
+                let c = &s.col_index[a..a + 4 * len];
+                let v = &s.values[a..a + 4 * len];
+                let mut acc = [_mm256_setzero_pd(); 4];
+                for l in 0..len {
+                    for q in 0..4 {
+                        acc[q] = term(acc[q], v[q * len + l], c[q * len + l]);
+                    }
+                }
+                for q in 0..4 {
+                    put(&mut out[r + q], acc[q]);
+                }
+                r += 4;
+            } else {
+                let (c, v) = (&s.col_index[a..a + len], &s.values[a..a + len]);
+                let mut acc = _mm256_setzero_pd();
+                for (&j, &w) in c.iter().zip(v) {
+                    acc = term(acc, w, j);
+                }
+                put(&mut out[r], acc);
+                r += 1;
+            }
+        }
     }
 
     /// `R` rows at once; row `r` of the block is `w[r*m..(r+1)*m]`. Every
@@ -305,144 +360,70 @@ mod kernels {
     ) {
         dense_rows_f64::<8>(d, first, c, out)
     }
-
-    /// Playback rows are padded to a multiple of this many `f32` (one
-    /// AVX-512 register; two AVX2 ones).
-    pub(super) const PAD32: usize = 16;
-
-    #[inline(always)]
-    fn dense_block_f32<const RR: usize, const LANES: usize>(
-        w: &[f32],
-        stride: usize,
-        c: [&[f32]; 3],
-        out: [&mut [f32]; 3],
-    ) {
-        let mut acc = [[[0.0f32; LANES]; 3]; RR];
-        for k in (0..stride).step_by(LANES) {
-            let xk: [f32; LANES] = c[0][k..k + LANES].try_into().unwrap();
-            let yk: [f32; LANES] = c[1][k..k + LANES].try_into().unwrap();
-            let zk: [f32; LANES] = c[2][k..k + LANES].try_into().unwrap();
-            for r in 0..RR {
-                let wk: [f32; LANES] = w[r * stride + k..r * stride + k + LANES]
-                    .try_into()
-                    .unwrap();
-                for l in 0..LANES {
-                    acc[r][0][l] = wk[l].mul_add(xk[l], acc[r][0][l]);
-                    acc[r][1][l] = wk[l].mul_add(yk[l], acc[r][1][l]);
-                    acc[r][2][l] = wk[l].mul_add(zk[l], acc[r][2][l]);
-                }
-            }
-        }
-        let [ox, oy, oz] = out;
-        for r in 0..RR {
-            ox[r] = reduce(acc[r][0]);
-            oy[r] = reduce(acc[r][1]);
-            oz[r] = reduce(acc[r][2]);
-        }
-    }
-
-    #[inline(always)]
-    pub(super) fn dense_rows_f32<const LANES: usize>(
-        w: &[f32],
-        stride: usize,
-        first: usize,
-        c: [&[f32]; 3],
-        out: [&mut [f32]; 3],
-    ) {
-        let [ox, oy, oz] = out;
-        let n = ox.len();
-        let blocks = n / R * R;
-        for r in (0..blocks).step_by(R) {
-            let wr = &w[(first + r) * stride..(first + r + R) * stride];
-            dense_block_f32::<R, LANES>(
-                wr,
-                stride,
-                c,
-                [&mut ox[r..r + R], &mut oy[r..r + R], &mut oz[r..r + R]],
-            );
-        }
-        for r in blocks..n {
-            let wr = &w[(first + r) * stride..(first + r + 1) * stride];
-            dense_block_f32::<1, LANES>(
-                wr,
-                stride,
-                c,
-                [&mut ox[r..r + 1], &mut oy[r..r + 1], &mut oz[r..r + 1]],
-            );
-        }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn dense_rows_f32_avx2(
-        w: &[f32],
-        stride: usize,
-        first: usize,
-        c: [&[f32]; 3],
-        out: [&mut [f32]; 3],
-    ) {
-        dense_rows_f32::<8>(w, stride, first, c, out)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,fma")]
-    pub(super) unsafe fn dense_rows_f32_avx512(
-        w: &[f32],
-        stride: usize,
-        first: usize,
-        c: [&[f32]; 3],
-        out: [&mut [f32]; 3],
-    ) {
-        dense_rows_f32::<16>(w, stride, first, c, out)
-    }
-
-    #[inline(always)]
-    pub(super) fn sparse_rows_f32<const K: usize>(
-        idx: &[u32],
-        w: &[f32],
-        first: usize,
-        c: [&[f32]; 3],
-        out: [&mut [f32]; 3],
-    ) {
-        let [ox, oy, oz] = out;
-        for r in 0..ox.len() {
-            let base = (first + r) * K;
-            let ix = &idx[base..base + K];
-            let wk = &w[base..base + K];
-            let (mut sx, mut sy, mut sz) = (0.0f32, 0.0f32, 0.0f32);
-            for l in 0..K {
-                let j = ix[l] as usize;
-                // Plain multiply-add: `mul_add` outside an FMA-enabled
-                // function is a libm call, which made this path slower
-                // than the f64 one.
-                sx += wk[l] * c[0][j];
-                sy += wk[l] * c[1][j];
-                sz += wk[l] * c[2][j];
-            }
-            ox[r] = sx;
-            oy[r] = sy;
-            oz[r] = sz;
-        }
-    }
 }
 
-/// Weights converted for playback: `f32`, rows padded to a multiple of 16
-/// lanes (dense) or to a fixed `k` per row (sparse), multiplied with a cage
-/// given as three coordinate arrays into three output arrays.
-/// Precision: `f32` rounding, about `1e-6` of the cage's extent.
+/// Rows per playback block: one AVX-512 register of `f32` lanes, one row
+/// per lane.
+const LANES32: usize = 16;
+
+/// Storage of the playback weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlaybackPrecision {
+    /// `f32` weights: each weight within `2⁻²⁴` of its value relative.
+    F32,
+    /// 16-bit fixed point per row: row `i` stores `q_ij = round(w_ij / s_i)`
+    /// with `s_i = max_j |w_ij| / 32767` (an `f32`), half the bytes of
+    /// `F32` (crane's 10 002 × 141 weights: 2.8 MB, 1.4 MB per core on two
+    /// threads, within this machine's 2 MiB L2 per core, instead of 5.6 MB
+    /// streamed from L3). Dense weights only (sparse rows are gathered, not
+    /// streamed, and stay `F32`). Each weight moves by at most `s_i / 2`, so
+    /// a point moves by at most `(s_i / 2) Σ_j ‖c_j − o‖` plus `f32`
+    /// rounding (`o` the cage centroid). Measured on crane frame 0 in its
+    /// 141-vertex MVC cage: at most 6.3e-5, RMS 1.3e-5 of the mesh diagonal
+    /// (IEEE half floats with a power-of-two row scale, the same bytes, gave
+    /// 1.6e-4 / 2.8e-5: their 11-bit significand is coarser than 16-bit
+    /// fixed point on a row's large weights, which dominate the error).
+    Fixed16,
+}
+
+/// Weights converted for playback, multiplied with a cage given as three
+/// coordinate arrays into three output arrays (`f32` structure of arrays).
+///
+/// Layout: blocks of 16 consecutive rows, one row per vector lane; a dense
+/// block stores for each cage vertex `j` the 16 rows' weights of `j`
+/// (column-major inside the block), a sparse block stores for each of the
+/// `k` slots the 16 rows' column indices and weights (rows padded with zero
+/// weights to the longest row). The kernel broadcasts the cage coordinates
+/// and accumulates 16 points per register with no horizontal sums.
+///
+/// The cage is centred on its centroid `o` and each row's exact sum
+/// `σ_i = Σ_j w_ij` is kept: `v_i = o σ_i + Σ_j w_ij (c_j − o)`, equal to
+/// `W c` in exact arithmetic, with the rounding of the weights scaled by the
+/// cage's extent instead of its distance from the origin.
+///
+/// Calls split the blocks into one contiguous range per rayon thread, the
+/// same range to the same thread every call (`rayon::broadcast`), so with two
+/// threads each core streams the same half of the weights (with `Fixed16`:
+/// 1.4 MB per core for crane's 10 002 × 141, within this machine's 2 MiB L2
+/// per core). Every lane performs the same fused multiply-adds in the same
+/// order on every instruction set, so results do not depend on the thread
+/// count or on the CPU. Precision: see [`PlaybackPrecision`].
 #[derive(Debug, Clone)]
 pub struct PlaybackWeights {
     rows: usize,
     cols: usize,
+    /// Per row (padded to whole blocks): power-of-two scale of the stored
+    /// weights, and the row sum `σ_i`.
+    scale: Vec<f32>,
+    sums: Vec<f32>,
     layout: Layout,
 }
 
 #[derive(Debug, Clone)]
 enum Layout {
-    Dense {
-        stride: usize,
-        values: Vec<f32>,
-    },
+    Dense32(Vec<f32>),
+    /// Fixed point, scaled per row.
+    Dense16(Vec<i16>),
     Sparse {
         k: usize,
         index: Vec<u32>,
@@ -450,55 +431,128 @@ enum Layout {
     },
 }
 
-/// Playback cage: `x`, `y`, `z` arrays padded for the dense kernel.
+/// Playback cage: coordinates relative to the centroid, as `x`, `y`, `z`
+/// arrays, and the centroid.
 #[derive(Debug, Clone, Default)]
 pub struct PlaybackCage {
     x: Vec<f32>,
     y: Vec<f32>,
     z: Vec<f32>,
+    origin: [f32; 3],
+}
+
+/// A weight type the playback kernels read 16 lanes of.
+trait Stored: Copy + Send + Sync {
+    fn value(self) -> f32;
+}
+
+impl Stored for f32 {
+    #[inline(always)]
+    fn value(self) -> f32 {
+        self
+    }
+}
+
+impl Stored for i16 {
+    #[inline(always)]
+    fn value(self) -> f32 {
+        self as f32
+    }
 }
 
 impl PlaybackWeights {
-    /// Converts `weights`; sparse rows are padded with zero weights to the
-    /// longest row.
-    pub fn new(weights: &Weights) -> Self {
-        match weights {
+    /// Converts `weights` with `f32` storage ([`PlaybackPrecision::F32`]).
+    pub fn new(weights: &Weights) -> Result<Self> {
+        Self::with_precision(weights, PlaybackPrecision::F32)
+    }
+
+    /// Converts `weights` with the given storage; sparse rows are padded
+    /// with zero weights to the longest row and always stored as `f32`.
+    /// Errors on sparse weights whose arrays are inconsistent or whose
+    /// columns exceed the cage, and on non-finite weights.
+    pub fn with_precision(weights: &Weights, precision: PlaybackPrecision) -> Result<Self> {
+        let (rows, cols) = (weights.rows(), weights.cols());
+        let blocks = rows.div_ceil(LANES32);
+        let mut scale = vec![1.0f32; blocks * LANES32];
+        let mut sums = vec![0.0f32; blocks * LANES32];
+        let layout = match weights {
             Weights::Dense(d) => {
-                let stride = d.cols.div_ceil(kernels::PAD32) * kernels::PAD32;
-                let mut values = vec![0.0f32; d.rows * stride];
-                for i in 0..d.rows {
-                    for (o, &v) in values[i * stride..].iter_mut().zip(d.row(i)) {
-                        *o = v as f32;
-                    }
+                if let Some(i) = d.values.iter().position(|v| !v.is_finite()) {
+                    return Err(Error::Invalid(format!(
+                        "weight of point {} and cage vertex {} is not finite",
+                        i / cols.max(1),
+                        i % cols.max(1)
+                    )));
                 }
-                PlaybackWeights {
-                    rows: d.rows,
-                    cols: d.cols,
-                    layout: Layout::Dense { stride, values },
+                let len = blocks * cols * LANES32;
+                let at =
+                    |i: usize, j: usize| (i / LANES32) * cols * LANES32 + j * LANES32 + i % LANES32;
+                match precision {
+                    PlaybackPrecision::F32 => {
+                        let mut v = vec![0.0f32; len];
+                        for i in 0..rows {
+                            for (j, &w) in d.row(i).iter().enumerate() {
+                                v[at(i, j)] = w as f32;
+                            }
+                        }
+                        Layout::Dense32(v)
+                    }
+                    PlaybackPrecision::Fixed16 => {
+                        let mut v = vec![0i16; len];
+                        for i in 0..rows {
+                            let m = d.row(i).iter().fold(0.0f64, |a, &w| a.max(w.abs()));
+                            // The scale as the kernel will use it (f32),
+                            // so |w / s| ≤ 32767 up to that rounding.
+                            let s = if m == 0.0 {
+                                1.0
+                            } else {
+                                (m / 32767.0) as f32 as f64
+                            };
+                            scale[i] = s as f32;
+                            for (j, &w) in d.row(i).iter().enumerate() {
+                                v[at(i, j)] = (w / s).round().clamp(-32767.0, 32767.0) as i16;
+                            }
+                        }
+                        Layout::Dense16(v)
+                    }
                 }
             }
             Weights::Sparse(s) => {
-                let k = (0..s.rows)
+                s.check()?;
+                if let Some(i) = s.values.iter().position(|v| !v.is_finite()) {
+                    return Err(Error::Invalid(format!("sparse weight {i} is not finite")));
+                }
+                let k = (0..rows)
                     .map(|i| s.row_start[i + 1] - s.row_start[i])
                     .max()
                     .unwrap_or(0)
                     .max(1);
-                let mut index = vec![0u32; s.rows * k];
-                let mut values = vec![0.0f32; s.rows * k];
-                for i in 0..s.rows {
+                let mut index = vec![0u32; blocks * k * LANES32];
+                let mut values = vec![0.0f32; blocks * k * LANES32];
+                for i in 0..rows {
                     let (c, v) = s.row(i);
                     for l in 0..c.len() {
-                        index[i * k + l] = c[l];
-                        values[i * k + l] = v[l] as f32;
+                        let at = (i / LANES32) * k * LANES32 + l * LANES32 + i % LANES32;
+                        index[at] = c[l];
+                        values[at] = v[l] as f32;
                     }
                 }
-                PlaybackWeights {
-                    rows: s.rows,
-                    cols: s.cols,
-                    layout: Layout::Sparse { k, index, values },
-                }
+                Layout::Sparse { k, index, values }
             }
+        };
+        for (i, s) in sums.iter_mut().enumerate().take(rows) {
+            *s = match weights {
+                Weights::Dense(d) => d.row(i).iter().sum::<f64>() as f32,
+                Weights::Sparse(w) => w.row(i).1.iter().sum::<f64>() as f32,
+            };
         }
+        Ok(PlaybackWeights {
+            rows,
+            cols,
+            scale,
+            sums,
+            layout,
+        })
     }
 
     /// Number of points.
@@ -511,8 +565,16 @@ impl PlaybackWeights {
         self.cols
     }
 
-    /// Converts a cage frame for [`PlaybackWeights::deform`], reusing `into`'s
-    /// allocation.
+    /// How the weights are stored.
+    pub fn precision(&self) -> PlaybackPrecision {
+        match self.layout {
+            Layout::Dense16(_) => PlaybackPrecision::Fixed16,
+            _ => PlaybackPrecision::F32,
+        }
+    }
+
+    /// Converts a cage frame for [`PlaybackWeights::deform`] (centroid and
+    /// coordinates relative to it), reusing `into`'s allocation.
     pub fn load_cage(&self, cage: &[[f64; 3]], into: &mut PlaybackCage) -> Result<()> {
         if cage.len() != self.cols {
             return Err(Error::Invalid(format!(
@@ -521,17 +583,26 @@ impl PlaybackWeights {
                 self.cols
             )));
         }
-        let pad = match &self.layout {
-            Layout::Dense { stride, .. } => *stride,
-            Layout::Sparse { .. } => self.cols,
-        };
+        if let Some(j) = cage.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+            return Err(Error::Invalid(format!(
+                "cage vertex {j} has a non-finite coordinate"
+            )));
+        }
+        let mut o = [0.0f64; 3];
+        for p in cage {
+            for k in 0..3 {
+                o[k] += p[k];
+            }
+        }
+        let n = cage.len().max(1) as f64;
+        into.origin = o.map(|v| (v / n) as f32);
         for (k, arr) in [&mut into.x, &mut into.y, &mut into.z]
             .into_iter()
             .enumerate()
         {
+            let ok = into.origin[k] as f64;
             arr.clear();
-            arr.extend(cage.iter().map(|p| p[k] as f32));
-            arr.resize(pad, 0.0);
+            arr.extend(cage.iter().map(|p| (p[k] - ok) as f32));
         }
         Ok(())
     }
@@ -551,69 +622,340 @@ impl PlaybackWeights {
                 self.rows
             )));
         }
-        let c = [&cage.x[..], &cage.y[..], &cage.z[..]];
-        let need = match &self.layout {
-            Layout::Dense { stride, .. } => *stride,
-            Layout::Sparse { .. } => self.cols,
-        };
-        if c.iter().any(|a| a.len() != need) {
+        if [&cage.x, &cage.y, &cage.z]
+            .iter()
+            .any(|a| a.len() != self.cols)
+        {
             return Err(Error::Invalid(
                 "playback cage was not loaded for these weights (use load_cage)".into(),
             ));
         }
-        let blocks = x
-            .par_chunks_mut(BLOCK)
-            .zip(y.par_chunks_mut(BLOCK))
-            .zip(z.par_chunks_mut(BLOCK))
-            .enumerate();
-        match &self.layout {
-            Layout::Dense { stride, values } => blocks.for_each(|(b, ((ox, oy), oz))| {
-                let out = [ox, oy, oz];
-                #[cfg(target_arch = "x86_64")]
-                {
-                    if std::arch::is_x86_feature_detected!("avx512f") {
-                        // SAFETY: the CPU supports the features the function is compiled for.
-                        unsafe {
-                            kernels::dense_rows_f32_avx512(values, *stride, b * BLOCK, c, out)
-                        };
-                        return;
-                    }
-                    if std::arch::is_x86_feature_detected!("avx2")
-                        && std::arch::is_x86_feature_detected!("fma")
-                    {
-                        // SAFETY: the CPU supports the features the function is compiled for.
-                        unsafe { kernels::dense_rows_f32_avx2(values, *stride, b * BLOCK, c, out) };
-                        return;
-                    }
-                }
-                kernels::dense_rows_f32::<8>(values, *stride, b * BLOCK, c, out)
-            }),
-            Layout::Sparse { k, index, values } => blocks.for_each(|(b, ((ox, oy), oz))| {
-                let first = b * BLOCK;
-                match *k {
-                    4 => kernels::sparse_rows_f32::<4>(index, values, first, c, [ox, oy, oz]),
-                    8 => kernels::sparse_rows_f32::<8>(index, values, first, c, [ox, oy, oz]),
-                    16 => kernels::sparse_rows_f32::<16>(index, values, first, c, [ox, oy, oz]),
-                    _ => {
-                        for r in 0..ox.len() {
-                            let base = (first + r) * k;
-                            let (mut sx, mut sy, mut sz) = (0.0f32, 0.0f32, 0.0f32);
-                            for l in 0..*k {
-                                let j = index[base + l] as usize;
-                                let w = values[base + l];
-                                sx += w * c[0][j];
-                                sy += w * c[1][j];
-                                sz += w * c[2][j];
-                            }
-                            ox[r] = sx;
-                            oy[r] = sy;
-                            oz[r] = sz;
-                        }
-                    }
-                }
-            }),
+        let blocks = self.rows.div_ceil(LANES32);
+        let out = OutPtr([x.as_mut_ptr(), y.as_mut_ptr(), z.as_mut_ptr()]);
+        let run = |b0: usize, b1: usize| {
+            // SAFETY: each call gets a disjoint block range, and the kernels
+            // write only rows `< self.rows` of those blocks.
+            unsafe { self.blocks(cage, b0, b1, &out) }
+        };
+        if blocks <= 4 || rayon::current_num_threads() == 1 {
+            run(0, blocks);
+        } else {
+            rayon::broadcast(|ctx| {
+                let p = ctx.num_threads();
+                let i = ctx.index();
+                run(blocks * i / p, blocks * (i + 1) / p);
+            });
         }
         Ok(())
+    }
+
+    /// Blocks `b0..b1` into `out`, with the widest kernel the CPU has.
+    ///
+    /// # Safety
+    /// `out` points at three arrays of `self.rows` values, no other thread
+    /// writes rows of blocks `b0..b1`.
+    unsafe fn blocks(&self, cage: &PlaybackCage, b0: usize, b1: usize, out: &OutPtr) {
+        let c = [&cage.x[..], &cage.y[..], &cage.z[..]];
+        let fin = Finish {
+            scale: &self.scale,
+            sums: &self.sums,
+            origin: cage.origin,
+            rows: self.rows,
+            out,
+        };
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F; the caller's contract.
+            unsafe {
+                match &self.layout {
+                    Layout::Dense32(v) => playback::dense_avx512(v, self.cols, c, b0, b1, &fin),
+                    Layout::Dense16(v) => playback::dense_avx512(v, self.cols, c, b0, b1, &fin),
+                    Layout::Sparse { k, index, values } => {
+                        playback::sparse_avx512(index, values, *k, c, b0, b1, &fin)
+                    }
+                }
+            }
+            return;
+        }
+        // SAFETY: the caller's contract.
+        unsafe {
+            match &self.layout {
+                Layout::Dense32(v) => playback::dense_portable(v, self.cols, c, b0, b1, &fin),
+                Layout::Dense16(v) => playback::dense_portable(v, self.cols, c, b0, b1, &fin),
+                Layout::Sparse { k, index, values } => {
+                    playback::sparse_portable(index, values, *k, c, b0, b1, &fin)
+                }
+            }
+        }
+    }
+}
+
+/// The three output arrays of a playback call, written by several threads
+/// at disjoint rows.
+struct OutPtr([*mut f32; 3]);
+// SAFETY: the pointers are only written at rows of disjoint block ranges.
+unsafe impl Sync for OutPtr {}
+
+/// What turns a block's 16 lane sums into points: `v = s·acc + σ·o`.
+struct Finish<'a> {
+    scale: &'a [f32],
+    sums: &'a [f32],
+    origin: [f32; 3],
+    rows: usize,
+    out: &'a OutPtr,
+}
+
+impl Finish<'_> {
+    /// Writes block `b` from lane sums `acc` (portable path).
+    ///
+    /// # Safety
+    /// The caller owns block `b`'s rows of the output.
+    #[inline(always)]
+    unsafe fn store(&self, b: usize, acc: [[f32; LANES32]; 3]) {
+        let r0 = b * LANES32;
+        let n = (self.rows - r0).min(LANES32);
+        for (d, a) in acc.iter().enumerate() {
+            for l in 0..n {
+                let v = a[l].mul_add(self.scale[r0 + l], self.sums[r0 + l] * self.origin[d]);
+                // SAFETY: row r0 + l < rows, owned by the caller.
+                unsafe { *self.out.0[d].add(r0 + l) = v };
+            }
+        }
+    }
+}
+
+mod playback {
+    use super::{Finish, LANES32, Stored};
+
+    /// Dense blocks `b0..b1`: `acc_l += w_lj · c_j` over `j` in order, one
+    /// lane per row (portable; the same operations as the AVX-512 kernel).
+    ///
+    /// # Safety
+    /// As [`super::PlaybackWeights::blocks`].
+    pub(super) unsafe fn dense_portable<E: Stored>(
+        w: &[E],
+        m: usize,
+        c: [&[f32]; 3],
+        b0: usize,
+        b1: usize,
+        fin: &Finish,
+    ) {
+        for b in b0..b1 {
+            let wb = &w[b * m * LANES32..(b + 1) * m * LANES32];
+            let mut acc = [[0.0f32; LANES32]; 3];
+            for j in 0..m {
+                let wj = &wb[j * LANES32..(j + 1) * LANES32];
+                for d in 0..3 {
+                    for l in 0..LANES32 {
+                        acc[d][l] = wj[l].value().mul_add(c[d][j], acc[d][l]);
+                    }
+                }
+            }
+            // SAFETY: the caller owns block b.
+            unsafe { fin.store(b, acc) };
+        }
+    }
+
+    /// Sparse blocks `b0..b1`: `acc_l += w_ls · c_{idx_ls}` over the `k`
+    /// slots in order (portable).
+    ///
+    /// # Safety
+    /// As [`super::PlaybackWeights::blocks`].
+    pub(super) unsafe fn sparse_portable(
+        idx: &[u32],
+        w: &[f32],
+        k: usize,
+        c: [&[f32]; 3],
+        b0: usize,
+        b1: usize,
+        fin: &Finish,
+    ) {
+        for b in b0..b1 {
+            let mut acc = [[0.0f32; LANES32]; 3];
+            for s in 0..k {
+                let at = (b * k + s) * LANES32;
+                for l in 0..LANES32 {
+                    let j = idx[at + l] as usize;
+                    for d in 0..3 {
+                        acc[d][l] = w[at + l].mul_add(c[d][j], acc[d][l]);
+                    }
+                }
+            }
+            // SAFETY: the caller owns block b.
+            unsafe { fin.store(b, acc) };
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    pub(super) use x86::{dense_avx512, sparse_avx512};
+
+    #[cfg(target_arch = "x86_64")]
+    mod x86 {
+        use super::{Finish, LANES32};
+        use std::arch::x86_64::*;
+
+        /// 16 stored weights as `f32` lanes.
+        pub(in super::super) trait Load16: Copy {
+            /// # Safety
+            /// `p` points at 16 readable values; AVX-512F available.
+            unsafe fn load16(p: *const Self) -> __m512;
+        }
+        impl Load16 for f32 {
+            #[inline(always)]
+            unsafe fn load16(p: *const f32) -> __m512 {
+                // SAFETY: the caller's contract.
+                unsafe { _mm512_loadu_ps(p) }
+            }
+        }
+        impl Load16 for i16 {
+            #[inline(always)]
+            unsafe fn load16(p: *const i16) -> __m512 {
+                // SAFETY: the caller's contract (32 bytes readable).
+                unsafe {
+                    _mm512_cvtepi32_ps(_mm512_cvtepi16_epi32(_mm256_loadu_si256(
+                        p as *const __m256i,
+                    )))
+                }
+            }
+        }
+        /// `v = s·acc + σ·o` for block `b`, stored (masked for the last
+        /// block's missing rows).
+        #[target_feature(enable = "avx512f")]
+        unsafe fn store(fin: &Finish, b: usize, acc: [__m512; 3]) {
+            let r0 = b * LANES32;
+            let n = (fin.rows - r0).min(LANES32);
+            let mask: __mmask16 = if n == LANES32 { !0 } else { (1u16 << n) - 1 };
+            // SAFETY: scale and sums hold whole blocks; rows < fin.rows of
+            // block b are the caller's.
+            unsafe {
+                let s = _mm512_loadu_ps(fin.scale.as_ptr().add(r0));
+                let sg = _mm512_loadu_ps(fin.sums.as_ptr().add(r0));
+                for d in 0..3 {
+                    let v = _mm512_fmadd_ps(
+                        acc[d],
+                        s,
+                        _mm512_mul_ps(sg, _mm512_set1_ps(fin.origin[d])),
+                    );
+                    _mm512_mask_storeu_ps(fin.out.0[d].add(r0), mask, v);
+                }
+            }
+        }
+
+        /// Dense blocks `b0..b1`, two blocks per pass (six independent
+        /// accumulator chains), cage coordinates broadcast from memory.
+        ///
+        /// # Safety
+        /// AVX-512F available; as [`super::super::PlaybackWeights::blocks`].
+        #[target_feature(enable = "avx512f")]
+        pub(in super::super) unsafe fn dense_avx512<E: Load16>(
+            w: &[E],
+            m: usize,
+            c: [&[f32]; 3],
+            b0: usize,
+            b1: usize,
+            fin: &Finish,
+        ) {
+            assert!(w.len() >= b1 * m * LANES32 && c.iter().all(|a| a.len() >= m));
+            let (cx, cy, cz) = (c[0].as_ptr(), c[1].as_ptr(), c[2].as_ptr());
+            let mut b = b0;
+            // SAFETY: every read is below b1·m·16 weights and m cage values
+            // (checked above).
+            unsafe {
+                while b + 2 <= b1 {
+                    let p0 = w.as_ptr().add(b * m * LANES32);
+                    let p1 = p0.add(m * LANES32);
+                    let z = _mm512_setzero_ps();
+                    let (mut x0, mut y0, mut z0, mut x1, mut y1, mut z1) = (z, z, z, z, z, z);
+                    for j in 0..m {
+                        let w0 = E::load16(p0.add(j * LANES32));
+                        let w1 = E::load16(p1.add(j * LANES32));
+                        let bx = _mm512_set1_ps(*cx.add(j));
+                        let by = _mm512_set1_ps(*cy.add(j));
+                        let bz = _mm512_set1_ps(*cz.add(j));
+                        x0 = _mm512_fmadd_ps(w0, bx, x0);
+                        y0 = _mm512_fmadd_ps(w0, by, y0);
+                        z0 = _mm512_fmadd_ps(w0, bz, z0);
+                        x1 = _mm512_fmadd_ps(w1, bx, x1);
+                        y1 = _mm512_fmadd_ps(w1, by, y1);
+                        z1 = _mm512_fmadd_ps(w1, bz, z1);
+                    }
+                    store(fin, b, [x0, y0, z0]);
+                    store(fin, b + 1, [x1, y1, z1]);
+                    b += 2;
+                }
+                if b < b1 {
+                    let p0 = w.as_ptr().add(b * m * LANES32);
+                    let z = _mm512_setzero_ps();
+                    let (mut x0, mut y0, mut z0) = (z, z, z);
+                    for j in 0..m {
+                        let w0 = E::load16(p0.add(j * LANES32));
+                        x0 = _mm512_fmadd_ps(w0, _mm512_set1_ps(*cx.add(j)), x0);
+                        y0 = _mm512_fmadd_ps(w0, _mm512_set1_ps(*cy.add(j)), y0);
+                        z0 = _mm512_fmadd_ps(w0, _mm512_set1_ps(*cz.add(j)), z0);
+                    }
+                    store(fin, b, [x0, y0, z0]);
+                }
+            }
+        }
+
+        /// Sparse blocks `b0..b1`: per slot one index vector, one weight
+        /// vector and three gathers from the cage arrays.
+        ///
+        /// # Safety
+        /// AVX-512F available; every index `< c[d].len()` (checked when the
+        /// weights were converted); as [`super::super::PlaybackWeights::blocks`].
+        #[target_feature(enable = "avx512f")]
+        pub(in super::super) unsafe fn sparse_avx512(
+            idx: &[u32],
+            w: &[f32],
+            k: usize,
+            c: [&[f32]; 3],
+            b0: usize,
+            b1: usize,
+            fin: &Finish,
+        ) {
+            assert!(idx.len() >= b1 * k * LANES32 && w.len() >= b1 * k * LANES32);
+            let (cx, cy, cz) = (c[0].as_ptr(), c[1].as_ptr(), c[2].as_ptr());
+            // SAFETY: reads below b1·k·16 entries (checked above); gathered
+            // indices are below the cage size (the caller's contract).
+            unsafe {
+                let mut b = b0;
+                while b + 2 <= b1 {
+                    let z = _mm512_setzero_ps();
+                    let (mut x0, mut y0, mut z0, mut x1, mut y1, mut z1) = (z, z, z, z, z, z);
+                    let a0 = b * k * LANES32;
+                    let a1 = a0 + k * LANES32;
+                    for s in 0..k {
+                        let i0 = _mm512_loadu_si512(idx.as_ptr().add(a0 + s * LANES32) as *const _);
+                        let i1 = _mm512_loadu_si512(idx.as_ptr().add(a1 + s * LANES32) as *const _);
+                        let w0 = _mm512_loadu_ps(w.as_ptr().add(a0 + s * LANES32));
+                        let w1 = _mm512_loadu_ps(w.as_ptr().add(a1 + s * LANES32));
+                        x0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cx), x0);
+                        y0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cy), y0);
+                        z0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cz), z0);
+                        x1 = _mm512_fmadd_ps(w1, _mm512_i32gather_ps::<4>(i1, cx), x1);
+                        y1 = _mm512_fmadd_ps(w1, _mm512_i32gather_ps::<4>(i1, cy), y1);
+                        z1 = _mm512_fmadd_ps(w1, _mm512_i32gather_ps::<4>(i1, cz), z1);
+                    }
+                    store(fin, b, [x0, y0, z0]);
+                    store(fin, b + 1, [x1, y1, z1]);
+                    b += 2;
+                }
+                if b < b1 {
+                    let z = _mm512_setzero_ps();
+                    let (mut x0, mut y0, mut z0) = (z, z, z);
+                    let a0 = b * k * LANES32;
+                    for s in 0..k {
+                        let i0 = _mm512_loadu_si512(idx.as_ptr().add(a0 + s * LANES32) as *const _);
+                        let w0 = _mm512_loadu_ps(w.as_ptr().add(a0 + s * LANES32));
+                        x0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cx), x0);
+                        y0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cy), y0);
+                        z0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cz), z0);
+                    }
+                    store(fin, b, [x0, y0, z0]);
+                }
+            }
+        }
     }
 }
 
@@ -665,22 +1007,135 @@ mod tests {
                 assert!((o2[i][k] - o3[i][k]).abs() < 1e-9);
             }
         }
-        // Playback path agrees to f32 precision.
-        for w in [Weights::Dense(d.clone()), Weights::Sparse(s)] {
-            let pb = PlaybackWeights::new(&w);
+        // Playback paths: f32 storage to f32 rounding, 16-bit fixed point
+        // within its stated bound (each weight within s_i / 2 of its value,
+        // s_i = max_j |w_ij| / 32767), on a cage far from the origin (the
+        // kernels work relative to the cage centroid).
+        let far: Vec<[f64; 3]> = cage
+            .iter()
+            .map(|p| [p[0] + 1e4, p[1] - 3e3, p[2] + 50.0])
+            .collect();
+        let o = far
+            .iter()
+            .fold([0.0; 3], |a, p| [a[0] + p[0], a[1] + p[1], a[2] + p[2]])
+            .map(|v| v / m as f64);
+        let spread: f64 = far
+            .iter()
+            .map(|p| (0..3).map(|k| (p[k] - o[k]).powi(2)).sum::<f64>().sqrt())
+            .sum();
+        for (w, precision) in [
+            (Weights::Dense(d.clone()), PlaybackPrecision::F32),
+            (Weights::Dense(d.clone()), PlaybackPrecision::Fixed16),
+            (Weights::Sparse(s), PlaybackPrecision::F32),
+        ] {
+            let pb = PlaybackWeights::with_precision(&w, precision).unwrap();
+            assert_eq!(pb.precision(), precision);
             let mut pc = PlaybackCage::default();
-            pb.load_cage(&cage, &mut pc).unwrap();
+            pb.load_cage(&far, &mut pc).unwrap();
             let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
             pb.deform(&pc, &mut x, &mut y, &mut z).unwrap();
             let mut reference = vec![[0.0; 3]; n];
-            deform(&w, &cage, &mut reference).unwrap();
+            deform(&w, &far, &mut reference).unwrap();
+            let dense = w.to_dense();
             for i in 0..n {
-                let scale = 1.0 + reference[i].iter().map(|v| v.abs()).fold(0.0, f64::max);
-                assert!((x[i] as f64 - reference[i][0]).abs() < 1e-4 * scale * m as f64);
-                assert!((y[i] as f64 - reference[i][1]).abs() < 1e-4 * scale * m as f64);
-                assert!((z[i] as f64 - reference[i][2]).abs() < 1e-4 * scale * m as f64);
+                let row = dense.row(i);
+                let sum_abs: f64 = row.iter().map(|v| v.abs()).sum();
+                // f32 rounding of weights, centred cage and sums, and of
+                // the output itself.
+                let f32_bound = 4e-7 * (sum_abs * spread + 2.0 * 1.1e4);
+                let bound = match precision {
+                    PlaybackPrecision::F32 => f32_bound,
+                    PlaybackPrecision::Fixed16 => {
+                        let s = row.iter().fold(0.0f64, |a, v| a.max(v.abs())) / 32767.0;
+                        0.5 * s * (1.0 + 1e-6) * spread + f32_bound
+                    }
+                };
+                let got = [x[i], y[i], z[i]];
+                for k in 0..3 {
+                    let e = (got[k] as f64 - reference[i][k]).abs();
+                    assert!(
+                        e <= bound,
+                        "{precision:?} point {i} axis {k}: {e} > {bound}"
+                    );
+                }
             }
         }
+    }
+
+    /// The portable playback kernels perform the AVX-512 kernels'
+    /// operations: the same bits, and the same for any number of threads.
+    #[test]
+    fn playback_is_the_same_on_every_path_and_thread_count() {
+        let (n, m) = (1001, 29);
+        let d = random_weights(n, m);
+        let cage: Vec<[f64; 3]> = (0..m)
+            .map(|j| [(j as f64).sin() * 3.0, (j * j) as f64 * 0.01, -(j as f64)])
+            .collect();
+        let (s, _) = sparsify(&d, &cage, 6).unwrap();
+        for (w, precision) in [
+            (Weights::Dense(d.clone()), PlaybackPrecision::F32),
+            (Weights::Dense(d.clone()), PlaybackPrecision::Fixed16),
+            (Weights::Sparse(s), PlaybackPrecision::F32),
+        ] {
+            let pb = PlaybackWeights::with_precision(&w, precision).unwrap();
+            let mut pc = PlaybackCage::default();
+            pb.load_cage(&cage, &mut pc).unwrap();
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+                pool.install(|| pb.deform(&pc, &mut x, &mut y, &mut z).unwrap());
+                (x, y, z)
+            };
+            let one = run(1);
+            assert_eq!(one, run(2), "{precision:?}");
+            assert_eq!(one, run(3), "{precision:?}");
+            // The portable kernels on every block.
+            let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+            let out = OutPtr([x.as_mut_ptr(), y.as_mut_ptr(), z.as_mut_ptr()]);
+            let fin = Finish {
+                scale: &pb.scale,
+                sums: &pb.sums,
+                origin: pc.origin,
+                rows: n,
+                out: &out,
+            };
+            let c = [&pc.x[..], &pc.y[..], &pc.z[..]];
+            let blocks = n.div_ceil(LANES32);
+            // SAFETY: one thread writes every block of arrays of n values.
+            unsafe {
+                match &pb.layout {
+                    Layout::Dense32(v) => playback::dense_portable(v, m, c, 0, blocks, &fin),
+                    Layout::Dense16(v) => playback::dense_portable(v, m, c, 0, blocks, &fin),
+                    Layout::Sparse { k, index, values } => {
+                        playback::sparse_portable(index, values, *k, c, 0, blocks, &fin)
+                    }
+                }
+            }
+            assert_eq!(one, (x, y, z), "{precision:?} portable");
+        }
+        // Bad inputs are errors.
+        let pb = PlaybackWeights::new(&Weights::Dense(d.clone())).unwrap();
+        let mut pc = PlaybackCage::default();
+        assert!(pb.load_cage(&cage[..m - 1], &mut pc).is_err());
+        let mut bad = cage.clone();
+        bad[3][1] = f64::NAN;
+        assert!(pb.load_cage(&bad, &mut pc).is_err());
+        let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        assert!(
+            pb.deform(&pc, &mut x, &mut y, &mut z).is_err(),
+            "cage not loaded"
+        );
+        pb.load_cage(&cage, &mut pc).unwrap();
+        assert!(pb.deform(&pc, &mut x[..n - 1], &mut y, &mut z).is_err());
+        let mut nan = d.clone();
+        nan.values[5] = f64::INFINITY;
+        assert!(PlaybackWeights::new(&Weights::Dense(nan)).is_err());
+        let (mut s, _) = sparsify(&d, &cage, 4).unwrap();
+        s.col_index[7] = m as u32;
+        assert!(PlaybackWeights::new(&Weights::Sparse(s)).is_err());
     }
 
     #[test]
