@@ -5,6 +5,7 @@ use crate::weights::DenseWeights;
 use glam::DVec3;
 use rayon::prelude::*;
 use std::f64::consts::PI;
+use std::mem::MaybeUninit;
 
 /// Mean value coordinates of `points` with respect to a closed triangle cage
 /// (Ju, Schaefer, Warren, "Mean Value Coordinates for Closed Triangular
@@ -42,9 +43,18 @@ use std::f64::consts::PI;
 /// count. Output row `i` is point `i`.
 pub fn mean_value_coordinates(cage: &Cage, points: &[[f64; 3]]) -> DenseWeights {
     let m = cage.vertex_count();
-    let mut out = DenseWeights::zeros(points.len(), m);
-    mean_value_coordinates_into(cage, points, &mut out.values);
-    out
+    let len = points.len() * m;
+    // Not zeroed up front (11 MB for crane, one thread): every chunk is
+    // zeroed by the thread that computes it, in its cache.
+    let mut values: Vec<f64> = Vec::with_capacity(len);
+    mvc_fill(cage, points, &mut values.spare_capacity_mut()[..len]);
+    // SAFETY: `mvc_fill` initialized all `len` values.
+    unsafe { values.set_len(len) };
+    DenseWeights {
+        rows: points.len(),
+        cols: m,
+        values,
+    }
 }
 
 /// [`mean_value_coordinates`] into a caller buffer of `points.len() ×
@@ -56,8 +66,20 @@ pub fn mean_value_coordinates(cage: &Cage, points: &[[f64; 3]]) -> DenseWeights 
 /// the arc of every cage edge (each shared by two faces, computed once,
 /// with [`atan2_nonneg`] instead of libm's `atan2`), then the faces.
 pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [f64]) {
+    assert_eq!(
+        out.len(),
+        points.len() * cage.vertex_count(),
+        "output buffer size"
+    );
+    // SAFETY: same layout; `mvc_fill` writes only initialized values.
+    let out = unsafe { &mut *(out as *mut [f64] as *mut [MaybeUninit<f64>]) };
+    mvc_fill(cage, points, out);
+}
+
+/// The work of [`mean_value_coordinates_into`] on a buffer that need not be
+/// initialized; every value is written.
+fn mvc_fill(cage: &Cage, points: &[[f64; 3]], out: &mut [MaybeUninit<f64>]) {
     let m = cage.vertex_count();
-    assert_eq!(out.len(), points.len() * m, "output buffer size");
     if points.is_empty() {
         return;
     }
@@ -74,6 +96,9 @@ pub fn mean_value_coordinates_into(cage: &Cage, points: &[[f64; 3]], out: &mut [
                 )
             },
             |(scratch, lanes, pad), (rows, pts)| {
+                rows.fill(MaybeUninit::new(0.0));
+                // SAFETY: every value of `rows` was just initialized.
+                let rows = unsafe { &mut *(rows as *mut [MaybeUninit<f64>] as *mut [f64]) };
                 for (rows8, pts8) in rows.chunks_mut(m * LANES).zip(pts.chunks(LANES)) {
                     // A last group of fewer than `LANES` points is padded
                     // with copies of its last point (into a spare buffer).
@@ -310,8 +335,8 @@ fn mvc_lanes<const FAST: bool>(
             ss[l] = sx * sx + sy * sy + sz * sz;
         }
         let half = L::splat(0.5);
-        let hs = half * sqrt_and_inverse::<FAST>(L(dd)).0;
-        let hc = half * sqrt_and_inverse::<FAST>(L(ss)).0;
+        let hs = half * sqrt_lanes::<FAST>(L(dd));
+        let hc = half * sqrt_lanes::<FAST>(L(ss));
         let th = L::splat(2.0) * atan2_lanes::<FAST>(hs, hc);
         s.sn[e] = (L::splat(2.0) * hs * hc).0;
         s.hs[e] = hs.0;
@@ -484,9 +509,29 @@ fn sqrt_and_inverse<const FAST: bool>(x: L) -> (L, L) {
     (L(r), L(inv))
 }
 
+/// `√x` lane-wise (the cage edges' arcs need no inverse): with `FAST` from
+/// `vrsqrt14pd` and one coupled Newton step (relative error below 2⁻²⁷)
+/// followed by the residual correction, which squares that error (below
+/// 2⁻⁵⁴, so within an ulp of the correctly rounded root); otherwise libm's
+/// `sqrt`. `√0 = 0`.
+#[inline(always)]
+fn sqrt_lanes<const FAST: bool>(x: L) -> L {
+    #[cfg(target_arch = "x86_64")]
+    if FAST {
+        // SAFETY: `FAST` is only instantiated by the AVX-512 path.
+        return unsafe { avx512::sqrt(x) };
+    }
+    let mut r = x.0;
+    for v in &mut r {
+        *v = v.sqrt();
+    }
+    L(r)
+}
+
 /// `a / b` lane-wise: with `FAST` from the estimate `vrcp14pd` refined by
-/// two Newton steps and one residual correction of the quotient (FMA);
-/// otherwise a division.
+/// one Newton step (relative error below 2⁻²⁸) and one residual
+/// correction of the quotient (FMA), which squares that error; otherwise a
+/// division.
 #[inline(always)]
 fn div<const FAST: bool>(a: L, b: L) -> L {
     #[cfg(target_arch = "x86_64")]
@@ -654,13 +699,32 @@ mod avx512 {
         (store(g), store(_mm512_add_pd(h, h)))
     }
 
-    /// `1/b` after two Newton steps.
+    /// See [`super::sqrt_lanes`].
     #[inline]
     #[target_feature(enable = "avx512f")]
-    fn reciprocal(b: __m512d) -> __m512d {
+    pub(super) fn sqrt(x: L) -> L {
+        let x = load(x);
+        let half = _mm512_set1_pd(0.5);
+        let y = _mm512_rsqrt14_pd(x);
+        let g = _mm512_mul_pd(x, y);
+        let h = _mm512_mul_pd(half, y);
+        let r = _mm512_fnmadd_pd(g, h, half);
+        let g = _mm512_fmadd_pd(g, r, g);
+        let h = _mm512_fmadd_pd(h, r, h);
+        let res = _mm512_fnmadd_pd(g, g, x);
+        let g = _mm512_fmadd_pd(res, h, g);
+        let pos = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(x, _mm512_setzero_pd());
+        store(_mm512_maskz_mov_pd(pos, g))
+    }
+
+    /// `1/b` after `STEPS` Newton steps (each squares the relative error,
+    /// 2⁻¹⁴ for the estimate).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn reciprocal<const STEPS: usize>(b: __m512d) -> __m512d {
         let one = _mm512_set1_pd(1.0);
         let mut r = _mm512_rcp14_pd(b);
-        for _ in 0..2 {
+        for _ in 0..STEPS {
             let e = _mm512_fnmadd_pd(b, r, one);
             r = _mm512_fmadd_pd(r, e, r);
         }
@@ -671,7 +735,7 @@ mod avx512 {
     #[inline]
     #[target_feature(enable = "avx512f")]
     pub(super) fn recip(b: L) -> L {
-        store(reciprocal(load(b)))
+        store(reciprocal::<2>(load(b)))
     }
 
     /// See [`super::div`].
@@ -679,7 +743,7 @@ mod avx512 {
     #[target_feature(enable = "avx512f")]
     pub(super) fn div(a: L, b: L) -> L {
         let (a, b) = (load(a), load(b));
-        let r = reciprocal(b);
+        let r = reciprocal::<1>(b);
         let q = _mm512_mul_pd(a, r);
         let res = _mm512_fnmadd_pd(b, q, a);
         store(_mm512_fmadd_pd(res, r, q))
@@ -1142,6 +1206,7 @@ pub(crate) mod tests {
                     0.1 + (t * 7.0 + l as f64 * 0.11).fract()
                 }));
                 let (r, inv) = sqrt_and_inverse::<FAST>(x);
+                let r1 = sqrt_lanes::<FAST>(x);
                 let q = div::<FAST>(y, x);
                 let rc = recip::<FAST>(y);
                 for l in 0..LANES {
@@ -1153,7 +1218,7 @@ pub(crate) mod tests {
                         }
                     };
                     let e = x.0[l].sqrt();
-                    worst[0] = worst[0].max(rel(r.0[l], e));
+                    worst[0] = worst[0].max(rel(r.0[l], e)).max(rel(r1.0[l], e));
                     if x.0[l] > 0.0 {
                         worst[1] = worst[1].max(rel(inv.0[l], 1.0 / e));
                         worst[2] = worst[2].max(rel(q.0[l], y.0[l] / x.0[l]));
@@ -1178,6 +1243,12 @@ pub(crate) mod tests {
             assert!(worst[3] < 2e-15, "atan2 {worst:?}");
             let (z, _) = sqrt_and_inverse::<FAST>(L::splat(0.0));
             assert!(z.0.iter().all(|&v| v == 0.0));
+            assert!(
+                sqrt_lanes::<FAST>(L::splat(0.0))
+                    .0
+                    .iter()
+                    .all(|&v| v == 0.0)
+            );
         }
         run::<false>();
         #[cfg(target_arch = "x86_64")]
