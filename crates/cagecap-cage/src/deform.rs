@@ -3,11 +3,14 @@
 //!
 //! Every point is a fixed-order dot product of its weight row with the cage
 //! coordinates, so results do not depend on the number of threads. The
-//! dense kernels are compiled for AVX-512F, for AVX2+FMA and for the
+//! dense `f64` kernels are compiled for AVX-512F, for AVX2+FMA and for the
 //! baseline target, the widest one the CPU has being picked at run time
 //! (their lane counts differ, so their roundings may); the sparse `f64`
 //! kernel reads each cage vertex as one padded `[x, y, z, 0]` vector and
-//! adds the terms in row order, the same on every target.
+//! adds the terms in row order, the same on every target. The `f64` dense
+//! path streams `8·rows·cols` bytes per call (11.3 MB for crane's
+//! 10 002 × 141) and is bound by memory bandwidth; [`PlaybackWeights`]
+//! stores 4 or 2 bytes per weight for playback.
 
 use crate::weights::{DenseWeights, SparseWeights, Weights};
 use crate::{Error, Result};
