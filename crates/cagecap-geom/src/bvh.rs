@@ -6,7 +6,8 @@
 //! axis) for nodes of more than 256 triangles, median splits of the
 //! centroids below, leaves of at most 4 triangles, subtrees of more than
 //! 2048 triangles built in parallel (the tree does not depend on the thread
-//! count), exact `f64` boxes refit from the triangle corners. Every query
+//! count), exact `f64` boxes (the extremes of the triangle corners), collapsed into
+//! a four-wide tree for closest points (see `wide`). Every query
 //! prunes with exact `f64` boxes and evaluates the exact `f64` primitive
 //! tests: the results do not depend on the tree's shape (ties are broken by
 //! the smaller face index).
@@ -22,6 +23,16 @@
 //! would still need the conversion and `f64` refit; so the tree is our own,
 //! not obvhs'.
 //!
+//! Session 5 (same mesh, 10 000 closest points, one thread's CPU under the
+//! shared machine's load, medians of interleaved runs): the four-wide
+//! collapse (`wide`) with triangles as slots and their degenerate test done
+//! once at build time took 3.2 → 2.5 µs per query (−30 % instructions) with
+//! the same answers to the bit. Dropped after measuring: ordering the four
+//! children by a sorting network (data-dependent swaps mispredict: no faster
+//! than the binary tree), a branch-free four-lane Ericson test in plain
+//! arrays (not vectorized well by the compiler: 3.5 µs), and outward-rounded
+//! `f32` boxes (half the node size, no faster).
+//!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
 
@@ -29,6 +40,8 @@ use crate::{Error, Result, TriMesh};
 use rayon::prelude::*;
 use std::f64::consts::PI;
 use std::sync::OnceLock;
+
+mod wide;
 
 /// A point of the surface closest to a query: see [`TriangleBvh::closest_point`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -73,7 +86,7 @@ struct FarBall {
     center: [f64; 3],
     /// (β·r)², β = [`FAR_FIELD_RATIO`] and r the largest distance from p̃ to
     /// a corner of the node's triangles (exact for leaves, a tight upper
-    /// bound for inner nodes, see `refit`).
+    /// bound for inner nodes, see `compute_far_field`).
     limit2: f64,
 }
 
@@ -127,6 +140,10 @@ const RAY_EDGE_TOLERANCE: f64 = 1e-12;
 #[derive(Debug, Clone)]
 pub struct TriangleBvh {
     nodes: Vec<Node>,
+    /// The four-wide collapse of `nodes` that closest-point queries walk.
+    wide: Vec<wide::WideNode>,
+    /// Depth of `wide` (root = 1).
+    wide_depth: usize,
     /// Winding-number far field, on first use.
     far_field: OnceLock<FarField>,
     /// Triangle corners in leaf order.
@@ -192,9 +209,10 @@ impl TriangleBvh {
                 "cannot build a triangle BVH over a mesh with no faces".into(),
             ));
         }
-        if m > u32::MAX as usize / 2 {
+        if m > wide::MAX_FACES {
             return Err(Error::Invalid(format!(
-                "{m} faces exceed the BVH's u32 node range"
+                "{m} faces exceed the BVH's limit of {} faces",
+                wide::MAX_FACES
             )));
         }
         // Top-down binned SAH splits (see `sah_partition`) along the widest
@@ -208,8 +226,8 @@ impl TriangleBvh {
             .with_min_len(4096)
             .map(|f| {
                 let t = mesh.face_corners(f);
-                let lo = [0, 1, 2].map(|k| t[0][k].min(t[1][k]).min(t[2][k]));
-                let hi = [0, 1, 2].map(|k| t[0][k].max(t[1][k]).max(t[2][k]));
+                let lo = [0, 1, 2].map(|k| lesser(lesser(t[0][k], t[1][k]), t[2][k]));
+                let hi = [0, 1, 2].map(|k| greater(greater(t[0][k], t[1][k]), t[2][k]));
                 let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
                 ((lo, hi), c)
             })
@@ -227,47 +245,21 @@ impl TriangleBvh {
         debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
         let mut out = TriangleBvh {
             nodes,
+            wide: Vec::new(),
+            wide_depth: 0,
             far_field: OnceLock::new(),
             tris,
             faces,
             depth,
             closed,
         };
-        out.refit_boxes();
+        (out.wide, out.wide_depth) = wide::collapse(&out.nodes, &out.tris);
         Ok(out)
     }
 
     /// Number of triangles indexed.
     pub fn face_count(&self) -> usize {
         self.tris.len()
-    }
-
-    /// Refits every node's exact `f64` box bottom-up (children come after
-    /// their parent).
-    fn refit_boxes(&mut self) {
-        for i in (0..self.nodes.len()).rev() {
-            let node = self.nodes[i];
-            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-            if node.count > 0 {
-                let range = node.first as usize..(node.first + node.count) as usize;
-                for c in self.tris[range].iter().flatten() {
-                    for k in 0..3 {
-                        lo[k] = lo[k].min(c[k]);
-                        hi[k] = hi[k].max(c[k]);
-                    }
-                }
-            } else {
-                let l = node.first as usize;
-                for c in [l, l + 1] {
-                    for k in 0..3 {
-                        lo[k] = lo[k].min(self.nodes[c].min[k]);
-                        hi[k] = hi[k].max(self.nodes[c].max[k]);
-                    }
-                }
-            }
-            self.nodes[i].min = lo;
-            self.nodes[i].max = hi;
-        }
     }
 
     /// The far-field data of the winding number, built on first use: only
@@ -416,74 +408,27 @@ impl TriangleBvh {
         if !p.iter().all(|c| c.is_finite()) {
             return None;
         }
-        if self.depth <= INLINE_STACK {
-            self.closest_point_with(p, &mut [(0, 0.0); INLINE_STACK])
+        // Each wide node visited leaves at most three siblings pending.
+        let need = 3 * self.wide_depth + 1;
+        let found = if need <= INLINE_STACK {
+            wide::closest(
+                &self.wide,
+                &self.tris,
+                &self.faces,
+                p,
+                &mut [(0, 0.0); INLINE_STACK],
+            )
         } else {
-            self.closest_point_with(p, &mut vec![(0, 0.0); self.depth])
-        }
-    }
-
-    /// [`closest_point`](Self::closest_point) with a traversal stack of at
-    /// least `depth` entries (one pending sibling per level).
-    fn closest_point_with(&self, p: [f64; 3], stack: &mut [(u32, f64)]) -> Option<ClosestPoint> {
-        let mut best_d2 = f64::INFINITY;
-        let mut best: Option<(u32, [f64; 3], [f64; 3])> = None;
-        let mut sp = 0usize;
-        let mut cur = 0u32;
-        'walk: loop {
-            let node = &self.nodes[cur as usize];
-            if node.count > 0 {
-                for k in node.first..node.first + node.count {
-                    let t = &self.tris[k as usize];
-                    // The triangle's own box bounds its distance from below.
-                    if triangle_box_distance2(t, p) > best_d2 {
-                        continue;
-                    }
-                    let (q, bary) = closest_point_on_triangle(p, *t);
-                    let e = sub(q, p);
-                    let qd2 = dot(e, e);
-                    if qd2 <= best_d2 {
-                        let face = self.faces[k as usize];
-                        let better = match best {
-                            None => true,
-                            Some((bf, _, _)) => qd2 < best_d2 || face < bf,
-                        };
-                        if better {
-                            best_d2 = qd2;
-                            best = Some((face, q, bary));
-                        }
-                    }
-                }
-            } else {
-                let l = node.first;
-                let dl = box_distance2(&self.nodes[l as usize], p);
-                let dr = box_distance2(&self.nodes[l as usize + 1], p);
-                let (near, dn, far, df) = if dl <= dr {
-                    (l, dl, l + 1, dr)
-                } else {
-                    (l + 1, dr, l, dl)
-                };
-                if dn <= best_d2 {
-                    if df <= best_d2 {
-                        stack[sp] = (far, df);
-                        sp += 1;
-                    }
-                    cur = near;
-                    continue 'walk;
-                }
-            }
-            while sp > 0 {
-                sp -= 1;
-                let (i, d2) = stack[sp];
-                if d2 <= best_d2 {
-                    cur = i;
-                    continue 'walk;
-                }
-            }
-            break;
-        }
-        best.map(|(face, point, bary)| ClosestPoint {
-            distance: best_d2.sqrt(),
+            wide::closest(
+                &self.wide,
+                &self.tris,
+                &self.faces,
+                p,
+                &mut vec![(0, 0.0); need],
+            )
+        };
+        found.map(|(d2, face, point, bary)| ClosestPoint {
+            distance: d2.sqrt(),
             point,
             face,
             bary,
@@ -818,15 +763,21 @@ const BLANK: Node = Node {
 
 /// Splits `order` (a node's faces) in two: binned SAH along the widest axis
 /// of the centroid box, or a median split where SAH finds no split.
-/// Returns the size of the left part.
-fn split_node(order: &mut [u32], centroids: &[[f64; 3]], boxes: &[([f64; 3], [f64; 3])]) -> usize {
+/// Returns the size of the left part. `keys` is scratch space for median
+/// splits.
+fn split_node(
+    order: &mut [u32],
+    centroids: &[[f64; 3]],
+    boxes: &[([f64; 3], [f64; 3])],
+    keys: &mut Vec<u128>,
+) -> usize {
     let mut bmin = [f64::INFINITY; 3];
     let mut bmax = [f64::NEG_INFINITY; 3];
     for &f in order.iter() {
         let c = centroids[f as usize];
         for k in 0..3 {
-            bmin[k] = bmin[k].min(c[k]);
-            bmax[k] = bmax[k].max(c[k]);
+            bmin[k] = lesser(bmin[k], c[k]);
+            bmax[k] = greater(bmax[k], c[k]);
         }
     }
     let axis = (0..3)
@@ -841,13 +792,40 @@ fn split_node(order: &mut [u32], centroids: &[[f64; 3]], boxes: &[([f64; 3], [f6
         Some(mid) => mid,
         None => {
             let mid = order.len() / 2;
-            order.select_nth_unstable_by(mid, |&a, &b| {
-                centroids[a as usize][axis]
-                    .total_cmp(&centroids[b as usize][axis])
-                    .then(a.cmp(&b))
-            });
+            if order.len() <= MEDIAN_KEYS {
+                // The same order as below on packed integer keys: no
+                // indirection and no float compare in the selection.
+                keys.clear();
+                keys.extend(order.iter().map(|&f| {
+                    (total_order_key(centroids[f as usize][axis]) as u128) << 32 | f as u128
+                }));
+                keys.select_nth_unstable(mid);
+                for (f, key) in order.iter_mut().zip(keys.iter()) {
+                    *f = *key as u32;
+                }
+            } else {
+                order.select_nth_unstable_by(mid, |&a, &b| {
+                    centroids[a as usize][axis]
+                        .total_cmp(&centroids[b as usize][axis])
+                        .then(a.cmp(&b))
+                });
+            }
             mid
         }
+    }
+}
+
+/// Median splits of at most this many faces select on packed keys.
+const MEDIAN_KEYS: usize = SAH_MIN_FACES;
+
+/// An integer whose unsigned order is [`f64::total_cmp`]'s order of `x`.
+#[inline]
+fn total_order_key(x: f64) -> u64 {
+    let bits = x.to_bits();
+    if bits >> 63 == 1 {
+        !bits
+    } else {
+        bits | 1 << 63
     }
 }
 
@@ -865,7 +843,7 @@ fn build_subtree(
 ) -> (Vec<Node>, usize) {
     let m = order.len();
     if m > PARALLEL_BUILD {
-        let mid = split_node(order, centroids, boxes);
+        let mid = split_node(order, centroids, boxes, &mut Vec::new());
         let (left, right) = order.split_at_mut(mid);
         let ((l, dl), (r, dr)) = rayon::join(
             || build_subtree(left, offset, centroids, boxes),
@@ -889,6 +867,7 @@ fn build_subtree(
         nodes.push(shift(r[0], rb));
         nodes.extend(l[1..].iter().map(|&n| shift(n, lb)));
         nodes.extend(r[1..].iter().map(|&n| shift(n, rb)));
+        (nodes[0].min, nodes[0].max) = union_box(&nodes[1], &nodes[2]);
         return (nodes, 1 + dl.max(dr));
     }
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
@@ -896,6 +875,7 @@ fn build_subtree(
     let mut depth = 0;
     // (node, range of `order`, depth)
     let mut stack = vec![(0usize, 0usize, m, 1usize)];
+    let mut keys = Vec::with_capacity(MEDIAN_KEYS.min(m));
     while let Some((dst, lo, hi, d)) = stack.pop() {
         depth = depth.max(d);
         if hi - lo <= MAX_LEAF_TRIANGLES as usize {
@@ -903,7 +883,7 @@ fn build_subtree(
             nodes[dst].count = (hi - lo) as u32;
             continue;
         }
-        let mid = split_node(&mut order[lo..hi], centroids, boxes);
+        let mid = split_node(&mut order[lo..hi], centroids, boxes, &mut keys);
         let child = nodes.len();
         nodes[dst].first = child as u32;
         nodes.push(BLANK);
@@ -911,7 +891,37 @@ fn build_subtree(
         stack.push((child + 1, lo + mid, hi, d + 1));
         stack.push((child, lo, lo + mid, d + 1));
     }
+    // Exact boxes bottom-up (children come after their parent): a leaf's
+    // is the union of its faces' boxes, the extremes of its corners.
+    for i in (0..nodes.len()).rev() {
+        let n = nodes[i];
+        let (lo, hi) = if n.count > 0 {
+            let start = n.first as usize - offset;
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for &f in &order[start..start + n.count as usize] {
+                let (bl, bh) = &boxes[f as usize];
+                for k in 0..3 {
+                    lo[k] = lesser(lo[k], bl[k]);
+                    hi[k] = greater(hi[k], bh[k]);
+                }
+            }
+            (lo, hi)
+        } else {
+            union_box(&nodes[n.first as usize], &nodes[n.first as usize + 1])
+        };
+        nodes[i].min = lo;
+        nodes[i].max = hi;
+    }
     (nodes, depth)
+}
+
+/// The smallest box holding the boxes of `a` and `b`.
+#[inline]
+fn union_box(a: &Node, b: &Node) -> ([f64; 3], [f64; 3]) {
+    (
+        [0, 1, 2].map(|k| lesser(a.min[k], b.min[k])),
+        [0, 1, 2].map(|k| greater(a.max[k], b.max[k])),
+    )
 }
 
 /// Nodes of at most this many faces are split at the median.
@@ -953,8 +963,8 @@ fn sah_partition(
         count[b] += 1;
         let (bl, bh) = &boxes[f as usize];
         for k in 0..3 {
-            lo[b][k] = lo[b][k].min(bl[k]);
-            hi[b][k] = hi[b][k].max(bh[k]);
+            lo[b][k] = lesser(lo[b][k], bl[k]);
+            hi[b][k] = greater(hi[b][k], bh[k]);
         }
     }
     let half_area = |l: &[f64; 3], h: &[f64; 3]| {
@@ -966,8 +976,8 @@ fn sah_partition(
     let (mut rl, mut rh, mut rn) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3], 0usize);
     for i in (1..SAH_BINS).rev() {
         for k in 0..3 {
-            rl[k] = rl[k].min(lo[i][k]);
-            rh[k] = rh[k].max(hi[i][k]);
+            rl[k] = lesser(rl[k], lo[i][k]);
+            rh[k] = greater(rh[k], hi[i][k]);
         }
         rn += count[i];
         right[i] = if rn > 0 {
@@ -980,8 +990,8 @@ fn sah_partition(
     let mut best: Option<(f64, usize)> = None;
     for i in 0..SAH_BINS - 1 {
         for k in 0..3 {
-            ll[k] = ll[k].min(lo[i][k]);
-            lh[k] = lh[k].max(hi[i][k]);
+            ll[k] = lesser(ll[k], lo[i][k]);
+            lh[k] = greater(lh[k], hi[i][k]);
         }
         ln += count[i];
         if ln == 0 || ln == slice.len() {
@@ -1224,14 +1234,33 @@ pub fn triangle_solid_angle(p: [f64; 3], t: [[f64; 3]; 3]) -> f64 {
 /// accordingly. A degenerate triangle (zero area: repeated or collinear
 /// corners) is treated as the union of its three edges.
 pub fn closest_point_on_triangle(p: [f64; 3], t: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
-    let [a, b, c] = t;
+    if is_degenerate(&t) {
+        closest_point_on_edges(p, t)
+    } else {
+        closest_point_on_proper_triangle(p, t)
+    }
+}
+
+/// Whether `t` has (relatively) zero area: |(b − a) × (c − a)| ≤ 1e-14 times
+/// its longest squared side. [`closest_point_on_triangle`] treats such a
+/// triangle as its three edges.
+#[inline]
+fn is_degenerate(t: &[[f64; 3]; 3]) -> bool {
+    let [a, b, c] = *t;
     let ab = sub(b, a);
     let ac = sub(c, a);
     let n = cross(ab, ac);
-    let scale = dot(ab, ab).max(dot(ac, ac)).max(dot(sub(c, b), sub(c, b)));
-    if dot(n, n) <= (1e-14 * scale) * (1e-14 * scale) {
-        return closest_point_on_edges(p, t);
-    }
+    let scale = greater(greater(dot(ab, ab), dot(ac, ac)), dot(sub(c, b), sub(c, b)));
+    dot(n, n) <= (1e-14 * scale) * (1e-14 * scale)
+}
+
+/// [`closest_point_on_triangle`] for a triangle that is not degenerate
+/// ([`is_degenerate`] false): Ericson's Voronoi-region classification.
+#[inline]
+fn closest_point_on_proper_triangle(p: [f64; 3], t: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
+    let [a, b, c] = t;
+    let ab = sub(b, a);
+    let ac = sub(c, a);
     let ap = sub(p, a);
     let d1 = dot(ab, ap);
     let d2 = dot(ac, ap);
@@ -1381,28 +1410,18 @@ impl Ray {
     }
 }
 
-/// Squared distance from `p` to the bounding box of triangle `t` (0 inside),
-/// a lower bound of its squared distance to the triangle.
-#[inline]
-fn triangle_box_distance2(t: &[[f64; 3]; 3], p: [f64; 3]) -> f64 {
-    let mut d2 = 0.0;
-    for k in 0..3 {
-        let lo = t[0][k].min(t[1][k]).min(t[2][k]);
-        let hi = t[0][k].max(t[1][k]).max(t[2][k]);
-        let d = (lo - p[k]).max(p[k] - hi).max(0.0);
-        d2 += d * d;
-    }
-    d2
+/// The smaller of `a` and `b` (either when equal), for values that are
+/// never NaN: one compare-and-select (`f64::min` also orders NaN).
+#[inline(always)]
+fn lesser(a: f64, b: f64) -> f64 {
+    if b < a { b } else { a }
 }
 
-/// Squared distance from `p` to `node`'s box (0 inside).
-fn box_distance2(node: &Node, p: [f64; 3]) -> f64 {
-    let mut d2 = 0.0;
-    for k in 0..3 {
-        let d = (node.min[k] - p[k]).max(p[k] - node.max[k]).max(0.0);
-        d2 += d * d;
-    }
-    d2
+/// The larger of `a` and `b` (either when equal), for values that are never
+/// NaN: one compare-and-select.
+#[inline(always)]
+fn greater(a: f64, b: f64) -> f64 {
+    if b > a { b } else { a }
 }
 
 #[inline]
@@ -1450,6 +1469,36 @@ mod tests {
             vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
         )
         .unwrap()
+    }
+
+    #[test]
+    fn total_order_key_orders_as_total_cmp() {
+        let xs = [
+            f64::NEG_INFINITY,
+            -1e300,
+            -2.5,
+            -1.0,
+            -f64::MIN_POSITIVE,
+            -1e-310,
+            -0.0,
+            0.0,
+            1e-310,
+            f64::MIN_POSITIVE,
+            1.0,
+            1.0 + f64::EPSILON,
+            2.5,
+            1e300,
+            f64::INFINITY,
+        ];
+        for a in xs {
+            for b in xs {
+                assert_eq!(
+                    total_order_key(a).cmp(&total_order_key(b)),
+                    a.total_cmp(&b),
+                    "{a} vs {b}"
+                );
+            }
+        }
     }
 
     #[test]

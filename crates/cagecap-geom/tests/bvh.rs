@@ -559,3 +559,49 @@ fn contains_matches_exact_winding_number() {
 fn p_nan() -> [f64; 3] {
     [f64::NAN, 0.0, 0.0]
 }
+
+/// The brute-force answer with the documented tie rule: the smallest squared
+/// distance, the smallest face index among equal ones.
+fn brute_closest(m: &TriMesh, p: [f64; 3]) -> (f64, u32) {
+    let (mut bd, mut bf) = (f64::INFINITY, 0);
+    for f in 0..m.face_count() {
+        let (q, _) = closest_point_on_triangle(p, m.face_corners(f));
+        let d = (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>();
+        if d < bd {
+            (bd, bf) = (d, f as u32);
+        }
+    }
+    (bd, bf)
+}
+
+#[test]
+fn closest_point_ties_go_to_the_smallest_face() {
+    // Axis-aligned grid cube: queries at every vertex (distance 0 to all its
+    // faces) and pushed out from the centre (closest to a corner or an edge
+    // shared by several faces), plus the icosphere's vertices.
+    let cube = grid_cube(3);
+    let sphere = icosphere(2);
+    let mut ties = 0;
+    for m in [&cube, &sphere] {
+        let bvh = TriangleBvh::new(m).unwrap();
+        let c = [0.5, 0.5, 0.5];
+        for v in m.positions() {
+            for s in [0.0, 0.25, 1.0] {
+                let p = [0, 1, 2].map(|k| v[k] + s * (v[k] - c[k]));
+                let got = bvh.closest_point(p).unwrap();
+                let (bd, bf) = brute_closest(m, p);
+                assert_eq!(got.distance, bd.sqrt(), "{p:?}");
+                assert_eq!(got.face, bf, "{p:?}");
+                let (q, _) = closest_point_on_triangle(p, m.face_corners(bf as usize));
+                let tied = (0..m.face_count()).filter(|&f| {
+                    let (r, _) = closest_point_on_triangle(p, m.face_corners(f));
+                    let d = (0..3).map(|k| (p[k] - r[k]).powi(2)).sum::<f64>();
+                    d == bd && f as u32 != bf && r == q
+                });
+                ties += tied.count();
+            }
+        }
+    }
+    // Most of these queries are exact ties between several faces.
+    assert!(ties > 500, "{ties} ties");
+}
