@@ -26,8 +26,11 @@
 //! Session 5 (same mesh, 10 000 closest points, one thread's CPU under the
 //! shared machine's load, medians of interleaved runs): the four-wide
 //! collapse (`wide`) with triangles as slots and their degenerate test done
-//! once at build time took 3.2 → 2.5 µs per query (−30 % instructions) with
-//! the same answers to the bit. Dropped after measuring: ordering the four
+//! once at build time took 3.2 → 2.5 µs per query (callgrind: 10.8k → 6.7k
+//! instructions) with the same answers to the bit. The collapse costs the
+//! build more than packed-key median selection and the parallel refit save:
+//! 49 → 41 M instructions, but 8.6 → 10.2 ms of CPU on two threads (1.3 MB
+//! more of fresh nodes per build). Dropped after measuring: ordering the four
 //! children by a sorting network (data-dependent swaps mispredict: no faster
 //! than the binary tree), a branch-free four-lane Ericson test in plain
 //! arrays (not vectorized well by the compiler: 3.5 µs), and outward-rounded
