@@ -16,11 +16,14 @@
 //!   decoded weights (recomputed mean value coordinates or stored sparse
 //!   weights).
 //!
+//! - [`cage_fit`]: cage vertices placed to fit the animation under fixed
+//!   mean value weights (beyond the book);
 //! - [`drag`]: screen-space drags (§2.3.3) from the rasterizer's
 //!   barycentric map.
 //!
 //! ICP-like registration to silhouettes (§4.3) is not built yet.
 
+pub mod cage_fit;
 pub mod compress;
 mod compress_bits;
 pub mod drag;

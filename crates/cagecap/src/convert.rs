@@ -2,7 +2,19 @@
 //! [--coords mvc|harmonic|biharmonic|bbw] [--constraints 100%|5%|1%]
 //! [--selection random|farthest|deviation] [--alpha A] [--refine]
 //! [--capture <folder>] [--compression quantized|delta|pca]
-//! [--compression-tolerance 2%|E] -o <out>`
+//! [--compression-tolerance 2%|E] [--no-cage-fit] [--cage-fit-iterations N]
+//! -o <out>`
+//!
+//! When the cage is built automatically and the sequence has more than one
+//! frame, its vertices are first placed to fit the animation
+//! ([`cagecap_register::cage_fit::place_cage`]: the fixed-weight conversion
+//! error of a farthest-point sample of the template is lowered while the
+//! cage stays valid around the rest template with the autocage margin);
+//! `--no-cage-fit` keeps the automatic cage as built,
+//! `--cage-fit-iterations` sets the effort. Report key `cage_fit`:
+//! `{iterations, accepted, evaluations, samples, rank, objective_before,
+//! objective_after, seconds}` (objectives in E_RMS units, estimated on the
+//! sample with every vertex constrained).
 //!
 //! `--compression` picks the coding of `animation.ccq`
 //! ([`cagecap_register::compress`]); `--compression-tolerance` bounds its
@@ -28,14 +40,15 @@
 //! weights, so `deform` and `ik` use them.
 
 use cagecap_cage::{
-    AutocageOptions, Binding, Cage, CoordinateKind, GridOptions, Weights, automatic_cage,
-    biharmonic_coordinates, bounded_biharmonic_weights, harmonic_coordinates,
+    AutocageOptions, AutocageReport, Binding, Cage, CoordinateKind, GridOptions, Weights,
+    automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights, harmonic_coordinates,
     mean_value_coordinates,
 };
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::{EdgeLengthDeviation, bounding_box_diagonal};
 use cagecap_geom::io::{self, MeshSequence};
 use cagecap_geom::topology::Topology;
+use cagecap_register::cage_fit::{PlacementOptions, place_cage, placement_samples};
 use cagecap_register::compress;
 use cagecap_register::fit::{
     CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames,
@@ -104,9 +117,72 @@ pub struct Args {
     /// frame): report the reconstruction's silhouette XOR error (§3.3.4).
     #[arg(long)]
     capture: Option<PathBuf>,
+    /// Keep the automatic cage as built (no placement of its vertices to
+    /// fit the animation).
+    #[arg(long)]
+    no_cage_fit: bool,
+    /// Most iterations of the cage placement (its effort; each takes one
+    /// gradient of the fit error over the sampled template).
+    #[arg(long, default_value_t = CAGE_FIT_ITERATIONS)]
+    cage_fit_iterations: usize,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     json: bool,
+}
+
+/// Default effort of the cage placement (`--cage-fit-iterations`).
+pub(crate) const CAGE_FIT_ITERATIONS: usize = 30;
+
+/// Template vertices sampled by the cage placement.
+pub(crate) const CAGE_FIT_SAMPLES: usize = 1500;
+
+/// Places the vertices of the automatic `cage` (built with `options`,
+/// `report`) to fit the animation whose frame `i` is `frame(i)`
+/// ([`place_cage`] over [`CAGE_FIT_SAMPLES`] farthest-point samples, frames
+/// read once, in parallel). Returns the placed cage and the `cage_fit`
+/// report object.
+pub(crate) fn fit_automatic_cage(
+    cage: &Cage,
+    options: &AutocageOptions,
+    report: &AutocageReport,
+    template: &TriMesh,
+    frame_count: usize,
+    frame: &(dyn Fn(usize) -> Result<Vec<[f64; 3]>, String> + Sync),
+    iterations: usize,
+) -> Result<(Cage, serde_json::Value), String> {
+    let samples = placement_samples(template.positions(), CAGE_FIT_SAMPLES);
+    let sampled: Vec<Vec<[f64; 3]>> = (0..frame_count)
+        .into_par_iter()
+        .map(|i| {
+            let f = frame(i)?;
+            samples
+                .indices
+                .iter()
+                .map(|&k| {
+                    f.get(k).copied().ok_or_else(|| {
+                        format!("frame {i} has {} vertices, the template more", f.len())
+                    })
+                })
+                .collect()
+        })
+        .collect::<Result<_, String>>()?;
+    let placement = PlacementOptions {
+        iterations,
+        margin: options.margin * report.offset,
+    };
+    let (placed, r) = place_cage(cage, template.positions(), &samples, &sampled, &placement)
+        .map_err(|e| e.to_string())?;
+    let json = serde_json::json!({
+        "iterations": r.iterations,
+        "accepted": r.accepted,
+        "evaluations": r.evaluations,
+        "samples": r.samples,
+        "rank": r.rank,
+        "objective_before": r.objective_before,
+        "objective_after": r.objective_after,
+        "seconds": r.seconds,
+    });
+    Ok((placed, json))
 }
 
 pub(crate) fn parse_percent(s: &str) -> Result<f64, String> {
@@ -189,6 +265,12 @@ pub fn run(args: Args) -> crate::CliResult {
         }
         None => None,
     };
+    let frame = |i: usize| {
+        seq.frame(i)
+            .map(|m| m.positions().to_vec())
+            .map_err(|e| e.to_string())
+    };
+    let mut cage_fit = None;
     let cage = match &args.cage {
         Some(p) => {
             let mesh = io::read_mesh(p).map_err(|e| e.to_string())?;
@@ -197,9 +279,23 @@ pub fn run(args: Args) -> crate::CliResult {
                 .0
         }
         None => {
-            automatic_cage(&template, &AutocageOptions::new(args.cage_vertices))
-                .map_err(|e| e.to_string())?
-                .0
+            let options = AutocageOptions::new(args.cage_vertices);
+            let (cage, report) = automatic_cage(&template, &options).map_err(|e| e.to_string())?;
+            if args.no_cage_fit || seq.len() < 2 || args.cage_fit_iterations == 0 {
+                cage
+            } else {
+                let (placed, json) = fit_automatic_cage(
+                    &cage,
+                    &options,
+                    &report,
+                    &template,
+                    seq.len(),
+                    &frame,
+                    args.cage_fit_iterations,
+                )?;
+                cage_fit = Some(json);
+                placed
+            }
         }
     };
     eprintln!(
@@ -209,11 +305,6 @@ pub fn run(args: Args) -> crate::CliResult {
         cage.vertex_count()
     );
     let names: Vec<PathBuf> = (0..seq.len()).map(|i| file_name(seq.path(i))).collect();
-    let frame = |i: usize| {
-        seq.frame(i)
-            .map(|m| m.positions().to_vec())
-            .map_err(|e| e.to_string())
-    };
     let settings = Settings {
         coords: args.coords.clone(),
         fraction,
@@ -226,6 +317,7 @@ pub fn run(args: Args) -> crate::CliResult {
         compression_tolerance,
         refine: args.refine.then_some(args.refine_iterations),
         capture,
+        cage_fit,
     };
     let done = convert_to_folder(
         &template,
@@ -280,6 +372,9 @@ pub(crate) struct Settings {
     /// (frame `i` of the capture ↔ frame `i` of the sequence; the capture
     /// may be longer).
     pub capture: Option<cagecap_vision::capture::Capture>,
+    /// The `cage_fit` report object when the cage's vertices were placed
+    /// to fit the animation ([`fit_automatic_cage`]).
+    pub cage_fit: Option<serde_json::Value>,
 }
 
 /// What [`convert_to_folder`] wrote and measured.
@@ -581,6 +676,9 @@ pub(crate) fn convert_to_folder(
     if !xor_percent.is_empty() {
         report["xor_percent"] = (xor_percent.iter().sum::<f64>() / xor_percent.len() as f64).into();
         report["xor_percent_max"] = xor_percent.iter().copied().fold(0.0, f64::max).into();
+    }
+    if let Some(c) = &settings.cage_fit {
+        report["cage_fit"] = c.clone();
     }
     if let Some((r, _)) = &refined {
         report["e_rms_before_refine"] = r.e_rms[0].into();

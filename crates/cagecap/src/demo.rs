@@ -1,5 +1,5 @@
 //! `cagecap demo [-o out/demo] [--frames N] [--cage-vertices N]
-//! [--constraints 100%|5%|1%] [--refine] [--json]`: the main job on the embedded
+//! [--constraints 100%|5%|1%] [--refine] [--no-cage-fit] [--json]`: the main job on the embedded
 //! synthetic performer, end to end and in memory.
 //!
 //! 1. The default performer of cagecap-synth (about 10 000 vertices, seed 0)
@@ -10,7 +10,8 @@
 //!    preset's 8 × 1600×1200 to keep the demo well under a minute).
 //! 2. Its rest template gets an automatic cage (voxelize–decimate–push,
 //!    about 141 vertices) bound with mean value coordinates (Ju, Schaefer &
-//!    Warren 2005; book §2.2).
+//!    Warren 2005; book §2.2), its vertices placed to fit the animation
+//!    first (`cagecap convert`'s cage placement; `--no-cage-fit` skips it).
 //! 3. The whole animation is converted into a cage animation (book §3.3)
 //!    by [`crate::convert::convert_to_folder`], the same code and output
 //!    layout as `cagecap convert`: `meshes/`, `cages/`, `trajectories.npy`,
@@ -21,7 +22,10 @@
 //! A fidelity and timing summary goes to stderr; `--json` prints the report
 //! (with the demo's stage timings) as one JSON object on stdout.
 
-use crate::convert::{CompressionTolerance, Settings, convert_to_folder, parse_percent};
+use crate::convert::{
+    CAGE_FIT_ITERATIONS, CompressionTolerance, Settings, convert_to_folder, fit_automatic_cage,
+    parse_percent,
+};
 use cagecap_cage::{AutocageOptions, automatic_cage};
 use cagecap_register::compress::Coding;
 use cagecap_register::selection::Selection;
@@ -51,6 +55,9 @@ pub struct Args {
     /// Re-fit the weights from the animation (see `cagecap convert --refine`).
     #[arg(long)]
     refine: bool,
+    /// Keep the automatic cage as built (see `cagecap convert --no-cage-fit`).
+    #[arg(long)]
+    no_cage_fit: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -93,9 +100,25 @@ pub fn run(args: Args) -> crate::CliResult {
 
     let stage = Instant::now();
     let template = perf.template;
-    let (cage, _) = automatic_cage(&template, &AutocageOptions::new(args.cage_vertices))
-        .map_err(|e| format!("autocage: {e}"))?;
+    let cage_options = AutocageOptions::new(args.cage_vertices);
+    let (cage, cage_report) =
+        automatic_cage(&template, &cage_options).map_err(|e| format!("autocage: {e}"))?;
     let seconds_autocage = stage.elapsed().as_secs_f64();
+    let (cage, cage_fit) = if args.no_cage_fit || frames.len() < 2 {
+        (cage, None)
+    } else {
+        let (placed, json) = fit_automatic_cage(
+            &cage,
+            &cage_options,
+            &cage_report,
+            &template,
+            frames.len(),
+            &|i| Ok(frames[i].clone()),
+            CAGE_FIT_ITERATIONS,
+        )
+        .map_err(|e| format!("cage placement: {e}"))?;
+        (placed, Some(json))
+    };
     eprintln!(
         "cagecap demo: performer of {} vertices, {} frames (medley), cage of {} vertices",
         template.vertex_count(),
@@ -140,6 +163,7 @@ pub fn run(args: Args) -> crate::CliResult {
         compression_tolerance: CompressionTolerance::Relative(0.02),
         refine: args.refine.then_some(50),
         capture: Some(capture),
+        cage_fit,
     };
     let done = convert_to_folder(
         &template,
