@@ -106,6 +106,24 @@ pub struct PlacementOptions {
     pub margin: f64,
 }
 
+impl PlacementOptions {
+    /// Default effort: most of the gain (horse-gallop, N = 141: sample
+    /// E_RMS 6.38 → 4.44 in 10 iterations, 4.13 in 20) at about 7 s of one
+    /// core in release.
+    pub const ITERATIONS: usize = 10;
+
+    /// Default sample count for [`placement_samples`].
+    pub const SAMPLES: usize = 1500;
+
+    /// [`PlacementOptions::ITERATIONS`] with the given margin.
+    pub fn new(margin: f64) -> Self {
+        PlacementOptions {
+            iterations: Self::ITERATIONS,
+            margin,
+        }
+    }
+}
+
 /// What [`place_cage`] did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlacementReport {

@@ -131,14 +131,11 @@ pub struct Args {
 }
 
 /// Default effort of the cage placement (`--cage-fit-iterations`).
-pub(crate) const CAGE_FIT_ITERATIONS: usize = 30;
-
-/// Template vertices sampled by the cage placement.
-pub(crate) const CAGE_FIT_SAMPLES: usize = 1500;
+pub(crate) const CAGE_FIT_ITERATIONS: usize = PlacementOptions::ITERATIONS;
 
 /// Places the vertices of the automatic `cage` (built with `options`,
 /// `report`) to fit the animation whose frame `i` is `frame(i)`
-/// ([`place_cage`] over [`CAGE_FIT_SAMPLES`] farthest-point samples, frames
+/// ([`place_cage`] over `PlacementOptions::SAMPLES` farthest-point samples, frames
 /// read once, in parallel). Returns the placed cage and the `cage_fit`
 /// report object.
 pub(crate) fn fit_automatic_cage(
@@ -150,7 +147,7 @@ pub(crate) fn fit_automatic_cage(
     frame: &(dyn Fn(usize) -> Result<Vec<[f64; 3]>, String> + Sync),
     iterations: usize,
 ) -> Result<(Cage, serde_json::Value), String> {
-    let samples = placement_samples(template.positions(), CAGE_FIT_SAMPLES);
+    let samples = placement_samples(template.positions(), PlacementOptions::SAMPLES);
     let sampled: Vec<Vec<[f64; 3]>> = (0..frame_count)
         .into_par_iter()
         .map(|i| {
