@@ -1,66 +1,116 @@
 //! Conversion of the real captures (crane: 175 frames, horse-gallop: 48)
-//! into 141-vertex cage animations at every constraint density, with
-//! automatic cages and mean value coordinates. E_RMS goes to the test log;
-//! the bounds are the NumPy reference of issue 7 with some slack (the
-//! issue's tighter targets are reported, not asserted).
+//! into cage animations at every constraint density, with automatic cages
+//! whose vertices are placed to fit the animation
+//! ([`cagecap_register::cage_fit::place_cage`], as `cagecap convert` does by
+//! default) and mean value coordinates. E_RMS of the cage as built and as
+//! placed goes to the test log; the bounds hold for the placed cage, with
+//! some slack over what it reaches (issue 7's targets are reported).
 
-use cagecap_cage::{AutocageOptions, Weights, automatic_cage, deform, mean_value_coordinates};
+use cagecap_cage::{
+    AutocageOptions, Cage, Weights, automatic_cage, deform, enclosure, mean_value_coordinates,
+    self_intersections,
+};
+use cagecap_geom::TriMesh;
+use cagecap_geom::geometry::signed_volume;
 use cagecap_geom::io::MeshSequence;
+use cagecap_register::cage_fit::{PlacementOptions, place_cage, placement_samples};
 use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
-use cagecap_register::metrics::FidelityAccumulator;
+use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
 use cagecap_register::selection::{Selection, select_constraints};
 
-fn convert(name: &str, cage_vertices: usize, bounds: [f64; 3]) {
+const DENSITIES: [(&str, f64, f64); 3] =
+    [("100%", 1.0, 0.0), ("5%", 0.05, 0.01), ("1%", 0.01, 0.01)];
+
+fn fidelity(
+    cage: &Cage,
+    template: &TriMesh,
+    frames: &[Vec<[f64; 3]>],
+    fraction: f64,
+    alpha: f64,
+) -> (Fidelity, usize) {
+    let w = Weights::Dense(mean_value_coordinates(cage, template.positions()));
+    let constraints =
+        select_constraints(template.positions(), fraction, Selection::Farthest, 1, None).unwrap();
+    let fit = CageFit::for_vertices(
+        &w,
+        &constraints,
+        cage.mesh(),
+        FitOptions {
+            alpha,
+            laplacian: CageLaplacian::Uniform,
+        },
+    )
+    .unwrap();
+    let cages = convert_frames(&fit, &constraints, frames).unwrap();
+    let mut acc = FidelityAccumulator::new(template).unwrap();
+    let mut out = vec![[0.0; 3]; template.vertex_count()];
+    for (c, f) in cages.iter().zip(frames) {
+        deform(&w, c, &mut out).unwrap();
+        acc.add_frame(f, &out).unwrap();
+    }
+    (acc.finish(), constraints.len())
+}
+
+/// Converts `name` with an automatic cage of `cage_vertices`, placed to fit;
+/// `bounds[k]` bounds E_RMS of the placed cage at density `DENSITIES[k]`.
+fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
     let Some(dir) = cagecap_testkit::dataset(name) else {
         return;
     };
     let seq = MeshSequence::open(&dir).unwrap();
     let template = seq.template().clone();
-    let (cage, rep) = automatic_cage(&template, &AutocageOptions::new(cage_vertices)).unwrap();
-    let w = Weights::Dense(mean_value_coordinates(&cage, template.positions()));
+    let options = AutocageOptions::new(cage_vertices);
+    let (cage, rep) = automatic_cage(&template, &options).unwrap();
     let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
-    let n = template.vertex_count();
-    for ((label, fraction, alpha), bound) in
-        [("100%", 1.0, 0.0), ("5%", 0.05, 0.01), ("1%", 0.01, 0.01)]
-            .into_iter()
-            .zip(bounds)
-    {
-        let constraints =
-            select_constraints(template.positions(), fraction, Selection::Farthest, 1, None)
-                .unwrap();
-        let t = std::time::Instant::now();
-        let fit = CageFit::for_vertices(
-            &w,
-            &constraints,
-            cage.mesh(),
-            FitOptions {
-                alpha,
-                laplacian: CageLaplacian::Uniform,
-            },
-        )
-        .unwrap();
-        let cages = convert_frames(&fit, &constraints, &frames).unwrap();
-        let solve_s = t.elapsed().as_secs_f64();
-        let mut acc = FidelityAccumulator::new(&template).unwrap();
-        let mut out = vec![[0.0; 3]; n];
-        for (c, f) in cages.iter().zip(&frames) {
-            deform(&w, c, &mut out).unwrap();
-            acc.add_frame(f, &out).unwrap();
-        }
-        let fid = acc.finish();
+    let samples = placement_samples(template.positions(), PlacementOptions::SAMPLES);
+    let sampled: Vec<Vec<[f64; 3]>> = frames
+        .iter()
+        .map(|f| samples.indices.iter().map(|&i| f[i]).collect())
+        .collect();
+    let margin = options.margin * rep.offset;
+    let (placed, report) = place_cage(
+        &cage,
+        template.positions(),
+        &samples,
+        &sampled,
+        &PlacementOptions::new(margin),
+    )
+    .unwrap();
+    // The placed cage is valid around the rest template.
+    let enc = enclosure(&placed, template.positions());
+    assert!(
+        enc.encloses_all(),
+        "{name}: placed cage leaves {} vertices out",
+        enc.outside.len()
+    );
+    assert!(enc.min_margin >= margin.min(rep.min_margin) * (1.0 - 1e-9));
+    assert!(self_intersections(placed.positions(), placed.triangles()).is_empty());
+    let volume = signed_volume(placed.mesh()) / signed_volume(&template).abs();
+    eprintln!(
+        "{name}, cage {}: placement {} iterations ({} accepted) in {:.2}s, sample E_RMS {:.3} -> {:.3}; \
+         volume {:.2}× -> {:.2}×",
+        cage.vertex_count(),
+        report.iterations,
+        report.accepted,
+        report.seconds,
+        report.objective_before,
+        report.objective_after,
+        rep.volume_ratio,
+        volume
+    );
+    for ((label, fraction, alpha), &bound) in DENSITIES.into_iter().zip(bounds) {
+        let (built, _) = fidelity(&cage, &template, &frames, fraction, alpha);
+        let (fid, count) = fidelity(&placed, &template, &frames, fraction, alpha);
         eprintln!(
-            "{name}, cage {} ({:.2}× volume), {label} constraints ({}), α={alpha}: E_RMS {:.3}, mean_rel {:.5}, max_rel {:.4}, \
-             edge var {:.4}, volume rms {:.4}; fit+solve {} frames {:.3}s",
+            "{name}, cage {}, {label} constraints ({count}), α={alpha}: E_RMS {:.3} (as built {:.3}), \
+             mean_rel {:.5}, max_rel {:.4}, edge var {:.4}, volume rms {:.4}",
             cage.vertex_count(),
-            rep.volume_ratio,
-            constraints.len(),
             fid.e_rms,
+            built.e_rms,
             fid.mean_rel,
             fid.max_rel,
             fid.edge_length_variation,
             fid.volume_change_rms,
-            frames.len(),
-            solve_s
         );
         assert_eq!(fid.frames, frames.len());
         assert!(
@@ -73,10 +123,15 @@ fn convert(name: &str, cage_vertices: usize, bounds: [f64; 3]) {
 
 #[test]
 fn crane_141() {
-    convert("crane", 141, [12.0, 14.0, 25.0]);
+    convert("crane", 141, &[5.5, 6.0, 10.5]);
 }
 
 #[test]
 fn horse_gallop_141() {
-    convert("horse-gallop", 141, [8.0, 10.0, 22.0]);
+    convert("horse-gallop", 141, &[5.0, 6.5, 12.0]);
+}
+
+#[test]
+fn horse_gallop_40() {
+    convert("horse-gallop", 40, &[13.5, 15.0, 19.5]);
 }

@@ -308,6 +308,14 @@ fn convert_reports_the_silhouette_error_against_a_capture() {
     // A faithful reconstruction overlaps the captured silhouettes closely,
     // but not pixel-exactly (cage approximation, mask resolution).
     assert!(xor > 0.0 && xor <= worst && worst < 25.0, "{report}");
+    // The automatic cage's vertices were placed to fit the two frames,
+    // never raising the sampled fit error.
+    let fit = &report["cage_fit"];
+    assert!(fit["iterations"].as_u64().unwrap() >= 1, "{report}");
+    assert!(
+        fit["objective_after"].as_f64().unwrap() <= fit["objective_before"].as_f64().unwrap(),
+        "{report}"
+    );
     // A capture shorter than the sequence is refused.
     let short = Command::new(env!("CARGO_BIN_EXE_cagecap"))
         .args([
