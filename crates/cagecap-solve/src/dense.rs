@@ -100,79 +100,303 @@ fn panels(g: &mut [f64], n: usize, s: MatRef<'_, f64>, alpha: f64) {
     }
 }
 
-/// `y ← (L Lᵀ)⁻¹ y` for `L` column-major `n × n` lower triangular and the
-/// right-hand sides `y` as contiguous columns of `n`: forward substitution
-/// by axpys down the columns of `L`, back substitution by dot products
-/// along them, each column of `L` read once per pass for all of them.
-pub(crate) fn llt_solve_columns(l: &[f64], n: usize, y: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            #[target_feature(enable = "avx512f,fma")]
-            fn wide(l: &[f64], n: usize, y: &mut [f64]) {
-                llt_kernel::<true>(l, n, y)
+/// In-place Cholesky `G = L Lᵀ` of the lower triangle of the column-major
+/// `n × n` `g` (the strict upper triangle is scratch: overwritten, never
+/// read as input). `Err(j)` at the first pivot `j` that is not positive
+/// and finite (columns before it are factored, the rest undefined).
+///
+/// Left-looking by blocks of [`CJ`] columns (Golub & Van Loan, *Matrix
+/// Computations*, §4.2): block `J`'s rows `i ≥ j0` first receive
+/// `G_{iJ} −= L_{i,<j0} L_{J,<j0}ᵀ` in register tiles of [`CI`] rows ×
+/// [`CJ`] columns (each column `k` of `L` loaded once per tile, `CI · CJ`
+/// fused multiply-adds per step), then the block's own columns are
+/// factored one after the other. About `n³/6` multiply-adds, no scratch:
+/// for cage-sized systems faer's general recursion (scratch, dispatch,
+/// recursion down to small blocks) cost several times that.
+pub(crate) fn cholesky_lower(g: &mut [f64], n: usize) -> std::result::Result<(), usize> {
+    assert!(g.len() >= n * n);
+    dispatch_fma!(cholesky_kernel(g: &mut [f64], n: usize) -> std::result::Result<(), usize>)
+}
+
+/// Column block width of [`cholesky_lower`].
+const CJ: usize = 4;
+/// Row tile height of [`cholesky_lower`].
+const CI: usize = 16;
+
+#[inline(always)]
+fn cholesky_kernel<const FMA: bool>(g: &mut [f64], n: usize) -> std::result::Result<(), usize> {
+    let mut j0 = 0;
+    while j0 < n {
+        let jb = CJ.min(n - j0);
+        if j0 > 0 {
+            if n >= CI {
+                // Tiles of CI × CJ; the last row tile and a short last
+                // column block are windows shifted back into the matrix
+                // whose extra rows / columns are computed and dropped.
+                let jw = j0.min(n - CJ);
+                let mut i0 = j0;
+                while i0 < n {
+                    let iw = i0.min(n - CI);
+                    update_tile::<FMA>(g, n, iw, jw, j0, i0 - iw, j0 - jw);
+                    i0 += CI;
+                }
+            } else {
+                for c in j0..j0 + jb {
+                    for i in j0..n {
+                        let mut s = 0.0;
+                        for k in 0..j0 {
+                            s = crate::madd::<FMA>(g[k * n + c], g[k * n + i], s);
+                        }
+                        g[c * n + i] -= s;
+                    }
+                }
             }
-            // SAFETY: the CPU supports AVX-512F and FMA (checked above).
-            return unsafe { wide(l, n, y) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            #[target_feature(enable = "avx2,fma")]
-            fn mid(l: &[f64], n: usize, y: &mut [f64]) {
-                llt_kernel::<true>(l, n, y)
+        for j in j0..j0 + jb {
+            let (done, rest) = g.split_at_mut(j * n);
+            let colj = &mut rest[j..n];
+            for k in j0..j {
+                let s = -done[k * n + j];
+                for (x, &l) in colj.iter_mut().zip(&done[k * n + j..(k + 1) * n]) {
+                    *x = crate::madd::<FMA>(s, l, *x);
+                }
             }
-            // SAFETY: the CPU supports AVX2 and FMA (checked above).
-            return unsafe { mid(l, n, y) };
+            let d = colj[0];
+            if !(d > 0.0 && d.is_finite()) {
+                return Err(j);
+            }
+            let d = d.sqrt();
+            colj[0] = d;
+            let inv = 1.0 / d;
+            for x in &mut colj[1..] {
+                *x *= inv;
+            }
+        }
+        j0 += jb;
+    }
+    Ok(())
+}
+
+/// `G[iw + ii, jw + c] −= Σ_{k < kmax} L[iw + ii, k] L[jw + c, k]` for the
+/// tile's rows `ii ≥ skip_i` and columns `c ≥ skip_j` (the others are
+/// computed from in-bounds entries and dropped).
+#[inline(always)]
+fn update_tile<const FMA: bool>(
+    g: &mut [f64],
+    n: usize,
+    iw: usize,
+    jw: usize,
+    kmax: usize,
+    skip_i: usize,
+    skip_j: usize,
+) {
+    let mut acc = [[0.0f64; CI]; CJ];
+    for k in 0..kmax {
+        let col = &g[k * n..(k + 1) * n];
+        let Ok(lk) = <&[f64; CI]>::try_from(&col[iw..iw + CI]) else {
+            unreachable!()
+        };
+        let Ok(lj) = <&[f64; CJ]>::try_from(&col[jw..jw + CJ]) else {
+            unreachable!()
+        };
+        for (a, &s) in acc.iter_mut().zip(lj) {
+            for (x, &l) in a.iter_mut().zip(lk) {
+                *x = crate::madd::<FMA>(s, l, *x);
+            }
         }
     }
-    llt_kernel::<false>(l, n, y)
+    for (c, a) in acc.iter().enumerate().skip(skip_j) {
+        let dst = &mut g[(jw + c) * n + iw..(jw + c) * n + iw + CI];
+        for (x, &v) in dst.iter_mut().zip(a).skip(skip_i) {
+            *x -= v;
+        }
+    }
+}
+
+/// Copies the lower triangle of the column-major `n × n` `g` into its
+/// strict upper triangle (`g[i, j] = g[j, i]` for `i < j`), by 8 × 8
+/// tiles: after [`cholesky_lower`], column `j` above the diagonal is then
+/// row `j` of `L`, which the back substitution of [`llt_solve_columns`]
+/// reads contiguously.
+pub(crate) fn mirror_lower(g: &mut [f64], n: usize) {
+    const T: usize = 8;
+    for j0 in (0..n).step_by(T) {
+        for i0 in (j0..n).step_by(T) {
+            for j in j0..(j0 + T).min(n) {
+                for i in i0.max(j + 1)..(i0 + T).min(n) {
+                    g[i * n + j] = g[j * n + i];
+                }
+            }
+        }
+    }
+}
+
+/// `y ← (L Lᵀ)⁻¹ y` for the factor `l` of [`cholesky_lower`] mirrored by
+/// [`mirror_lower`] (column-major `n × n`, `L` below the diagonal and `Lᵀ`
+/// above), `inv_diag` the reciprocals of its diagonal, and the right-hand
+/// sides `y` as contiguous columns of `n`, by groups of up to four.
+///
+/// Both substitutions are column sweeps of axpys (no dot products, so no
+/// horizontal sums in the dependency chain from one unknown to the next):
+/// forward `x_j = y_j / L_jj`, then `y_i −= L_ij x_j` for `i > j` down
+/// column `j`; backward `x_j = y_j / L_jj`, then `y_i −= L_ji x_j` for
+/// `i < j` up the mirrored column `j`. Each column is loaded once per
+/// pass and group for the group's fused multiply-adds.
+pub(crate) fn llt_solve_columns(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) {
+    assert!(l.len() >= n * n && inv_diag.len() >= n);
+    dispatch_fma!(llt_groups(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) -> ())
 }
 
 #[inline(always)]
-fn llt_kernel<const FMA: bool>(l: &[f64], n: usize, y: &mut [f64]) {
+fn llt_groups<const FMA: bool>(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) {
+    if n == 0 {
+        return;
+    }
+    for group in y.chunks_mut(4 * n) {
+        match group.len() / n {
+            4 => llt_kernel::<FMA, 4>(l, n, inv_diag, group),
+            3 => llt_kernel::<FMA, 3>(l, n, inv_diag, group),
+            2 => llt_kernel::<FMA, 2>(l, n, inv_diag, group),
+            _ => llt_kernel::<FMA, 1>(l, n, inv_diag, group),
+        }
+    }
+}
+
+#[inline(always)]
+fn llt_kernel<const FMA: bool, const R: usize>(
+    l: &[f64],
+    n: usize,
+    inv_diag: &[f64],
+    y: &mut [f64],
+) {
+    let mut it = y.chunks_exact_mut(n);
+    let mut ys: [&mut [f64]; R] = std::array::from_fn(|_| it.next().unwrap_or_default());
     for j in 0..n {
         let col = &l[j * n + j + 1..(j + 1) * n];
-        let d = l[j * n + j];
-        for yc in y.chunks_exact_mut(n) {
-            let yj = yc[j] / d;
-            yc[j] = yj;
-            for (v, &lij) in yc[j + 1..].iter_mut().zip(col) {
-                *v = if FMA {
-                    (-lij).mul_add(yj, *v)
-                } else {
-                    *v - lij * yj
-                };
-            }
+        let mut xj = [0.0; R];
+        for (v, yc) in xj.iter_mut().zip(ys.iter_mut()) {
+            *v = yc[j] * inv_diag[j];
+            yc[j] = *v;
+        }
+        for (yc, &v) in ys.iter_mut().zip(&xj) {
+            axpy::<FMA>(&mut yc[j + 1..], col, -v);
         }
     }
     for j in (0..n).rev() {
-        let col = &l[j * n + j + 1..(j + 1) * n];
-        let d = l[j * n + j];
-        for yc in y.chunks_exact_mut(n) {
-            let s = dot::<FMA>(col, &yc[j + 1..]);
-            yc[j] = (yc[j] - s) / d;
+        let col = &l[j * n..j * n + j];
+        let mut xj = [0.0; R];
+        for (v, yc) in xj.iter_mut().zip(ys.iter_mut()) {
+            *v = yc[j] * inv_diag[j];
+            yc[j] = *v;
+        }
+        for (yc, &v) in ys.iter_mut().zip(&xj) {
+            axpy::<FMA>(&mut yc[..j], col, -v);
         }
     }
 }
 
-/// `Σ a_i b_i` with eight independent partial sums (vectorizes).
+/// `y += a x`.
 #[inline(always)]
-fn dot<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] = if FMA {
-                x[k].mul_add(y[k], acc[k])
-            } else {
-                acc[k] + x[k] * y[k]
-            };
+fn axpy<const FMA: bool>(y: &mut [f64], x: &[f64], a: f64) {
+    for (v, &u) in y.iter_mut().zip(x) {
+        *v = crate::madd::<FMA>(a, u, *v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
+    use faer::linalg::triangular_solve::{
+        solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+    };
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A random SPD matrix `B Bᵀ + n I` (column-major, both triangles;
+    /// the strict upper one then overwritten with garbage, which the
+    /// factorizations must not read).
+    fn spd(rng: &mut ChaCha8Rng, n: usize) -> Vec<f64> {
+        let b: Vec<f64> = (0..n * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut g = vec![0.0; n * n];
+        for j in 0..n {
+            for i in j..n {
+                let s: f64 = (0..n).map(|k| b[i * n + k] * b[j * n + k]).sum();
+                g[j * n + i] = s + if i == j { n as f64 } else { 0.0 };
+            }
+            for i in 0..j {
+                g[j * n + i] = 1e300;
+            }
+        }
+        g
+    }
+
+    fn faer_cholesky(g: &mut [f64], n: usize) {
+        let mut mem = MemBuffer::new(cholesky_in_place_scratch::<f64>(
+            n,
+            Par::Seq,
+            Default::default(),
+        ));
+        cholesky_in_place(
+            MatMut::from_column_major_slice_mut(g, n, n),
+            Default::default(),
+            Par::Seq,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .unwrap();
+    }
+
+    /// The tiled Cholesky and the grouped triangular solves agree with
+    /// faer's on random SPD matrices of sizes around every tile edge, for
+    /// 1 to 9 right-hand sides, to 1e-12 relative.
+    #[test]
+    fn cholesky_and_solves_match_faer() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for n in [1, 2, 3, 4, 5, 7, 15, 16, 17, 19, 20, 31, 33, 64, 141, 200] {
+            let g = spd(&mut rng, n);
+            let (mut ours, mut theirs) = (g.clone(), g.clone());
+            cholesky_lower(&mut ours, n).unwrap();
+            mirror_lower(&mut ours, n);
+            let inv: Vec<f64> = (0..n).map(|j| 1.0 / ours[j * n + j]).collect();
+            faer_cholesky(&mut theirs, n);
+            let scale = (0..n).map(|j| theirs[j * n + j]).fold(0.0f64, f64::max);
+            for j in 0..n {
+                for i in j..n {
+                    let d = (ours[j * n + i] - theirs[j * n + i]).abs();
+                    assert!(d <= 1e-12 * scale, "n {n} L[{i},{j}] off by {d:e}");
+                }
+            }
+            for r in 1..=9 {
+                let b: Vec<f64> = (0..n * r).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let mut y = b.clone();
+                llt_solve_columns(&ours, n, &inv, &mut y);
+                let mut want = b.clone();
+                let lm = MatRef::from_column_major_slice(&theirs, n, n);
+                let mut wm = MatMut::from_column_major_slice_mut(&mut want, n, r);
+                solve_lower_triangular_in_place(lm, wm.rb_mut(), Par::Seq);
+                solve_upper_triangular_in_place(lm.transpose(), wm, Par::Seq);
+                let norm = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for (p, q) in y.iter().zip(&want) {
+                    assert!((p - q).abs() <= 1e-12 * norm, "n {n} r {r}: {p} vs {q}");
+                }
+            }
         }
     }
-    let mut s = acc.iter().sum::<f64>();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
+
+    /// A matrix that is not positive definite fails at the first bad
+    /// pivot (a negative diagonal entry stays negative after the earlier
+    /// columns' squares are subtracted), and a NaN is no pivot either.
+    #[test]
+    fn cholesky_reports_the_failed_pivot() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (n, bad) in [(3, 1), (20, 17), (141, 100), (141, 140)] {
+            let mut g = spd(&mut rng, n);
+            g[bad * n + bad] = -1.0;
+            assert_eq!(cholesky_lower(&mut g.clone(), n), Err(bad), "n {n}");
+            g[bad * n + bad] = f64::NAN;
+            assert_eq!(cholesky_lower(&mut g, n), Err(bad), "n {n}");
+        }
     }
-    s
 }

@@ -4,7 +4,8 @@
 //! `(Σ_e w_e A_eᵀ Γ_e A_e) X = Σ_e w_e A_eᵀ Γ_e B_e` by Cholesky.
 
 use crate::dense;
-use crate::rows::{DenseRows, Rows, SparseRows, all_finite, rows_strictly_increasing};
+use crate::grouped::{GroupedRows, group_rows};
+use crate::rows::{DenseRows, Rows, all_finite};
 use crate::symmetric::{SparseCholesky, SymmetricMatrix, check_finite};
 use crate::{Error, Result};
 use faer::linalg::matmul::matmul;
@@ -247,13 +248,16 @@ struct Columns {
     val: Vec<f64>,
     /// `(row, unknown, value)` of entries on fixed unknowns.
     fixed: Vec<(u32, u32, f64)>,
-    /// Dense path, sparse rows not assembled as a dense block: the rows.
-    rows: Option<SparseRows>,
+    /// Dense path, sparse rows not assembled as a dense block: the rows
+    /// grouped by column set, weighted.
+    grouped: Option<GroupedRows>,
 }
 
 enum Factor {
-    /// Cholesky factor `L`, column-major `n_free × n_free`, lower triangle.
-    Dense(Vec<f64>),
+    /// Cholesky factor `L`, column-major `n_free × n_free`, lower triangle,
+    /// mirrored into the upper one ([`dense::mirror_lower`]), and the
+    /// reciprocals of its diagonal.
+    Dense { l: Vec<f64>, inv_diag: Vec<f64> },
     Sparse {
         chol: SparseCholesky,
         normal: SymmetricMatrix,
@@ -341,7 +345,10 @@ impl Factorization {
             columns: Vec::new(),
             weights: Vec::new(),
             shape: Vec::new(),
-            factor: Factor::Dense(Vec::new()),
+            factor: Factor::Dense {
+                l: Vec::new(),
+                inv_diag: Vec::new(),
+            },
             blocks: Vec::new(),
         };
         this.build(problem, dense, true)?;
@@ -373,7 +380,7 @@ impl Factorization {
 
     /// Whether the dense path was chosen.
     pub fn is_dense(&self) -> bool {
-        matches!(self.factor, Factor::Dense(_))
+        matches!(self.factor, Factor::Dense { .. })
     }
 
     /// Number of free (not fixed) unknowns.
@@ -399,30 +406,32 @@ impl Factorization {
             .zip(&self.weights)
             .map(|(e, w)| if dense { block_of(e, w, nf) } else { None })
             .collect();
+        if dense && nf > 0 {
+            let (g, grouped) = self.dense_normal(problem);
+            self.columns = problem
+                .energies
+                .iter()
+                .zip(grouped)
+                .map(|(e, gr)| Columns {
+                    grouped: gr,
+                    ..self.columns_of(&e.rows, false)
+                })
+                .collect();
+            return self.factor_dense(g);
+        }
         let columns = || -> Vec<Columns> {
             problem
                 .energies
                 .iter()
-                .zip(&self.blocks)
-                .map(|(e, b)| {
-                    let mut c = self.columns_of(&e.rows, !dense);
-                    if let (true, None, Rows::Sparse(s)) = (dense, b, &e.rows) {
-                        c.rows = Some(s.clone());
-                    }
-                    c
-                })
+                .map(|e| self.columns_of(&e.rows, !dense))
                 .collect()
         };
-        if dense && nf > 0 {
-            // The rows kept for right-hand sides are copied while the normal
-            // matrix is assembled.
-            let (columns, g) = rayon::join(columns, || self.dense_normal(problem));
-            self.columns = columns;
-            return self.factor_dense(g);
-        }
         self.columns = columns();
         if nf == 0 {
-            self.factor = Factor::Dense(Vec::new());
+            self.factor = Factor::Dense {
+                l: Vec::new(),
+                inv_diag: Vec::new(),
+            };
             return Ok(());
         }
         self.check_touched(problem)?;
@@ -458,7 +467,9 @@ impl Factorization {
             });
         }
         dense_cholesky(&mut g, nf, &diag).map_err(|e| self.name_pivot(e))?;
-        self.factor = Factor::Dense(g);
+        dense::mirror_lower(&mut g, nf);
+        let inv_diag = (0..nf).map(|j| 1.0 / g[j * nf + j]).collect();
+        self.factor = Factor::Dense { l: g, inv_diag };
         Ok(())
     }
 
@@ -518,7 +529,7 @@ impl Factorization {
                 row: Vec::new(),
                 val: Vec::new(),
                 fixed: Vec::new(),
-                rows: None,
+                grouped: None,
             };
         }
         let mut count = vec![0usize; nf + 1];
@@ -542,7 +553,7 @@ impl Factorization {
                 row: Vec::new(),
                 val: Vec::new(),
                 fixed,
-                rows: None,
+                grouped: None,
             };
         }
         for i in 0..nf {
@@ -570,26 +581,31 @@ impl Factorization {
             row,
             val,
             fixed,
-            rows: None,
+            grouped: None,
         }
     }
 
     /// Dense `N` over the free unknowns, column-major, lower triangle
     /// filled: dense blocks by [`add_gram`] (`N += A_{e,F}ᵀ Γ_e A_{e,F}`, a
-    /// symmetric rank-k update), sparse rows by [`add_sparse_gram`].
-    fn dense_normal(&self, problem: &Problem) -> Vec<f64> {
+    /// symmetric rank-k update), sparse rows by [`group_rows`], which also
+    /// returns them grouped for right-hand sides.
+    fn dense_normal(&self, problem: &Problem) -> (Vec<f64>, Vec<Option<GroupedRows>>) {
         let nf = self.free.len();
         let mut g = vec![0.0; nf * nf];
         let free = (nf < self.n_unknowns).then_some(&self.free[..]);
+        let mut grouped = Vec::with_capacity(problem.energies.len());
         for ((e, w), b) in problem.energies.iter().zip(&self.weights).zip(&self.blocks) {
+            grouped.push(None);
             match (b, &e.rows) {
                 (Some(b), _) => add_gram(&mut g, nf, &b.rows, w, b.uniform, free),
-                (None, Rows::Sparse(rows)) => add_sparse_gram(&mut g, nf, rows, w, &self.slot),
+                (None, Rows::Sparse(rows)) => {
+                    *grouped.last_mut().unwrap() = Some(group_rows(&mut g, nf, rows, w, &self.slot))
+                }
                 // (`block_of` makes a block of all dense rows.)
                 (None, Rows::Dense(d)) => add_gram(&mut g, nf, d, w, None, free),
             }
         }
-        g
+        (g, grouped)
     }
     /// Sparse `N` with both triangles, column by column in parallel; each
     /// column is one serial sum in a fixed order, so the result does not
@@ -789,28 +805,10 @@ impl Factorization {
             .collect();
         let nf = self.free.len();
         out.fill(0.0);
-        // Sparse energies of the dense path, row by row: each `out_j`
-        // receives its terms in the order of the rows, as by column.
-        for ((t, cs), (w, cb)) in targets
-            .iter()
-            .zip(&self.columns)
-            .zip(self.weights.iter().zip(&corrected))
-        {
-            let Some(rows) = &cs.rows else { continue };
-            let b = cb.as_deref().unwrap_or(t);
-            for (k, (bk, &wk)) in b.chunks_exact(r).zip(w).enumerate() {
-                let (cols, vals) = rows.row(k);
-                for (&c, &v) in cols.iter().zip(vals) {
-                    let s = self.slot[c as usize];
-                    if s == u32::MAX {
-                        continue;
-                    }
-                    let wv = wk * v;
-                    let o = &mut out[s as usize * r..(s as usize + 1) * r];
-                    for (o, &bc) in o.iter_mut().zip(bk) {
-                        *o += wv * bc;
-                    }
-                }
+        // Sparse energies of the dense path, by groups of rows.
+        for ((t, cs), cb) in targets.iter().zip(&self.columns).zip(&corrected) {
+            if let Some(gr) = &cs.grouped {
+                gr.add_rhs(cb.as_deref().unwrap_or(t), r, out);
             }
         }
         let fill = |j: usize, o: &mut [f64]| {
@@ -819,7 +817,7 @@ impl Factorization {
                 .zip(&self.columns)
                 .zip(self.weights.iter().zip(&corrected).zip(&self.blocks))
             {
-                if blk.is_some() || cs.rows.is_some() {
+                if blk.is_some() || cs.grouped.is_some() {
                     continue;
                 }
                 let b = cb.as_deref().unwrap_or(t);
@@ -912,8 +910,8 @@ impl Factorization {
             return Ok(());
         }
         match &self.factor {
-            Factor::Dense(l) => {
-                dense_solve_in_place(l, nf, r, rhs);
+            Factor::Dense { l, inv_diag } => {
+                dense_solve_in_place(l, inv_diag, nf, r, rhs);
                 check_finite(rhs)
             }
             Factor::Sparse { chol, normal } => {
@@ -1065,295 +1063,11 @@ fn add_gram(
     }
 }
 
-/// Rows per part of [`add_sparse_gram`] (parts run in parallel, each into
-/// its own normal matrix, added in order).
-const GRAM_PART_ROWS: usize = 1536;
-/// At most this many parts.
-const GRAM_PARTS: usize = 4;
-
-/// `N += Σ_k w_k a_k a_kᵀ` (lower triangle of the column-major `nf × nf`
-/// `g`) for sparse rows (validated: columns below `slot.len()`).
-///
-/// Rows are grouped by their set of columns (on free unknowns, sorted,
-/// duplicates merged): top-k cage weights repeat the same handful of cage
-/// vertices over whole regions of the template (the 4 000 top-16 rows of the
-/// `cage_top16` benchmark have 141 distinct sets). Each group's normal
-/// block `Σ_k w_k v_k v_kᵀ` (`L × L` for rows of `L` entries) is summed
-/// densely, then its lower triangle is added to `g` once: `L (L + 1) / 2`
-/// scattered updates per group instead of per row.
-///
-/// Long stacks are cut into parts of [`GRAM_PART_ROWS`] rows (at most
-/// [`GRAM_PARTS`]; the cut depends on the row count only) summed in
-/// parallel into their own matrices, added to `g` in part order. Groups
-/// are numbered in order of first appearance and rows keep their order
-/// within a group, so the result does not depend on the thread count.
-fn add_sparse_gram(g: &mut [f64], nf: usize, rows: &SparseRows, w: &[f64], slot: &[u32]) {
-    let m = rows.nrows();
-    if nf == 0 || m == 0 {
-        return;
-    }
-    // The rows over free indices, sorted and merged: the rows themselves
-    // when every unknown is free and every row strictly increasing, else a
-    // compact copy.
-    let clean = nf == slot.len() && rows_strictly_increasing(&rows.offsets, &rows.cols);
-    let copy;
-    let (offsets, cols, vals) = if clean {
-        (&rows.offsets[..], &rows.cols[..], &rows.vals[..])
-    } else {
-        copy = compact_rows(rows, slot);
-        (&copy.0[..], &copy.1[..], &copy.2[..])
-    };
-    let rs = Csr {
-        offsets,
-        cols,
-        vals,
-    };
-    let parts = (m / GRAM_PART_ROWS).clamp(1, GRAM_PARTS);
-    if parts == 1 {
-        return grouped_gram(g, nf, &rs, w, 0..m);
-    }
-    let per = m.div_ceil(parts);
-    let sums: Vec<Vec<f64>> = (0..parts)
-        .into_par_iter()
-        .map(|p| {
-            let mut acc = vec![0.0; nf * nf];
-            grouped_gram(&mut acc, nf, &rs, w, p * per..((p + 1) * per).min(m));
-            acc
-        })
-        .collect();
-    for acc in &sums {
-        for j in 0..nf {
-            let (dst, src) = (
-                &mut g[j * nf + j..(j + 1) * nf],
-                &acc[j * nf + j..(j + 1) * nf],
-            );
-            for (x, &y) in dst.iter_mut().zip(src) {
-                *x += y;
-            }
-        }
-    }
-}
-
-/// [`add_sparse_gram`] for the rows `ks` of `rs`, grouped.
-fn grouped_gram(g: &mut [f64], nf: usize, rs: &Csr, w: &[f64], ks: std::ops::Range<usize>) {
-    let row = |k: usize| rs.row(k);
-    let (k0, m) = (ks.start, ks.len());
-    // Group of each row (u32::MAX: no weight or no entry), by open
-    // addressing on a hash of the column set, compared exactly.
-    let size = (2 * m).next_power_of_two().max(16);
-    let mask = size - 1;
-    let mut table = vec![u32::MAX; size];
-    let mut first: Vec<usize> = Vec::new();
-    let mut group = vec![u32::MAX; m];
-    for k in ks {
-        let cs = row(k).0;
-        if w[k] == 0.0 || cs.is_empty() {
-            continue;
-        }
-        let mut p = column_set_hash(cs) as usize & mask;
-        group[k - k0] = loop {
-            let id = table[p];
-            if id == u32::MAX {
-                table[p] = first.len() as u32;
-                first.push(k);
-                break table[p];
-            }
-            if row(first[id as usize]).0 == cs {
-                break id;
-            }
-            p = (p + 1) & mask;
-        };
-    }
-    // Rows by group (a counting sort keeps the row order inside a group).
-    let groups = first.len();
-    let mut start = vec![0usize; groups + 1];
-    for &id in &group {
-        if id != u32::MAX {
-            start[id as usize + 1] += 1;
-        }
-    }
-    for i in 0..groups {
-        start[i + 1] += start[i];
-    }
-    let mut next = start.clone();
-    let mut order = vec![0usize; start[groups]];
-    for (i, &id) in group.iter().enumerate() {
-        if id != u32::MAX {
-            order[next[id as usize]] = k0 + i;
-            next[id as usize] += 1;
-        }
-    }
-    let groups = Groups {
-        first: &first,
-        start: &start,
-        order: &order,
-    };
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            #[target_feature(enable = "avx512f")]
-            fn wide(g: &mut [f64], nf: usize, gr: &Groups, rs: &Csr, w: &[f64]) {
-                group_blocks(g, nf, gr, rs, w)
-            }
-            // SAFETY: the CPU supports AVX-512F (checked above).
-            return unsafe { wide(g, nf, &groups, rs, w) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            #[target_feature(enable = "avx2")]
-            fn mid(g: &mut [f64], nf: usize, gr: &Groups, rs: &Csr, w: &[f64]) {
-                group_blocks(g, nf, gr, rs, w)
-            }
-            // SAFETY: the CPU supports AVX2 (checked above).
-            return unsafe { mid(g, nf, &groups, rs, w) };
-        }
-    }
-    group_blocks(g, nf, &groups, rs, w)
-}
-
-/// Borrowed CSR rows.
-struct Csr<'a> {
-    offsets: &'a [usize],
-    cols: &'a [u32],
-    vals: &'a [f64],
-}
-
-impl Csr<'_> {
-    #[inline(always)]
-    fn row(&self, k: usize) -> (&[u32], &[f64]) {
-        let (a, b) = (self.offsets[k], self.offsets[k + 1]);
-        (&self.cols[a..b], &self.vals[a..b])
-    }
-}
-
-/// Rows grouped by column set: group `i`'s rows are
-/// `order[start[i]..start[i + 1]]`, the first of them `first[i]`.
-struct Groups<'a> {
-    first: &'a [usize],
-    start: &'a [usize],
-    order: &'a [usize],
-}
-
-/// Each group's block `Σ_k w_k v_k v_kᵀ`, summed densely (separate multiply
-/// and add, the same in every compiled variant), then its lower triangle
-/// added to `g`.
-#[inline(always)]
-fn group_blocks(g: &mut [f64], nf: usize, groups: &Groups, rs: &Csr, w: &[f64]) {
-    let mut local: Vec<f64> = Vec::new();
-    for (id, &f) in groups.first.iter().enumerate() {
-        let cs = rs.row(f).0;
-        let l = cs.len();
-        local.clear();
-        local.resize(l * l, 0.0);
-        let members = &groups.order[groups.start[id]..groups.start[id + 1]];
-        match l {
-            16 => group_block_fixed::<16>(&mut local, members, rs, w),
-            8 => group_block_fixed::<8>(&mut local, members, rs, w),
-            _ => {
-                for &k in members {
-                    let (wk, vs) = (w[k], rs.row(k).1);
-                    for (lt, &vt) in local.chunks_exact_mut(l).zip(vs) {
-                        let s = wk * vt;
-                        for (x, &vu) in lt.iter_mut().zip(vs) {
-                            *x += s * vu;
-                        }
-                    }
-                }
-            }
-        }
-        // Lower triangle: entry (cs[u], cs[t]) for u ≥ t, column cs[t].
-        for (t, lt) in local.chunks_exact(l).enumerate() {
-            let col = &mut g[cs[t] as usize * nf..(cs[t] as usize + 1) * nf];
-            for (&c, &x) in cs[t..].iter().zip(&lt[t..]) {
-                col[c as usize] += x;
-            }
-        }
-    }
-}
-
-/// [`group_blocks`]' dense block for rows of exactly `L` entries: four
-/// rows of the block at a time held in registers over all the group's rows
-/// (the same operations, in the same order, as the general loop).
-#[inline(always)]
-fn group_block_fixed<const L: usize>(local: &mut [f64], members: &[usize], rs: &Csr, w: &[f64]) {
-    const T: usize = 4;
-    for (t0, out) in (0..L).step_by(T).zip(local.chunks_exact_mut(T * L)) {
-        let mut acc = [[0.0f64; L]; T];
-        for &k in members {
-            let wk = w[k];
-            let Ok(vs) = <&[f64; L]>::try_from(rs.row(k).1) else {
-                continue;
-            };
-            for (tt, a) in acc.iter_mut().enumerate() {
-                let s = wk * vs[t0 + tt];
-                for u in 0..L {
-                    a[u] += s * vs[u];
-                }
-            }
-        }
-        for (o, a) in out.chunks_exact_mut(L).zip(&acc) {
-            o.copy_from_slice(a);
-        }
-    }
-}
-
-/// A hash of a sorted column set (four independent multiply–xor lanes,
-/// mixed at the end).
-fn column_set_hash(cs: &[u32]) -> u64 {
-    const K: u64 = 0x9e37_79b9_7f4a_7c15;
-    let mut h = [1u64, 2, 3, 4];
-    let chunks = cs.chunks_exact(4);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for l in 0..4 {
-            h[l] = (h[l] ^ u64::from(c[l])).wrapping_mul(K);
-        }
-    }
-    for (l, &c) in tail.iter().enumerate() {
-        h[l] = (h[l] ^ u64::from(c)).wrapping_mul(K);
-    }
-    let x = h[0] ^ h[1].rotate_left(16) ^ h[2].rotate_left(32) ^ h[3].rotate_left(48);
-    (x ^ (x >> 29) ^ cs.len() as u64).wrapping_mul(K) >> 7
-}
-
-/// `rows` over the free indices `slot` (entries on fixed unknowns and
-/// zeros dropped), each row sorted with duplicates added up, as CSR arrays.
-fn compact_rows(rows: &SparseRows, slot: &[u32]) -> (Vec<usize>, Vec<u32>, Vec<f64>) {
-    let mut offsets = Vec::with_capacity(rows.nrows() + 1);
-    offsets.push(0);
-    let mut idx: Vec<(u32, f64)> = Vec::with_capacity(rows.nnz());
-    for k in 0..rows.nrows() {
-        let start = idx.len();
-        let (cs, vs) = rows.row(k);
-        idx.extend(cs.iter().zip(vs).filter_map(|(&c, &v)| {
-            let f = slot[c as usize];
-            (f != u32::MAX && v != 0.0).then_some((f, v))
-        }));
-        let row = &mut idx[start..];
-        if row.windows(2).any(|p| p[0].0 >= p[1].0) {
-            row.sort_unstable_by_key(|e| e.0);
-            let mut merged: Vec<(u32, f64)> = Vec::with_capacity(row.len());
-            for &(c, v) in row.iter() {
-                match merged.last_mut() {
-                    Some(last) if last.0 == c => last.1 += v,
-                    _ => merged.push((c, v)),
-                }
-            }
-            idx.truncate(start);
-            idx.extend(merged);
-        }
-        offsets.push(idx.len());
-    }
-    let (cols, vals) = idx.into_iter().unzip();
-    (offsets, cols, vals)
-}
-
-/// `x = (L Lᵀ)⁻¹ b` for `L` column-major `n × n` lower triangular and `b`
-/// (`n × r` row-major, overwritten). Few right-hand sides: each as a
-/// contiguous column, forward substitution by axpys down the columns of
-/// `L`, back substitution by dot products along them (each column of `L`
-/// read once per substitution for all right-hand sides). Many (a batch of
-/// frames): faer's blocked triangular solves.
-fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
+/// `x = (L Lᵀ)⁻¹ b` for the mirrored factor `l` (see [`Factor::Dense`])
+/// and `b` (`n × r` row-major, overwritten). Few right-hand sides: each as
+/// a contiguous column through [`dense::llt_solve_columns`]. Many (a batch
+/// of frames): faer's blocked triangular solves.
+fn dense_solve_in_place(l: &[f64], inv_diag: &[f64], n: usize, r: usize, b: &mut [f64]) {
     let mut y = vec![0.0; n * r];
     crate::symmetric::transpose(b, n, r, &mut y);
     if r > 8 {
@@ -1362,10 +1076,15 @@ fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
         solve_lower_triangular_in_place(lm, ym.rb_mut(), Par::Seq);
         solve_upper_triangular_in_place(lm.transpose(), ym, Par::Seq);
     } else {
-        dense::llt_solve_columns(l, n, &mut y);
+        dense::llt_solve_columns(l, n, inv_diag, &mut y);
     }
     crate::symmetric::transpose(&y, r, n, b);
 }
+
+/// Free unknowns up to which the dense Cholesky is [`dense::cholesky_lower`]
+/// (no scratch, register tiles); above, faer's blocked recursion, in
+/// parallel from 512.
+const SMALL_CHOLESKY: usize = 320;
 
 /// In-place dense Cholesky of the lower triangle of the column-major
 /// `n × n` `g`; a pivot that is non-positive is
@@ -1377,27 +1096,33 @@ fn dense_cholesky(g: &mut [f64], n: usize, diag: &[f64]) -> Result<()> {
     use faer::linalg::cholesky::llt::factor::{
         LltError, cholesky_in_place, cholesky_in_place_scratch,
     };
-    let par = if n >= 512 { Par::rayon(0) } else { Par::Seq };
-    let mut mem = MemBuffer::try_new(cholesky_in_place_scratch::<f64>(n, par, Default::default()))
-        .map_err(|_| Error::OutOfMemory)?;
-    cholesky_in_place(
-        MatMut::from_column_major_slice_mut(g, n, n),
-        Default::default(),
-        par,
-        MemStack::new(&mut mem),
-        Default::default(),
-    )
-    .map_err(|e| match e {
-        LltError::NonPositivePivot { index } => {
-            if diag[index] > 0.0 {
-                Error::Singular {
-                    unknown: Some(index),
-                }
-            } else {
-                Error::NotPositiveDefinite { unknown: index }
+    let failed = |index: usize| {
+        if diag[index] > 0.0 {
+            Error::Singular {
+                unknown: Some(index),
             }
+        } else {
+            Error::NotPositiveDefinite { unknown: index }
         }
-    })?;
+    };
+    if n <= SMALL_CHOLESKY {
+        dense::cholesky_lower(g, n).map_err(failed)?;
+    } else {
+        let par = if n >= 512 { Par::rayon(0) } else { Par::Seq };
+        let mut mem =
+            MemBuffer::try_new(cholesky_in_place_scratch::<f64>(n, par, Default::default()))
+                .map_err(|_| Error::OutOfMemory)?;
+        cholesky_in_place(
+            MatMut::from_column_major_slice_mut(g, n, n),
+            Default::default(),
+            par,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .map_err(|e| match e {
+            LltError::NonPositivePivot { index } => failed(index),
+        })?;
+    }
     let tol = 64.0 * n as f64 * f64::EPSILON;
     for i in 0..n {
         let p = g[i * n + i];
@@ -1411,6 +1136,7 @@ fn dense_cholesky(g: &mut [f64], n: usize, diag: &[f64]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::SparseRows;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -1479,7 +1205,7 @@ mod tests {
             }
             let dense = Factorization::new(&problem, Method::Dense).unwrap();
             let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
-            let g = dense.dense_normal(&problem);
+            let g = dense.dense_normal(&problem).0;
             let s = sparse.sparse_normal(&problem);
             let nf = dense.n_free();
             let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));

@@ -22,9 +22,48 @@
 //! Diagnostics: [`Error::Unconstrained`] names unknowns no energy touches,
 //! [`Error::Singular`] a rank-deficient stack; no solve returns NaN.
 
+/// Runs `$kernel::<FMA>($args)` compiled for AVX-512F + FMA, for AVX2 +
+/// FMA (both with `FMA = true`) or for the baseline (`FMA = false`),
+/// picked at run time.
+macro_rules! dispatch_fma {
+    ($kernel:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                #[target_feature(enable = "avx512f,fma")]
+                fn wide($($arg: $ty),*) -> $ret {
+                    $kernel::<true>($($arg),*)
+                }
+                // SAFETY: the CPU supports AVX-512F and FMA (checked above).
+                return unsafe { wide($($arg),*) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                #[target_feature(enable = "avx2,fma")]
+                fn mid($($arg: $ty),*) -> $ret {
+                    $kernel::<true>($($arg),*)
+                }
+                // SAFETY: the CPU supports AVX2 and FMA (checked above).
+                return unsafe { mid($($arg),*) };
+            }
+        }
+        $kernel::<false>($($arg),*)
+    }};
+}
+
+/// `a·b + c`, fused where the variant has FMA.
+#[inline(always)]
+pub(crate) fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { c + a * b }
+}
+
 mod dense;
 mod error;
 pub mod grid;
+mod grouped;
 pub mod iterative;
 mod least_squares;
 pub mod multigrid;
