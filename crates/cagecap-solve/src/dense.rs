@@ -213,35 +213,15 @@ fn update_tile<const FMA: bool>(
     }
 }
 
-/// Copies the lower triangle of the column-major `n × n` `g` into its
-/// strict upper triangle (`g[i, j] = g[j, i]` for `i < j`), by 8 × 8
-/// tiles: after [`cholesky_lower`], column `j` above the diagonal is then
-/// row `j` of `L`, which the back substitution of [`llt_solve_columns`]
-/// reads contiguously.
-pub(crate) fn mirror_lower(g: &mut [f64], n: usize) {
-    const T: usize = 8;
-    for j0 in (0..n).step_by(T) {
-        for i0 in (j0..n).step_by(T) {
-            for j in j0..(j0 + T).min(n) {
-                for i in i0.max(j + 1)..(i0 + T).min(n) {
-                    g[i * n + j] = g[j * n + i];
-                }
-            }
-        }
-    }
-}
-
-/// `y ← (L Lᵀ)⁻¹ y` for the factor `l` of [`cholesky_lower`] mirrored by
-/// [`mirror_lower`] (column-major `n × n`, `L` below the diagonal and `Lᵀ`
-/// above), `inv_diag` the reciprocals of its diagonal, and the right-hand
-/// sides `y` as contiguous columns of `n`, by groups of up to four.
-///
-/// Both substitutions are column sweeps of axpys (no dot products, so no
-/// horizontal sums in the dependency chain from one unknown to the next):
-/// forward `x_j = y_j / L_jj`, then `y_i −= L_ij x_j` for `i > j` down
-/// column `j`; backward `x_j = y_j / L_jj`, then `y_i −= L_ji x_j` for
-/// `i < j` up the mirrored column `j`. Each column is loaded once per
-/// pass and group for the group's fused multiply-adds.
+/// `y ← (L Lᵀ)⁻¹ y` for the factor `l` of [`cholesky_lower`] (column-major
+/// `n × n`, lower triangle), `inv_diag` the reciprocals of its diagonal,
+/// and the right-hand sides `y` as contiguous columns of `n`, by groups of
+/// up to four: forward substitution by axpys down the columns of `L`
+/// (`x_j = y_j / L_jj`, then `y_i −= L_ij x_j` for `i > j`), back
+/// substitution by dot products along them (`x_j = (y_j − Σ_{i>j} L_ij
+/// x_i) / L_jj`, sixteen partial sums per right-hand side), each column of
+/// `L` loaded once per pass and group for all of the group's fused
+/// multiply-adds.
 pub(crate) fn llt_solve_columns(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) {
     assert!(l.len() >= n * n && inv_diag.len() >= n);
     dispatch_fma!(llt_groups(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) -> ())
@@ -283,16 +263,53 @@ fn llt_kernel<const FMA: bool, const R: usize>(
         }
     }
     for j in (0..n).rev() {
-        let col = &l[j * n..j * n + j];
-        let mut xj = [0.0; R];
-        for (v, yc) in xj.iter_mut().zip(ys.iter_mut()) {
-            *v = yc[j] * inv_diag[j];
-            yc[j] = *v;
-        }
-        for (yc, &v) in ys.iter_mut().zip(&xj) {
-            axpy::<FMA>(&mut yc[..j], col, -v);
+        let col = &l[j * n + j + 1..(j + 1) * n];
+        let tails: [&[f64]; R] = ys.each_ref().map(|yc| &yc[j + 1..]);
+        let s = dots::<FMA, R>(col, tails);
+        for (yc, s) in ys.iter_mut().zip(s) {
+            yc[j] = (yc[j] - s) * inv_diag[j];
         }
     }
+}
+
+/// `Σ_i a_i b_{c,i}` for each of the `R` vectors `b_c`, sixteen partial
+/// sums each (two vector registers) added pairwise, `a` loaded once for
+/// all of them.
+#[inline(always)]
+fn dots<const FMA: bool, const R: usize>(a: &[f64], b: [&[f64]; R]) -> [f64; R] {
+    const W: usize = 16;
+    let mut acc = [[0.0; W]; R];
+    let full = a.len() / W * W;
+    for i0 in (0..full).step_by(W) {
+        let Ok(x) = <&[f64; W]>::try_from(&a[i0..i0 + W]) else {
+            unreachable!()
+        };
+        for (ac, bc) in acc.iter_mut().zip(&b) {
+            let Ok(y) = <&[f64; W]>::try_from(&bc[i0..i0 + W]) else {
+                unreachable!()
+            };
+            for k in 0..W {
+                ac[k] = crate::madd::<FMA>(x[k], y[k], ac[k]);
+            }
+        }
+    }
+    let mut out = [0.0; R];
+    for ((o, ac), bc) in out.iter_mut().zip(&acc).zip(&b) {
+        let mut s = 0.0;
+        for (x, y) in a[full..].iter().zip(&bc[full..]) {
+            s = crate::madd::<FMA>(*x, *y, s);
+        }
+        let mut h = *ac;
+        let mut w = W;
+        while w > 1 {
+            w /= 2;
+            for k in 0..w {
+                h[k] += h[k + w];
+            }
+        }
+        *o = h[0] + s;
+    }
+    out
 }
 
 /// `y += a x`.
@@ -358,7 +375,6 @@ mod tests {
             let g = spd(&mut rng, n);
             let (mut ours, mut theirs) = (g.clone(), g.clone());
             cholesky_lower(&mut ours, n).unwrap();
-            mirror_lower(&mut ours, n);
             let inv: Vec<f64> = (0..n).map(|j| 1.0 / ours[j * n + j]).collect();
             faer_cholesky(&mut theirs, n);
             let scale = (0..n).map(|j| theirs[j * n + j]).fold(0.0f64, f64::max);

@@ -158,12 +158,12 @@ fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64
             next[id as usize] += 1;
         }
     }
-    out.wv = vec![0.0; v0];
+    out.wv = Vec::with_capacity(v0);
     let mut local: Vec<f64> = Vec::new();
     for id in 0..groups {
         let cs = &out.cols[out.col_start[id]..out.col_start[id + 1]];
         let members = &out.member_row[out.member_start[id]..out.member_start[id + 1]];
-        let wv = &mut out.wv[out.val_start[id]..out.val_start[id + 1]];
+        let wv = &mut out.wv;
         let l = cs.len();
         local.clear();
         local.resize(l * l, 0.0);
@@ -212,17 +212,22 @@ fn continue_scatter(g: &mut [f64], nf: usize, cs: &[u32], local: &[f64]) {
 /// The CPU must support AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn block16_avx512(local: &mut [f64], members: &[u32], src: &Csr, w: &[f64], wv: &mut [f64]) {
+unsafe fn block16_avx512(
+    local: &mut [f64],
+    members: &[u32],
+    src: &Csr,
+    w: &[f64],
+    wv: &mut Vec<f64>,
+) {
     use std::arch::x86_64::*;
     let z = _mm512_setzero_pd();
     let mut lo = [[z; 2]; 8];
     let mut hi = [z; 8];
-    for (&k, dst) in members.iter().zip(wv.chunks_exact_mut(16)) {
+    for &k in members {
         let k = k as usize;
-        let v = src.row(k).1;
-        if v.len() != 16 {
-            continue;
-        }
+        let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
+            unreachable!("a group's rows have its length")
+        };
         // SAFETY: `v` and `dst` hold 16 values each.
         let (v0, v1) = unsafe {
             (
@@ -232,10 +237,12 @@ unsafe fn block16_avx512(local: &mut [f64], members: &[u32], src: &Csr, w: &[f64
         };
         let wk = _mm512_set1_pd(w[k]);
         let (s0, s1) = (_mm512_mul_pd(wk, v0), _mm512_mul_pd(wk, v1));
+        let mut dst = [0.0f64; 16];
         unsafe {
             _mm512_storeu_pd(dst.as_mut_ptr(), s0);
             _mm512_storeu_pd(dst.as_mut_ptr().add(8), s1);
         }
+        wv.extend_from_slice(&dst);
         for (t, a) in lo.iter_mut().enumerate() {
             let st = _mm512_set1_pd(dst[t]);
             a[0] = _mm512_fmadd_pd(st, v0, a[0]);
@@ -275,21 +282,21 @@ fn block16<const FMA: bool>(
     members: &[u32],
     src: &Csr,
     w: &[f64],
-    wv: &mut [f64],
+    wv: &mut Vec<f64>,
 ) {
     let mut lo = [[0.0f64; 16]; 8];
     let mut hi = [[0.0f64; 8]; 8];
-    for (&k, dst) in members.iter().zip(wv.chunks_exact_mut(16)) {
+    for &k in members {
         let k = k as usize;
         let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
-            continue;
+            unreachable!("a group's rows have its length")
         };
         let wk = w[k];
         let mut s = [0.0f64; 16];
         for (x, &y) in s.iter_mut().zip(v) {
             *x = wk * y;
         }
-        dst.copy_from_slice(&s);
+        wv.extend_from_slice(&s);
         for (a, &st) in lo.iter_mut().zip(&s[..8]) {
             for (x, &vu) in a.iter_mut().zip(v) {
                 *x = madd::<FMA>(st, vu, *x);
@@ -317,20 +324,20 @@ fn block_fixed<const FMA: bool, const L: usize>(
     members: &[u32],
     src: &Csr,
     w: &[f64],
-    wv: &mut [f64],
+    wv: &mut Vec<f64>,
 ) {
     let mut acc = [[0.0f64; L]; L];
-    for (&k, dst) in members.iter().zip(wv.chunks_exact_mut(L)) {
+    for &k in members {
         let k = k as usize;
         let Ok(v) = <&[f64; L]>::try_from(src.row(k).1) else {
-            continue;
+            unreachable!("a group's rows have its length")
         };
         let wk = w[k];
         let mut s = [0.0f64; L];
         for (x, &y) in s.iter_mut().zip(v) {
             *x = wk * y;
         }
-        dst.copy_from_slice(&s);
+        wv.extend_from_slice(&s);
         for (a, &st) in acc.iter_mut().zip(&s) {
             for (x, &vu) in a.iter_mut().zip(v) {
                 *x = madd::<FMA>(st, vu, *x);
@@ -350,14 +357,14 @@ fn block_any<const FMA: bool>(
     members: &[u32],
     src: &Csr,
     w: &[f64],
-    wv: &mut [f64],
+    wv: &mut Vec<f64>,
 ) {
-    for (&k, dst) in members.iter().zip(wv.chunks_exact_mut(l)) {
+    for &k in members {
         let k = k as usize;
         let (wk, vs) = (w[k], src.row(k).1);
-        for (x, &y) in dst.iter_mut().zip(vs) {
-            *x = wk * y;
-        }
+        let start = wv.len();
+        wv.extend(vs.iter().map(|&y| wk * y));
+        let dst = &wv[start..];
         for (t, lt) in local.chunks_exact_mut(l).enumerate() {
             let st = dst[t];
             for (x, &vu) in lt[t..].iter_mut().zip(&vs[t..]) {

@@ -255,8 +255,7 @@ struct Columns {
 
 enum Factor {
     /// Cholesky factor `L`, column-major `n_free × n_free`, lower triangle,
-    /// mirrored into the upper one ([`dense::mirror_lower`]), and the
-    /// reciprocals of its diagonal.
+    /// and the reciprocals of its diagonal.
     Dense { l: Vec<f64>, inv_diag: Vec<f64> },
     Sparse {
         chol: SparseCholesky,
@@ -467,7 +466,6 @@ impl Factorization {
             });
         }
         dense_cholesky(&mut g, nf, &diag).map_err(|e| self.name_pivot(e))?;
-        dense::mirror_lower(&mut g, nf);
         let inv_diag = (0..nf).map(|j| 1.0 / g[j * nf + j]).collect();
         self.factor = Factor::Dense { l: g, inv_diag };
         Ok(())
@@ -1063,7 +1061,7 @@ fn add_gram(
     }
 }
 
-/// `x = (L Lᵀ)⁻¹ b` for the mirrored factor `l` (see [`Factor::Dense`])
+/// `x = (L Lᵀ)⁻¹ b` for the factor `l` (see [`Factor::Dense`])
 /// and `b` (`n × r` row-major, overwritten). Few right-hand sides: each as
 /// a contiguous column through [`dense::llt_solve_columns`]. Many (a batch
 /// of frames): faer's blocked triangular solves.
