@@ -47,6 +47,7 @@
 //! error of any grid this crate is used with.
 
 use crate::{Error, Result};
+use std::sync::Mutex;
 
 /// Right-hand sides solved together.
 pub const LANES: usize = 16;
@@ -281,10 +282,10 @@ impl CoarseSolver {
         Ok(CoarseSolver { n, l: a })
     }
 
-    /// `u[1..=n] = A⁻¹ f[1..=n]`, per lane.
-    fn solve(&self, f: &[Lanes], u: &mut [Lanes]) {
+    /// `u[1..=n] = A⁻¹ f[1..=n]`, per lane (`y`: scratch of `n`, every
+    /// entry written before it is read).
+    fn solve(&self, f: &[Lanes], u: &mut [Lanes], y: &mut [Block]) {
         let n = self.n;
-        let mut y = vec![[0f64; LANES]; n];
         for i in 0..n {
             let mut s = f[i + 1].map(|v| v as f64);
             let row = &self.l[i * n..i * n + i];
@@ -321,13 +322,24 @@ pub struct Multigrid {
     coarse: CoarseSolver,
     /// Caller's unknown → global entry on the finest level.
     perm: Vec<u32>,
+    /// Work buffers of finished runs, reused by the next ones (one per
+    /// concurrent run at most).
+    pool: Mutex<Vec<Work>>,
 }
 
-/// Per-solve buffers: per level `u`, `f`, `r`.
+/// Per-run buffers: per level `u`, `f`, `r`; the finest level's `f64`
+/// right-hand side `b` and iterate `xg`; the coarse solve's scratch `y`.
+/// Every entry a run reads is written by it first (the padding entries
+/// `0` and `n + 1` of each level are never written and stay zero), so a
+/// reused `Work` gives the same bits as a fresh one.
+#[derive(Debug)]
 struct Work {
     u: Vec<Vec<Lanes>>,
     f: Vec<Vec<Lanes>>,
     r: Vec<Vec<Lanes>>,
+    b: Vec<Block>,
+    xg: Vec<Block>,
+    y: Vec<Block>,
 }
 
 const ZERO: Lanes = [0.0; LANES];
@@ -496,6 +508,7 @@ impl Multigrid {
             levels,
             coarse,
             perm: orders.swap_remove(0).1,
+            pool: Mutex::new(Vec::new()),
         })
     }
 
@@ -548,14 +561,33 @@ impl Multigrid {
                 x.len()
             )));
         }
-        let mut w = Work {
+        let taken = self.pool.lock().ok().and_then(|mut p| p.pop());
+        let mut w = taken.unwrap_or_else(|| Work {
             u: self.levels.iter().map(|l| vec![ZERO; l.n + 2]).collect(),
             f: self.levels.iter().map(|l| vec![ZERO; l.n + 2]).collect(),
             r: self.levels.iter().map(|l| vec![ZERO; l.n + 2]).collect(),
-        };
+            b: vec![ZERO64; self.levels[0].n + 2],
+            xg: vec![ZERO64; self.levels[0].n + 2],
+            y: vec![ZERO64; self.coarse.n],
+        });
+        let result = self.run_with(rhs, x, max_cycles, &mut stop, &mut w);
+        if let Ok(mut p) = self.pool.lock() {
+            p.push(w);
+        }
+        result
+    }
+
+    fn run_with(
+        &self,
+        rhs: &[Block],
+        x: &mut [Block],
+        max_cycles: usize,
+        stop: &mut Option<&mut dyn FnMut(usize, &[Block]) -> bool>,
+        w: &mut Work,
+    ) -> Result<usize> {
         let l = &self.levels[0];
-        let mut b = vec![ZERO64; l.n + 2];
-        let mut xg = vec![ZERO64; l.n + 2];
+        let mut b = std::mem::take(&mut w.b);
+        let mut xg = std::mem::take(&mut w.xg);
         for (u, &g) in self.perm.iter().enumerate() {
             b[g as usize] = rhs[u];
             xg[g as usize] = x[u];
@@ -564,7 +596,7 @@ impl Multigrid {
         while done < max_cycles {
             defect_pass(l, &xg, &b, &mut w.f[0]);
             w.u[0].fill(ZERO);
-            self.cycle(0, &mut w);
+            self.cycle(0, w);
             for g in 1..=l.n {
                 let (xo, e) = (&mut xg[g], &w.u[0][g]);
                 for k in 0..LANES {
@@ -584,6 +616,7 @@ impl Multigrid {
         for (u, &g) in self.perm.iter().enumerate() {
             x[u] = xg[g as usize];
         }
+        (w.b, w.xg) = (b, xg);
         if x.iter().any(|v| v.iter().any(|e| !e.is_finite())) {
             return Err(Error::NonFinite("multigrid iterate".into()));
         }
@@ -622,7 +655,7 @@ impl Multigrid {
     fn cycle(&self, lv: usize, w: &mut Work) {
         let l = &self.levels[lv];
         if lv + 1 == self.levels.len() {
-            self.coarse.solve(&w.f[lv], &mut w.u[lv]);
+            self.coarse.solve(&w.f[lv], &mut w.u[lv], &mut w.y);
             return;
         }
         for _ in 0..SMOOTH {
@@ -890,6 +923,25 @@ mod tests {
         assert!(cycles <= 14, "cycles {cycles}: {errs:?}");
         assert!(errs[1] < 0.3 * errs[0], "{errs:?}");
         assert!(mg.relative_residual(&rhs, &x) < 1e-9);
+        // Runs on reused work buffers (one kept from the run above, then a
+        // second concurrent one) give the bits of a fresh hierarchy's run.
+        let fresh = Multigrid::new(&op).unwrap();
+        let mut want = vec![ZERO64; op.nodes.len()];
+        fresh.solve_cycles(&rhs, &mut want, 3).unwrap();
+        let (mut a, mut b) = (vec![ZERO64; op.nodes.len()], vec![ZERO64; op.nodes.len()]);
+        rayon::join(
+            || mg.solve_cycles(&rhs, &mut a, 3).unwrap(),
+            || mg.solve_cycles(&rhs, &mut b, 3).unwrap(),
+        );
+        mg.solve_cycles(&rhs, &mut x, 0).unwrap();
+        for v in [&a, &b] {
+            assert!(
+                v.iter()
+                    .flatten()
+                    .zip(want.iter().flatten())
+                    .all(|(p, q)| p.to_bits() == q.to_bits())
+            );
+        }
     }
 
     #[test]
