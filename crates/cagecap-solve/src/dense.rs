@@ -213,111 +213,81 @@ fn update_tile<const FMA: bool>(
     }
 }
 
-/// `y ← (L Lᵀ)⁻¹ y` for the factor `l` of [`cholesky_lower`] (column-major
-/// `n × n`, lower triangle), `inv_diag` the reciprocals of its diagonal,
-/// and the right-hand sides `y` as contiguous columns of `n`, by groups of
-/// up to four: forward substitution by axpys down the columns of `L`
-/// (`x_j = y_j / L_jj`, then `y_i −= L_ij x_j` for `i > j`), back
-/// substitution by dot products along them (`x_j = (y_j − Σ_{i>j} L_ij
-/// x_i) / L_jj`, sixteen partial sums per right-hand side), each column of
-/// `L` loaded once per pass and group for all of the group's fused
-/// multiply-adds.
-pub(crate) fn llt_solve_columns(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) {
-    assert!(l.len() >= n * n && inv_diag.len() >= n);
-    dispatch_fma!(llt_groups(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) -> ())
-}
-
-#[inline(always)]
-fn llt_groups<const FMA: bool>(l: &[f64], n: usize, inv_diag: &[f64], y: &mut [f64]) {
-    if n == 0 {
-        return;
-    }
-    for group in y.chunks_mut(4 * n) {
-        match group.len() / n {
-            4 => llt_kernel::<FMA, 4>(l, n, inv_diag, group),
-            3 => llt_kernel::<FMA, 3>(l, n, inv_diag, group),
-            2 => llt_kernel::<FMA, 2>(l, n, inv_diag, group),
-            _ => llt_kernel::<FMA, 1>(l, n, inv_diag, group),
+/// `y ← (L Lᵀ)⁻¹ y` for `L` column-major `n × n` lower triangular and the
+/// right-hand sides `y` as contiguous columns of `n`: forward substitution
+/// by axpys down the columns of `L`, back substitution by dot products
+/// along them, each column of `L` read once per pass for all of them.
+pub(crate) fn llt_solve_columns(l: &[f64], n: usize, y: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            #[target_feature(enable = "avx512f,fma")]
+            fn wide(l: &[f64], n: usize, y: &mut [f64]) {
+                llt_kernel::<true>(l, n, y)
+            }
+            // SAFETY: the CPU supports AVX-512F and FMA (checked above).
+            return unsafe { wide(l, n, y) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            #[target_feature(enable = "avx2,fma")]
+            fn mid(l: &[f64], n: usize, y: &mut [f64]) {
+                llt_kernel::<true>(l, n, y)
+            }
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            return unsafe { mid(l, n, y) };
         }
     }
+    llt_kernel::<false>(l, n, y)
 }
 
 #[inline(always)]
-fn llt_kernel<const FMA: bool, const R: usize>(
-    l: &[f64],
-    n: usize,
-    inv_diag: &[f64],
-    y: &mut [f64],
-) {
-    let mut it = y.chunks_exact_mut(n);
-    let mut ys: [&mut [f64]; R] = std::array::from_fn(|_| it.next().unwrap_or_default());
+fn llt_kernel<const FMA: bool>(l: &[f64], n: usize, y: &mut [f64]) {
     for j in 0..n {
         let col = &l[j * n + j + 1..(j + 1) * n];
-        let mut xj = [0.0; R];
-        for (v, yc) in xj.iter_mut().zip(ys.iter_mut()) {
-            *v = yc[j] * inv_diag[j];
-            yc[j] = *v;
-        }
-        for (yc, &v) in ys.iter_mut().zip(&xj) {
-            axpy::<FMA>(&mut yc[j + 1..], col, -v);
+        let d = l[j * n + j];
+        for yc in y.chunks_exact_mut(n) {
+            let yj = yc[j] / d;
+            yc[j] = yj;
+            for (v, &lij) in yc[j + 1..].iter_mut().zip(col) {
+                *v = if FMA {
+                    (-lij).mul_add(yj, *v)
+                } else {
+                    *v - lij * yj
+                };
+            }
         }
     }
     for j in (0..n).rev() {
         let col = &l[j * n + j + 1..(j + 1) * n];
-        let tails: [&[f64]; R] = ys.each_ref().map(|yc| &yc[j + 1..]);
-        let s = dots::<FMA, R>(col, tails);
-        for (yc, s) in ys.iter_mut().zip(s) {
-            yc[j] = (yc[j] - s) * inv_diag[j];
+        let d = l[j * n + j];
+        for yc in y.chunks_exact_mut(n) {
+            let s = dot::<FMA>(col, &yc[j + 1..]);
+            yc[j] = (yc[j] - s) / d;
         }
     }
 }
 
-/// `Σ_i a_i b_{c,i}` for each of the `R` vectors `b_c`, sixteen partial
-/// sums each (two vector registers) added pairwise, `a` loaded once for
-/// all of them.
+/// `Σ a_i b_i` with eight independent partial sums (vectorizes).
 #[inline(always)]
-fn dots<const FMA: bool, const R: usize>(a: &[f64], b: [&[f64]; R]) -> [f64; R] {
-    const W: usize = 16;
-    let mut acc = [[0.0; W]; R];
-    let full = a.len() / W * W;
-    for i0 in (0..full).step_by(W) {
-        let Ok(x) = <&[f64; W]>::try_from(&a[i0..i0 + W]) else {
-            unreachable!()
-        };
-        for (ac, bc) in acc.iter_mut().zip(&b) {
-            let Ok(y) = <&[f64; W]>::try_from(&bc[i0..i0 + W]) else {
-                unreachable!()
+fn dot<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] = if FMA {
+                x[k].mul_add(y[k], acc[k])
+            } else {
+                acc[k] + x[k] * y[k]
             };
-            for k in 0..W {
-                ac[k] = crate::madd::<FMA>(x[k], y[k], ac[k]);
-            }
         }
     }
-    let mut out = [0.0; R];
-    for ((o, ac), bc) in out.iter_mut().zip(&acc).zip(&b) {
-        let mut s = 0.0;
-        for (x, y) in a[full..].iter().zip(&bc[full..]) {
-            s = crate::madd::<FMA>(*x, *y, s);
-        }
-        let mut h = *ac;
-        let mut w = W;
-        while w > 1 {
-            w /= 2;
-            for k in 0..w {
-                h[k] += h[k + w];
-            }
-        }
-        *o = h[0] + s;
+    let mut s = acc.iter().sum::<f64>();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
     }
-    out
-}
-
-/// `y += a x`.
-#[inline(always)]
-fn axpy<const FMA: bool>(y: &mut [f64], x: &[f64], a: f64) {
-    for (v, &u) in y.iter_mut().zip(x) {
-        *v = crate::madd::<FMA>(a, u, *v);
-    }
+    s
 }
 
 #[cfg(test)]
@@ -365,7 +335,7 @@ mod tests {
         .unwrap();
     }
 
-    /// The tiled Cholesky and the grouped triangular solves agree with
+    /// The tiled Cholesky and the triangular solves agree with
     /// faer's on random SPD matrices of sizes around every tile edge, for
     /// 1 to 9 right-hand sides, to 1e-12 relative.
     #[test]
@@ -375,7 +345,6 @@ mod tests {
             let g = spd(&mut rng, n);
             let (mut ours, mut theirs) = (g.clone(), g.clone());
             cholesky_lower(&mut ours, n).unwrap();
-            let inv: Vec<f64> = (0..n).map(|j| 1.0 / ours[j * n + j]).collect();
             faer_cholesky(&mut theirs, n);
             let scale = (0..n).map(|j| theirs[j * n + j]).fold(0.0f64, f64::max);
             for j in 0..n {
@@ -387,7 +356,7 @@ mod tests {
             for r in 1..=9 {
                 let b: Vec<f64> = (0..n * r).map(|_| rng.random_range(-1.0..1.0)).collect();
                 let mut y = b.clone();
-                llt_solve_columns(&ours, n, &inv, &mut y);
+                llt_solve_columns(&ours, n, &mut y);
                 let mut want = b.clone();
                 let lm = MatRef::from_column_major_slice(&theirs, n, n);
                 let mut wm = MatMut::from_column_major_slice_mut(&mut want, n, r);

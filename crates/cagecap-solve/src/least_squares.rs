@@ -254,9 +254,8 @@ struct Columns {
 }
 
 enum Factor {
-    /// Cholesky factor `L`, column-major `n_free × n_free`, lower triangle,
-    /// and the reciprocals of its diagonal.
-    Dense { l: Vec<f64>, inv_diag: Vec<f64> },
+    /// Cholesky factor `L`, column-major `n_free × n_free`, lower triangle.
+    Dense { l: Vec<f64> },
     Sparse {
         chol: SparseCholesky,
         normal: SymmetricMatrix,
@@ -344,10 +343,7 @@ impl Factorization {
             columns: Vec::new(),
             weights: Vec::new(),
             shape: Vec::new(),
-            factor: Factor::Dense {
-                l: Vec::new(),
-                inv_diag: Vec::new(),
-            },
+            factor: Factor::Dense { l: Vec::new() },
             blocks: Vec::new(),
         };
         this.build(problem, dense, true)?;
@@ -427,10 +423,7 @@ impl Factorization {
         };
         self.columns = columns();
         if nf == 0 {
-            self.factor = Factor::Dense {
-                l: Vec::new(),
-                inv_diag: Vec::new(),
-            };
+            self.factor = Factor::Dense { l: Vec::new() };
             return Ok(());
         }
         self.check_touched(problem)?;
@@ -466,8 +459,7 @@ impl Factorization {
             });
         }
         dense_cholesky(&mut g, nf, &diag).map_err(|e| self.name_pivot(e))?;
-        let inv_diag = (0..nf).map(|j| 1.0 / g[j * nf + j]).collect();
-        self.factor = Factor::Dense { l: g, inv_diag };
+        self.factor = Factor::Dense { l: g };
         Ok(())
     }
 
@@ -908,8 +900,8 @@ impl Factorization {
             return Ok(());
         }
         match &self.factor {
-            Factor::Dense { l, inv_diag } => {
-                dense_solve_in_place(l, inv_diag, nf, r, rhs);
+            Factor::Dense { l } => {
+                dense_solve_in_place(l, nf, r, rhs);
                 check_finite(rhs)
             }
             Factor::Sparse { chol, normal } => {
@@ -1065,7 +1057,7 @@ fn add_gram(
 /// and `b` (`n × r` row-major, overwritten). Few right-hand sides: each as
 /// a contiguous column through [`dense::llt_solve_columns`]. Many (a batch
 /// of frames): faer's blocked triangular solves.
-fn dense_solve_in_place(l: &[f64], inv_diag: &[f64], n: usize, r: usize, b: &mut [f64]) {
+fn dense_solve_in_place(l: &[f64], n: usize, r: usize, b: &mut [f64]) {
     let mut y = vec![0.0; n * r];
     crate::symmetric::transpose(b, n, r, &mut y);
     if r > 8 {
@@ -1074,7 +1066,7 @@ fn dense_solve_in_place(l: &[f64], inv_diag: &[f64], n: usize, r: usize, b: &mut
         solve_lower_triangular_in_place(lm, ym.rb_mut(), Par::Seq);
         solve_upper_triangular_in_place(lm.transpose(), ym, Par::Seq);
     } else {
-        dense::llt_solve_columns(l, n, inv_diag, &mut y);
+        dense::llt_solve_columns(l, n, &mut y);
     }
     crate::symmetric::transpose(&y, r, n, b);
 }
