@@ -91,6 +91,15 @@ const ROWS: &[Row] = &[
         inputs: &["dataset:crane:0", "target/cagecap-bench/crane_cage141.obj"],
     },
     Row {
+        name: "autocage",
+        what: "automatic 141-vertex cage of crane frame 0 (vs lazy_cage re-implemented from igl's offset_surface + qslim + winding numbers + tri-tri tests; ours prints vertices/faces/enclosure/self-intersections on stderr, the peer's line is shown below)",
+        package: "cagecap-cage",
+        target: "cage",
+        id: "autocage/crane141",
+        peer: "lazy_cage.py",
+        inputs: &["dataset:crane:0", "141"],
+    },
+    Row {
         name: "harmonic64",
         what: "harmonic coordinates, 64 nodes on the longest axis, same inputs",
         package: "cagecap-cage",
@@ -292,6 +301,10 @@ pub fn run(args: &[String]) -> Result<(), String> {
         let peer = v["median_s"]
             .as_f64()
             .ok_or_else(|| format!("peer {} gave no median_s", row.peer))?;
+        // Lines before the median (a peer's quality figures) are shown as is.
+        for line in text.lines().filter(|l| !l.trim().is_empty() && *l != last) {
+            println!("peer {}: {line}", row.peer);
+        }
         table.push((row.name, row.what, ours, peer));
     }
     println!(
