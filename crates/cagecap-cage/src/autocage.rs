@@ -658,8 +658,6 @@ struct Simplifier<'a> {
     point_buckets: Buckets,
     face_buckets: Buckets,
     margin: f64,
-    /// Edges shorter than this (1% of the grid spacing) are degenerate.
-    degenerate_edge: f64,
     scratch: Vec<u32>,
     /// Rejected collapses by reason: flip, sliver, link, fold, enclosure,
     /// intersection.
@@ -718,7 +716,6 @@ impl<'a> Simplifier<'a> {
             point_buckets,
             face_buckets,
             margin,
-            degenerate_edge: 1e-2 * h,
             scratch: Vec::new(),
             rejected: [0; 6],
         }
@@ -849,11 +846,6 @@ impl<'a> Simplifier<'a> {
             self.rejected[2] += 1;
             return false;
         }
-        // An edge much shorter than the grid spacing is an artefact of the
-        // isosurface (crossings clamped next to a node): its collapse may
-        // keep neighbouring slivers as poor as they are (see `ring_ok`).
-        let degenerate =
-            (self.pos[u as usize] - self.pos[v as usize]).length() < self.degenerate_edge;
         // Old ring: every face touching u or v. New ring: those not on the
         // edge, with v replaced by u at p.
         let mut old: Vec<u32> = self.vert_faces[u as usize].clone();
@@ -871,7 +863,7 @@ impl<'a> Simplifier<'a> {
         let Some(p) = placements
             .iter()
             .copied()
-            .find(|&p| self.ring_ok(&old, &new_faces, u, p, degenerate))
+            .find(|&p| self.ring_ok(&old, &new_faces, u, p))
         else {
             return false;
         };
@@ -926,22 +918,8 @@ impl<'a> Simplifier<'a> {
     /// The collapse and move constraints: replacing the faces `old` (the
     /// ring touched) by `new_faces` (vertex `u` at `p`) flips no face,
     /// creates no sliver or fold, keeps every template point inside with the
-    /// margin and intersects no other face. With `degenerate` (the collapse
-    /// of an edge shorter than [`Simplifier::degenerate_edge`]) a new face
-    /// may be a sliver slightly worse than the face it replaces: without
-    /// this, a cluster of three nearly coincident vertices left by the
-    /// isosurface could never be collapsed (each collapse leaves the
-    /// surrounding slivers marginally thinner), and it survived into the
-    /// crane's 141-vertex cage as a face of area 6.6e-12 with minimum angle
-    /// 0.014° next to three needles.
-    fn ring_ok(
-        &mut self,
-        old: &[u32],
-        new_faces: &[(u32, [u32; 3])],
-        u: u32,
-        p: DVec3,
-        degenerate: bool,
-    ) -> bool {
+    /// margin and intersects no other face.
+    fn ring_ok(&mut self, old: &[u32], new_faces: &[(u32, [u32; 3])], u: u32, p: DVec3) -> bool {
         let at = |i: u32| if i == u { p } else { self.pos[i as usize] };
         // No flips, no new slivers (4√3·area / Σe² is 1 for an equilateral
         // triangle; faces already poor may stay so but not get worse).
@@ -961,7 +939,7 @@ impl<'a> Simplifier<'a> {
                 return false;
             }
             let q = quality(a, b, c);
-            if q < 0.02 && !degenerate {
+            if q < 0.02 {
                 let [oa, ob, oc] = old_t.map(|i| self.pos[i as usize]);
                 if q < quality(oa, ob, oc) {
                     self.rejected[1] += 1;
@@ -1098,7 +1076,7 @@ impl<'a> Simplifier<'a> {
                 if alo.cmpgt(bhi).any() || blo.cmpgt(ahi).any() {
                     continue;
                 }
-                if crate::cage::faces_intersect(t, a, tg, b) {
+                if !plane_separates(t, &a, tg, &b) && crate::cage::faces_intersect(t, a, tg, b) {
                     ok = false;
                     break;
                 }
@@ -1121,7 +1099,7 @@ impl<'a> Simplifier<'a> {
         old.sort_unstable();
         let new_faces: Vec<(u32, [u32; 3])> =
             old.iter().map(|&f| (f, self.faces[f as usize])).collect();
-        if !self.ring_ok(&old, &new_faces, u, p, false) {
+        if !self.ring_ok(&old, &new_faces, u, p) {
             return false;
         }
         self.pos[u as usize] = p;
@@ -1186,6 +1164,31 @@ impl<'a> Simplifier<'a> {
             .collect();
         TriMesh::new(pos, faces)
     }
+}
+
+/// Whether two triangles without a shared corner are separated by the plane
+/// of one of them: every corner of the other lies strictly on one side, with
+/// a relative slack. Then no edge of either crosses the other, so the exact
+/// test ([`crate::cage::faces_intersect`]) would find nothing; this cheap
+/// rejection runs first for every candidate pair of a collapse. (Extending
+/// it to faces sharing a corner changed the cages: the exact test is
+/// conservative near shared corners.)
+fn plane_separates(ta: [u32; 3], a: &[DVec3; 3], tb: [u32; 3], b: &[DVec3; 3]) -> bool {
+    if ta.iter().any(|v| tb.contains(v)) {
+        return false;
+    }
+    let side = |p: &[DVec3; 3], q: &[DVec3; 3]| {
+        let n = (p[1] - p[0]).cross(p[2] - p[0]);
+        let scale = n.length()
+            * (q[0] - p[0])
+                .length()
+                .max((q[1] - p[0]).length())
+                .max((q[2] - p[0]).length());
+        let eps = 1e-9 * scale;
+        let d = q.map(|x| n.dot(x - p[0]));
+        d.iter().all(|&v| v > eps) || d.iter().all(|&v| v < -eps)
+    };
+    side(a, b) || side(b, a)
 }
 
 /// Whether `x` lies in the tetrahedron `(p, t)` or within a relative slack

@@ -390,11 +390,9 @@ pub fn distance_to_mesh(positions: &[[f64; 3]], triangles: &[[u32; 3]], p: [f64;
 }
 
 /// Pairs of faces of a triangle mesh that intersect other than along the
-/// edge or vertex they share: faces that the plane of one of them separates
-/// (the other's corners, shared ones excepted, strictly on one side) are
-/// disjoint; the others get edge-against-triangle crossing tests (Möller &
-/// Trumbore 1997) — for faces sharing one vertex, the edges away from it
-/// against the other face. O(F²) with a bounding-box reject: meant for cages.
+/// edge or vertex they share (Möller 1997 interval test for disjoint faces;
+/// for faces sharing one vertex, the edges away from it are tested against
+/// the other face). O(F²) with a bounding-box reject: meant for cages.
 pub fn self_intersections(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<(usize, usize)> {
     let nf = triangles.len();
     let boxes: Vec<(DVec3, DVec3)> = triangles
@@ -444,42 +442,11 @@ pub(crate) fn faces_intersect(ti: [u32; 3], a: [DVec3; 3], tj: [u32; 3], b: [DVe
         }
     }
     match count {
-        0 | 1 if plane_separates(&a, &b, tj, ti) || plane_separates(&b, &a, ti, tj) => false,
         0 => triangles_intersect(a, b),
         1 => shared_vertex_intersect(ti, a, b, first) || shared_vertex_intersect(tj, b, a, first),
         2 => shared_edge_fold(ti, a, tj, b),
         _ => true, // duplicated face
     }
-}
-
-/// Whether the plane of triangle `p` separates triangle `q` from it: every
-/// corner of `q` not shared with `p` (`tq` against `tp`) lies strictly on
-/// one side, beyond a relative slack of 1e-9 (far above the rounding of the
-/// signed distances). Then `q` meets the plane of `p` at most in the shared
-/// corners, so the faces meet nowhere else: exact for disjoint faces and for
-/// faces sharing one corner. Before the exact crossing tests, it answers
-/// most candidate pairs of a cage cheaply, and it never reports a crossing
-/// where none is, unlike the crossing tests near a shared corner (a segment
-/// from the shared corner nearly in the other face's plane).
-fn plane_separates(p: &[DVec3; 3], q: &[DVec3; 3], tq: [u32; 3], tp: [u32; 3]) -> bool {
-    let n = (p[1] - p[0]).cross(p[2] - p[0]);
-    let mut reach = 0.0f64;
-    let mut d = [0.0; 3];
-    for k in 0..3 {
-        let r = q[k] - p[0];
-        reach = reach.max(r.length_squared());
-        d[k] = n.dot(r);
-    }
-    let eps = 1e-9 * n.length() * reach.sqrt();
-    let (mut above, mut below) = (true, true);
-    for k in 0..3 {
-        if tp.contains(&tq[k]) {
-            continue;
-        }
-        above &= d[k] > eps;
-        below &= d[k] < -eps;
-    }
-    above || below
 }
 
 /// Segment `p q` against triangle `t` (Möller–Trumbore); returns the segment
