@@ -781,13 +781,24 @@ impl<'a> Simplifier<'a> {
                 }
             }
             let mut done = 0usize;
+            let valid = |s: &Self, q: &Queued| {
+                s.vert_alive[q.u as usize]
+                    && s.vert_alive[q.v as usize]
+                    && q.stamp == (s.stamp[q.u as usize], s.stamp[q.v as usize])
+            };
             while self.alive_vertices > target {
+                // At most one entry per edge is valid and the mesh has about
+                // 3 edges per vertex: when stale entries (of collapsed or
+                // re-stamped neighbourhoods) dominate the heap, drop them at
+                // once instead of popping them one by one (most pops were
+                // stale: 530 000 of 590 000 on crane). The valid entries keep
+                // their order, so the collapses are the same.
+                if heap.len() > 3 * self.alive_vertices + 4096 {
+                    heap.retain(|q| valid(self, q));
+                }
                 let Some(q) = heap.pop() else { break };
                 let (u, v) = (q.u, q.v);
-                if !self.vert_alive[u as usize]
-                    || !self.vert_alive[v as usize]
-                    || q.stamp != (self.stamp[u as usize], self.stamp[v as usize])
-                {
+                if !valid(self, &q) {
                     continue;
                 }
                 let c = self.candidate(u, v);
