@@ -104,6 +104,7 @@ pub fn run(args: Args) -> crate::CliResult {
     let (cage, cage_report) =
         automatic_cage(&template, &cage_options).map_err(|e| format!("autocage: {e}"))?;
     let seconds_autocage = stage.elapsed().as_secs_f64();
+    let stage = Instant::now();
     let (cage, cage_fit) = if args.no_cage_fit || frames.len() < 2 {
         (cage, None)
     } else {
@@ -119,6 +120,7 @@ pub fn run(args: Args) -> crate::CliResult {
         .map_err(|e| format!("cage placement: {e}"))?;
         (placed, Some(json))
     };
+    let seconds_cage_fit = stage.elapsed().as_secs_f64();
     eprintln!(
         "cagecap demo: performer of {} vertices, {} frames (medley), cage of {} vertices",
         template.vertex_count(),
@@ -181,6 +183,7 @@ pub fn run(args: Args) -> crate::CliResult {
         report["output"] = args.output.display().to_string().into();
         report["stage_seconds"]["synth"] = seconds_synth.into();
         report["stage_seconds"]["autocage"] = seconds_autocage.into();
+        report["stage_seconds"]["cage_fit"] = seconds_cage_fit.into();
         report["stage_seconds"]["capture"] = seconds_capture.into();
         report["seconds"] = total.into();
         println!("{report}");
@@ -190,7 +193,7 @@ pub fn run(args: Args) -> crate::CliResult {
         "  fidelity: E_RMS {:.3}, mean {:.5} / max {:.5} of the diagonal, {} of {} vertices constrained\n  \
          silhouettes: {:.3} % XOR (mean over {} frames × {} cameras, max {:.3} %)\n  \
          cage: {} vertices, {} floats per frame; {} → {} bytes ({:.1}× compression, E_RMS {:.3} decoded)\n  \
-         seconds: synth {:.2}, autocage {:.2}, capture {:.2}, bind {:.2}, factorize {:.2}, frames {:.2}, compress {:.2}, total {:.2}\n  \
+         seconds: synth {:.2}, autocage {:.2}, cage fit {:.2}, capture {:.2}, bind {:.2}, factorize {:.2}, frames {:.2}, compress {:.2}, total {:.2}\n  \
          written to {}",
         fid.e_rms,
         fid.mean_rel,
@@ -209,6 +212,7 @@ pub fn run(args: Args) -> crate::CliResult {
         number("e_rms_decoded"),
         seconds_synth,
         seconds_autocage,
+        seconds_cage_fit,
         seconds_capture,
         done.seconds_bind,
         done.seconds_factorize,
