@@ -64,28 +64,8 @@ pub struct PlacementSamples {
 /// the size of its Voronoi cell among the rest positions (ties go to the
 /// earlier sample). Deterministic.
 pub fn placement_samples(rest: &[[f64; 3]], count: usize) -> PlacementSamples {
-    let n = rest.len();
-    let k = count.min(n);
-    let mut d = vec![f64::INFINITY; n];
-    let mut owner = vec![0usize; n];
-    let mut indices = Vec::with_capacity(k);
-    let mut cur = 0usize;
-    for s in 0..k {
-        indices.push(cur);
-        let p = rest[cur];
-        let mut best = (0usize, -1.0f64);
-        for (i, q) in rest.iter().enumerate() {
-            let e = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
-            if e < d[i] {
-                d[i] = e;
-                owner[i] = s;
-            }
-            if d[i] > best.1 {
-                best = (i, d[i]);
-            }
-        }
-        cur = best.0;
-    }
+    let k = count.min(rest.len());
+    let (indices, owner) = crate::selection::farthest_point_sample(rest, k, 0);
     let mut weights = vec![0.0; k];
     if k > 0 {
         for &o in &owner {

@@ -66,27 +66,7 @@ pub fn select_constraints(
             idx.truncate(k);
             idx
         }
-        Selection::Farthest => {
-            let mut d = vec![f64::INFINITY; n];
-            let mut out = Vec::with_capacity(k);
-            let mut cur = rng.random_range(0..n);
-            for _ in 0..k {
-                out.push(cur);
-                let p = rest[cur];
-                let mut best = (0usize, -1.0f64);
-                for (i, q) in rest.iter().enumerate() {
-                    let e = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
-                    if e < d[i] {
-                        d[i] = e;
-                    }
-                    if d[i] > best.1 {
-                        best = (i, d[i]);
-                    }
-                }
-                cur = best.0;
-            }
-            out
-        }
+        Selection::Farthest => farthest_point_sample(rest, k, rng.random_range(0..n)).0,
         Selection::Deviation => {
             let dev = deviation.ok_or_else(|| {
                 Error::Invalid(
@@ -118,4 +98,37 @@ pub fn select_constraints(
     chosen.sort_unstable();
     chosen.dedup();
     Ok(chosen)
+}
+
+/// Farthest-point sampling (Gonzalez 1985): `k ≤ rest.len()` indices, the
+/// first `start`, each next one the position farthest from those chosen
+/// (ties to the smaller index), and for every position the sample nearest
+/// to it (ties to the earlier sample). Deterministic; O(k·n).
+pub(crate) fn farthest_point_sample(
+    rest: &[[f64; 3]],
+    k: usize,
+    start: usize,
+) -> (Vec<usize>, Vec<usize>) {
+    let n = rest.len();
+    let mut d = vec![f64::INFINITY; n];
+    let mut owner = vec![0usize; n];
+    let mut out = Vec::with_capacity(k);
+    let mut cur = start;
+    for s in 0..k {
+        out.push(cur);
+        let p = rest[cur];
+        let mut best = (0usize, -1.0f64);
+        for (i, q) in rest.iter().enumerate() {
+            let e = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
+            if e < d[i] {
+                d[i] = e;
+                owner[i] = s;
+            }
+            if d[i] > best.1 {
+                best = (i, d[i]);
+            }
+        }
+        cur = best.0;
+    }
+    (out, owner)
 }
