@@ -44,6 +44,7 @@
 
 use crate::{Error, Result};
 use cagecap_cage::{Cage, mean_value_coordinates, self_intersections, winding_number};
+use cagecap_geom::bvh::closest_point_on_triangle;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatRef, Par};
 use glam::DVec3;
@@ -722,53 +723,17 @@ fn quality(p: &[[f64; 3]], t: [u32; 3]) -> f64 {
     2.0 * 3f64.sqrt() * (b - a).cross(c - a).length() / e2
 }
 
-/// Squared distance from `p` to triangle `abc` (Ericson 2005, §5.1.5), and
-/// whether the closest point is inside the face (not on its boundary).
-fn triangle_distance2(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> (f64, bool) {
-    let (ab, ac, ap) = (b - a, c - a, p - a);
-    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return (ap.length_squared(), false);
-    }
-    let bp = p - b;
-    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
-    if d3 >= 0.0 && d4 <= d3 {
-        return (bp.length_squared(), false);
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return ((ap - ab * (d1 / (d1 - d3))).length_squared(), false);
-    }
-    let cp = p - c;
-    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
-    if d6 >= 0.0 && d5 <= d6 {
-        return (cp.length_squared(), false);
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return ((ap - ac * (d2 / (d2 - d6))).length_squared(), false);
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return ((bp - (c - b) * w).length_squared(), false);
-    }
-    let den = 1.0 / (va + vb + vc);
-    (
-        (ap - ab * (vb * den) - ac * (vc * den)).length_squared(),
-        true,
-    )
-}
-
 /// Distance from `q` to a closed outward mesh, the nearest face, and
 /// whether `q` is inside: `Some` when the closest point is inside a face
 /// (the side of its plane decides), `None` when it is on an edge or vertex.
 fn nearest_face(p: &[[f64; 3]], tris: &[[u32; 3]], q: [f64; 3]) -> (f64, usize, Option<bool>) {
-    let q = v3(q);
     let mut best = (f64::INFINITY, 0, false);
     for (f, t) in tris.iter().enumerate() {
-        let [a, b, c] = t.map(|i| v3(p[i as usize]));
-        let (d, interior) = triangle_distance2(q, a, b, c);
+        let (x, bary) = closest_point_on_triangle(q, t.map(|i| p[i as usize]));
+        let d = v3(x).distance_squared(v3(q));
+        // Inside the face (not on its boundary) when every coordinate is
+        // positive; degenerate faces are their edges (never interior).
+        let interior = bary.iter().all(|&b| b > 0.0);
         if d < best.0 {
             best = (d, f, interior);
         }
@@ -776,7 +741,7 @@ fn nearest_face(p: &[[f64; 3]], tris: &[[u32; 3]], q: [f64; 3]) -> (f64, usize, 
     let t = tris[best.1];
     let inside = best.2.then(|| {
         let [a, b, c] = t.map(|i| v3(p[i as usize]));
-        (q - a).dot((b - a).cross(c - a)) < 0.0
+        (v3(q) - a).dot((b - a).cross(c - a)) < 0.0
     });
     (best.0.sqrt(), best.1, inside)
 }
