@@ -88,18 +88,30 @@ pub struct PlacementOptions {
 }
 
 impl PlacementOptions {
-    /// Default effort: most of the gain (horse-gallop, N = 141: sample
-    /// E_RMS 6.38 → 4.44 in 10 iterations, 4.13 in 20) at about 7 s of one
-    /// core in release.
+    /// Default effort at 141 cage vertices and more: most of the gain
+    /// (horse-gallop, N = 141: sample E_RMS 6.38 → 4.42 in 10 iterations,
+    /// 4.13 in 20) at about 7 s of one core in release.
     pub const ITERATIONS: usize = 10;
 
     /// Default sample count for [`placement_samples`].
     pub const SAMPLES: usize = 1500;
 
-    /// [`PlacementOptions::ITERATIONS`] with the given margin.
-    pub fn new(margin: f64) -> Self {
+    /// Default effort for a cage of `cage_vertices` vertices: an iteration
+    /// costs about in proportion to the cage's size, so smaller cages get
+    /// more of them for the same time — [`PlacementOptions::ITERATIONS`] ×
+    /// 141 / N, between 1× and 4× (horse-gallop, N = 40: 36 iterations,
+    /// E_RMS 12.38 → 11.6 at 100 %, where 10 stop far from converged).
+    pub fn default_iterations(cage_vertices: usize) -> usize {
+        (Self::ITERATIONS * 141)
+            .div_ceil(cage_vertices.max(1))
+            .clamp(Self::ITERATIONS, 4 * Self::ITERATIONS)
+    }
+
+    /// [`PlacementOptions::default_iterations`] for a cage of
+    /// `cage_vertices` vertices, with the given margin.
+    pub fn new(cage_vertices: usize, margin: f64) -> Self {
         PlacementOptions {
-            iterations: Self::ITERATIONS,
+            iterations: Self::default_iterations(cage_vertices),
             margin,
         }
     }
@@ -123,8 +135,33 @@ pub struct PlacementReport {
     pub objective_before: f64,
     /// The objective after, same units.
     pub objective_after: f64,
+    /// Trial steps turned down, by reason.
+    pub rejected: Rejections,
     /// Wall seconds.
     pub seconds: f64,
+}
+
+/// Trial steps [`place_cage`] turned down, by reason (a step may be tried
+/// several times, with vertices held or shortened).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Rejections {
+    /// A face flipped, folded onto a neighbour, or became a sliver.
+    pub shape: usize,
+    /// The cage intersected itself.
+    pub intersection: usize,
+    /// A rest template vertex came closer than the margin or left the cage.
+    pub enclosure: usize,
+    /// Valid, but the objective did not drop enough (Armijo).
+    pub no_decrease: usize,
+}
+
+/// Why a trial step was turned down (index into the counters).
+#[derive(Debug, Clone, Copy)]
+enum Rejection {
+    Shape,
+    Intersection,
+    Enclosure,
+    NoDecrease,
 }
 
 /// Moves the vertices of `cage` to lower the fixed-weight conversion error
@@ -199,6 +236,7 @@ pub fn place_cage(
     let (max_radius, min_radius) = (1.5 * mean_edge, 1e-4 * mean_edge);
     let mut memory: Vec<(Vec<f64>, Vec<f64>)> = Vec::new();
     let (mut iterations, mut accepted) = (0, 0);
+    let mut rejected = [0usize; 4];
     let mut stalled = 0;
     while iterations < options.iterations && radius > min_radius {
         iterations += 1;
@@ -233,7 +271,8 @@ pub fn place_cage(
                     .map(|(j, p)| [p[0] + dd[3 * j], p[1] + dd[3 * j + 1], p[2] + dd[3 * j + 2]])
                     .collect();
                 match validity.check(&x, &trial) {
-                    Err(bad) => {
+                    Err((bad, why)) => {
+                        rejected[why as usize] += 1;
                         for (h, b) in held.iter_mut().zip(bad) {
                             *h |= b;
                         }
@@ -246,6 +285,7 @@ pub fn place_cage(
                             step = Some((trial, e, lb));
                             break 'search;
                         }
+                        rejected[Rejection::NoDecrease as usize] += 1;
                         break;
                     }
                 }
@@ -296,6 +336,12 @@ pub fn place_cage(
         rank: problem.rank(),
         objective_before: problem.e_rms(before),
         objective_after: problem.e_rms(cur.r),
+        rejected: Rejections {
+            shape: rejected[Rejection::Shape as usize],
+            intersection: rejected[Rejection::Intersection as usize],
+            enclosure: rejected[Rejection::Enclosure as usize],
+            no_decrease: rejected[Rejection::NoDecrease as usize],
+        },
         seconds: start.elapsed().as_secs_f64(),
     };
     Ok((placed, report))
@@ -793,7 +839,7 @@ impl<'a> Validity<'a> {
         &self,
         old: &[[f64; 3]],
         new: &[[f64; 3]],
-    ) -> std::result::Result<Vec<f64>, Vec<bool>> {
+    ) -> std::result::Result<Vec<f64>, (Vec<bool>, Rejection)> {
         let n = old.len();
         let mut bad = vec![false; n];
         let mark = |t: [u32; 3], bad: &mut Vec<bool>| {
@@ -805,7 +851,8 @@ impl<'a> Validity<'a> {
             let (n0, n1) = (face_normal(old, t), face_normal(new, t));
             let (l0, l1) = (n0.length(), n1.length());
             let q1 = quality(new, t);
-            if l1 <= self.min_area2
+            // A face already that small may stay (its vertices held), not shrink.
+            if (l1 <= self.min_area2 && l1 < l0)
                 || n0.dot(n1) < 0.05 * l0 * l1
                 || (q1 < 0.02 && q1 < quality(old, t))
             {
@@ -825,7 +872,7 @@ impl<'a> Validity<'a> {
             }
         }
         if bad.iter().any(|&b| b) {
-            return Err(bad);
+            return Err((bad, Rejection::Shape));
         }
         let pairs = self_intersections(new, self.tris);
         if !pairs.is_empty() {
@@ -833,7 +880,7 @@ impl<'a> Validity<'a> {
                 mark(self.tris[f], &mut bad);
                 mark(self.tris[g], &mut bad);
             }
-            return Err(bad);
+            return Err((bad, Rejection::Intersection));
         }
         let mu = old
             .iter()
@@ -868,7 +915,7 @@ impl<'a> Validity<'a> {
             }
         }
         if bad.iter().any(|&b| b) {
-            return Err(bad);
+            return Err((bad, Rejection::Enclosure));
         }
         Ok(checked.into_iter().map(|c| c.0).collect())
     }
@@ -913,6 +960,26 @@ mod tests {
             for k in 0..4 {
                 assert!((u[k] / s - w.row(i)[k]).abs() < 1e-12, "{i} {k}");
             }
+        }
+    }
+
+    #[test]
+    fn faces_below_the_area_floor_may_grow_or_stay_but_not_shrink() {
+        // Every face of the tetrahedron below the floor: a cage that starts
+        // with a tiny face must still be able to move its other vertices.
+        let cage = tet_cage();
+        let p = cage.positions().to_vec();
+        let rest = [[0.0, 0.0, 0.0], [0.1, -0.1, 0.05]];
+        let mut v = Validity::new(cage.triangles(), &rest, &p, 0.0, 1.0).unwrap();
+        v.min_area2 = 100.0;
+        let mut grown = p.clone();
+        grown[0] = [1.2, 1.2, 1.2];
+        assert!(v.check(&p, &grown).is_ok());
+        let mut shrunk = p.clone();
+        shrunk[0] = [0.8, 0.8, 0.8];
+        match v.check(&p, &shrunk) {
+            Err((bad, Rejection::Shape)) => assert!(bad[0]),
+            other => panic!("shrinking faces below the floor accepted: {other:?}"),
         }
     }
 

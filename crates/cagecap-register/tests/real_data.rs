@@ -73,7 +73,7 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
         template.positions(),
         &samples,
         &sampled,
-        &PlacementOptions::new(margin),
+        &PlacementOptions::new(cage.vertex_count(), margin),
     )
     .unwrap();
     // The placed cage is valid around the rest template.
@@ -87,11 +87,12 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
     assert!(self_intersections(placed.positions(), placed.triangles()).is_empty());
     let volume = signed_volume(placed.mesh()) / signed_volume(&template).abs();
     eprintln!(
-        "{name}, cage {}: placement {} iterations ({} accepted) in {:.2}s, sample E_RMS {:.3} -> {:.3}; \
-         volume {:.2}× -> {:.2}×",
+        "{name}, cage {}: placement {} iterations ({} accepted, rejected {:?}) in {:.2}s, \
+         sample E_RMS {:.3} -> {:.3}; volume {:.2}× -> {:.2}×",
         cage.vertex_count(),
         report.iterations,
         report.accepted,
+        report.rejected,
         report.seconds,
         report.objective_before,
         report.objective_after,
@@ -123,7 +124,7 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
 
 #[test]
 fn crane_141() {
-    convert("crane", 141, &[5.5, 6.0, 10.5]);
+    convert("crane", 141, &[5.5, 6.0, 10.0]);
 }
 
 #[test]
@@ -133,5 +134,5 @@ fn horse_gallop_141() {
 
 #[test]
 fn horse_gallop_40() {
-    convert("horse-gallop", 40, &[13.5, 15.0, 19.5]);
+    convert("horse-gallop", 40, &[12.5, 14.0, 19.0]);
 }

@@ -13,8 +13,12 @@
 //! `--no-cage-fit` keeps the automatic cage as built,
 //! `--cage-fit-iterations` sets the effort. Report key `cage_fit`:
 //! `{iterations, accepted, evaluations, samples, rank, objective_before,
-//! objective_after, seconds}` (objectives in E_RMS units, estimated on the
-//! sample with every vertex constrained).
+//! objective_after, rejected: {shape, intersection, enclosure, no_decrease},
+//! seconds}` (objectives in E_RMS units, estimated on the sample with every
+//! vertex constrained; `rejected` counts the trial steps turned down, by
+//! reason). The default effort is
+//! [`PlacementOptions::default_iterations`] of the cage's size (10 at 141
+//! vertices, more for smaller cages).
 //!
 //! `--compression` picks the coding of `animation.ccq`
 //! ([`cagecap_register::compress`]); `--compression-tolerance` bounds its
@@ -122,16 +126,15 @@ pub struct Args {
     #[arg(long)]
     no_cage_fit: bool,
     /// Most iterations of the cage placement (its effort; each takes one
-    /// gradient of the fit error over the sampled template).
-    #[arg(long, default_value_t = CAGE_FIT_ITERATIONS)]
-    cage_fit_iterations: usize,
+    /// gradient of the fit error over the sampled template). Default: 10
+    /// at 141 cage vertices and more, up to 40 for smaller cages
+    /// (10 × 141 / N).
+    #[arg(long)]
+    cage_fit_iterations: Option<usize>,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     json: bool,
 }
-
-/// Default effort of the cage placement (`--cage-fit-iterations`).
-pub(crate) const CAGE_FIT_ITERATIONS: usize = PlacementOptions::ITERATIONS;
 
 /// Places the vertices of the automatic `cage` (built with `options`,
 /// `report`) to fit the animation whose frame `i` is `frame(i)`
@@ -177,6 +180,12 @@ pub(crate) fn fit_automatic_cage(
         "rank": r.rank,
         "objective_before": r.objective_before,
         "objective_after": r.objective_after,
+        "rejected": {
+            "shape": r.rejected.shape,
+            "intersection": r.rejected.intersection,
+            "enclosure": r.rejected.enclosure,
+            "no_decrease": r.rejected.no_decrease,
+        },
         "seconds": r.seconds,
     });
     Ok((placed, json))
@@ -278,7 +287,10 @@ pub fn run(args: Args) -> crate::CliResult {
         None => {
             let options = AutocageOptions::new(args.cage_vertices);
             let (cage, report) = automatic_cage(&template, &options).map_err(|e| e.to_string())?;
-            if args.no_cage_fit || seq.len() < 2 || args.cage_fit_iterations == 0 {
+            let iterations = args
+                .cage_fit_iterations
+                .unwrap_or(PlacementOptions::default_iterations(cage.vertex_count()));
+            if args.no_cage_fit || seq.len() < 2 || iterations == 0 {
                 cage
             } else {
                 let (placed, json) = fit_automatic_cage(
@@ -288,7 +300,7 @@ pub fn run(args: Args) -> crate::CliResult {
                     &template,
                     seq.len(),
                     &frame,
-                    args.cage_fit_iterations,
+                    iterations,
                 )?;
                 cage_fit = Some(json);
                 placed

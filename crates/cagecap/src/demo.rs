@@ -23,10 +23,10 @@
 //! (with the demo's stage timings) as one JSON object on stdout.
 
 use crate::convert::{
-    CAGE_FIT_ITERATIONS, CompressionTolerance, Settings, convert_to_folder, fit_automatic_cage,
-    parse_percent,
+    CompressionTolerance, Settings, convert_to_folder, fit_automatic_cage, parse_percent,
 };
 use cagecap_cage::{AutocageOptions, automatic_cage};
+use cagecap_register::cage_fit::PlacementOptions;
 use cagecap_register::compress::Coding;
 use cagecap_register::selection::Selection;
 use cagecap_synth::capture::{clay_albedo, write_capture};
@@ -115,7 +115,7 @@ pub fn run(args: Args) -> crate::CliResult {
             &template,
             frames.len(),
             &|i| Ok(frames[i].clone()),
-            CAGE_FIT_ITERATIONS,
+            PlacementOptions::default_iterations(cage.vertex_count()),
         )
         .map_err(|e| format!("cage placement: {e}"))?;
         (placed, Some(json))
