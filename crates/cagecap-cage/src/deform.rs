@@ -365,8 +365,8 @@ mod kernels {
     }
 }
 
-/// Rows per playback block: one AVX-512 register of `f32` lanes, one row
-/// per lane.
+/// Rows per playback block: one AVX-512 register of `f32` lanes (two AVX2
+/// registers), one row per lane.
 const LANES32: usize = 16;
 
 /// Storage of the playback weights.
@@ -378,8 +378,9 @@ pub enum PlaybackPrecision {
     /// with `s_i = max_j |w_ij| / 32767` (an `f32`), half the bytes of
     /// `F32` (crane's 10 002 × 141 weights: 2.8 MB, 1.4 MB per core on two
     /// threads, within this machine's 2 MiB L2 per core, instead of 5.6 MB
-    /// streamed from L3). Dense weights only (sparse rows are gathered, not
-    /// streamed, and stay `F32`). Each weight moves by at most `s_i / 2`, so
+    /// streamed from L3). Dense weights only (sparse weights are small
+    /// enough to stay in cache and are always stored as `F32`). Each weight
+    /// moves by at most `s_i / 2`, so
     /// a point moves by at most `(s_i / 2) Σ_j ‖c_j − o‖` plus `f32`
     /// rounding (`o` the cage centroid). Measured on crane frame 0 in its
     /// 141-vertex MVC cage: at most 6.3e-5, RMS 1.3e-5 of the mesh diagonal
@@ -389,34 +390,102 @@ pub enum PlaybackPrecision {
     Fixed16,
 }
 
+/// The instruction set a playback call runs on.
+///
+/// Every kernel performs, in each row's lane, the same `f32` fused
+/// multiply-adds in the same order (see [`PlaybackWeights`]), so all of them
+/// give the same bits on every input (tested against [`Portable`]); they
+/// differ only in speed. [`PlaybackWeights::deform`] uses
+/// [`PlaybackKernel::detect`]; [`PlaybackWeights::deform_with`] picks one,
+/// e.g. to time the AVX2 kernels on a machine that also has AVX-512.
+///
+/// [`Portable`]: PlaybackKernel::Portable
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlaybackKernel {
+    /// Plain Rust, any CPU (the fused multiply-adds through `f32::mul_add`,
+    /// a library call where the target has no FMA instruction: slow).
+    Portable,
+    /// x86-64 AVX2 and FMA (Intel since Haswell, AMD since Zen): each
+    /// 16-row block as two 8-lane halves.
+    Avx2,
+    /// x86-64 AVX-512F: one 16-lane register per block.
+    Avx512,
+}
+
+impl PlaybackKernel {
+    /// Every kernel, portable first.
+    pub const ALL: [PlaybackKernel; 3] = [
+        PlaybackKernel::Portable,
+        PlaybackKernel::Avx2,
+        PlaybackKernel::Avx512,
+    ];
+
+    /// The widest kernel this CPU runs.
+    pub fn detect() -> Self {
+        if PlaybackKernel::Avx512.is_available() {
+            PlaybackKernel::Avx512
+        } else if PlaybackKernel::Avx2.is_available() {
+            PlaybackKernel::Avx2
+        } else {
+            PlaybackKernel::Portable
+        }
+    }
+
+    /// Whether this CPU runs the kernel.
+    pub fn is_available(self) -> bool {
+        match self {
+            PlaybackKernel::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            PlaybackKernel::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            PlaybackKernel::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+}
+
 /// Weights converted for playback, multiplied with a cage given as three
 /// coordinate arrays into three output arrays (`f32` structure of arrays).
 ///
-/// Layout: blocks of 16 consecutive rows, one row per vector lane; a dense
+/// Layout: blocks of 16 consecutive rows, one row per vector lane. A dense
 /// block stores for each cage vertex `j` the 16 rows' weights of `j`
-/// (column-major inside the block), a sparse block stores for each of the
-/// `k` slots the 16 rows' column indices and weights (rows padded with zero
-/// weights to the longest row). The kernel broadcasts the cage coordinates
-/// and accumulates 16 points per register with no horizontal sums.
+/// (column-major inside the block). A sparse block lists the columns any of
+/// its 16 rows uses, ascending, and stores for each of them the 16 rows'
+/// weights, zero for a row that does not use it (for crane's top-8 MVC
+/// rows 28 columns per block on average instead of 141, 1.1 MB in all).
+/// Both kernels read each listed cage vertex as three broadcasts and
+/// accumulate 16 points per register: no gathers (session 5's slot-major
+/// sparse layout gathered each row's `k` cage vertices: 2.5–4× slower) and
+/// no horizontal sums.
 ///
 /// The cage is centred on its centroid `o` and each row's exact sum
 /// `σ_i = Σ_j w_ij` is kept: `v_i = o σ_i + Σ_j w_ij (c_j − o)`, equal to
 /// `W c` in exact arithmetic, with the rounding of the weights scaled by the
 /// cage's extent instead of its distance from the origin.
 ///
-/// Calls split the blocks into one contiguous range per rayon thread, the
-/// same range to the same thread every call (`rayon::broadcast`), so with two
-/// threads each core streams the same half of the weights (with `Fixed16`:
-/// 1.4 MB per core for crane's 10 002 × 141, within this machine's 2 MiB L2
-/// per core). Every lane performs the same fused multiply-adds in the same
-/// order on every instruction set, so results do not depend on the thread
-/// count or on the CPU. Precision: see [`PlaybackPrecision`].
+/// Calls split the blocks into one contiguous range per rayon thread (sparse
+/// blocks by stored columns), the same range to the same thread every call
+/// (`rayon::broadcast`), so with two threads each core reads the same half of
+/// the weights (with `Fixed16`: 1.4 MB per core for crane's 10 002 × 141,
+/// within this machine's 2 MiB L2 per core). Each lane computes
+/// `acc ← fma(w_ij, c_j − o, acc)` over its block's columns in ascending
+/// order from `acc = 0`, then `v_i = fma(acc, s_i, σ_i o)`, on every
+/// instruction set ([`PlaybackKernel`]), so results do not depend on the
+/// thread count or on the CPU. A sparse row's zero entries add `±0` and
+/// change nothing (but possibly the sign of an exactly zero sum): the result
+/// is the row's stored weights summed in ascending column order (duplicate
+/// columns of a row merged in `f64` first). Precision: see
+/// [`PlaybackPrecision`].
 #[derive(Debug, Clone)]
 pub struct PlaybackWeights {
     rows: usize,
     cols: usize,
-    /// Per row (padded to whole blocks): power-of-two scale of the stored
-    /// weights, and the row sum `σ_i`.
+    /// Per row (padded to whole blocks): scale of the stored weights, and
+    /// the row sum `σ_i`.
     scale: Vec<f32>,
     sums: Vec<f32>,
     layout: Layout,
@@ -427,9 +496,12 @@ enum Layout {
     Dense32(Vec<f32>),
     /// Fixed point, scaled per row.
     Dense16(Vec<i16>),
+    /// Block `b` uses the columns `cols[start[b]..start[b + 1]]`
+    /// (ascending); `values[16 e..16 e + 16]` are the block's 16 rows'
+    /// weights of column `cols[e]`.
     Sparse {
-        k: usize,
-        index: Vec<u32>,
+        start: Vec<usize>,
+        cols: Vec<u32>,
         values: Vec<f32>,
     },
 }
@@ -444,7 +516,7 @@ pub struct PlaybackCage {
     origin: [f32; 3],
 }
 
-/// A weight type the playback kernels read 16 lanes of.
+/// A weight type the playback kernels read.
 trait Stored: Copy + Send + Sync {
     fn value(self) -> f32;
 }
@@ -469,10 +541,10 @@ impl PlaybackWeights {
         Self::with_precision(weights, PlaybackPrecision::F32)
     }
 
-    /// Converts `weights` with the given storage; sparse rows are padded
-    /// with zero weights to the longest row and always stored as `f32`.
-    /// Errors on sparse weights whose arrays are inconsistent or whose
-    /// columns exceed the cage, and on non-finite weights.
+    /// Converts `weights` with the given storage; sparse weights are always
+    /// stored as `f32`. Errors on sparse weights whose arrays are
+    /// inconsistent or whose columns exceed the cage, and on non-finite
+    /// weights.
     pub fn with_precision(weights: &Weights, precision: PlaybackPrecision) -> Result<Self> {
         let (rows, cols) = (weights.rows(), weights.cols());
         let blocks = rows.div_ceil(LANES32);
@@ -525,22 +597,35 @@ impl PlaybackWeights {
                 if let Some(i) = s.values.iter().position(|v| !v.is_finite()) {
                     return Err(Error::Invalid(format!("sparse weight {i} is not finite")));
                 }
-                let k = (0..rows)
-                    .map(|i| s.row_start[i + 1] - s.row_start[i])
-                    .max()
-                    .unwrap_or(0)
-                    .max(1);
-                let mut index = vec![0u32; blocks * k * LANES32];
-                let mut values = vec![0.0f32; blocks * k * LANES32];
-                for i in 0..rows {
-                    let (c, v) = s.row(i);
-                    for l in 0..c.len() {
-                        let at = (i / LANES32) * k * LANES32 + l * LANES32 + i % LANES32;
-                        index[at] = c[l];
-                        values[at] = v[l] as f32;
+                let mut start = Vec::with_capacity(blocks + 1);
+                start.push(0);
+                let (mut block_cols, mut values) = (Vec::new(), Vec::new());
+                // (column, lane, weight) of one block, sorted by column and
+                // lane (stable: a row's duplicate columns are summed in the
+                // order they are stored).
+                let mut terms: Vec<(u32, usize, f64)> = Vec::new();
+                for b in 0..blocks {
+                    terms.clear();
+                    for i in b * LANES32..((b + 1) * LANES32).min(rows) {
+                        let (c, v) = s.row(i);
+                        terms.extend(c.iter().zip(v).map(|(&j, &w)| (j, i % LANES32, w)));
                     }
+                    terms.sort_by_key(|t| (t.0, t.1));
+                    for group in terms.chunk_by(|a, b| a.0 == b.0) {
+                        let mut lanes = [0.0f64; LANES32];
+                        for &(_, l, w) in group {
+                            lanes[l] += w;
+                        }
+                        block_cols.push(group[0].0);
+                        values.extend(lanes.iter().map(|&w| w as f32));
+                    }
+                    start.push(block_cols.len());
                 }
-                Layout::Sparse { k, index, values }
+                Layout::Sparse {
+                    start,
+                    cols: block_cols,
+                    values,
+                }
             }
         };
         for (i, s) in sums.iter_mut().enumerate().take(rows) {
@@ -611,7 +696,8 @@ impl PlaybackWeights {
     }
 
     /// `v = W c` in `f32` into the caller's `x`, `y`, `z` arrays (each of
-    /// [`rows`](Self::rows) values).
+    /// [`rows`](Self::rows) values), with the widest kernel the CPU has
+    /// ([`PlaybackKernel::detect`]).
     pub fn deform(
         &self,
         cage: &PlaybackCage,
@@ -619,6 +705,24 @@ impl PlaybackWeights {
         y: &mut [f32],
         z: &mut [f32],
     ) -> Result<()> {
+        self.deform_with(PlaybackKernel::detect(), cage, x, y, z)
+    }
+
+    /// [`deform`](Self::deform) on the given kernel (the same bits on every
+    /// kernel); an error if this CPU does not run it.
+    pub fn deform_with(
+        &self,
+        kernel: PlaybackKernel,
+        cage: &PlaybackCage,
+        x: &mut [f32],
+        y: &mut [f32],
+        z: &mut [f32],
+    ) -> Result<()> {
+        if !kernel.is_available() {
+            return Err(Error::Invalid(format!(
+                "the {kernel:?} playback kernel needs instructions this CPU does not have"
+            )));
+        }
         if x.len() != self.rows || y.len() != self.rows || z.len() != self.rows {
             return Err(Error::Invalid(format!(
                 "output arrays must hold {} values each",
@@ -637,27 +741,53 @@ impl PlaybackWeights {
         let out = OutPtr([x.as_mut_ptr(), y.as_mut_ptr(), z.as_mut_ptr()]);
         let run = |b0: usize, b1: usize| {
             // SAFETY: each call gets a disjoint block range, and the kernels
-            // write only rows `< self.rows` of those blocks.
-            unsafe { self.blocks(cage, b0, b1, &out) }
+            // write only rows `< self.rows` of those blocks; the kernel is
+            // available (checked above).
+            unsafe { self.blocks(kernel, cage, b0, b1, &out) }
         };
         if blocks <= 4 || rayon::current_num_threads() == 1 {
             run(0, blocks);
         } else {
             rayon::broadcast(|ctx| {
-                let p = ctx.num_threads();
-                let i = ctx.index();
-                run(blocks * i / p, blocks * (i + 1) / p);
+                let (b0, b1) = self.split(blocks, ctx.index(), ctx.num_threads());
+                run(b0, b1);
             });
         }
         Ok(())
     }
 
-    /// Blocks `b0..b1` into `out`, with the widest kernel the CPU has.
+    /// Blocks of part `i` of `p`: equal block counts for dense weights,
+    /// about equal stored columns for sparse ones.
+    fn split(&self, blocks: usize, i: usize, p: usize) -> (usize, usize) {
+        match &self.layout {
+            Layout::Sparse { start, .. } => {
+                let total = start[blocks];
+                let at = |t: usize| {
+                    if t == p {
+                        blocks
+                    } else {
+                        start.partition_point(|&e| e < total * t / p).min(blocks)
+                    }
+                };
+                (at(i), at(i + 1))
+            }
+            _ => (blocks * i / p, blocks * (i + 1) / p),
+        }
+    }
+
+    /// Blocks `b0..b1` into `out` on `kernel`.
     ///
     /// # Safety
-    /// `out` points at three arrays of `self.rows` values, no other thread
-    /// writes rows of blocks `b0..b1`.
-    unsafe fn blocks(&self, cage: &PlaybackCage, b0: usize, b1: usize, out: &OutPtr) {
+    /// `kernel` is available; `out` points at three arrays of `self.rows`
+    /// values, no other thread writes rows of blocks `b0..b1`.
+    unsafe fn blocks(
+        &self,
+        kernel: PlaybackKernel,
+        cage: &PlaybackCage,
+        b0: usize,
+        b1: usize,
+        out: &OutPtr,
+    ) {
         let c = [&cage.x[..], &cage.y[..], &cage.z[..]];
         let fin = Finish {
             scale: &self.scale,
@@ -666,28 +796,56 @@ impl PlaybackWeights {
             rows: self.rows,
             out,
         };
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F; the caller's contract.
-            unsafe {
-                match &self.layout {
-                    Layout::Dense32(v) => playback::dense_avx512(v, self.cols, c, b0, b1, &fin),
-                    Layout::Dense16(v) => playback::dense_avx512(v, self.cols, c, b0, b1, &fin),
-                    Layout::Sparse { k, index, values } => {
-                        playback::sparse_avx512(index, values, *k, c, b0, b1, &fin)
-                    }
-                }
-            }
-            return;
-        }
-        // SAFETY: the caller's contract.
+        let m = self.cols;
+        // SAFETY: the caller's contract; sparse columns are below the cage
+        // size (checked when the weights were converted, and the cage
+        // arrays hold `cols` values, checked by `deform_with`).
         unsafe {
-            match &self.layout {
-                Layout::Dense32(v) => playback::dense_portable(v, self.cols, c, b0, b1, &fin),
-                Layout::Dense16(v) => playback::dense_portable(v, self.cols, c, b0, b1, &fin),
-                Layout::Sparse { k, index, values } => {
-                    playback::sparse_portable(index, values, *k, c, b0, b1, &fin)
+            match (kernel, &self.layout) {
+                #[cfg(target_arch = "x86_64")]
+                (PlaybackKernel::Avx512, Layout::Dense32(v)) => {
+                    playback::dense_avx512(v, m, c, b0, b1, &fin)
                 }
+                #[cfg(target_arch = "x86_64")]
+                (PlaybackKernel::Avx512, Layout::Dense16(v)) => {
+                    playback::dense_avx512(v, m, c, b0, b1, &fin)
+                }
+                #[cfg(target_arch = "x86_64")]
+                (
+                    PlaybackKernel::Avx512,
+                    Layout::Sparse {
+                        start,
+                        cols,
+                        values,
+                    },
+                ) => playback::sparse_avx512(start, cols, values, c, b0, b1, &fin),
+                #[cfg(target_arch = "x86_64")]
+                (PlaybackKernel::Avx2, Layout::Dense32(v)) => {
+                    playback::dense_avx2(v, m, c, b0, b1, &fin)
+                }
+                #[cfg(target_arch = "x86_64")]
+                (PlaybackKernel::Avx2, Layout::Dense16(v)) => {
+                    playback::dense_avx2(v, m, c, b0, b1, &fin)
+                }
+                #[cfg(target_arch = "x86_64")]
+                (
+                    PlaybackKernel::Avx2,
+                    Layout::Sparse {
+                        start,
+                        cols,
+                        values,
+                    },
+                ) => playback::sparse_avx2(start, cols, values, c, b0, b1, &fin),
+                (_, Layout::Dense32(v)) => playback::dense_portable(v, m, c, b0, b1, &fin),
+                (_, Layout::Dense16(v)) => playback::dense_portable(v, m, c, b0, b1, &fin),
+                (
+                    _,
+                    Layout::Sparse {
+                        start,
+                        cols,
+                        values,
+                    },
+                ) => playback::sparse_portable(start, cols, values, c, b0, b1, &fin),
             }
         }
     }
@@ -727,240 +885,7 @@ impl Finish<'_> {
     }
 }
 
-mod playback {
-    use super::{Finish, LANES32, Stored};
-
-    /// Dense blocks `b0..b1`: `acc_l += w_lj · c_j` over `j` in order, one
-    /// lane per row (portable; the same operations as the AVX-512 kernel).
-    ///
-    /// # Safety
-    /// As [`super::PlaybackWeights::blocks`].
-    pub(super) unsafe fn dense_portable<E: Stored>(
-        w: &[E],
-        m: usize,
-        c: [&[f32]; 3],
-        b0: usize,
-        b1: usize,
-        fin: &Finish,
-    ) {
-        for b in b0..b1 {
-            let wb = &w[b * m * LANES32..(b + 1) * m * LANES32];
-            let mut acc = [[0.0f32; LANES32]; 3];
-            for j in 0..m {
-                let wj = &wb[j * LANES32..(j + 1) * LANES32];
-                for d in 0..3 {
-                    for l in 0..LANES32 {
-                        acc[d][l] = wj[l].value().mul_add(c[d][j], acc[d][l]);
-                    }
-                }
-            }
-            // SAFETY: the caller owns block b.
-            unsafe { fin.store(b, acc) };
-        }
-    }
-
-    /// Sparse blocks `b0..b1`: `acc_l += w_ls · c_{idx_ls}` over the `k`
-    /// slots in order (portable).
-    ///
-    /// # Safety
-    /// As [`super::PlaybackWeights::blocks`].
-    pub(super) unsafe fn sparse_portable(
-        idx: &[u32],
-        w: &[f32],
-        k: usize,
-        c: [&[f32]; 3],
-        b0: usize,
-        b1: usize,
-        fin: &Finish,
-    ) {
-        for b in b0..b1 {
-            let mut acc = [[0.0f32; LANES32]; 3];
-            for s in 0..k {
-                let at = (b * k + s) * LANES32;
-                for l in 0..LANES32 {
-                    let j = idx[at + l] as usize;
-                    for d in 0..3 {
-                        acc[d][l] = w[at + l].mul_add(c[d][j], acc[d][l]);
-                    }
-                }
-            }
-            // SAFETY: the caller owns block b.
-            unsafe { fin.store(b, acc) };
-        }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    pub(super) use x86::{dense_avx512, sparse_avx512};
-
-    #[cfg(target_arch = "x86_64")]
-    mod x86 {
-        use super::{Finish, LANES32};
-        use std::arch::x86_64::*;
-
-        /// 16 stored weights as `f32` lanes.
-        pub(in super::super) trait Load16: Copy {
-            /// # Safety
-            /// `p` points at 16 readable values; AVX-512F available.
-            unsafe fn load16(p: *const Self) -> __m512;
-        }
-        impl Load16 for f32 {
-            #[inline(always)]
-            unsafe fn load16(p: *const f32) -> __m512 {
-                // SAFETY: the caller's contract.
-                unsafe { _mm512_loadu_ps(p) }
-            }
-        }
-        impl Load16 for i16 {
-            #[inline(always)]
-            unsafe fn load16(p: *const i16) -> __m512 {
-                // SAFETY: the caller's contract (32 bytes readable).
-                unsafe {
-                    _mm512_cvtepi32_ps(_mm512_cvtepi16_epi32(_mm256_loadu_si256(
-                        p as *const __m256i,
-                    )))
-                }
-            }
-        }
-        /// `v = s·acc + σ·o` for block `b`, stored (masked for the last
-        /// block's missing rows).
-        #[target_feature(enable = "avx512f")]
-        unsafe fn store(fin: &Finish, b: usize, acc: [__m512; 3]) {
-            let r0 = b * LANES32;
-            let n = (fin.rows - r0).min(LANES32);
-            let mask: __mmask16 = if n == LANES32 { !0 } else { (1u16 << n) - 1 };
-            // SAFETY: scale and sums hold whole blocks; rows < fin.rows of
-            // block b are the caller's.
-            unsafe {
-                let s = _mm512_loadu_ps(fin.scale.as_ptr().add(r0));
-                let sg = _mm512_loadu_ps(fin.sums.as_ptr().add(r0));
-                for d in 0..3 {
-                    let v = _mm512_fmadd_ps(
-                        acc[d],
-                        s,
-                        _mm512_mul_ps(sg, _mm512_set1_ps(fin.origin[d])),
-                    );
-                    _mm512_mask_storeu_ps(fin.out.0[d].add(r0), mask, v);
-                }
-            }
-        }
-
-        /// Dense blocks `b0..b1`, two blocks per pass (six independent
-        /// accumulator chains), cage coordinates broadcast from memory.
-        ///
-        /// # Safety
-        /// AVX-512F available; as [`super::super::PlaybackWeights::blocks`].
-        #[target_feature(enable = "avx512f")]
-        pub(in super::super) unsafe fn dense_avx512<E: Load16>(
-            w: &[E],
-            m: usize,
-            c: [&[f32]; 3],
-            b0: usize,
-            b1: usize,
-            fin: &Finish,
-        ) {
-            assert!(w.len() >= b1 * m * LANES32 && c.iter().all(|a| a.len() >= m));
-            let (cx, cy, cz) = (c[0].as_ptr(), c[1].as_ptr(), c[2].as_ptr());
-            let mut b = b0;
-            // SAFETY: every read is below b1·m·16 weights and m cage values
-            // (checked above).
-            unsafe {
-                while b + 2 <= b1 {
-                    let p0 = w.as_ptr().add(b * m * LANES32);
-                    let p1 = p0.add(m * LANES32);
-                    let z = _mm512_setzero_ps();
-                    let (mut x0, mut y0, mut z0, mut x1, mut y1, mut z1) = (z, z, z, z, z, z);
-                    for j in 0..m {
-                        let w0 = E::load16(p0.add(j * LANES32));
-                        let w1 = E::load16(p1.add(j * LANES32));
-                        let bx = _mm512_set1_ps(*cx.add(j));
-                        let by = _mm512_set1_ps(*cy.add(j));
-                        let bz = _mm512_set1_ps(*cz.add(j));
-                        x0 = _mm512_fmadd_ps(w0, bx, x0);
-                        y0 = _mm512_fmadd_ps(w0, by, y0);
-                        z0 = _mm512_fmadd_ps(w0, bz, z0);
-                        x1 = _mm512_fmadd_ps(w1, bx, x1);
-                        y1 = _mm512_fmadd_ps(w1, by, y1);
-                        z1 = _mm512_fmadd_ps(w1, bz, z1);
-                    }
-                    store(fin, b, [x0, y0, z0]);
-                    store(fin, b + 1, [x1, y1, z1]);
-                    b += 2;
-                }
-                if b < b1 {
-                    let p0 = w.as_ptr().add(b * m * LANES32);
-                    let z = _mm512_setzero_ps();
-                    let (mut x0, mut y0, mut z0) = (z, z, z);
-                    for j in 0..m {
-                        let w0 = E::load16(p0.add(j * LANES32));
-                        x0 = _mm512_fmadd_ps(w0, _mm512_set1_ps(*cx.add(j)), x0);
-                        y0 = _mm512_fmadd_ps(w0, _mm512_set1_ps(*cy.add(j)), y0);
-                        z0 = _mm512_fmadd_ps(w0, _mm512_set1_ps(*cz.add(j)), z0);
-                    }
-                    store(fin, b, [x0, y0, z0]);
-                }
-            }
-        }
-
-        /// Sparse blocks `b0..b1`: per slot one index vector, one weight
-        /// vector and three gathers from the cage arrays.
-        ///
-        /// # Safety
-        /// AVX-512F available; every index `< c[d].len()` (checked when the
-        /// weights were converted); as [`super::super::PlaybackWeights::blocks`].
-        #[target_feature(enable = "avx512f")]
-        pub(in super::super) unsafe fn sparse_avx512(
-            idx: &[u32],
-            w: &[f32],
-            k: usize,
-            c: [&[f32]; 3],
-            b0: usize,
-            b1: usize,
-            fin: &Finish,
-        ) {
-            assert!(idx.len() >= b1 * k * LANES32 && w.len() >= b1 * k * LANES32);
-            let (cx, cy, cz) = (c[0].as_ptr(), c[1].as_ptr(), c[2].as_ptr());
-            // SAFETY: reads below b1·k·16 entries (checked above); gathered
-            // indices are below the cage size (the caller's contract).
-            unsafe {
-                let mut b = b0;
-                while b + 2 <= b1 {
-                    let z = _mm512_setzero_ps();
-                    let (mut x0, mut y0, mut z0, mut x1, mut y1, mut z1) = (z, z, z, z, z, z);
-                    let a0 = b * k * LANES32;
-                    let a1 = a0 + k * LANES32;
-                    for s in 0..k {
-                        let i0 = _mm512_loadu_si512(idx.as_ptr().add(a0 + s * LANES32) as *const _);
-                        let i1 = _mm512_loadu_si512(idx.as_ptr().add(a1 + s * LANES32) as *const _);
-                        let w0 = _mm512_loadu_ps(w.as_ptr().add(a0 + s * LANES32));
-                        let w1 = _mm512_loadu_ps(w.as_ptr().add(a1 + s * LANES32));
-                        x0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cx), x0);
-                        y0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cy), y0);
-                        z0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cz), z0);
-                        x1 = _mm512_fmadd_ps(w1, _mm512_i32gather_ps::<4>(i1, cx), x1);
-                        y1 = _mm512_fmadd_ps(w1, _mm512_i32gather_ps::<4>(i1, cy), y1);
-                        z1 = _mm512_fmadd_ps(w1, _mm512_i32gather_ps::<4>(i1, cz), z1);
-                    }
-                    store(fin, b, [x0, y0, z0]);
-                    store(fin, b + 1, [x1, y1, z1]);
-                    b += 2;
-                }
-                if b < b1 {
-                    let z = _mm512_setzero_ps();
-                    let (mut x0, mut y0, mut z0) = (z, z, z);
-                    let a0 = b * k * LANES32;
-                    for s in 0..k {
-                        let i0 = _mm512_loadu_si512(idx.as_ptr().add(a0 + s * LANES32) as *const _);
-                        let w0 = _mm512_loadu_ps(w.as_ptr().add(a0 + s * LANES32));
-                        x0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cx), x0);
-                        y0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cy), y0);
-                        z0 = _mm512_fmadd_ps(w0, _mm512_i32gather_ps::<4>(i0, cz), z0);
-                    }
-                    store(fin, b, [x0, y0, z0]);
-                }
-            }
-        }
-    }
-}
+mod playback;
 
 #[cfg(test)]
 mod tests {
@@ -1065,7 +990,7 @@ mod tests {
         }
     }
 
-    /// The portable playback kernels perform the AVX-512 kernels'
+    /// Every playback kernel (portable, AVX2, AVX-512) performs the same
     /// operations: the same bits, and the same for any number of threads.
     #[test]
     fn playback_is_the_same_on_every_path_and_thread_count() {
@@ -1095,29 +1020,22 @@ mod tests {
             let one = run(1);
             assert_eq!(one, run(2), "{precision:?}");
             assert_eq!(one, run(3), "{precision:?}");
-            // The portable kernels on every block.
-            let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
-            let out = OutPtr([x.as_mut_ptr(), y.as_mut_ptr(), z.as_mut_ptr()]);
-            let fin = Finish {
-                scale: &pb.scale,
-                sums: &pb.sums,
-                origin: pc.origin,
-                rows: n,
-                out: &out,
+            // Every kernel this CPU runs gives the portable kernel's bits.
+            let portable = {
+                let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+                pb.deform_with(PlaybackKernel::Portable, &pc, &mut x, &mut y, &mut z)
+                    .unwrap();
+                (x, y, z)
             };
-            let c = [&pc.x[..], &pc.y[..], &pc.z[..]];
-            let blocks = n.div_ceil(LANES32);
-            // SAFETY: one thread writes every block of arrays of n values.
-            unsafe {
-                match &pb.layout {
-                    Layout::Dense32(v) => playback::dense_portable(v, m, c, 0, blocks, &fin),
-                    Layout::Dense16(v) => playback::dense_portable(v, m, c, 0, blocks, &fin),
-                    Layout::Sparse { k, index, values } => {
-                        playback::sparse_portable(index, values, *k, c, 0, blocks, &fin)
-                    }
+            assert_eq!(one, portable, "{precision:?} portable");
+            for kernel in PlaybackKernel::ALL {
+                let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+                let r = pb.deform_with(kernel, &pc, &mut x, &mut y, &mut z);
+                assert_eq!(r.is_ok(), kernel.is_available(), "{kernel:?}");
+                if r.is_ok() {
+                    assert_eq!(portable, (x, y, z), "{precision:?} {kernel:?}");
                 }
             }
-            assert_eq!(one, (x, y, z), "{precision:?} portable");
         }
         // Bad inputs are errors.
         let pb = PlaybackWeights::new(&Weights::Dense(d.clone())).unwrap();

@@ -25,7 +25,9 @@ pub use cage::{
     Cage, CageReport, EnclosureReport, enclosure, require_enclosure, self_intersections,
     winding_number,
 };
-pub use deform::{PlaybackCage, PlaybackPrecision, PlaybackWeights, deform, deform_trajectory};
+pub use deform::{
+    PlaybackCage, PlaybackKernel, PlaybackPrecision, PlaybackWeights, deform, deform_trajectory,
+};
 pub use error::{Error, Result};
 pub use green::{GreenCoordinates, green_coordinates, green_deform};
 pub use harmonic::{
