@@ -9,9 +9,9 @@
 //! so the Python peers (`xtask/peers/{mvc,harmonic}.py`) use the same one.
 
 use cagecap_cage::{
-    AutocageOptions, DenseWeights, GridOptions, PlaybackCage, PlaybackPrecision, PlaybackWeights,
-    Weights, automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights, deform,
-    harmonic_coordinates, mean_value_coordinates, sparsify,
+    AutocageOptions, DenseWeights, GridOptions, PlaybackCage, PlaybackKernel, PlaybackPrecision,
+    PlaybackWeights, Weights, automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights,
+    deform, harmonic_coordinates, mean_value_coordinates, sparsify,
 };
 use cagecap_geom::io;
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -179,6 +179,23 @@ fn benches(c: &mut Criterion) {
         );
         g.bench_function(name, |b| {
             b.iter(|| pb.deform(&pc, &mut x, &mut y, &mut z).unwrap())
+        });
+        // The AVX2 kernels (what machines without AVX-512 run), and one
+        // thread (the cost without the broadcast to the pool).
+        if PlaybackKernel::detect() != PlaybackKernel::Avx2 && PlaybackKernel::Avx2.is_available() {
+            g.bench_function(format!("{name}_avx2"), |b| {
+                b.iter(|| {
+                    pb.deform_with(PlaybackKernel::Avx2, &pc, &mut x, &mut y, &mut z)
+                        .unwrap()
+                })
+            });
+        }
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        g.bench_function(format!("{name}_1thread"), |b| {
+            one.install(|| b.iter(|| pb.deform(&pc, &mut x, &mut y, &mut z).unwrap()))
         });
     }
     g.finish();

@@ -48,7 +48,7 @@ pub fn deform(weights: &Weights, cage: &[[f64; 3]], out: &mut [[f64; 3]]) -> Res
             let (cx, cy, cz) = soa(cage);
             dense_f64(d, &cx, &cy, &cz, out)
         }
-        Weights::Sparse(s) => sparse_f64(s, &padded(cage), out),
+        Weights::Sparse(s) => sparse_f64(s, &padded(cage), out)?,
     }
     Ok(())
 }
@@ -95,16 +95,17 @@ pub fn deform_trajectory(
             .par_iter_mut()
             .zip(cage_soa.par_iter())
             .enumerate()
-            .for_each(|(f, (o, (cx, cy, cz)))| {
+            .try_for_each(|(f, (o, (cx, cy, cz)))| {
                 for b0 in (g0..g1).step_by(BLOCK) {
                     let b1 = (b0 + BLOCK).min(g1);
                     let ob = &mut o[b0..b1];
                     match weights {
                         Weights::Dense(d) => dense_rows_f64(d, b0, cx, cy, cz, ob),
-                        Weights::Sparse(s) => sparse_rows_f64(s, b0, &cage_aos[f], ob),
+                        Weights::Sparse(s) => sparse_rows_f64(s, b0, &cage_aos[f], ob)?,
                     }
                 }
-            });
+                Ok::<(), Error>(())
+            })?;
     }
     Ok(())
 }
@@ -130,14 +131,14 @@ fn dense_f64(d: &DenseWeights, cx: &[f64], cy: &[f64], cz: &[f64], out: &mut [[f
 
 /// Sparse rows are cheap (a few weights each): a few large tasks per
 /// thread, so scheduling does not dominate.
-fn sparse_f64(s: &SparseWeights, cage: &[[f64; 4]], out: &mut [[f64; 3]]) {
+fn sparse_f64(s: &SparseWeights, cage: &[[f64; 4]], out: &mut [[f64; 3]]) -> Result<()> {
     let rows = out
         .len()
         .div_ceil(4 * rayon::current_num_threads())
         .max(BLOCK);
     out.par_chunks_mut(rows)
         .enumerate()
-        .for_each(|(b, ob)| sparse_rows_f64(s, b * rows, cage, ob));
+        .try_for_each(|(b, ob)| sparse_rows_f64(s, b * rows, cage, ob))
 }
 
 fn dense_rows_f64(
@@ -165,72 +166,97 @@ fn dense_rows_f64(
     kernels::dense_rows_f64::<4>(d, first, [cx, cy, cz], out)
 }
 
-fn sparse_rows_f64(s: &SparseWeights, first: usize, cage: &[[f64; 4]], out: &mut [[f64; 3]]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports the features the function is compiled for.
-        unsafe { kernels::sparse_rows_f64_avx2(s, first, cage, out) };
-        return;
+/// Sparse rows `first..first + out.len()`; an error (and `out` partly
+/// written) if the CSR arrays are inconsistent or a column exceeds the cage.
+fn sparse_rows_f64(
+    s: &SparseWeights,
+    first: usize,
+    cage: &[[f64; 4]],
+    out: &mut [[f64; 3]],
+) -> Result<()> {
+    let ok = 'k: {
+        let Some(rs) = s.row_start.get(first..first + out.len() + 1) else {
+            break 'k false;
+        };
+        let (a, b) = (rs[0], rs[rs.len() - 1]);
+        if rs.windows(2).any(|w| w[0] > w[1]) || b > s.col_index.len().min(s.values.len()) {
+            break 'k false;
+        }
+        let (c, v) = (&s.col_index[a..b], &s.values[a..b]);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            break 'k unsafe { kernels::sparse_rows_f64_avx2(rs, c, v, cage, out) };
+        }
+        kernels::sparse_rows_f64(rs, c, v, cage, out)
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::Invalid(
+            "sparse weights: inconsistent CSR arrays or a column beyond the cage (SparseWeights::check says which)"
+                .into(),
+        ))
     }
-    kernels::sparse_rows_f64(s, first, cage, out)
 }
 
 mod kernels {
     use super::DenseWeights;
-
-    use crate::weights::SparseWeights;
 
     /// Rows sharing each load of the cage coordinates (register blocking:
     /// per step, 3 cage loads and `R` weight loads feed `3R` FMAs).
     const R: usize = 4;
 
     /// Sparse rows against the padded cage: per row one 4-wide product and
-    /// sum per stored weight, in row order (multiply, then add).
+    /// sum per stored weight, in row order (multiply, then add). `rs` are
+    /// the rows' offsets (non-decreasing), relative to `rs[0]` into `c` /
+    /// `v`; false if a column exceeds the cage.
     #[inline(always)]
     pub(super) fn sparse_rows_f64(
-        s: &SparseWeights,
-        first: usize,
+        rs: &[usize],
+        c: &[u32],
+        v: &[f64],
         cage: &[[f64; 4]],
         out: &mut [[f64; 3]],
-    ) {
+    ) -> bool {
+        let a = rs[0];
         for (r, o) in out.iter_mut().enumerate() {
-            let (c, v) = s.row(first + r);
+            let row = rs[r] - a..rs[r + 1] - a;
             let mut acc = [0.0f64; 4];
-            for (&j, &w) in c.iter().zip(v) {
-                let p = &cage[j as usize];
+            for (&j, &w) in c[row.clone()].iter().zip(&v[row]) {
+                let Some(p) = cage.get(j as usize) else {
+                    return false;
+                };
                 for l in 0..4 {
                     acc[l] += w * p[l];
                 }
             }
             *o = [acc[0], acc[1], acc[2]];
         }
+        true
     }
 
     /// [`sparse_rows_f64`] with explicit 4-wide vectors: one cage load, one
     /// broadcast, one multiply and one add per stored weight (the same
     /// operations in the same order, so the same bits), four rows of equal
     /// length interleaved so their sums' latencies overlap.
+    ///
+    /// # Safety
+    /// AVX2 available; `rs` as for [`sparse_rows_f64`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn sparse_rows_f64_avx2(
-        s: &SparseWeights,
-        first: usize,
+        rs: &[usize],
+        c: &[u32],
+        v: &[f64],
         cage: &[[f64; 4]],
         out: &mut [[f64; 3]],
-    ) {
+    ) -> bool {
         use std::arch::x86_64::*;
         let n = out.len();
-        let rs = &s.row_start[first..first + n + 1];
-        let term = |acc: __m256d, w: f64, j: u32| {
-            let p = &cage[j as usize];
-            // SAFETY: `p` is a whole `[f64; 4]`; AVX is enabled here.
-            unsafe {
-                _mm256_add_pd(
-                    acc,
-                    _mm256_mul_pd(_mm256_set1_pd(w), _mm256_loadu_pd(p.as_ptr())),
-                )
-            }
-        };
+        let m = cage.len();
+        let a = rs[0];
+        let cp = cage.as_ptr() as *const f64;
         let put = |o: &mut [f64; 3], acc: __m256d| {
             let mut t = [0.0f64; 4];
             // SAFETY: `t` holds four values; AVX is enabled here.
@@ -239,31 +265,58 @@ mod kernels {
         };
         let mut r = 0;
         while r < n {
-            let a = rs[r];
-            let len = rs[r + 1] - a;
-            if r + 4 <= n && (1..=4).all(|q| rs[r + q] - a == q * len) {
-                let c = &s.col_index[a..a + 4 * len];
-                let v = &s.values[a..a + 4 * len];
-                let mut acc = [_mm256_setzero_pd(); 4];
-                for l in 0..len {
-                    for q in 0..4 {
-                        acc[q] = term(acc[q], v[q * len + l], c[q * len + l]);
+            let s0 = rs[r] - a;
+            let len = rs[r + 1] - rs[r];
+            if r + 4 <= n && rs[r + 4] - rs[r] == 4 * len && rs[r + 2] - rs[r] == 2 * len {
+                let len3 = rs[r + 3] - rs[r];
+                if len3 == 3 * len {
+                    let (c0, rest) = c[s0..s0 + 4 * len].split_at(len);
+                    let (c1, rest) = rest.split_at(len);
+                    let (c2, c3) = rest.split_at(len);
+                    let (v0, rest) = v[s0..s0 + 4 * len].split_at(len);
+                    let (v1, rest) = rest.split_at(len);
+                    let (v2, v3) = rest.split_at(len);
+                    let mut acc = [_mm256_setzero_pd(); 4];
+                    for l in 0..len {
+                        let j = [c0[l], c1[l], c2[l], c3[l]];
+                        let w = [v0[l], v1[l], v2[l], v3[l]];
+                        for q in 0..4 {
+                            let jq = j[q] as usize;
+                            if jq >= m {
+                                return false;
+                            }
+                            // SAFETY: jq < m: a whole [f64; 4] of the cage.
+                            acc[q] = _mm256_add_pd(
+                                acc[q],
+                                _mm256_mul_pd(_mm256_set1_pd(w[q]), unsafe {
+                                    _mm256_loadu_pd(cp.add(4 * jq))
+                                }),
+                            );
+                        }
                     }
+                    for q in 0..4 {
+                        put(&mut out[r + q], acc[q]);
+                    }
+                    r += 4;
+                    continue;
                 }
-                for q in 0..4 {
-                    put(&mut out[r + q], acc[q]);
-                }
-                r += 4;
-            } else {
-                let (c, v) = (&s.col_index[a..a + len], &s.values[a..a + len]);
-                let mut acc = _mm256_setzero_pd();
-                for (&j, &w) in c.iter().zip(v) {
-                    acc = term(acc, w, j);
-                }
-                put(&mut out[r], acc);
-                r += 1;
             }
+            let mut acc = _mm256_setzero_pd();
+            for (&j, &w) in c[s0..s0 + len].iter().zip(&v[s0..s0 + len]) {
+                let j = j as usize;
+                if j >= m {
+                    return false;
+                }
+                // SAFETY: j < m: a whole [f64; 4] of the cage.
+                acc = _mm256_add_pd(
+                    acc,
+                    _mm256_mul_pd(_mm256_set1_pd(w), unsafe { _mm256_loadu_pd(cp.add(4 * j)) }),
+                );
+            }
+            put(&mut out[r], acc);
+            r += 1;
         }
+        true
     }
 
     /// `R` rows at once; row `r` of the block is `w[r*m..(r+1)*m]`. Every
@@ -456,7 +509,7 @@ impl PlaybackKernel {
 /// (column-major inside the block). A sparse block lists the columns any of
 /// its 16 rows uses, ascending, and stores for each of them the 16 rows'
 /// weights, zero for a row that does not use it (for crane's top-8 MVC
-/// rows 28 columns per block on average instead of 141, 1.1 MB in all).
+/// rows 27 columns per block on average instead of 141, 1.1 MB in all).
 /// Both kernels read each listed cage vertex as three broadcasts and
 /// accumulate 16 points per register: no gathers (session 5's slot-major
 /// sparse layout gathered each row's `k` cage vertices: 2.5–4× slower) and
@@ -1000,10 +1053,30 @@ mod tests {
             .map(|j| [(j as f64).sin() * 3.0, (j * j) as f64 * 0.01, -(j as f64)])
             .collect();
         let (s, _) = sparsify(&d, &cage, 6).unwrap();
+        // Rows of different lengths, columns out of order and repeated.
+        let mut messy = SparseWeights {
+            rows: n,
+            cols: m,
+            row_start: vec![0],
+            col_index: vec![],
+            values: vec![],
+        };
+        for i in 0..n {
+            for t in 0..(i % 5 + 1) {
+                messy.col_index.push(((i * 7 + t * 11) % m) as u32);
+                messy.values.push(d.values[i * m + t]);
+            }
+            if i % 3 == 0 {
+                messy.col_index.push((i % m) as u32);
+                messy.values.push(0.25);
+            }
+            messy.row_start.push(messy.values.len());
+        }
         for (w, precision) in [
             (Weights::Dense(d.clone()), PlaybackPrecision::F32),
             (Weights::Dense(d.clone()), PlaybackPrecision::Fixed16),
             (Weights::Sparse(s), PlaybackPrecision::F32),
+            (Weights::Sparse(messy), PlaybackPrecision::F32),
         ] {
             let pb = PlaybackWeights::with_precision(&w, precision).unwrap();
             let mut pc = PlaybackCage::default();
@@ -1028,6 +1101,19 @@ mod tests {
                 (x, y, z)
             };
             assert_eq!(one, portable, "{precision:?} portable");
+            let mut reference = vec![[0.0; 3]; n];
+            deform(&w, &cage, &mut reference).unwrap();
+            for i in 0..n {
+                let got = [one.0[i], one.1[i], one.2[i]];
+                for k in 0..3 {
+                    let e = (got[k] as f64 - reference[i][k]).abs();
+                    let bound = match precision {
+                        PlaybackPrecision::F32 => 1e-4,
+                        PlaybackPrecision::Fixed16 => 2e-2,
+                    };
+                    assert!(e <= bound, "{precision:?} point {i} axis {k}: {e}");
+                }
+            }
             for kernel in PlaybackKernel::ALL {
                 let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
                 let r = pb.deform_with(kernel, &pc, &mut x, &mut y, &mut z);
@@ -1076,5 +1162,11 @@ mod tests {
         assert!(deform(&w, &frames[..m - 1], &mut vec![[0.0; 3]; n]).is_err());
         assert!(deform(&w, &frames[..m], &mut vec![[0.0; 3]; n + 1]).is_err());
         assert!(deform_trajectory(&w, &frames[..m * 2 + 1], &mut out).is_err());
+        // A sparse column beyond the cage is an error, not a panic.
+        let (mut s, _) = sparsify(&w.to_dense(), &frames[..m], 4).unwrap();
+        s.col_index[17] = m as u32 + 3;
+        let bad = Weights::Sparse(s);
+        assert!(deform(&bad, &frames[..m], &mut vec![[0.0; 3]; n]).is_err());
+        assert!(deform_trajectory(&bad, &frames, &mut out).is_err());
     }
 }
