@@ -21,6 +21,7 @@ use crate::topology::Topology;
 use crate::{Error, Result, TriMesh};
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// Sparse matrix type returned by this module.
 pub type SparseMatrix = SparseColMat<usize, f64>;
@@ -126,227 +127,239 @@ fn half_cotangents(p: [[f64; 3]; 3]) -> Option<[f64; 3]> {
 /// nothing (module docs).
 ///
 /// Built straight from the triangles, without a [`Topology`], a hash map or
-/// a sort. The columns are cut into contiguous ranges, one per rayon thread;
-/// for its range, each task buckets the sides `{lo, hi}` (`lo < hi`) by
-/// column `hi`, rows `lo` kept ascending by insertion (a column holds a
-/// handful), repeats of a side adjacent and in face order. The
-/// half-cotangents of the faces are computed meanwhile. Then each task
-/// writes its columns: the entries above the diagonal from its own buckets,
-/// those below it by symmetry from the buckets of the columns to its right
-/// (visited in order, so rows come out ascending), and the diagonal. Every
-/// value is the sum of its sides' half-cotangents in face order and every
-/// diagonal the negated sum of its column in row order, whatever the ranges,
-/// so the matrix (pattern and every bit of every value) does not depend on
-/// the thread count and is the same as [`cotangent_laplacian_with`] on
+/// a sort. The columns are cut into contiguous ranges, one per rayon thread,
+/// and each task works alone on its range: it counts the face corners in
+/// its columns (each corner brings two sides), then walks the faces in
+/// order and, for every face with a corner in the range, computes the
+/// face's half-cotangents and adds each side `{i, j}` of such a corner `j`
+/// to column `j`'s short list of distinct rows `i`, kept ascending by
+/// insertion; a row already in the list gets the side's half-cotangent
+/// added. Last, each task writes its columns to its slice of the output,
+/// the diagonal being the negated sum of its column in row order. Every
+/// off-diagonal value is the sum of its sides' half-cotangents in face
+/// order (the same in column `i` and column `j`) and every diagonal the
+/// negated sum of its column in row order, whatever the ranges, so the
+/// matrix (pattern and every bit of every value) does not depend on the
+/// thread count and is the same as [`cotangent_laplacian_with`] on
 /// `Topology::new(mesh)`.
 pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
     let n = mesh.vertex_count();
     let triangles = mesh.triangles();
     let positions = mesh.positions();
-    if triangles.len() > (u32::MAX / 3) as usize {
-        // Side numbers would not fit the buckets' 32 bits.
-        return cotangent_from_parts(&Topology::new(mesh), positions);
-    }
     let parts = rayon::current_num_threads().clamp(1, n / 1024 + 1);
     let bounds: Vec<usize> = (0..=parts).map(|p| p * n / parts).collect();
-    // ½ cot of each corner, i.e. of the side opposite it; 0 when degenerate.
-    let (half_cot, buckets) = rayon::join(
-        || {
-            triangles
-                .par_iter()
-                .with_min_len(2048)
-                .map(|t| half_cotangents(t.map(|i| positions[i as usize])).unwrap_or([0.0; 3]))
-                .collect::<Vec<[f64; 3]>>()
-        },
-        || {
-            (0..parts)
-                .into_par_iter()
-                .map(|p| ColumnSides::new(n, triangles, bounds[p], bounds[p + 1]))
-                .collect::<Vec<_>>()
-        },
-    );
-    let half_cot = half_cot.as_flattened();
-    // Distinct rows below the diagonal of each column, over all ranges.
-    let mut below = vec![0u32; n];
-    for b in &buckets {
-        for (c, &k) in below.iter_mut().zip(&b.below) {
-            *c += k;
+    let ranges: Vec<ColumnRows> = (0..parts)
+        .into_par_iter()
+        .map(|p| ColumnRows::new(triangles, positions, bounds[p], bounds[p + 1]))
+        .collect();
+    let nnz: usize = ranges.iter().map(|r| r.nnz).sum();
+    let mut col_ptr = vec![0usize; n + 1];
+    let mut row_idx: Vec<usize> = Vec::with_capacity(nnz);
+    let mut values: Vec<f64> = Vec::with_capacity(nnz);
+    {
+        // Each range's slice of the output.
+        let mut pieces = Vec::with_capacity(parts);
+        let mut ptr_rest = &mut col_ptr[1..];
+        let mut rows_rest = &mut row_idx.spare_capacity_mut()[..nnz];
+        let mut vals_rest = &mut values.spare_capacity_mut()[..nnz];
+        let mut base = 0;
+        for range in &ranges {
+            let (ptr, pr) = ptr_rest.split_at_mut(range.len.len());
+            let (rows, rr) = rows_rest.split_at_mut(range.nnz);
+            let (vals, vr) = vals_rest.split_at_mut(range.nnz);
+            pieces.push((range, base, ptr, rows, vals));
+            (ptr_rest, rows_rest, vals_rest) = (pr, rr, vr);
+            base += range.nnz;
         }
+        pieces
+            .into_par_iter()
+            .for_each(|(range, base, ptr, rows, vals)| range.write(base, ptr, rows, vals));
     }
-    let mut col_ptr = Vec::with_capacity(n + 1);
-    col_ptr.push(0usize);
-    for (b, part) in buckets.iter().enumerate() {
-        for (c, &above) in part.above.iter().enumerate() {
-            let j = bounds[b] + c;
-            col_ptr.push(col_ptr[j] + (above + 1 + below[j]) as usize);
-        }
+    // SAFETY: `ColumnRows::write` wrote every one of the `nnz` slots (it
+    // writes its slice front to back and asserts that it reached the end),
+    // and the slices of the ranges tile `0..nnz`.
+    unsafe {
+        row_idx.set_len(nnz);
+        values.set_len(nnz);
     }
-    let nnz = col_ptr[n];
-    let mut row_idx = vec![0usize; nnz];
-    let mut values = vec![0.0f64; nnz];
-    // Each range's slice of the output.
-    let mut pieces = Vec::with_capacity(parts);
-    let (mut rows_rest, mut vals_rest) = (&mut row_idx[..], &mut values[..]);
-    for p in 0..parts {
-        let len = col_ptr[bounds[p + 1]] - col_ptr[bounds[p]];
-        let (r, rr) = rows_rest.split_at_mut(len);
-        let (v, vr) = vals_rest.split_at_mut(len);
-        pieces.push((p, r, v));
-        rows_rest = rr;
-        vals_rest = vr;
-    }
-    pieces.into_par_iter().for_each(|(p, rows, vals)| {
-        let (c0, c1) = (bounds[p], bounds[p + 1]);
-        let base = col_ptr[c0];
-        // Next free slot below the diagonal of each column of the range.
-        let mut below_fill = vec![0usize; c1 - c0];
-        // Own columns: entries above the diagonal, the diagonal's slot, and
-        // the entries below the diagonals of own columns to their left.
-        for (c, column) in buckets[p].columns().enumerate() {
-            let j = c0 + c;
-            let mut out = col_ptr[j] - base;
-            for_each_row(column, half_cot, |lo, v| {
-                rows[out] = lo;
-                vals[out] = v;
-                out += 1;
-                if let Some(u) = below_fill.get_mut(lo.wrapping_sub(c0)) {
-                    rows[*u] = j;
-                    vals[*u] = v;
-                    *u += 1;
-                }
-            });
-            rows[out] = j;
-            below_fill[c] = out + 1;
-        }
-        // Entries below the diagonals of own columns from the columns to the
-        // right of the range: their rows lo in c0..c1, ascending, come first.
-        for (q, part) in buckets.iter().enumerate().skip(p + 1) {
-            for (c, column) in part.columns().enumerate() {
-                let j = bounds[q] + c;
-                let end = column.partition_point(|&e| ((e >> 32) as usize) < c1);
-                let begin = column[..end].partition_point(|&e| ((e >> 32) as usize) < c0);
-                for_each_row(&column[begin..end], half_cot, |lo, v| {
-                    let u = &mut below_fill[lo - c0];
-                    rows[*u] = j;
-                    vals[*u] = v;
-                    *u += 1;
-                });
-            }
-        }
-        // Diagonals: the negated sum of each column in row order.
-        for (c, j) in (c0..c1).enumerate() {
-            let (lo, hi) = (col_ptr[j] - base, col_ptr[j + 1] - base);
-            let diag = lo + buckets[p].above[c] as usize;
-            let sum = vals[lo..diag]
-                .iter()
-                .chain(&vals[diag + 1..hi])
-                .fold(0.0, |s, &v| s + v);
-            vals[diag] = -sum;
-        }
-    });
-    let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+    // The pattern is valid by construction (column ends ascending, rows of
+    // each column strictly ascending and below n); debug builds check it.
+    let symbolic = if cfg!(debug_assertions) {
+        SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx)
+    } else {
+        // SAFETY: see above; `row_idx` holds `col_ptr[n]` entries.
+        unsafe { SymbolicSparseColMat::new_unchecked(n, n, col_ptr, None, row_idx) }
+    };
     SparseColMat::new(symbolic, values)
 }
 
-/// Calls `f(lo, value)` for the distinct rows of a bucketed column (see
-/// [`ColumnSides`]) in ascending order, `value` the sum of the rows' sides'
-/// half-cotangents in face order.
-#[inline]
-fn for_each_row(column: &[u64], half_cot: &[f64], mut f: impl FnMut(usize, f64)) {
-    let mut k = 0;
-    while k < column.len() {
-        let lo = column[k] >> 32;
-        let mut v = 0.0;
-        while k < column.len() && column[k] >> 32 == lo {
-            v += half_cot[(column[k] & 0xffff_ffff) as usize];
-            k += 1;
-        }
-        f(lo as usize, v);
-    }
+/// The distinct rows of the columns `c0..c1` of a mesh's cotangent
+/// Laplacian, off the diagonal, with their values (see
+/// [`cotangent_laplacian`]).
+struct ColumnRows {
+    /// First column of the range.
+    c0: usize,
+    /// Column `c0 + c`'s rows and values are at `start[c]..start[c] + len[c]`
+    /// of `rows` and `vals`, rows ascending.
+    start: Vec<usize>,
+    len: Vec<u32>,
+    rows: Vec<u32>,
+    vals: Vec<f64>,
+    /// Stored entries of the range's columns, diagonals included.
+    nnz: usize,
 }
 
-/// The sides of a mesh above the diagonal of the columns `c0..c1` of its
-/// cotangent Laplacian.
-struct ColumnSides {
-    /// Column `c0 + c`'s sides are `sides[start[c]..start[c + 1]]`.
-    start: Vec<u32>,
-    /// `lo << 32 | s` for side `s = 3f + i` (joining corners i+1 and i+2 of
-    /// face f) with corner indices `lo < hi`: ascending, i.e. by `lo` and
-    /// equal `lo` in face order.
-    sides: Vec<u64>,
-    /// Distinct rows `lo < hi` in each column `hi` of the range.
-    above: Vec<u32>,
-    /// For every vertex `lo` of the mesh, the distinct rows `hi > lo` of
-    /// column `lo` with `hi` in the range.
-    below: Vec<u32>,
-}
-
-impl ColumnSides {
-    /// Buckets the sides `{lo, hi}` of `triangles` with `c0 ≤ hi < c1`
-    /// (sides with equal ends skipped): a count, then an insertion into each
-    /// column's sorted list (keys grow with the face, so equal `lo` stay in
-    /// face order). Needs `3 · triangles.len() ≤ u32::MAX`.
-    fn new(n: usize, triangles: &[[u32; 3]], c0: usize, c1: usize) -> ColumnSides {
+impl ColumnRows {
+    fn new(triangles: &[[u32; 3]], positions: &[[f64; 3]], c0: usize, c1: usize) -> ColumnRows {
+        let n = positions.len();
         let width = c1 - c0;
-        // Column of the range (hi − c0) and lo of side i of t, when it
-        // belongs to the range.
-        let side = |t: &[u32; 3], i: usize| {
-            let (a, b) = (t[(i + 1) % 3], t[(i + 2) % 3]);
-            let (lo, hi) = (a.min(b), a.max(b) as usize);
-            let c = hi.wrapping_sub(c0);
-            (lo != hi as u32 && c < width).then_some((c, lo))
-        };
-        let mut start = vec![0u32; width + 1];
+        // Column of the range of vertex v, or ≥ width when v is outside it.
+        let local = |v: u32| (v as usize).wrapping_sub(c0);
+        // Room for two sides per face corner: an upper bound on the distinct
+        // rows of each column.
+        let mut start = vec![0usize; width + 1];
         for t in triangles {
-            for i in 0..3 {
-                if let Some((c, _)) = side(t, i) {
-                    start[c + 1] += 1;
+            for &v in t {
+                if let Some(s) = start.get_mut(local(v).wrapping_add(1)) {
+                    *s += 2;
                 }
             }
         }
         for c in 0..width {
             start[c + 1] += start[c];
         }
-        let mut sides = vec![0u64; start[width] as usize];
-        let mut len = vec![0u32; width];
-        let mut above = vec![0u32; width];
-        let mut below = vec![0u32; n];
-        for (f, t) in triangles.iter().enumerate() {
-            for i in 0..3 {
-                let Some((c, lo)) = side(t, i) else {
+        // The sides of each column in face order: row and half-cotangent.
+        let total = start[width];
+        let mut rows: Vec<u32> = Vec::with_capacity(total);
+        let mut vals: Vec<f64> = Vec::with_capacity(total);
+        let mut fill = start[..width].to_vec();
+        {
+            let (rows, vals) = (
+                &mut rows.spare_capacity_mut()[..total],
+                &mut vals.spare_capacity_mut()[..total],
+            );
+            for t in triangles {
+                let c = t.map(local);
+                let inside = c.map(|c| c < width);
+                if !(inside[0] | inside[1] | inside[2]) {
                     continue;
-                };
-                let key = (lo as u64) << 32 | (3 * f + i) as u64;
-                let first = start[c] as usize;
-                let column = &mut sides[first..first + len[c] as usize + 1];
-                let mut p = column.len() - 1;
-                while p > 0 && column[p - 1] > key {
-                    column[p] = column[p - 1];
-                    p -= 1;
                 }
-                column[p] = key;
-                let new_row = p == 0 || column[p - 1] >> 32 != lo as u64;
-                len[c] += 1;
-                above[c] += new_row as u32;
-                below[lo as usize] += new_row as u32;
+                // ½ cot of each corner, i.e. of the side opposite it.
+                let w = half_cotangents(t.map(|i| positions[i as usize])).unwrap_or([0.0; 3]);
+                // Corner i's sides: the one opposite corner k joins i and j,
+                // the one opposite j joins k and i.
+                for (i, j, k) in [(0, 1, 2), (1, 2, 0), (2, 0, 1)] {
+                    if inside[i] {
+                        let f = &mut fill[c[i]];
+                        rows[*f].write(t[j]);
+                        vals[*f].write(w[k]);
+                        rows[*f + 1].write(t[k]);
+                        vals[*f + 1].write(w[j]);
+                        *f += 2;
+                    }
+                }
             }
         }
-        ColumnSides {
+        // Every column got the two sides of each of its corners counted
+        // above, so every slot of 0..total was written.
+        assert!(fill.iter().zip(&start[1..]).all(|(f, e)| f == e));
+        // SAFETY: all `total` slots are initialized (just asserted).
+        unsafe {
+            rows.set_len(total);
+            vals.set_len(total);
+        }
+        // Each column's distinct rows (sides with equal ends dropped), their
+        // values summed in face order, compacted in place and sorted.
+        let mut len = vec![0u32; width];
+        let mut seen = vec![u32::MAX; n];
+        let mut slot = vec![0u32; n];
+        for c in 0..width {
+            let (s, e) = (start[c], start[c + 1]);
+            let (r, v) = (&mut rows[s..e], &mut vals[s..e]);
+            let own = (c0 + c) as u32;
+            let mut m = 0;
+            for k in 0..r.len() {
+                let (row, x) = (r[k], v[k]);
+                if row == own {
+                    continue;
+                }
+                let q = row as usize;
+                if seen[q] == c as u32 {
+                    v[slot[q] as usize] += x;
+                } else {
+                    seen[q] = c as u32;
+                    slot[q] = m as u32;
+                    r[m] = row;
+                    // From 0.0, as the topology path's sums.
+                    v[m] = 0.0 + x;
+                    m += 1;
+                }
+            }
+            // Insertion sort of the (few) distinct rows.
+            for k in 1..m {
+                let (row, x) = (r[k], v[k]);
+                let mut p = k;
+                while p > 0 && r[p - 1] > row {
+                    r[p] = r[p - 1];
+                    v[p] = v[p - 1];
+                    p -= 1;
+                }
+                r[p] = row;
+                v[p] = x;
+            }
+            len[c] = m as u32;
+        }
+        let nnz = width + len.iter().map(|&l| l as usize).sum::<usize>();
+        ColumnRows {
+            c0,
             start,
-            sides,
-            above,
-            below,
+            len,
+            rows,
+            vals,
+            nnz,
         }
     }
 
-    /// The bucketed sides of each column of the range, in order.
-    fn columns(&self) -> impl Iterator<Item = &[u64]> {
-        self.start
-            .windows(2)
-            .map(|w| &self.sides[w[0] as usize..w[1] as usize])
+    /// Writes the range's columns, diagonals included, to `rows` and `vals`
+    /// (exactly `self.nnz` slots, filled front to back) and their ends,
+    /// offset by `base`, to `ptr`.
+    fn write(
+        &self,
+        base: usize,
+        ptr: &mut [usize],
+        rows: &mut [MaybeUninit<usize>],
+        vals: &mut [MaybeUninit<f64>],
+    ) {
+        let mut o = 0;
+        let mut end = base;
+        for (c, (&s, &l)) in self.start.iter().zip(&self.len).enumerate() {
+            let j = self.c0 + c;
+            let l = l as usize;
+            let (r, v) = (&self.rows[s..s + l], &self.vals[s..s + l]);
+            let (out_r, out_v) = (&mut rows[o..o + l + 1], &mut vals[o..o + l + 1]);
+            let split = r.partition_point(|&i| (i as usize) < j).min(l);
+            let sum = v.iter().fold(0.0, |a, &b| a + b);
+            for k in 0..split {
+                out_r[k].write(r[k] as usize);
+                out_v[k].write(v[k]);
+            }
+            out_r[split].write(j);
+            out_v[split].write(-sum);
+            for k in split..l {
+                out_r[k + 1].write(r[k] as usize);
+                out_v[k + 1].write(v[k]);
+            }
+            o += l + 1;
+            end += l + 1;
+            ptr[c] = end;
+        }
+        assert!(o == rows.len() && o == vals.len());
     }
 }
 
+/// Adds the side `{own, row}` with half-cotangent `w` to a column's
+/// ascending list of distinct rows `rows[..len]` (values `vals[..len]`);
+/// sides with equal ends are skipped.
 /// [`cotangent_laplacian`] for another frame of an animation: the
 /// connectivity of `topology` with `positions` (one per vertex), without
 /// rebuilding the topology.
