@@ -164,7 +164,7 @@ pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
         let mut vals_rest = &mut values.spare_capacity_mut()[..nnz];
         let mut base = 0;
         for range in &ranges {
-            let (ptr, pr) = ptr_rest.split_at_mut(range.len.len());
+            let (ptr, pr) = ptr_rest.split_at_mut(range.ends.len());
             let (rows, rr) = rows_rest.split_at_mut(range.nnz);
             let (vals, vr) = vals_rest.split_at_mut(range.nnz);
             pieces.push((range, base, ptr, rows, vals));
@@ -175,9 +175,9 @@ pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
             .into_par_iter()
             .for_each(|(range, base, ptr, rows, vals)| range.write(base, ptr, rows, vals));
     }
-    // SAFETY: `ColumnRows::write` wrote every one of the `nnz` slots (it
-    // writes its slice front to back and asserts that it reached the end),
-    // and the slices of the ranges tile `0..nnz`.
+    // SAFETY: `ColumnRows::write` wrote every slot of its slice (it asserts
+    // that the slice has its range's length and fills it), and the slices
+    // of the ranges tile `0..nnz`.
     unsafe {
         row_idx.set_len(nnz);
         values.set_len(nnz);
@@ -193,19 +193,17 @@ pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
     SparseColMat::new(symbolic, values)
 }
 
-/// The distinct rows of the columns `c0..c1` of a mesh's cotangent
-/// Laplacian, off the diagonal, with their values (see
-/// [`cotangent_laplacian`]).
+/// The columns `c0..c1` of a mesh's cotangent Laplacian, one after the
+/// other (see [`cotangent_laplacian`]), with `u32` rows.
 struct ColumnRows {
-    /// First column of the range.
-    c0: usize,
-    /// Column `c0 + c`'s rows and values are at `start[c]..start[c] + len[c]`
-    /// of `rows` and `vals`, rows ascending.
-    start: Vec<usize>,
-    len: Vec<u32>,
+    /// Each column's end in `rows` / `vals`.
+    ends: Vec<usize>,
+    /// The columns' rows, ascending in each column, then scratch.
     rows: Vec<u32>,
+    /// The columns' values, then scratch.
     vals: Vec<f64>,
-    /// Stored entries of the range's columns, diagonals included.
+    /// Stored entries of the range's columns, diagonals included: the
+    /// first `nnz` of `rows` and `vals`.
     nnz: usize,
 }
 
@@ -215,8 +213,8 @@ impl ColumnRows {
         let width = c1 - c0;
         // Column of the range of vertex v, or ≥ width when v is outside it.
         let local = |v: u32| (v as usize).wrapping_sub(c0);
-        // Room for two sides per face corner: an upper bound on the distinct
-        // rows of each column.
+        // Room for the diagonal and two sides per face corner: an upper
+        // bound on each column's entries.
         let mut start = vec![0usize; width + 1];
         for t in triangles {
             for &v in t {
@@ -226,18 +224,23 @@ impl ColumnRows {
             }
         }
         for c in 0..width {
-            start[c + 1] += start[c];
+            start[c + 1] += start[c] + 1;
         }
-        // The sides of each column in face order: row and half-cotangent.
+        // Each column: its diagonal (value set last), then its sides in face
+        // order, as row and half-cotangent.
         let total = start[width];
         let mut rows: Vec<u32> = Vec::with_capacity(total);
         let mut vals: Vec<f64> = Vec::with_capacity(total);
-        let mut fill = start[..width].to_vec();
+        let mut fill: Vec<usize> = start[..width].iter().map(|&s| s + 1).collect();
         {
             let (rows, vals) = (
                 &mut rows.spare_capacity_mut()[..total],
                 &mut vals.spare_capacity_mut()[..total],
             );
+            for (c, &s) in start[..width].iter().enumerate() {
+                rows[s].write((c0 + c) as u32);
+                vals[s].write(0.0);
+            }
             for t in triangles {
                 let c = t.map(local);
                 let inside = c.map(|c| c < width);
@@ -260,41 +263,40 @@ impl ColumnRows {
                 }
             }
         }
-        // Every column got the two sides of each of its corners counted
-        // above, so every slot of 0..total was written.
+        // Every column got its diagonal and the two sides of each of its
+        // corners counted above, so every slot of 0..total was written.
         assert!(fill.iter().zip(&start[1..]).all(|(f, e)| f == e));
         // SAFETY: all `total` slots are initialized (just asserted).
         unsafe {
             rows.set_len(total);
             vals.set_len(total);
         }
-        // Each column's distinct rows (sides with equal ends dropped), their
-        // values summed in face order, compacted in place and sorted.
-        let mut len = vec![0u32; width];
+        // Each column's distinct rows (the diagonal first, so that sides
+        // with equal ends, all of degenerate faces, fold into it), their
+        // values summed in face order, moved left to follow the previous
+        // column (never past a slot still to be read) and sorted.
+        let mut ends = Vec::with_capacity(width);
         let mut seen = vec![u32::MAX; n];
         let mut slot = vec![0u32; n];
+        let mut out = 0;
         for c in 0..width {
-            let (s, e) = (start[c], start[c + 1]);
-            let (r, v) = (&mut rows[s..e], &mut vals[s..e]);
-            let own = (c0 + c) as u32;
+            let tag = c as u32;
             let mut m = 0;
-            for k in 0..r.len() {
-                let (row, x) = (r[k], v[k]);
-                if row == own {
-                    continue;
-                }
+            for k in start[c]..start[c + 1] {
+                let (row, x) = (rows[k], vals[k]);
                 let q = row as usize;
-                if seen[q] == c as u32 {
-                    v[slot[q] as usize] += x;
+                if seen[q] == tag {
+                    vals[out + slot[q] as usize] += x;
                 } else {
-                    seen[q] = c as u32;
+                    seen[q] = tag;
                     slot[q] = m as u32;
-                    r[m] = row;
+                    rows[out + m] = row;
                     // From 0.0, as the topology path's sums.
-                    v[m] = 0.0 + x;
+                    vals[out + m] = 0.0 + x;
                     m += 1;
                 }
             }
+            let (r, v) = (&mut rows[out..out + m], &mut vals[out..out + m]);
             // Insertion sort of the (few) distinct rows.
             for k in 1..m {
                 let (row, x) = (r[k], v[k]);
@@ -307,22 +309,25 @@ impl ColumnRows {
                 r[p] = row;
                 v[p] = x;
             }
-            len[c] = m as u32;
+            // The diagonal: the negated sum of the others in row order.
+            let d = r.partition_point(|&i| i < (c0 + c) as u32);
+            let sum = v[d + 1..]
+                .iter()
+                .fold(v[..d].iter().fold(0.0, |a, &b| a + b), |a, &b| a + b);
+            v[d] = -sum;
+            out += m;
+            ends.push(out);
         }
-        let nnz = width + len.iter().map(|&l| l as usize).sum::<usize>();
         ColumnRows {
-            c0,
-            start,
-            len,
+            ends,
             rows,
             vals,
-            nnz,
+            nnz: out,
         }
     }
 
-    /// Writes the range's columns, diagonals included, to `rows` and `vals`
-    /// (exactly `self.nnz` slots, filled front to back) and their ends,
-    /// offset by `base`, to `ptr`.
+    /// Writes the range's columns to `rows` and `vals` (exactly `self.nnz`
+    /// slots) and their ends, offset by `base`, to `ptr`.
     fn write(
         &self,
         base: usize,
@@ -330,36 +335,19 @@ impl ColumnRows {
         rows: &mut [MaybeUninit<usize>],
         vals: &mut [MaybeUninit<f64>],
     ) {
-        let mut o = 0;
-        let mut end = base;
-        for (c, (&s, &l)) in self.start.iter().zip(&self.len).enumerate() {
-            let j = self.c0 + c;
-            let l = l as usize;
-            let (r, v) = (&self.rows[s..s + l], &self.vals[s..s + l]);
-            let (out_r, out_v) = (&mut rows[o..o + l + 1], &mut vals[o..o + l + 1]);
-            let split = r.partition_point(|&i| (i as usize) < j).min(l);
-            let sum = v.iter().fold(0.0, |a, &b| a + b);
-            for k in 0..split {
-                out_r[k].write(r[k] as usize);
-                out_v[k].write(v[k]);
-            }
-            out_r[split].write(j);
-            out_v[split].write(-sum);
-            for k in split..l {
-                out_r[k + 1].write(r[k] as usize);
-                out_v[k + 1].write(v[k]);
-            }
-            o += l + 1;
-            end += l + 1;
-            ptr[c] = end;
+        assert!(rows.len() == self.nnz && vals.len() == self.nnz);
+        for (o, &i) in rows.iter_mut().zip(&self.rows[..self.nnz]) {
+            o.write(i as usize);
         }
-        assert!(o == rows.len() && o == vals.len());
+        for (o, &x) in vals.iter_mut().zip(&self.vals[..self.nnz]) {
+            o.write(x);
+        }
+        for (p, &e) in ptr.iter_mut().zip(&self.ends) {
+            *p = base + e;
+        }
     }
 }
 
-/// Adds the side `{own, row}` with half-cotangent `w` to a column's
-/// ascending list of distinct rows `rows[..len]` (values `vals[..len]`);
-/// sides with equal ends are skipped.
 /// [`cotangent_laplacian`] for another frame of an animation: the
 /// connectivity of `topology` with `positions` (one per vertex), without
 /// rebuilding the topology.
