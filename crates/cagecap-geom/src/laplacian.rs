@@ -254,10 +254,11 @@ impl ColumnRows {
                 for (i, j, k) in [(0, 1, 2), (1, 2, 0), (2, 0, 1)] {
                     if inside[i] {
                         let f = &mut fill[c[i]];
-                        rows[*f].write(t[j]);
-                        vals[*f].write(w[k]);
-                        rows[*f + 1].write(t[k]);
-                        vals[*f + 1].write(w[j]);
+                        let (r, v) = (&mut rows[*f..*f + 2], &mut vals[*f..*f + 2]);
+                        r[0].write(t[j]);
+                        v[0].write(w[k]);
+                        r[1].write(t[k]);
+                        v[1].write(w[j]);
                         *f += 2;
                     }
                 }
@@ -276,20 +277,22 @@ impl ColumnRows {
         // values summed in face order, moved left to follow the previous
         // column (never past a slot still to be read) and sorted.
         let mut ends = Vec::with_capacity(width);
-        let mut seen = vec![u32::MAX; n];
-        let mut slot = vec![0u32; n];
+        // One past the slot of each row's entry, the last time it was seen:
+        // in the current column when above `out` (earlier columns end at or
+        // below it).
+        let mut seen = vec![0usize; n];
         let mut out = 0;
         for c in 0..width {
-            let tag = c as u32;
             let mut m = 0;
-            for k in start[c]..start[c + 1] {
+            let end = start[c + 1];
+            let (rows, vals) = (&mut rows[..end], &mut vals[..end]);
+            for k in start[c]..end {
                 let (row, x) = (rows[k], vals[k]);
                 let q = row as usize;
-                if seen[q] == tag {
-                    vals[out + slot[q] as usize] += x;
+                if seen[q] > out {
+                    vals[seen[q] - 1] += x;
                 } else {
-                    seen[q] = tag;
-                    slot[q] = m as u32;
+                    seen[q] = out + m + 1;
                     rows[out + m] = row;
                     // From 0.0, as the topology path's sums.
                     vals[out + m] = 0.0 + x;
