@@ -3,10 +3,11 @@
 //! (book §2.3.1), the cotangent Laplacian and the mixed-Voronoi mass matrix
 //! (Meyer et al. 2003).
 //!
-//! Every matrix is assembled directly in compressed-column form from the
-//! sorted one-rings of a [`Topology`]: column `j` holds the rows of `j`'s
-//! neighbours and `j` itself, ascending, so no triplet sorting is needed and
-//! the diagonal is always stored (even when it is zero).
+//! Every matrix is assembled directly in compressed-column form: column `j`
+//! holds the rows of `j`'s neighbours and `j` itself, ascending, and the
+//! diagonal is always stored (even when it is zero). The `Topology`-based
+//! ones read that pattern off the sorted one-rings of a [`Topology`];
+//! [`cotangent_laplacian`] builds it straight from the triangles.
 //!
 //! **Degenerate triangles.** A triangle whose doubled area `‖(b−a)×(c−a)‖`
 //! is at most `ε·(ℓ₀² + ℓ₁² + ℓ₂²)` (ε the f64 machine epsilon, ℓ its side
@@ -126,22 +127,26 @@ fn half_cotangents(p: [[f64; 3]; 3]) -> Option<[f64; 3]> {
 /// Obtuse triangles give negative weights (as they should); degenerate ones
 /// nothing (module docs).
 ///
-/// Built straight from the triangles, without a [`Topology`], a hash map or
-/// a sort. The columns are cut into contiguous ranges, one per rayon thread,
+/// Built straight from the triangles, without a [`Topology`] or a hash
+/// map. The columns are cut into contiguous ranges, one per rayon thread,
 /// and each task works alone on its range: it counts the face corners in
-/// its columns (each corner brings two sides), then walks the faces in
-/// order and, for every face with a corner in the range, computes the
-/// face's half-cotangents and adds each side `{i, j}` of such a corner `j`
-/// to column `j`'s short list of distinct rows `i`, kept ascending by
-/// insertion; a row already in the list gets the side's half-cotangent
-/// added. Last, each task writes its columns to its slice of the output,
-/// the diagonal being the negated sum of its column in row order. Every
-/// off-diagonal value is the sum of its sides' half-cotangents in face
-/// order (the same in column `i` and column `j`) and every diagonal the
-/// negated sum of its column in row order, whatever the ranges, so the
-/// matrix (pattern and every bit of every value) does not depend on the
-/// thread count and is the same as [`cotangent_laplacian_with`] on
-/// `Topology::new(mesh)`.
+/// its columns (each corner brings two sides), puts a diagonal slot at the
+/// head of each column, then walks the faces in order and, for every face
+/// with a corner in the range, computes the face's half-cotangents and
+/// scatters the two sides `{i, j}` of each such corner `j` into column
+/// `j` (counting sort, face order kept). Then, column by column, repeated
+/// rows are merged (a per-vertex array remembers where each row's entry of
+/// the current column is; its value is the sum of its sides in face
+/// order), the few distinct rows are insertion-sorted, the diagonal is set
+/// to the negated sum of the others in row order, and the column is moved
+/// left to follow the previous one, so that the range ends up in final
+/// compressed-column order; a last parallel pass copies each range to its
+/// place in the output. Every off-diagonal value is the sum of its sides'
+/// half-cotangents in face order (the same in column `i` and column `j`)
+/// and every diagonal the negated sum of its column in row order, whatever
+/// the ranges, so the matrix (pattern and every bit of every value) does
+/// not depend on the thread count and is the same as
+/// [`cotangent_laplacian_with`] on `Topology::new(mesh)`.
 pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseMatrix {
     let n = mesh.vertex_count();
     let triangles = mesh.triangles();
