@@ -143,10 +143,8 @@ const RAY_EDGE_TOLERANCE: f64 = 1e-12;
 #[derive(Debug, Clone)]
 pub struct TriangleBvh {
     nodes: Vec<Node>,
-    /// The four-wide collapse of `nodes` that closest-point queries walk.
-    wide: Vec<wide::WideNode>,
-    /// Depth of `wide` (root = 1).
-    wide_depth: usize,
+    /// The eight-wide collapse of `nodes` that closest-point queries walk.
+    wide: wide::Wide,
     /// Winding-number far field, on first use.
     far_field: OnceLock<FarField>,
     /// Triangle corners in leaf order.
@@ -248,15 +246,14 @@ impl TriangleBvh {
         debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
         let mut out = TriangleBvh {
             nodes,
-            wide: Vec::new(),
-            wide_depth: 0,
+            wide: wide::Wide::default(),
             far_field: OnceLock::new(),
             tris,
             faces,
             depth,
             closed,
         };
-        (out.wide, out.wide_depth) = wide::collapse(&out.nodes, &out.tris);
+        out.wide = wide::collapse(&out.nodes, &out.tris, &out.faces);
         Ok(out)
     }
 
@@ -411,31 +408,25 @@ impl TriangleBvh {
         if !p.iter().all(|c| c.is_finite()) {
             return None;
         }
-        // Each wide node visited leaves at most three siblings pending.
-        let need = 3 * self.wide_depth + 1;
-        let found = if need <= INLINE_STACK {
-            wide::closest(
-                &self.wide,
-                &self.tris,
-                &self.faces,
-                p,
-                &mut [(0, 0.0); INLINE_STACK],
-            )
-        } else {
-            wide::closest(
-                &self.wide,
-                &self.tris,
-                &self.faces,
-                p,
-                &mut vec![(0, 0.0); need],
-            )
-        };
+        let found = self.closest_with(p, false);
         found.map(|(d2, face, point, bary)| ClosestPoint {
             distance: d2.sqrt(),
             point,
             face,
             bary,
         })
+    }
+
+    /// The closest point by [`wide::closest`] as `(squared distance, face,
+    /// point, barycentric coordinates)`; `portable` skips the AVX-512 path.
+    fn closest_with(&self, p: [f64; 3], portable: bool) -> Option<(f64, u32, [f64; 3], [f64; 3])> {
+        // Each wide node visited leaves at most WIDTH − 1 siblings pending.
+        let need = (wide::WIDTH - 1) * self.wide.depth + 1;
+        if need <= INLINE_STACK {
+            wide::closest(&self.wide, p, &mut [(0, 0.0); INLINE_STACK], portable)
+        } else {
+            wide::closest(&self.wide, p, &mut vec![(0, 0.0); need], portable)
+        }
     }
 
     /// [`closest_point`](Self::closest_point) for many points, in parallel
