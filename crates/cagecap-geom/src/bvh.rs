@@ -7,7 +7,7 @@
 //! centroids below, leaves of at most 4 triangles, subtrees of more than
 //! 2048 triangles built in parallel (the tree does not depend on the thread
 //! count), exact `f64` boxes (the extremes of the triangle corners), collapsed into
-//! a four-wide tree for closest points (see `wide`). Every query
+//! an eight-wide tree for closest points (see `wide`). Every query
 //! prunes with exact `f64` boxes and evaluates the exact `f64` primitive
 //! tests: the results do not depend on the tree's shape (ties are broken by
 //! the smaller face index).
@@ -35,6 +35,21 @@
 //! than the binary tree), a branch-free four-lane Ericson test in plain
 //! arrays (not vectorized well by the compiler: 3.5 µs), and outward-rounded
 //! `f32` boxes (half the node size, no faster).
+//!
+//! Session 6 (same queries, one thread's CPU under load 12–18, medians of
+//! five interleaved runs): eight-wide nodes whose boxes are tested in one
+//! AVX-512 compare, triangles as a prefix of each node's slots, stored in
+//! node order as nine coordinate arrays and tested all at once by a
+//! branch-free AVX-512 form of Ericson's routine (every region's candidate
+//! by the scalar operations, one quotient per lane; the same bits, tested
+//! against the portable path), 29.1 → 17.9–19.6 ms for 10 000 queries. The
+//! collapse's closed-cycle companion moved from beside the parallel build to
+//! beside the (serial) collapse; one-thread build CPU 13.2 → 11.1 ms, page
+//! faults per build 1 600 → 450 (the eight-wide tree is half the four-wide
+//! one's memory). Dropped after measuring: collapsing subtrees in parallel
+//! into preassigned triangle ranges (more page faults than it saved: 1-thread
+//! CPU 11.4 → 14.7 ms, no gain on two threads under load), and four
+//! quotients per triangle batch instead of one (no measurable difference).
 //!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
@@ -234,26 +249,29 @@ impl TriangleBvh {
             })
             .unzip();
         let mut order: Vec<u32> = (0..m as u32).collect();
-        let ((nodes, depth), closed) = rayon::join(
-            || build_subtree(&mut order, 0, &centroids, &boxes),
-            || is_closed_cycle(mesh.vertex_count(), mesh.triangles()),
-        );
+        let (nodes, depth) = build_subtree(&mut order, 0, &centroids, &boxes);
+        drop((boxes, centroids));
         let tris: Vec<[[f64; 3]; 3]> = order
             .iter()
             .map(|&f| mesh.face_corners(f as usize))
             .collect();
         let faces = order;
         debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
-        let mut out = TriangleBvh {
+        // The collapse is serial: the closed-cycle test runs beside it
+        // rather than beside the parallel build.
+        let (wide, closed) = rayon::join(
+            || wide::collapse(&nodes, &tris, &faces),
+            || is_closed_cycle(mesh.vertex_count(), mesh.triangles()),
+        );
+        let out = TriangleBvh {
             nodes,
-            wide: wide::Wide::default(),
+            wide,
             far_field: OnceLock::new(),
             tris,
             faces,
             depth,
             closed,
         };
-        out.wide = wide::collapse(&out.nodes, &out.tris, &out.faces);
         Ok(out)
     }
 
@@ -1492,6 +1510,77 @@ mod tests {
                     "{a} vs {b}"
                 );
             }
+        }
+    }
+
+    /// A bumpy UV sphere with a collapsed pole fan (degenerate triangles)
+    /// and duplicated faces (exact ties).
+    fn bumpy_sphere(nu: usize, nv: usize) -> TriMesh {
+        let mut pos = Vec::new();
+        for j in 0..=nv {
+            let th = PI * j as f64 / nv as f64;
+            for i in 0..nu {
+                let ph = 2.0 * PI * i as f64 / nu as f64;
+                let r = 1.0 + 0.1 * (3.0 * ph).sin() * (2.0 * th).cos();
+                pos.push([
+                    r * th.sin() * ph.cos(),
+                    r * th.sin() * ph.sin(),
+                    r * th.cos(),
+                ]);
+            }
+        }
+        let id = |i: usize, j: usize| (j * nu + i % nu) as u32;
+        let mut tris = Vec::new();
+        for j in 0..nv {
+            for i in 0..nu {
+                tris.push([id(i, j), id(i, j + 1), id(i + 1, j + 1)]);
+                tris.push([id(i, j), id(i + 1, j + 1), id(i + 1, j)]);
+            }
+        }
+        let dup: Vec<[u32; 3]> = tris.iter().step_by(7).copied().collect();
+        tris.extend(dup);
+        TriMesh::new(pos, tris).unwrap()
+    }
+
+    #[test]
+    fn avx512_and_portable_closest_points_agree_to_the_bit() {
+        let m = bumpy_sphere(48, 24);
+        let bvh = TriangleBvh::new(&m).unwrap();
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut points: Vec<[f64; 3]> = (0..4000)
+            .map(|_| [0, 1, 2].map(|_| 3.0 * next() - 1.5))
+            .collect();
+        points.extend(m.positions().iter().copied());
+        if let Some(path) = cagecap_testkit::dataset_frame("crane", 0) {
+            let crane = crate::io::read_mesh(path).unwrap();
+            let cb = TriangleBvh::new(&crane).unwrap();
+            for f in (0..crane.face_count()).step_by(3) {
+                let [a, b, c] = crane.face_corners(f);
+                let s = (f % 5) as f64 * 0.01 - 0.02;
+                let q = [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0 + s);
+                assert_eq!(cb.closest_with(q, false), cb.closest_with(q, true), "{q:?}");
+            }
+        }
+        for p in points {
+            let fast = bvh.closest_with(p, false);
+            let portable = bvh.closest_with(p, true);
+            assert_eq!(fast, portable, "{p:?}");
+            let (d2, face, _, _) = fast.unwrap();
+            let mut brute = (f64::INFINITY, u32::MAX);
+            for f in 0..m.face_count() {
+                let (q, _) = closest_point_on_triangle(p, m.face_corners(f));
+                let e = sub(q, p);
+                if dot(e, e) < brute.0 {
+                    brute = (dot(e, e), f as u32);
+                }
+            }
+            assert_eq!((d2.to_bits(), face), (brute.0.to_bits(), brute.1), "{p:?}");
         }
     }
 

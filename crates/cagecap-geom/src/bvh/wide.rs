@@ -408,22 +408,36 @@ unsafe fn triangle_distances2_avx512(
     let r_c = ge(d6, zero) & le(d5, d6);
     let r_ac = le(vb, zero) & ge(d2, zero) & le(d6, zero);
     let r_bc = le(va, zero) & ge(d43, zero) & ge(d56, zero);
-    // Face interior: a + (ab·v + ac·w), v = vb/(va+vb+vc), w = vc/(…).
-    let denom = div(one, add(add(va, vb), vc));
-    let v = mul(vb, denom);
-    let w = mul(vc, denom);
+    // The first region that applies, in the scalar routine's order of
+    // tests: exclusive masks (vertex regions need no quotient).
+    let at_b = r_b & !r_a;
+    let on_ab = r_ab & !(r_a | r_b);
+    let at_c = r_c & !(r_a | r_b | r_ab);
+    let on_ac = r_ac & !(r_a | r_b | r_ab | r_c);
+    let on_bc = r_bc & !(r_a | r_b | r_ab | r_c | r_ac);
+    // The one quotient each lane needs, num / den with the scalar
+    // routine's operands: d1/(d1 − d3) on ab, d2/(d2 − d6) on ac,
+    // (d4 − d3)/((d4 − d3) + (d5 − d6)) on bc, 1/(va + vb + vc) inside.
+    let mut num = one;
+    let mut den = add(add(va, vb), vc);
+    num = _mm512_mask_blend_pd(on_ab, num, d1);
+    den = _mm512_mask_blend_pd(on_ab, den, sub(d1, d3));
+    num = _mm512_mask_blend_pd(on_ac, num, d2);
+    den = _mm512_mask_blend_pd(on_ac, den, sub(d2, d6));
+    num = _mm512_mask_blend_pd(on_bc, num, d43);
+    den = _mm512_mask_blend_pd(on_bc, den, add(d43, d56));
+    let x = div(num, den);
+    // Inside: a + (ab·v + ac·w) with v = vb·x, w = vc·x.
+    let v = mul(vb, x);
+    let w = mul(vc, x);
     let mut q: [__m512d; 3] = std::array::from_fn(|k| add(a[k], add(mul(ab[k], v), mul(ac[k], w))));
-    // Later blends take precedence: apply the regions last to first.
-    let w_bc = div(d43, add(d43, d56));
-    let w_ac = div(d2, sub(d2, d6));
-    let v_ab = div(d1, sub(d1, d3));
     for k in 0..3 {
         let cb = sub(c[k], b[k]);
-        q[k] = _mm512_mask_blend_pd(r_bc, q[k], add(b[k], mul(cb, w_bc)));
-        q[k] = _mm512_mask_blend_pd(r_ac, q[k], add(a[k], mul(ac[k], w_ac)));
-        q[k] = _mm512_mask_blend_pd(r_c, q[k], c[k]);
-        q[k] = _mm512_mask_blend_pd(r_ab, q[k], add(a[k], mul(ab[k], v_ab)));
-        q[k] = _mm512_mask_blend_pd(r_b, q[k], b[k]);
+        q[k] = _mm512_mask_blend_pd(on_bc, q[k], add(b[k], mul(cb, x)));
+        q[k] = _mm512_mask_blend_pd(on_ac, q[k], add(a[k], mul(ac[k], x)));
+        q[k] = _mm512_mask_blend_pd(on_ab, q[k], add(a[k], mul(ab[k], x)));
+        q[k] = _mm512_mask_blend_pd(at_c, q[k], c[k]);
+        q[k] = _mm512_mask_blend_pd(at_b, q[k], b[k]);
         q[k] = _mm512_mask_blend_pd(r_a, q[k], a[k]);
     }
     let e = [sub(q[0], px), sub(q[1], py), sub(q[2], pz)];
