@@ -42,9 +42,9 @@
 //! node order as nine coordinate arrays and tested all at once by a
 //! branch-free AVX-512 form of Ericson's routine (every region's candidate
 //! by the scalar operations, one quotient per lane; the same bits, tested
-//! against the portable path), 29.1 → 17.9–19.6 ms for 10 000 queries. The
+//! against the portable path), 25.9 → 18.2 ms for 10 000 queries. The
 //! collapse's closed-cycle companion moved from beside the parallel build to
-//! beside the (serial) collapse; one-thread build CPU 13.2 → 11.1 ms, page
+//! beside the (serial) collapse; one-thread build CPU 12.2 → 10.7 ms, page
 //! faults per build 1 600 → 450 (the eight-wide tree is half the four-wide
 //! one's memory). Dropped after measuring: collapsing subtrees in parallel
 //! into preassigned triangle ranges (more page faults than it saved: 1-thread
