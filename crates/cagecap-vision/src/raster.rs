@@ -21,7 +21,7 @@ use rayon::prelude::*;
 pub const NO_FACE: u32 = u32::MAX;
 
 /// Rows per band: the unit of binning and of parallel work.
-const BAND: usize = 16;
+const BAND: usize = 32;
 
 /// A rendered view, row-major (`index = v * width + u`).
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -462,8 +462,6 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
         return;
     }
     let screen = setup(mesh, camera, with_bary);
-    let tris = &screen.tris;
-    let bins = bin(tris, mesh.face_count(), h);
     let nb = h.div_ceil(BAND);
     let mut bary: Vec<Option<&mut [[f32; 2]]>> = if with_bary {
         out.bary.chunks_mut(BAND * w).map(Some).collect()
@@ -479,10 +477,7 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
                 let band = DepthBand {
-                    tris,
-                    planes: &screen.planes,
-                    pieces: tris.len() > mesh.face_count(),
-                    bins: &bins,
+                    screen: &screen,
                     b,
                     y0: (b * BAND) as i32,
                     w,
@@ -491,18 +486,14 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
                 depth_band(isa, &band, depth, face, bary.as_deref_mut(), s);
             })
         });
+    screen.recycle();
 }
 
 /// The shared inputs of one band's depth pass.
 struct DepthBand<'a> {
-    tris: &'a [ScreenTri],
-    /// The attribute planes per triangle (empty without the barycentric map).
-    planes: &'a [Planes],
-    /// Some faces were clipped into pieces (triangle indices past the face
-    /// count); otherwise triangle `i` is face `i`.
-    pieces: bool,
-    /// The binned triangles and the band's index in them.
-    bins: &'a Bins,
+    /// The binned triangles (with their planes for the barycentric map).
+    screen: &'a Screen,
+    /// The band's index.
     b: usize,
     /// First row of the band.
     y0: i32,
@@ -511,9 +502,10 @@ struct DepthBand<'a> {
     stream: bool,
 }
 
-/// Coverage of one band's triangles (`list`, ascending) over rows
+/// Coverage of one band's triangles (`list`, ascending indices into
+/// `tris`, whose first is the view's triangle `offset`) over rows
 /// `y0..y0 + rows` into scratch rows of stride `ws` (`width + LANES`):
-/// with `DEPTH`, the nearest `1/z` and its slot (triangle index plus one)
+/// with `DEPTH`, the nearest `1/z` and its slot (view-wide triangle index plus one)
 /// per pixel in `iz`/`slot` (ascending order and a strict `>` keep the
 /// smaller face id on equal depths), otherwise `0xFF` per covered pixel in
 /// `cov`; the touched columns per row in `lo`/`hi`.
@@ -521,6 +513,7 @@ struct DepthBand<'a> {
 fn cover_band<const DEPTH: bool>(
     isa: Isa,
     tris: &[ScreenTri],
+    offset: u32,
     list: &[u32],
     y0: i32,
     rows: usize,
@@ -537,6 +530,7 @@ fn cover_band<const DEPTH: bool>(
         #[target_feature(enable = "avx2")]
         fn avx2<const DEPTH: bool>(
             tris: &[ScreenTri],
+            offset: u32,
             list: &[u32],
             y0: i32,
             rows: usize,
@@ -547,24 +541,28 @@ fn cover_band<const DEPTH: bool>(
             lo: &mut [i32; BAND],
             hi: &mut [i32; BAND],
         ) {
-            cover_band_portable::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi)
+            cover_band_portable::<DEPTH>(tris, offset, list, y0, rows, ws, iz, slot, cov, lo, hi)
         }
         match isa {
             // SAFETY: `Isa::Avx512` and `Isa::Avx2` come only from
             // `Isa::detect`'s runtime checks of these features.
             Isa::Avx512 => {
                 return unsafe {
-                    avx512::cover_band::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi)
+                    avx512::cover_band::<DEPTH>(
+                        tris, offset, list, y0, rows, ws, iz, slot, cov, lo, hi,
+                    )
                 };
             }
             Isa::Avx2 => {
-                return unsafe { avx2::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi) };
+                return unsafe {
+                    avx2::<DEPTH>(tris, offset, list, y0, rows, ws, iz, slot, cov, lo, hi)
+                };
             }
             Isa::Portable => {}
         }
     }
     let _ = isa;
-    cover_band_portable::<DEPTH>(tris, list, y0, rows, ws, iz, slot, cov, lo, hi)
+    cover_band_portable::<DEPTH>(tris, offset, list, y0, rows, ws, iz, slot, cov, lo, hi)
 }
 
 /// [`cover_band`] as plain loops over [`LANES`]-pixel chunks.
@@ -572,6 +570,7 @@ fn cover_band<const DEPTH: bool>(
 #[inline(always)]
 fn cover_band_portable<const DEPTH: bool>(
     tris: &[ScreenTri],
+    offset: u32,
     list: &[u32],
     y0: i32,
     rows: usize,
@@ -584,7 +583,7 @@ fn cover_band_portable<const DEPTH: bool>(
 ) {
     for &ti in list {
         let t = &tris[ti as usize];
-        let id = ti + 1;
+        let id = offset + ti + 1;
         let dx = t.dx();
         cover(t, y0, rows, lo, hi, |r, x, m| {
             let o = r * ws + x as usize;
@@ -624,10 +623,11 @@ fn depth_band(
     // Touched columns per row, inclusive.
     let mut lo = [i32::MAX; BAND];
     let mut hi = [-1i32; BAND];
-    for list in band.bins.band(band.b) {
+    for (chunk, list) in band.screen.band(band.b) {
         cover_band::<true>(
             isa,
-            band.tris,
+            &chunk.tris,
+            chunk.offset,
             list,
             band.y0,
             rows,
@@ -720,12 +720,12 @@ fn resolve_impl(
             *d = 1.0 / *v;
             *v = 0.0;
         }
-        if band.pieces {
+        if band.screen.pieces {
             for (f, &k) in frow[a..z].iter_mut().zip(slot.iter()) {
-                *f = band
-                    .tris
-                    .get(k.wrapping_sub(1) as usize)
-                    .map_or(NO_FACE, |t| t.face);
+                *f = match k {
+                    0 => NO_FACE,
+                    k => band.screen.tri(k as usize - 1).face,
+                };
             }
         } else {
             // Triangle index = face id (0 − 1 wraps to NO_FACE).
@@ -739,7 +739,7 @@ fn resolve_impl(
                 *bc = if k == 0 {
                     [0.0; 2]
                 } else {
-                    let t = &band.planes[k as usize - 1];
+                    let t = band.screen.planes(k as usize - 1);
                     let x = x as f64;
                     let iz = t.attr(0, x, y);
                     [(t.attr(1, x, y) / iz) as f32, (t.attr(2, x, y) / iz) as f32]
@@ -808,15 +808,17 @@ mod avx512 {
         }
     }
 
-    /// Coverage of one band's triangles (`list`, ascending) over rows
+    /// Coverage of one band's triangles (`list`, ascending indices into
+    /// `tris`, the first of which is the view's triangle `offset`) over rows
     /// `y0..y0 + rows`, into scratch rows of stride `ws`: with `DEPTH`, the
-    /// nearest `1/z` and slot (`index + 1`) per pixel in `iz`/`slot`,
+    /// nearest `1/z` and slot (`offset + index + 1`) per pixel in `iz`/`slot`,
     /// otherwise `0xFF` per covered pixel in `cov`; touched columns per row
     /// in `lo`/`hi`.
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
     pub(super) fn cover_band<const DEPTH: bool>(
         tris: &[ScreenTri],
+        offset: u32,
         list: &[u32],
         y0: i32,
         rows: usize,
@@ -849,7 +851,7 @@ mod avx512 {
                 continue;
             }
             let dx = _mm512_set1_pd(t.dx());
-            let id = _mm512_set1_epi32(ti as i32 + 1);
+            let id = _mm512_set1_epi32((offset + ti + 1) as i32);
             // The test and stores of chunk `x..x + LANES` of scratch row `r`.
             let mut chunk = |r: usize, x: i32, m: u16, base: f64| {
                 let o = r * ws + x as usize;
@@ -1011,8 +1013,9 @@ mod avx512 {
     }
 }
 
-/// Calls `f` with the index of every screen triangle of [`setup`] in face
-/// order: face `f`'s entry, then its clipped pieces.
+/// Calls `f` with the index of every screen triangle of `tris` (a view's
+/// faces, then the pieces of clipped faces, [`setup`]) in face order: face
+/// `f`'s entry, then its clipped pieces.
 fn in_face_order(tris: &[ScreenTri], faces: usize, f: &mut dyn FnMut(usize)) {
     let faces = faces.min(tris.len());
     if faces == tris.len() {
@@ -1029,28 +1032,75 @@ fn in_face_order(tris: &[ScreenTri], faces: usize, f: &mut dyn FnMut(usize)) {
     }
 }
 
-/// Faces per binning chunk. Chunks are binned in parallel, each into its
-/// own per-band lists, and a band reads the chunks' lists one after the
-/// other: the triangles still arrive in face order, for any thread count.
-const BIN_CHUNK: usize = 2048;
+/// Faces per chunk, `2^CHUNK_SHIFT`. Chunks are set up and binned in
+/// parallel, each into its own triangles and per-band lists, and a band
+/// reads the chunks' lists one after the other: the triangles still arrive
+/// in face order, for any thread count.
+const BIN_CHUNK: usize = 1 << CHUNK_SHIFT;
+const CHUNK_SHIFT: u32 = 11;
 
-/// Triangle indices per band of [`BAND`] rows, in face order: per chunk,
-/// a CSR `(start, list)` with band `b`'s part `list[start[b]..start[b + 1]]`.
-struct Bins {
-    chunks: Vec<(Vec<u32>, Vec<u32>)>,
+/// A run of a view's screen triangles with their attribute planes and
+/// their lists per band of [`BAND`] rows: a CSR with band `b`'s part
+/// `list[start[b]..start[b + 1]]` (indices into `tris`, ascending).
+#[derive(Default)]
+struct Chunk {
+    tris: Vec<ScreenTri>,
+    /// `planes[i]` belongs to `tris[i]`; empty unless asked for.
+    planes: Vec<Planes>,
+    start: Vec<u32>,
+    list: Vec<u32>,
+    /// The view-wide index of `tris[0]`.
+    offset: u32,
 }
 
-impl Bins {
-    /// Band `b`'s triangles, ascending, as the chunks' lists in order.
-    fn band(&self, b: usize) -> impl Iterator<Item = &[u32]> {
+/// The screen triangles of a view, in chunks ([`setup`]).
+#[derive(Default)]
+struct Screen {
+    chunks: Vec<Chunk>,
+    /// Every chunk but the last holds `2^shift` triangles: triangle `i` is
+    /// `chunks[i >> shift].tris[i & (2^shift − 1)]`.
+    shift: u32,
+    /// Some faces were clipped into pieces (triangle indices past the face
+    /// count); otherwise triangle `i` is face `i`.
+    pieces: bool,
+}
+
+thread_local! {
+    /// The buffers of the last [`Screen`] this thread set up and
+    /// [recycled](Screen::recycle), for the next one: a view's triangles
+    /// are megabytes, and fresh allocations cost page faults per call.
+    static SCREEN: std::cell::Cell<Option<Screen>> = const { std::cell::Cell::new(None) };
+}
+
+impl Screen {
+    /// Hands the buffers back to this thread's [`SCREEN`].
+    fn recycle(self) {
+        SCREEN.set(Some(self));
+    }
+
+    /// Triangle `i` (view-wide index).
+    #[inline]
+    fn tri(&self, i: usize) -> &ScreenTri {
+        &self.chunks[i >> self.shift].tris[i & ((1 << self.shift) - 1)]
+    }
+
+    /// The attribute planes of triangle `i` (set up with planes only).
+    #[inline]
+    fn planes(&self, i: usize) -> &Planes {
+        &self.chunks[i >> self.shift].planes[i & ((1 << self.shift) - 1)]
+    }
+
+    /// Band `b`'s triangles, ascending: each chunk's list in order, with
+    /// the chunk.
+    fn band(&self, b: usize) -> impl Iterator<Item = (&Chunk, &[u32])> {
         self.chunks
             .iter()
-            .map(move |(start, list)| &list[start[b] as usize..start[b + 1] as usize])
-            .filter(|l| !l.is_empty())
+            .map(move |c| (c, &c.list[c.start[b] as usize..c.start[b + 1] as usize]))
+            .filter(|(_, l)| !l.is_empty())
     }
 }
 
-/// The bands of `nb` that triangle `t` reaches (none when empty).
+/// The bands that triangle `t` reaches (none when empty).
 #[inline]
 fn bands_of(t: &ScreenTri) -> std::ops::Range<usize> {
     if t.bb[0] > t.bb[1] {
@@ -1060,14 +1110,18 @@ fn bands_of(t: &ScreenTri) -> std::ops::Range<usize> {
     }
 }
 
-/// The CSR of the triangles that `order` visits (in its order) over `nb`
-/// bands: a counting pass, prefix sums, a filling pass.
+/// The CSR `(start, list)` of the triangles that `order` visits (in its
+/// order) over `nb` bands, into reused vectors: a counting pass, prefix
+/// sums, a filling pass.
 fn bin_csr(
     tris: &[ScreenTri],
     nb: usize,
     order: impl Fn(&mut dyn FnMut(usize)),
-) -> (Vec<u32>, Vec<u32>) {
-    let mut start = vec![0u32; nb + 1];
+    start: &mut Vec<u32>,
+    list: &mut Vec<u32>,
+) {
+    start.clear();
+    start.resize(nb + 1, 0);
     order(&mut |i| {
         for b in bands_of(&tris[i]) {
             start[b + 1] += 1;
@@ -1076,63 +1130,41 @@ fn bin_csr(
     for b in 0..nb {
         start[b + 1] += start[b];
     }
-    let mut fill = start.clone();
-    let mut list = vec![0u32; start[nb] as usize];
+    let mut fill = start[..nb].to_vec();
+    list.clear();
+    list.resize(start[nb] as usize, 0);
     order(&mut |i| {
         for b in bands_of(&tris[i]) {
             list[fill[b] as usize] = i as u32;
             fill[b] += 1;
         }
     });
-    (start, list)
 }
 
-/// Bins the screen triangles of [`setup`] by band, in face order (faces
-/// in chunks of [`BIN_CHUNK`] in parallel; with clipped pieces, which
-/// follow their face, in one sequential pass).
-fn bin(tris: &[ScreenTri], faces: usize, h: usize) -> Bins {
-    let nb = h.div_ceil(BAND);
-    let chunks = if tris.len() > faces {
-        vec![bin_csr(tris, nb, |f| in_face_order(tris, faces, f))]
-    } else {
-        (0..tris.len().div_ceil(BIN_CHUNK))
-            .into_par_iter()
-            .map(|c| {
-                let range = c * BIN_CHUNK..((c + 1) * BIN_CHUNK).min(tris.len());
-                bin_csr(tris, nb, |f| range.clone().for_each(f))
-            })
-            .collect()
-    };
-    Bins { chunks }
-}
-
-/// The screen triangles of a view and, for the barycentric map, their
-/// attribute planes.
-struct Screen {
-    /// Entry `f` (below the face count) is face `f`'s, empty
-    /// (`bb[0] > bb[1]`) when it covers no pixel centre or needs clipping;
-    /// the pieces of faces clipped at the near plane or the guard band
-    /// follow, in face order ([`in_face_order`]).
-    tris: Vec<ScreenTri>,
-    /// `planes[i]` belongs to `tris[i]`; empty unless asked for.
-    planes: Vec<Planes>,
-}
-
-/// A projected vertex: pixel position, the same snapped ([`snap`]), `1/z`.
+/// A projected vertex: pixel position, the same snapped ([`snap`]), `1/z`;
+/// `iz = 0` (never a vertex's `1/z`) marks one on or behind the near plane
+/// or beyond the guard band.
 #[derive(Clone, Copy)]
 struct Corner {
     p: [f64; 2],
-    q: [i64; 2],
+    /// Within the guard band: `|q| ≤ 2²⁸`.
+    q: [i32; 2],
     iz: f64,
 }
 
-/// Projects the mesh and sets up every triangle once (in parallel over the
-/// faces), with the barycentric planes when `with_planes`.
+/// Projects the mesh and sets up every triangle once, with the barycentric
+/// planes when `with_planes`, and bins them by band: in parallel over
+/// chunks of [`BIN_CHUNK`] faces, each binned while its triangles are
+/// still in cache. Faces crossing the near plane or the guard band get an
+/// empty entry, and their clipped pieces follow in one sequential pass
+/// that rebins the view in face order ([`in_face_order`]).
 fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
-    let mut out = Screen {
-        tris: Vec::new(),
-        planes: Vec::new(),
-    };
+    let nb = (camera.height as usize).div_ceil(BAND);
+    // Reused buffers (a nested call on this thread, from a rayon task run
+    // while waiting, finds none and allocates).
+    let mut screen = SCREEN.take().unwrap_or_default();
+    screen.shift = CHUNK_SHIFT;
+    screen.pieces = false;
     let cam: Vec<[f64; 3]> = mesh
         .positions()
         .par_iter()
@@ -1140,70 +1172,96 @@ fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
         .collect();
     let zmax = cam.iter().fold(0.0f64, |m, c| m.max(c[2]));
     if zmax <= 0.0 {
-        return out;
+        screen.chunks.clear();
+        return screen;
     }
     let znear = zmax * 1e-6;
     let (w, h) = (camera.width as f64, camera.height as f64);
     // Pixel and snapped subpixel position and 1/z of every vertex in front
     // of the near plane and within the guard band.
-    let pix: Vec<Option<Corner>> = cam
+    let pix: Vec<Corner> = cam
         .par_iter()
         .map(|c| {
+            let mut v = Corner {
+                p: [0.0; 2],
+                q: [0; 2],
+                iz: 0.0,
+            };
             if c[2] > znear {
                 let p = camera.normalized_to_pixel([c[0] / c[2], c[1] / c[2]]);
-                let ok = p[0].abs() < GUARD && p[1].abs() < GUARD;
-                ok.then(|| Corner {
-                    p,
-                    q: snap(p),
-                    iz: 1.0 / c[2],
-                })
-            } else {
-                None
+                if p[0].abs() < GUARD && p[1].abs() < GUARD {
+                    // |p| < 2¹⁶: the snapped values fit in i32.
+                    v = Corner {
+                        p,
+                        q: snap(p).map(|v| v as i32),
+                        iz: 1.0 / c[2],
+                    };
+                }
             }
+            v
         })
         .collect();
     let bounds = (camera.width as i32, camera.height as i32);
     let corner_attr = [[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 1.0]];
-    let tris = mesh.triangles();
-    let face_tri = |f: usize, t: &[u32; 3]| {
-        let idx = t.map(|i| i as usize);
-        let (Some(v0), Some(v1), Some(v2)) = (pix[idx[0]], pix[idx[1]], pix[idx[2]]) else {
-            return None;
-        };
-        // (1/z, β₁/z, β₂/z) at the corners.
-        let a = [[v0.iz, 0.0, 0.0], [v1.iz, v1.iz, 0.0], [v2.iz, 0.0, v2.iz]];
-        Some(([v0.p, v1.p, v2.p], [v0.q, v1.q, v2.q], a, f as u32))
-    };
-    if with_planes {
-        (out.tris, out.planes) = tris
-            .par_iter()
-            .enumerate()
-            .map(|(f, t)| {
-                face_tri(f, t)
-                    .and_then(|(p, q, a, f)| screen_tri::<true>(f, p, q, a, bounds))
-                    .unwrap_or((ScreenTri::EMPTY, Planes::EMPTY))
-            })
-            .unzip();
-    } else {
-        out.tris = tris
-            .par_iter()
-            .enumerate()
-            .map(|(f, t)| {
-                face_tri(f, t)
-                    .and_then(|(p, q, a, f)| screen_tri::<false>(f, p, q, a, bounds))
-                    .map_or(ScreenTri::EMPTY, |s| s.0)
-            })
-            .collect();
+    let faces = mesh.triangles();
+    screen
+        .chunks
+        .resize_with(faces.len().div_ceil(BIN_CHUNK), Chunk::default);
+    screen
+        .chunks
+        .par_iter_mut()
+        .zip(faces.par_chunks(BIN_CHUNK))
+        .enumerate()
+        .for_each(|(c, (chunk, fs))| {
+            let Chunk {
+                tris,
+                planes,
+                start,
+                list,
+                offset,
+            } = chunk;
+            tris.clear();
+            planes.clear();
+            for (k, t) in fs.iter().enumerate() {
+                let f = (c * BIN_CHUNK + k) as u32;
+                let [v0, v1, v2] = t.map(|i| pix[i as usize]);
+                let piece = if v0.iz > 0.0 && v1.iz > 0.0 && v2.iz > 0.0 {
+                    let (p, q) = (
+                        [v0.p, v1.p, v2.p],
+                        [v0.q, v1.q, v2.q].map(|q| q.map(i64::from)),
+                    );
+                    // (1/z, β₁/z, β₂/z) at the corners.
+                    let a = [[v0.iz, 0.0, 0.0], [v1.iz, v1.iz, 0.0], [v2.iz, 0.0, v2.iz]];
+                    if with_planes {
+                        screen_tri::<true>(f, p, q, a, bounds)
+                    } else {
+                        screen_tri::<false>(f, p, q, a, bounds)
+                    }
+                } else {
+                    None
+                };
+                let (t, pl) = piece.unwrap_or((ScreenTri::EMPTY, Planes::EMPTY));
+                tris.push(t);
+                if with_planes {
+                    planes.push(pl);
+                }
+            }
+            bin_csr(tris, nb, |f| (0..tris.len()).for_each(f), start, list);
+            *offset = (c * BIN_CHUNK) as u32;
+        });
+    if pix.iter().all(|v| v.iz > 0.0) {
+        return screen;
     }
     // The rare rest: near-plane clipping in camera space (Sutherland–
     // Hodgman against z = znear, carrying (β₁, β₂)), then guard-band
-    // clipping in the image plane.
-    if pix.iter().all(Option::is_some) {
-        return out;
-    }
-    for (f, t) in tris.iter().enumerate() {
+    // clipping in the image plane, appended to one chunk of all faces.
+    let chunks = &mut screen.chunks;
+    let mut tris: Vec<ScreenTri> = chunks.iter().flat_map(|c| c.tris.iter().copied()).collect();
+    let mut planes: Vec<Planes> = chunks.iter_mut().flat_map(|c| c.planes.drain(..)).collect();
+    chunks.truncate(1);
+    for (f, t) in faces.iter().enumerate() {
         let idx = t.map(|i| i as usize);
-        if idx.iter().all(|&i| pix[i].is_some()) {
+        if idx.iter().all(|&i| pix[i].iz > 0.0) {
             continue;
         }
         let zs = idx.map(|i| cam[i][2]);
@@ -1250,21 +1308,34 @@ fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
         for k in 1..screen.len().saturating_sub(1) {
             let tri = [screen[0], screen[k], screen[k + 1]];
             let p = tri.map(|t| t.0);
+            if !p
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite() && v.abs() <= GUARD)
+            {
+                continue;
+            }
             let (q, a) = (p.map(snap), tri.map(|t| t.1));
             let piece = if with_planes {
                 screen_tri::<true>(f as u32, p, q, a, bounds)
             } else {
                 screen_tri::<false>(f as u32, p, q, a, bounds)
             };
-            if let Some((t, planes)) = piece {
-                out.tris.push(t);
+            if let Some((t, pl)) = piece {
+                tris.push(t);
                 if with_planes {
-                    out.planes.push(planes);
+                    planes.push(pl);
                 }
             }
         }
     }
-    out
+    screen.pieces = tris.len() > faces.len();
+    screen.shift = usize::BITS - 1;
+    let chunk = &mut screen.chunks[0];
+    let order = |f: &mut dyn FnMut(usize)| in_face_order(&tris, faces.len(), f);
+    bin_csr(&tris, nb, order, &mut chunk.start, &mut chunk.list);
+    (chunk.tris, chunk.planes, chunk.offset) = (tris, planes, 0);
+    screen
 }
 
 /// Corner snapped to `1/SUB` pixel.
@@ -1303,12 +1374,12 @@ fn clip_polygon(
     out
 }
 
-/// A screen triangle from pixel corners `p` (within the guard band), the
+/// A screen triangle from pixel corners `p` (finite, within the guard band), the
 /// same snapped to `1/SUB` pixel (`q`, [`snap`]) and their attributes `a`
 /// (`1/z`, `β₁/z`, `β₂/z`), with the planes of all three when `PLANES`
 /// (only that of `1/z` otherwise), or `None` when it is degenerate at
 /// subpixel precision or covers no pixel centre.
-#[inline]
+#[inline(always)]
 fn screen_tri<const PLANES: bool>(
     face: u32,
     p: [[f64; 2]; 3],
@@ -1316,13 +1387,6 @@ fn screen_tri<const PLANES: bool>(
     a: [[f64; 3]; 3],
     (w, h): (i32, i32),
 ) -> Option<(ScreenTri, Planes)> {
-    if !p
-        .iter()
-        .flatten()
-        .all(|v| v.is_finite() && v.abs() <= GUARD)
-    {
-        return None;
-    }
     let area =
         (q[1][0] - q[0][0]) * (q[2][1] - q[0][1]) - (q[2][0] - q[0][0]) * (q[1][1] - q[0][1]);
     if area == 0 {
@@ -1419,17 +1483,17 @@ fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
     if w == 0 || h == 0 {
         return mask;
     }
-    let tris = setup(mesh, camera, false).tris;
-    let bins = bin(&tris, mesh.face_count(), h);
+    let screen = setup(mesh, camera, false);
     mask.data
         .par_chunks_mut(BAND * w)
         .enumerate()
         .for_each(|(b, out)| {
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
-                silhouette_band(isa, &tris, bins.band(b), (b * BAND) as i32, w, out, s);
+                silhouette_band(isa, screen.band(b), (b * BAND) as i32, w, out, s);
             })
         });
+    screen.recycle();
     mask
 }
 
@@ -1437,8 +1501,7 @@ fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
 /// scratch buffer, copied into the (zeroed) output rows, scratch cleared.
 fn silhouette_band<'a>(
     isa: Isa,
-    tris: &[ScreenTri],
-    lists: impl Iterator<Item = &'a [u32]>,
+    lists: impl Iterator<Item = (&'a Chunk, &'a [u32])>,
     y0: i32,
     w: usize,
     out: &mut [u8],
@@ -1448,10 +1511,11 @@ fn silhouette_band<'a>(
     let rows = out.len() / w;
     let mut lo = [i32::MAX; BAND];
     let mut hi = [-1i32; BAND];
-    for list in lists {
+    for (chunk, list) in lists {
         cover_band::<false>(
             isa,
-            tris,
+            &chunk.tris,
+            chunk.offset,
             list,
             y0,
             rows,
@@ -1781,15 +1845,25 @@ mod tests {
         let c = quad_camera();
         let (p, t) = cagecap_testkit::shapes::uv_sphere(48, [0.0, 0.0, 0.0]);
         let m = TriMesh::new(p, t).unwrap();
-        let tris = setup(&m, &c, false).tris;
+        let screen = setup(&m, &c, false);
+        assert!(screen.chunks.len() > 1, "{} faces", m.face_count());
+        let tris: Vec<ScreenTri> = screen.chunks.iter().flat_map(|c| c.tris.clone()).collect();
         assert_eq!(tris.len(), m.face_count());
-        let bins = bin(&tris, m.face_count(), c.height as usize);
-        assert!(bins.chunks.len() > 1, "{} faces", m.face_count());
         let nb = (c.height as usize).div_ceil(BAND);
-        let (start, list) = bin_csr(&tris, nb, |f| (0..tris.len()).for_each(f));
+        let (mut start, mut list) = (Vec::new(), Vec::new());
+        bin_csr(
+            &tris,
+            nb,
+            |f| (0..tris.len()).for_each(f),
+            &mut start,
+            &mut list,
+        );
         let mut seen = 0;
         for b in 0..nb {
-            let got: Vec<u32> = bins.band(b).flatten().copied().collect();
+            let got: Vec<u32> = screen
+                .band(b)
+                .flat_map(|(c, l)| l.iter().map(|&i| c.offset + i))
+                .collect();
             assert_eq!(
                 got,
                 list[start[b] as usize..start[b + 1] as usize],
