@@ -221,12 +221,21 @@ fn attempt(
         solid_volume
     };
     let cvol = cagecap_geom::geometry::signed_volume(cage.mesh());
-    let mean_distance = cage
-        .positions()
-        .par_iter()
-        .map(|&p| crate::cage::distance_to_mesh(template.positions(), template.triangles(), p))
-        .sum::<f64>()
-        / cage.vertex_count() as f64;
+    // Through a BVH of the template (141 brute-force queries over 20 000
+    // faces cost as much as the final enclosure check).
+    let distances: Vec<f64> = match cagecap_geom::bvh::TriangleBvh::new(template) {
+        Ok(bvh) => bvh
+            .closest_points(cage.positions())
+            .iter()
+            .map(|c| c.map_or(f64::INFINITY, |c| c.distance))
+            .collect(),
+        Err(_) => cage
+            .positions()
+            .iter()
+            .map(|&p| crate::cage::distance_to_mesh(template.positions(), template.triangles(), p))
+            .collect(),
+    };
+    let mean_distance = distances.iter().sum::<f64>() / cage.vertex_count() as f64;
     let report = AutocageReport {
         vertices: cage.vertex_count(),
         faces: cage.face_count(),
@@ -280,41 +289,81 @@ fn offset_field(
         let b = (((hi - o) / h).ceil() as usize).min(n - 1);
         (a, b)
     };
-    let mut seed = |p: DVec3, cand: &dyn Fn(DVec3) -> DVec3, blo: DVec3, bhi: DVec3| {
-        let (i0, i1) = node_range(blo.x - reach, bhi.x + reach, origin.x, nx);
-        let (j0, j1) = node_range(blo.y - reach, bhi.y + reach, origin.y, ny);
-        let (k0, k1) = node_range(blo.z - reach, bhi.z + reach, origin.z, nz);
-        let _ = p;
-        for k in k0..=k1 {
-            for j in j0..=j1 {
-                for i in i0..=i1 {
-                    let x = origin + DVec3::new(i as f64, j as f64, k as f64) * h;
-                    let c = cand(x);
-                    let d = (c - x).length();
-                    let id = idx(i, j, k);
-                    if d < dist[id] {
-                        dist[id] = d;
-                        near[id] = c;
+    // Each seed (a template triangle, or a vertex of a point set) updates
+    // the nodes within `reach` of its box. The node planes k are filled in
+    // parallel, each from the seeds that reach it in seed order, so every
+    // node sees the same candidates in the same order as a serial sweep
+    // (the strict `<` keeps the first of equal distances): the same bits on
+    // any number of threads.
+    let nseeds = if template.face_count() == 0 {
+        pts.len()
+    } else {
+        template.face_count()
+    };
+    let seed_box = |s: usize| -> (DVec3, DVec3) {
+        if template.face_count() == 0 {
+            (pts[s], pts[s])
+        } else {
+            let [a, b, c] = template.triangles()[s].map(|i| pts[i as usize]);
+            (a.min(b).min(c), a.max(b).max(c))
+        }
+    };
+    let ranges: Vec<[(usize, usize); 3]> = (0..nseeds)
+        .into_par_iter()
+        .map(|s| {
+            let (blo, bhi) = seed_box(s);
+            [
+                node_range(blo.x - reach, bhi.x + reach, origin.x, nx),
+                node_range(blo.y - reach, bhi.y + reach, origin.y, ny),
+                node_range(blo.z - reach, bhi.z + reach, origin.z, nz),
+            ]
+        })
+        .collect();
+    // Seeds of each plane, in seed order (CSR).
+    let mut plane_start = vec![0usize; nz + 1];
+    for r in &ranges {
+        for k in r[2].0..=r[2].1 {
+            plane_start[k + 1] += 1;
+        }
+    }
+    for k in 0..nz {
+        plane_start[k + 1] += plane_start[k];
+    }
+    let mut fill = plane_start.clone();
+    let mut plane_seeds = vec![0u32; plane_start[nz]];
+    for (s, r) in ranges.iter().enumerate() {
+        for k in r[2].0..=r[2].1 {
+            plane_seeds[fill[k]] = s as u32;
+            fill[k] += 1;
+        }
+    }
+    let plane = nx * ny;
+    dist.par_chunks_mut(plane)
+        .zip(near.par_chunks_mut(plane))
+        .enumerate()
+        .for_each(|(k, (dist, near))| {
+            for &s in &plane_seeds[plane_start[k]..plane_start[k + 1]] {
+                let s = s as usize;
+                let [(i0, i1), (j0, j1), _] = ranges[s];
+                let tri = (template.face_count() > 0)
+                    .then(|| template.triangles()[s].map(|i| pts[i as usize]));
+                for j in j0..=j1 {
+                    for i in i0..=i1 {
+                        let x = origin + DVec3::new(i as f64, j as f64, k as f64) * h;
+                        let c = match tri {
+                            Some([a, b, c]) => closest_point_triangle(x, a, b, c).0,
+                            None => pts[s],
+                        };
+                        let d = (c - x).length();
+                        let id = i + nx * j;
+                        if d < dist[id] {
+                            dist[id] = d;
+                            near[id] = c;
+                        }
                     }
                 }
             }
-        }
-    };
-    if template.face_count() == 0 {
-        for &p in pts {
-            seed(p, &|_| p, p, p);
-        }
-    } else {
-        for t in template.triangles() {
-            let [a, b, c] = t.map(|i| pts[i as usize]);
-            seed(
-                a,
-                &|x| closest_point_triangle(x, a, b, c).0,
-                a.min(b).min(c),
-                a.max(b).max(c),
-            );
-        }
-    }
+        });
     // Shell: nodes within a cell of the surface. Flood the outside from the
     // border through non-shell nodes (6-connected).
     let shell: Vec<bool> = dist.iter().map(|&d| d <= 0.9 * h).collect();

@@ -392,7 +392,8 @@ pub fn distance_to_mesh(positions: &[[f64; 3]], triangles: &[[u32; 3]], p: [f64;
 /// Pairs of faces of a triangle mesh that intersect other than along the
 /// edge or vertex they share (Möller 1997 interval test for disjoint faces;
 /// for faces sharing one vertex, the edges away from it are tested against
-/// the other face). O(F²) with a bounding-box reject: meant for cages.
+/// the other face, unless the other face's plane clears them, which answers
+/// the same). O(F²) with a bounding-box reject: meant for cages.
 pub fn self_intersections(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<(usize, usize)> {
     let nf = triangles.len();
     let boxes: Vec<(DVec3, DVec3)> = triangles
@@ -443,10 +444,56 @@ pub(crate) fn faces_intersect(ti: [u32; 3], a: [DVec3; 3], tj: [u32; 3], b: [DVe
     }
     match count {
         0 => triangles_intersect(a, b),
-        1 => shared_vertex_intersect(ti, a, b, first) || shared_vertex_intersect(tj, b, a, first),
+        1 => {
+            (!plane_clears(&b, &a, ti, tj) && shared_vertex_intersect(ti, a, b, first))
+                || (!plane_clears(&a, &b, tj, ti) && shared_vertex_intersect(tj, b, a, first))
+        }
         2 => shared_edge_fold(ti, a, tj, b),
         _ => true, // duplicated face
     }
+}
+
+/// Whether the plane of triangle `p` clears triangle `q`: every corner of
+/// `q` not shared with `p` (`tq` against `tp`) lies on one side of it,
+/// farther than `1e-5·ℓ²·max(ℓ, r)` in `n·(x − p₀)` (`n` the unnormalized
+/// normal, `ℓ` the longest edge of `p`, `r` the farthest corner of `q` from
+/// `p₀`).
+///
+/// For two faces sharing one corner, the plane of `p` clearing `q` means
+/// that `q` meets that plane only in the shared corner, so the faces do not
+/// intersect (exact in real arithmetic). The slack is also far above the
+/// rounding of the crossing tests of `q`'s edges against `p` in
+/// [`shared_vertex_intersect`] (their Möller–Trumbore parameters are off by
+/// about `3ε·ℓ³ / (n·(x − p₀))` at the shared corner, against its 1e-9
+/// parameter threshold; elsewhere the crossing parameter is at least about
+/// 1e-5 away from `[0, 1]`), so when the plane clears, those tests answer
+/// "no crossing" too and skipping them changes no answer. It skips 4.1 M of
+/// the 5.8 M such tests of crane's 141-vertex cage.
+fn plane_clears(p: &[DVec3; 3], q: &[DVec3; 3], tq: [u32; 3], tp: [u32; 3]) -> bool {
+    let e0 = p[1] - p[0];
+    let e1 = p[2] - p[0];
+    let n = e0.cross(e1);
+    let l2 = e0
+        .length_squared()
+        .max(e1.length_squared())
+        .max((p[2] - p[1]).length_squared());
+    let mut reach2 = l2;
+    let mut d = [0.0; 3];
+    for k in 0..3 {
+        let r = q[k] - p[0];
+        reach2 = reach2.max(r.length_squared());
+        d[k] = n.dot(r);
+    }
+    let eps = 1e-5 * l2 * reach2.sqrt();
+    let (mut above, mut below) = (true, true);
+    for k in 0..3 {
+        if tp.contains(&tq[k]) {
+            continue;
+        }
+        above &= d[k] > eps;
+        below &= d[k] < -eps;
+    }
+    above || below
 }
 
 /// Segment `p q` against triangle `t` (Möller–Trumbore); returns the segment
@@ -648,6 +695,64 @@ pub(crate) mod tests {
         assert!((r.min_margin - 0.5).abs() < 1e-12);
         let e = require_enclosure(&cage, &pts).unwrap_err();
         assert!(e.to_string().contains("2 of 4"), "{e}");
+    }
+
+    /// The plane short cut for faces sharing a corner never contradicts the
+    /// crossing tests it skips: on random pairs, many of them nearly
+    /// coplanar (normal offsets down to 1e-12 of the edge length) and with
+    /// the shared corner at every position of either triangle, whenever the
+    /// plane of one face clears the other, the crossing tests of the other's
+    /// edges against it find nothing.
+    #[test]
+    fn corner_plane_short_cut_agrees_with_crossing_tests() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rnd = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let (mut cleared, mut crossing) = (0, 0);
+        for case in 0..200_000 {
+            let s = DVec3::new(rnd(), rnd(), rnd());
+            let e1 = DVec3::new(rnd(), rnd(), rnd());
+            let e2 = DVec3::new(rnd(), rnd(), rnd());
+            let n = e1.cross(e2).normalize_or_zero();
+            let tilt = 10f64.powi(-((case % 13) as i32));
+            let mut f = [DVec3::ZERO; 2];
+            for x in &mut f {
+                *x = e1 * rnd() + e2 * rnd() + n * (tilt * rnd());
+            }
+            let a = [s, s + e1, s + e2];
+            let b = [s, s + f[0], s + f[1]];
+            let (ra, rb) = (case % 3, (case / 3) % 3);
+            let rot = |t: [DVec3; 3], r: usize| [t[r], t[(r + 1) % 3], t[(r + 2) % 3]];
+            let roti = |t: [u32; 3], r: usize| [t[r], t[(r + 1) % 3], t[(r + 2) % 3]];
+            let (a, ti) = (rot(a, ra), roti([0, 1, 2], ra));
+            let (b, tj) = (rot(b, rb), roti([0, 3, 4], rb));
+            let crosses =
+                shared_vertex_intersect(ti, a, b, 0) || shared_vertex_intersect(tj, b, a, 0);
+            crossing += crosses as usize;
+            if plane_clears(&b, &a, ti, tj) {
+                cleared += 1;
+                assert!(
+                    !shared_vertex_intersect(ti, a, b, 0),
+                    "case {case}: {a:?} {b:?}"
+                );
+            }
+            if plane_clears(&a, &b, tj, ti) {
+                cleared += 1;
+                assert!(
+                    !shared_vertex_intersect(tj, b, a, 0),
+                    "case {case}: {a:?} {b:?}"
+                );
+            }
+            assert_eq!(faces_intersect(ti, a, tj, b), crosses, "case {case}");
+        }
+        assert!(
+            cleared > 20_000 && crossing > 20_000,
+            "{cleared} {crossing}"
+        );
     }
 
     #[test]
