@@ -433,28 +433,31 @@ pub(crate) fn faces_intersect(ti: [u32; 3], a: [DVec3; 3], tj: [u32; 3], b: [DVe
     // Shared corners, counted without allocating (this runs for every
     // candidate face pair of the autocage's collapses).
     let mut count = 0;
-    let mut first = 0;
-    for &v in &ti {
-        if tj.contains(&v) {
-            if count == 0 {
-                first = v;
+    let (mut ka, mut kb) = (0, 0);
+    for (k, &v) in ti.iter().enumerate() {
+        for (l, &w) in tj.iter().enumerate() {
+            if v == w {
+                if count == 0 {
+                    (ka, kb) = (k, l);
+                }
+                count += 1;
             }
-            count += 1;
         }
     }
     match count {
         0 => triangles_intersect(a, b),
         1 => {
-            (!plane_clears(&b, &a, ti, tj) && shared_vertex_intersect(ti, a, b, first))
-                || (!plane_clears(&a, &b, tj, ti) && shared_vertex_intersect(tj, b, a, first))
+            let first = ti[ka];
+            (!plane_clears(&b, &a, ka) && shared_vertex_intersect(ti, a, b, first))
+                || (!plane_clears(&a, &b, kb) && shared_vertex_intersect(tj, b, a, first))
         }
         2 => shared_edge_fold(ti, a, tj, b),
         _ => true, // duplicated face
     }
 }
 
-/// Whether the plane of triangle `p` clears triangle `q`: every corner of
-/// `q` not shared with `p` (`tq` against `tp`) lies on one side of it,
+/// Whether the plane of triangle `p` clears triangle `q`, which shares its
+/// corner `shared` with `p`: the two other corners of `q` lie on one side of it,
 /// farther than `1e-5·ℓ²·max(ℓ, r)` in `n·(x − p₀)` (`n` the unnormalized
 /// normal, `ℓ` the longest edge of `p`, `r` the farthest corner of `q` from
 /// `p₀`).
@@ -469,7 +472,7 @@ pub(crate) fn faces_intersect(ti: [u32; 3], a: [DVec3; 3], tj: [u32; 3], b: [DVe
 /// 1e-5 away from `[0, 1]`), so when the plane clears, those tests answer
 /// "no crossing" too and skipping them changes no answer. It skips 4.1 M of
 /// the 5.8 M such tests of crane's 141-vertex cage.
-fn plane_clears(p: &[DVec3; 3], q: &[DVec3; 3], tq: [u32; 3], tp: [u32; 3]) -> bool {
+fn plane_clears(p: &[DVec3; 3], q: &[DVec3; 3], shared: usize) -> bool {
     let e0 = p[1] - p[0];
     let e1 = p[2] - p[0];
     let n = e0.cross(e1);
@@ -477,23 +480,13 @@ fn plane_clears(p: &[DVec3; 3], q: &[DVec3; 3], tq: [u32; 3], tp: [u32; 3]) -> b
         .length_squared()
         .max(e1.length_squared())
         .max((p[2] - p[1]).length_squared());
-    let mut reach2 = l2;
-    let mut d = [0.0; 3];
-    for k in 0..3 {
-        let r = q[k] - p[0];
-        reach2 = reach2.max(r.length_squared());
-        d[k] = n.dot(r);
-    }
+    // The shared corner is a corner of `p`: within `ℓ` of `p₀`.
+    let r1 = q[(shared + 1) % 3] - p[0];
+    let r2 = q[(shared + 2) % 3] - p[0];
+    let reach2 = l2.max(r1.length_squared()).max(r2.length_squared());
     let eps = 1e-5 * l2 * reach2.sqrt();
-    let (mut above, mut below) = (true, true);
-    for k in 0..3 {
-        if tp.contains(&tq[k]) {
-            continue;
-        }
-        above &= d[k] > eps;
-        below &= d[k] < -eps;
-    }
-    above || below
+    let (d1, d2) = (n.dot(r1), n.dot(r2));
+    d1.min(d2) > eps || d1.max(d2) < -eps
 }
 
 /// Segment `p q` against triangle `t` (Möller–Trumbore); returns the segment
@@ -733,14 +726,14 @@ pub(crate) mod tests {
             let crosses =
                 shared_vertex_intersect(ti, a, b, 0) || shared_vertex_intersect(tj, b, a, 0);
             crossing += crosses as usize;
-            if plane_clears(&b, &a, ti, tj) {
+            if plane_clears(&b, &a, (3 - ra) % 3) {
                 cleared += 1;
                 assert!(
                     !shared_vertex_intersect(ti, a, b, 0),
                     "case {case}: {a:?} {b:?}"
                 );
             }
-            if plane_clears(&a, &b, tj, ti) {
+            if plane_clears(&a, &b, (3 - rb) % 3) {
                 cleared += 1;
                 assert!(
                     !shared_vertex_intersect(tj, b, a, 0),
