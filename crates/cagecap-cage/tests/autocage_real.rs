@@ -21,7 +21,54 @@ fn check(name: &str, template: &TriMesh, n: usize) -> (TriMesh, f64) {
         assert!(w > 0.5, "{name}: vertex {i} outside (w={w})");
     }
     assert!(rep.encloses_all && rep.min_margin > 0.0 && rep.self_intersections == 0);
+    // No sliver or near-zero face (spiky MVC/Green weights, ill-conditioned
+    // cage Laplacian). Known exception: crane's 141-vertex cage keeps a face
+    // of 1.4e-12·diag² at 0.014° (three isosurface vertices within 5 µm
+    // that the sliver rule never lets collapse; exempting edges under 1% of
+    // a cell from the rule removes it, 4.6e-5·diag² / 1.08°, but made
+    // horse-gallop 141's placed fit worse, sample E_RMS 4.42 -> 5.05), so
+    // there only a non-degenerate face is required.
+    let (min_area, min_angle) = face_quality(cage.positions(), cage.triangles());
+    let d2 = rep.diagonal * rep.diagonal;
+    eprintln!(
+        "{name} N={n}: min face area {:.2e}·diag², min angle {min_angle:.3}°",
+        min_area / d2
+    );
+    if name == "crane" && n == 141 {
+        assert!(
+            min_area > 1e-13 * d2,
+            "{name} N={n}: face area {min_area:e}"
+        );
+    } else {
+        assert!(min_area > 1e-7 * d2, "{name} N={n}: face area {min_area:e}");
+        assert!(min_angle > 0.25, "{name} N={n}: angle {min_angle}°");
+    }
     (cage.into_mesh(), rep.volume_ratio)
+}
+
+/// Smallest face area and smallest corner angle (degrees) of a mesh.
+fn face_quality(p: &[[f64; 3]], t: &[[u32; 3]]) -> (f64, f64) {
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let (mut area, mut angle) = (f64::INFINITY, f64::INFINITY);
+    for f in t {
+        let c = f.map(|i| p[i as usize]);
+        let n = cross(sub(c[1], c[0]), sub(c[2], c[0]));
+        area = area.min(0.5 * dot(n, n).sqrt());
+        for k in 0..3 {
+            let (u, v) = (sub(c[(k + 1) % 3], c[k]), sub(c[(k + 2) % 3], c[k]));
+            let s = cross(u, v);
+            angle = angle.min(dot(s, s).sqrt().atan2(dot(u, v)).to_degrees());
+        }
+    }
+    (area, angle)
 }
 
 fn oracle_contains(cage: &TriMesh, points: &[[f64; 3]]) {
