@@ -177,6 +177,25 @@ pub struct CageFit {
     factorization: Factorization,
     /// `δ` (cage × 3) when α > 0, else empty: the Laplacian energy's targets.
     delta: Vec<f64>,
+    /// Few constraints (interactive CageIK): what a re-solve needs besides
+    /// the factor, precomputed.
+    interactive: Option<Interactive>,
+}
+
+/// Constraints up to which [`CageFit`] keeps an [`Interactive`] re-solve.
+const INTERACTIVE_CONSTRAINTS: usize = 256;
+
+/// The parts of the normal right-hand side `(ΓA)ᵀ P + α L_Cᵀ δ` that do
+/// not change when only the targets `P` move (§2.3.5): the weighted rows
+/// `γ_k w_k` and the whole Laplacian term. Built with the factorization
+/// from the same α, δ and rows, and never updated: a fit with another α,
+/// rest cage or constraint set is a new [`CageFit`].
+struct Interactive {
+    /// `γ_k w_k`, row-major `constraints × cage`.
+    rows: Vec<f64>,
+    /// `α L_Cᵀ δ` as three contiguous columns of `cage` values (all zero
+    /// when α = 0).
+    base: Vec<f64>,
 }
 
 impl std::fmt::Debug for CageFit {
@@ -303,11 +322,38 @@ impl CageFit {
             problem.energies.push(lap);
         }
         let factorization = Factorization::new(&problem, Method::Auto)?;
+        let interactive = if n_constraints <= INTERACTIVE_CONSTRAINTS {
+            let data = &problem.energies[0];
+            let mut rows = vec![0.0; n_constraints * n_cage];
+            for (k, dst) in rows.chunks_exact_mut(n_cage).enumerate() {
+                let g = data.row_weight(k);
+                let (cs, vs) = data.rows.row(k);
+                for (&c, &v) in cs.iter().zip(vs) {
+                    dst[c as usize] += g * v;
+                }
+            }
+            let zeros = vec![0.0; n_constraints * 3];
+            let lap = if delta.is_empty() {
+                vec![0.0; n_cage * 3]
+            } else {
+                factorization.normal_rhs_with(&[&zeros, &delta], &[])?
+            };
+            let mut base = vec![0.0; n_cage * 3];
+            for (i, v) in lap.chunks_exact(3).enumerate() {
+                for (c, &x) in v.iter().enumerate() {
+                    base[c * n_cage + i] = x;
+                }
+            }
+            Some(Interactive { rows, base })
+        } else {
+            None
+        };
         Ok(CageFit {
             n_cage,
             n_constraints,
             factorization,
             delta,
+            interactive,
         })
     }
 
@@ -328,9 +374,12 @@ impl CageFit {
         Ok(out)
     }
 
-    /// [`CageFit::solve`] into `out` (one per cage vertex): the right-hand
-    /// side `(ΓA)ᵀ P + α L_Cᵀ δ` is formed in `out` and solved there
-    /// ([`Factorization::solve_into`]), the interactive CageIK re-solve.
+    /// [`CageFit::solve`] into `out` (one per cage vertex), the interactive
+    /// CageIK re-solve (§2.3.5): the right-hand side `(ΓA)ᵀ P + α L_Cᵀ δ`
+    /// with the Laplacian term precomputed at factorization (for up to 256
+    /// constraints; then `Σ_k (γ_k w_k) p_kᵀ` is the only work before the
+    /// triangular solves, [`Factorization::solve_normal_columns_in_place`]),
+    /// else formed and solved in `out` ([`Factorization::solve_into`]).
     pub fn solve_into(&self, targets: &[[f64; 3]], out: &mut [[f64; 3]]) -> Result<()> {
         if targets.len() != self.n_constraints || out.len() != self.n_cage {
             return Err(Error::Invalid(format!(
@@ -347,6 +396,16 @@ impl CageFit {
                 "a target has a non-finite coordinate".into(),
             ));
         }
+        if let Some(ia) = &self.interactive {
+            let n = self.n_cage;
+            let mut x = ia.base.clone();
+            anchor_rhs(&ia.rows, targets, n, &mut x);
+            self.factorization.solve_normal_columns_in_place(&mut x)?;
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = [x[i], x[n + i], x[2 * n + i]];
+            }
+            return Ok(());
+        }
         let out = out.as_flattened_mut();
         if self.delta.is_empty() {
             self.factorization.solve_into(&[flat], &[], out)?;
@@ -356,6 +415,46 @@ impl CageFit {
         }
         Ok(())
     }
+}
+
+/// `x_c += Σ_k p_{k,c} (γ_k w_k)` for the three columns `x_c` (`n` each)
+/// of a right-hand side: one axpy over the cage per constraint and
+/// coordinate, compiled for AVX-512F or AVX2 with FMA where the CPU has
+/// them.
+fn anchor_rhs(rows: &[f64], targets: &[[f64; 3]], n: usize, x: &mut [f64]) {
+    #[inline(always)]
+    fn kernel<const FMA: bool>(rows: &[f64], targets: &[[f64; 3]], n: usize, x: &mut [f64]) {
+        for (row, t) in rows.chunks_exact(n).zip(targets) {
+            for (xc, &tc) in x.chunks_exact_mut(n).zip(t) {
+                for (v, &a) in xc.iter_mut().zip(row) {
+                    *v = if FMA { a.mul_add(tc, *v) } else { *v + a * tc };
+                }
+            }
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            #[target_feature(enable = "avx512f,fma")]
+            fn wide(rows: &[f64], targets: &[[f64; 3]], n: usize, x: &mut [f64]) {
+                kernel::<true>(rows, targets, n, x)
+            }
+            // SAFETY: the CPU supports AVX-512F and FMA (checked above).
+            return unsafe { wide(rows, targets, n, x) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            #[target_feature(enable = "avx2,fma")]
+            fn mid(rows: &[f64], targets: &[[f64; 3]], n: usize, x: &mut [f64]) {
+                kernel::<true>(rows, targets, n, x)
+            }
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            return unsafe { mid(rows, targets, n, x) };
+        }
+    }
+    kernel::<false>(rows, targets, n, x)
 }
 
 /// Frames per batch of [`CageFit::solve_many`] and [`reconstruct_frames`]:

@@ -321,3 +321,77 @@ fn screen_drag_lands_the_grabbed_point_on_the_target_ray() {
     assert!(screen_drag(&template, &camera, &raster, [-9.0, 2.0], to).is_err());
     assert!(screen_drag(&template, &camera, &raster, [f64::NAN, 2.0], to).is_err());
 }
+
+/// The interactive re-solve (weighted rows and the Laplacian term
+/// precomputed at factorization) equals the stacked problem solved from
+/// scratch with cagecap-solve, for per-anchor weights γ, two α and two
+/// target sets each (1e-12 relative); a fit with another α gives another
+/// cage (nothing is carried over between fits).
+#[test]
+fn interactive_resolve_matches_a_fresh_solve_for_every_alpha() {
+    use cagecap_register::fit::{cage_laplacian, laplacian_energy};
+    use cagecap_solve::{Energy, Problem, Rows, factorize};
+    let (cage, template, w) = setup();
+    let anchors: Vec<Anchor> = (0..5)
+        .map(|k| Anchor {
+            face: (k * 13 + 2) as u32,
+            bary: [0.2, 0.3, 0.5],
+        })
+        .collect();
+    let gammas = vec![1.0, 0.5, 2.0, 1.5, 0.25];
+    let targets = |s: f64| -> Vec<[f64; 3]> {
+        (0..5)
+            .map(|k| {
+                let k = k as f64;
+                [0.3 * (k + s).sin(), 0.2 * (k * s).cos(), 0.1 * k - s]
+            })
+            .collect()
+    };
+    let mut previous: Option<Vec<[f64; 3]>> = None;
+    for alpha in [0.01, 0.5] {
+        let rows = anchor_rows(&w, template.triangles(), &anchors).unwrap();
+        let opts = FitOptions {
+            alpha,
+            ..Default::default()
+        };
+        let fit = CageFit::new(rows.clone(), gammas.clone(), cage.mesh(), opts).unwrap();
+        let lap = laplacian_energy(
+            cage_laplacian(cage.mesh(), CageLaplacian::Uniform).unwrap(),
+            cage.positions(),
+            alpha,
+        )
+        .unwrap();
+        for s in [0.0, 1.7] {
+            let t = targets(s);
+            let problem = Problem::new(cage.positions().len(), 3)
+                .with_energy(
+                    Energy::new(Rows::Sparse(rows.clone()), t.as_flattened().to_vec())
+                        .with_row_weights(gammas.clone()),
+                )
+                .with_energy(lap.clone());
+            let want: Vec<[f64; 3]> = factorize(&problem)
+                .unwrap()
+                .solve(&problem)
+                .unwrap()
+                .chunks_exact(3)
+                .map(|v| [v[0], v[1], v[2]])
+                .collect();
+            let mut got = vec![[0.0; 3]; cage.positions().len()];
+            fit.solve_into(&t, &mut got).unwrap();
+            assert!(
+                rel(&got, &want) < 1e-12,
+                "alpha {alpha} shift {s}: {:e}",
+                rel(&got, &want)
+            );
+            if s == 0.0 {
+                if let Some(p) = &previous {
+                    assert!(
+                        rel(&got, p) > 1e-3,
+                        "alpha {alpha} reuses another fit's term"
+                    );
+                }
+                previous = Some(got);
+            }
+        }
+    }
+}

@@ -930,6 +930,39 @@ impl Factorization {
         }
     }
 
+    /// [`Factorization::solve_normal_in_place`] for right-hand sides given
+    /// as contiguous columns (`r` columns of `n_free`, the transpose of
+    /// its layout): on the dense path with up to 8 columns the triangular
+    /// solves run on them in place, with no transposition or scratch
+    /// beyond the reciprocal pivots (the interactive CageIK re-solve,
+    /// §2.3.5, forms its right-hand side this way).
+    pub fn solve_normal_columns_in_place(&self, columns: &mut [f64]) -> Result<()> {
+        let nf = self.free.len();
+        let r = columns.len() / nf.max(1);
+        if columns.len() != nf * r {
+            return Err(Error::Invalid(format!(
+                "right-hand side has {} values, not a multiple of {nf}",
+                columns.len()
+            )));
+        }
+        if nf == 0 {
+            return Ok(());
+        }
+        match &self.factor {
+            Factor::Dense { l } if r <= 8 => {
+                dense::llt_solve_columns(l, nf, columns);
+                check_finite(columns)
+            }
+            _ => {
+                let mut rows = vec![0.0; nf * r];
+                crate::symmetric::transpose(columns, r, nf, &mut rows);
+                self.solve_normal_in_place(&mut rows)?;
+                crate::symmetric::transpose(&rows, nf, r, columns);
+                Ok(())
+            }
+        }
+    }
+
     /// Solves for `X` (`n_unknowns × r` row-major, fixed unknowns set to
     /// their values) with `problem`'s current targets and fixed values and
     /// the weights of the last (re)factorization.
@@ -1173,6 +1206,47 @@ mod tests {
             })
             .collect();
         (SparseRows::from_rows(n, &rows).unwrap(), w)
+    }
+
+    /// The grouped assembly splits large energies into two fixed halves
+    /// run in parallel: the factor and a solve are the same to the bit on
+    /// one thread and on three, with and without fixed unknowns.
+    #[test]
+    fn grouped_assembly_is_the_same_on_any_thread_count() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for (n, m, fixed) in [(141, 4000, 0), (90, 5000, 7)] {
+            let (rows, w) = random_rows(&mut rng, n, m);
+            let mut problem = Problem::new(n, 3)
+                .with_energy(Energy::new(rows, vec![0.0; m * 3]).with_row_weights(w));
+            problem
+                .energies
+                .push(Energy::new(SparseRows::identity(n), vec![0.0; n * 3]).with_weight(1e-3));
+            for u in 0..fixed {
+                problem.fixed.push((u * 3 + 1, vec![0.5; 3]));
+            }
+            for (i, v) in problem.energies[0].rhs.iter_mut().enumerate() {
+                *v = (i as f64 * 0.37).sin();
+            }
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                pool.install(|| {
+                    let f = Factorization::new(&problem, Method::Dense).unwrap();
+                    (f.dense_normal(&problem).0, f.solve(&problem).unwrap())
+                })
+            };
+            let (g1, x1) = run(1);
+            let (g3, x3) = run(3);
+            let nf = n - fixed;
+            for j in 0..nf {
+                for i in j..nf {
+                    assert_eq!(g1[j * nf + i].to_bits(), g3[j * nf + i].to_bits());
+                }
+            }
+            assert!(x1.iter().zip(&x3).all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
     }
 
     /// The dense path's grouped assembly of sparse rows equals the sparse
