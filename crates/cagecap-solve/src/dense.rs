@@ -214,21 +214,16 @@ fn update_tile<const FMA: bool>(
 }
 
 /// `y ← (L Lᵀ)⁻¹ y` for `L` column-major `n × n` lower triangular and the
-/// right-hand sides `y` as contiguous columns of `n` (Golub & Van Loan,
-/// *Matrix Computations*, §3.1, blocked by [`SB`] columns): forward
-/// substitution solves each block's small triangle, then subtracts the
-/// block's [`SB`] columns from the rows below in one pass (one load and
-/// store of `y` per [`SB`] multiply-adds); back substitution forms the
-/// block's [`SB`] dot products with the rows below in one pass (independent
-/// accumulators), then solves the small triangle. Pivots are applied as
-/// reciprocals. The serial dependency is one block, not one column.
+/// right-hand sides `y` as contiguous columns of `n`: forward substitution
+/// by axpys down the columns of `L`, back substitution by dot products
+/// along them, each column of `L` read once per pass for all of them.
 pub(crate) fn llt_solve_columns(l: &[f64], n: usize, y: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
             #[target_feature(enable = "avx512f,fma")]
             fn wide(l: &[f64], n: usize, y: &mut [f64]) {
-                llt_kernel::<true, true>(l, n, y)
+                llt_kernel::<true>(l, n, y)
             }
             // SAFETY: the CPU supports AVX-512F and FMA (checked above).
             return unsafe { wide(l, n, y) };
@@ -237,179 +232,40 @@ pub(crate) fn llt_solve_columns(l: &[f64], n: usize, y: &mut [f64]) {
         {
             #[target_feature(enable = "avx2,fma")]
             fn mid(l: &[f64], n: usize, y: &mut [f64]) {
-                llt_kernel::<true, false>(l, n, y)
+                llt_kernel::<true>(l, n, y)
             }
             // SAFETY: the CPU supports AVX2 and FMA (checked above).
             return unsafe { mid(l, n, y) };
         }
     }
-    llt_kernel::<false, false>(l, n, y)
+    llt_kernel::<false>(l, n, y)
 }
 
-/// Column block of [`llt_solve_columns`].
-const SB: usize = 4;
-
-/// `WIDE`: compiled with AVX-512F (the dot products in its registers).
 #[inline(always)]
-fn llt_kernel<const FMA: bool, const WIDE: bool>(l: &[f64], n: usize, y: &mut [f64]) {
-    use crate::madd;
-    if n == 0 {
-        return;
-    }
-    let inv: Vec<f64> = (0..n).map(|j| 1.0 / l[j * n + j]).collect();
-    let col = |j: usize, from: usize| &l[j * n + from..(j + 1) * n];
-    // Forward: L z = y.
-    for j0 in (0..n).step_by(SB) {
-        let j1 = (j0 + SB).min(n);
+fn llt_kernel<const FMA: bool>(l: &[f64], n: usize, y: &mut [f64]) {
+    for j in 0..n {
+        let col = &l[j * n + j + 1..(j + 1) * n];
+        let d = l[j * n + j];
         for yc in y.chunks_exact_mut(n) {
-            for j in j0..j1 {
-                let yj = yc[j] * inv[j];
-                yc[j] = yj;
-                for (v, &lij) in yc[j + 1..j1].iter_mut().zip(col(j, j + 1)) {
-                    *v = madd::<FMA>(-lij, yj, *v);
-                }
-            }
-            if j1 == n {
-                continue;
-            }
-            if j1 - j0 == SB {
-                let s = [yc[j0], yc[j0 + 1], yc[j0 + 2], yc[j0 + 3]];
-                let (c0, c1, c2, c3) = (
-                    col(j0, j1),
-                    col(j0 + 1, j1),
-                    col(j0 + 2, j1),
-                    col(j0 + 3, j1),
-                );
-                for ((((v, &a), &b), &c), &d) in yc[j1..].iter_mut().zip(c0).zip(c1).zip(c2).zip(c3)
-                {
-                    let mut x = madd::<FMA>(-a, s[0], *v);
-                    x = madd::<FMA>(-b, s[1], x);
-                    x = madd::<FMA>(-c, s[2], x);
-                    *v = madd::<FMA>(-d, s[3], x);
-                }
-            } else {
-                for j in j0..j1 {
-                    let yj = yc[j];
-                    for (v, &lij) in yc[j1..].iter_mut().zip(col(j, j1)) {
-                        *v = madd::<FMA>(-lij, yj, *v);
-                    }
-                }
-            }
-        }
-    }
-    // Back: Lᵀ x = z, blocks from the bottom.
-    for j0 in (0..n).step_by(SB).rev() {
-        let j1 = (j0 + SB).min(n);
-        for yc in y.chunks_exact_mut(n) {
-            let mut s = [0.0; SB];
-            if j1 < n {
-                if j1 - j0 == SB {
-                    let c = [
-                        col(j0, j1),
-                        col(j0 + 1, j1),
-                        col(j0 + 2, j1),
-                        col(j0 + 3, j1),
-                    ];
-                    s = dot4_dispatch::<FMA, WIDE>(c, &yc[j1..]);
+            let yj = yc[j] / d;
+            yc[j] = yj;
+            for (v, &lij) in yc[j + 1..].iter_mut().zip(col) {
+                *v = if FMA {
+                    (-lij).mul_add(yj, *v)
                 } else {
-                    for (t, st) in s.iter_mut().enumerate().take(j1 - j0) {
-                        *st = dot::<FMA>(col(j0 + t, j1), &yc[j1..]);
-                    }
-                }
-            }
-            for j in (j0..j1).rev() {
-                let mut v = yc[j] - s[j - j0];
-                for (&lij, &x) in col(j, j + 1).iter().zip(&yc[j + 1..j1]) {
-                    v = madd::<FMA>(-lij, x, v);
-                }
-                yc[j] = v * inv[j];
+                    *v - lij * yj
+                };
             }
         }
     }
-}
-
-/// The four dot products `c_t · x` (equal lengths), eight lanes each,
-/// lanes summed pairwise.
-#[inline(always)]
-fn dot4<const FMA: bool>(c: [&[f64]; 4], x: &[f64]) -> [f64; 4] {
-    let mut acc = [[0.0f64; 8]; 4];
-    let full = x.len() / 8 * 8;
-    for k in (0..full).step_by(8) {
-        let Ok(xs) = <&[f64; 8]>::try_from(&x[k..k + 8]) else {
-            unreachable!()
-        };
-        for (a, ct) in acc.iter_mut().zip(&c) {
-            let Ok(cs) = <&[f64; 8]>::try_from(&ct[k..k + 8]) else {
-                unreachable!()
-            };
-            for ((v, &p), &q) in a.iter_mut().zip(cs).zip(xs) {
-                *v = crate::madd::<FMA>(p, q, *v);
-            }
+    for j in (0..n).rev() {
+        let col = &l[j * n + j + 1..(j + 1) * n];
+        let d = l[j * n + j];
+        for yc in y.chunks_exact_mut(n) {
+            let s = dot::<FMA>(col, &yc[j + 1..]);
+            yc[j] = (yc[j] - s) / d;
         }
     }
-    let mut out = [0.0; 4];
-    for ((o, a), ct) in out.iter_mut().zip(&acc).zip(&c) {
-        let mut s = ((a[0] + a[4]) + (a[2] + a[6])) + ((a[1] + a[5]) + (a[3] + a[7]));
-        for (&p, &q) in ct[full..].iter().zip(&x[full..]) {
-            s = crate::madd::<FMA>(p, q, s);
-        }
-        *o = s;
-    }
-    out
-}
-
-/// [`dot4_avx512`] in a `WIDE` kernel, else [`dot4`].
-#[inline(always)]
-fn dot4_dispatch<const FMA: bool, const WIDE: bool>(c: [&[f64]; 4], x: &[f64]) -> [f64; 4] {
-    #[cfg(target_arch = "x86_64")]
-    if WIDE {
-        // SAFETY: `WIDE` kernels run only where the CPU supports AVX-512F
-        // (see `llt_solve_columns`).
-        return unsafe { dot4_avx512(c, x) };
-    }
-    dot4::<FMA>(c, x)
-}
-
-/// [`dot4`] in AVX-512 registers: one accumulator per column, the tail
-/// by a masked load, each summed by `_mm512_reduce_add_pd`.
-///
-/// # Safety
-/// The CPU must support AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn dot4_avx512(c: [&[f64]; 4], x: &[f64]) -> [f64; 4] {
-    use std::arch::x86_64::*;
-    let len = x.len();
-    assert!(c.iter().all(|ct| ct.len() == len));
-    let full = len / 8 * 8;
-    let mut a = [_mm512_setzero_pd(); 4];
-    let mut k = 0;
-    while k < full {
-        // SAFETY: `k + 8 ≤ len` for `x` and every column.
-        unsafe {
-            let xs = _mm512_loadu_pd(x.as_ptr().add(k));
-            for (at, ct) in a.iter_mut().zip(&c) {
-                *at = _mm512_fmadd_pd(_mm512_loadu_pd(ct.as_ptr().add(k)), xs, *at);
-            }
-        }
-        k += 8;
-    }
-    if full < len {
-        let m: __mmask8 = (1u8 << (len - full)) - 1;
-        // SAFETY: the mask loads only the `len − full` entries that exist.
-        unsafe {
-            let xs = _mm512_maskz_loadu_pd(m, x.as_ptr().add(full));
-            for (at, ct) in a.iter_mut().zip(&c) {
-                *at = _mm512_fmadd_pd(_mm512_maskz_loadu_pd(m, ct.as_ptr().add(full)), xs, *at);
-            }
-        }
-    }
-    [
-        _mm512_reduce_add_pd(a[0]),
-        _mm512_reduce_add_pd(a[1]),
-        _mm512_reduce_add_pd(a[2]),
-        _mm512_reduce_add_pd(a[3]),
-    ]
 }
 
 /// `Σ a_i b_i` with eight independent partial sums (vectorizes).
@@ -420,12 +276,16 @@ fn dot<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for k in 0..8 {
-            acc[k] = crate::madd::<FMA>(x[k], y[k], acc[k]);
+            acc[k] = if FMA {
+                x[k].mul_add(y[k], acc[k])
+            } else {
+                acc[k] + x[k] * y[k]
+            };
         }
     }
     let mut s = acc.iter().sum::<f64>();
     for (x, y) in ra.iter().zip(rb) {
-        s = crate::madd::<FMA>(*x, *y, s);
+        s += x * y;
     }
     s
 }
