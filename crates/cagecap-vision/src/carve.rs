@@ -252,8 +252,8 @@ enum Mode {
 pub(crate) struct BitMask {
     width: usize,
     height: usize,
-    per_row: usize,
-    words: Vec<u64>,
+    pub(crate) per_row: usize,
+    pub(crate) words: Vec<u64>,
 }
 
 /// The high bits of eight mask bytes as one byte (byte `i` → bit `i`): the

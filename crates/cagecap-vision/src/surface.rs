@@ -7,8 +7,8 @@
 //! draws the oriented points that registration fits to.
 
 use crate::camera::{Camera, cross, norm, scale3, sub};
-use crate::carve::{Coverage, MaskTable, Views, VoxelGrid};
-use crate::mask::{Mask, pixel_of};
+use crate::carve::{MaskTable, Views, VoxelGrid};
+use crate::mask::Mask;
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
 use cagecap_geom::isosurface::extract_boundary;
@@ -96,9 +96,8 @@ pub(crate) fn area_normals(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Ve
         .collect()
 }
 
-/// Pixels per side of a [`MaskTable`] tile, `2^TILE_SHIFT`.
-const TILE: i64 = 4;
-const TILE_SHIFT: u32 = 2;
+/// Pixels per side of a [`MaskTable`] tile.
+const TILE: usize = 4;
 
 /// Tile classes of a [`TileDistance`].
 const EMPTY: u8 = 0;
@@ -112,7 +111,7 @@ const MIXED: u8 = 2;
 /// chessboard metric; Rosenfeld & Pfaltz 1966). Outside the image counts
 /// as empty tiles. A tile at distance `k` sees only its own class within
 /// `k` tiles, so a pixel rectangle within `k` tiles of it is decided by
-/// one lookup; the summed-area table decides the rest the same way.
+/// one lookup ([`Kernels::decide`]).
 struct TileDistance {
     tiles: [usize; 2],
     /// `class << 6 | min(distance, 63)` per tile, row-major.
@@ -127,9 +126,9 @@ impl TileDistance {
         // every tile has eight neighbours to compare with.
         let pw = tw + 2;
         let mut class = vec![EMPTY; pw * (th + 2)];
-        let partial_col = w % TILE as usize != 0;
+        let partial_col = w % TILE != 0;
         for ty in 0..th {
-            let partial_row = (ty + 1) * TILE as usize > h;
+            let partial_row = (ty + 1) * TILE > h;
             let row = &mut class[(ty + 1) * pw + 1..(ty + 1) * pw + 1 + tw];
             for (c, &f) in row.iter_mut().zip(&table.flags[ty * tw..(ty + 1) * tw]) {
                 *c = match f {
@@ -198,39 +197,6 @@ impl TileDistance {
             code,
         }
     }
-
-    /// What columns `x0..=x1`, rows `y0..=y1` show, when the tile around
-    /// their centre is far enough from any change of class to tell, or
-    /// [`Coverage::Mixed`] when that tile is mixed (or on the image border,
-    /// where the summed-area table could still call a rectangle full: the
-    /// answer is then only conservative); `None` otherwise.
-    #[inline]
-    fn coverage(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> Option<Coverage> {
-        // ⌊x / 4⌋ and ⌊(a + b) / 2⌋ by arithmetic shifts.
-        let (tx0, tx1) = (x0 >> TILE_SHIFT, x1 >> TILE_SHIFT);
-        let (ty0, ty1) = (y0 >> TILE_SHIFT, y1 >> TILE_SHIFT);
-        let (cx, cy) = ((tx0 + tx1) >> 1, (ty0 + ty1) >> 1);
-        let [tw, th] = self.tiles;
-        if cx < 0 || cy < 0 || cx >= tw as i64 || cy >= th as i64 {
-            return None;
-        }
-        let k = (tx1 - cx).max(cy - ty0).max(ty1 - cy).max(cx - tx0);
-        let code = self.code[cy as usize * tw + cx as usize];
-        let (class, dist) = (code >> 6, (code & 63) as i64);
-        if class == MIXED {
-            // The rectangle holds this tile, which has both (or lies on
-            // the image border): never decided.
-            return Some(Coverage::Mixed);
-        }
-        if dist < k {
-            return None;
-        }
-        Some(if class == FULL {
-            Coverage::Full
-        } else {
-            Coverage::Empty
-        })
-    }
 }
 
 /// `cur[x] = min(cur[x], min(prev[x − 1], prev[x], prev[x + 1]) + 1)` for
@@ -245,149 +211,616 @@ fn chamfer_from_row(prev: &[u8], cur: &mut [u8]) {
     }
 }
 
-/// One view of a smoothing step's line `p + s·n`: the homogeneous pixel
-/// coordinates `h(s) = hp + s·hn` of its points (pinhole cameras; `None`
-/// for cameras with distortion, which project point by point).
-struct LineView {
-    view: usize,
-    line: Option<([f64; 3], [f64; 3])>,
-}
-
-/// The views that can change the carving predicate within the ball of
-/// radius `rho` around `p`, as a bit set (cameras with distortion always
-/// count), or `None` when some view shows no foreground anywhere over the
-/// ball's projection (no point of the ball is inside). Views whose
-/// silhouette is full over it accept every point of it and are left out.
-///
-/// For a pinhole camera and camera-space centre `(x, y, z)`, `z > ρ`, a
-/// point `δ` away (`|δ| ≤ ρ`) moves in the image by at most
-/// `ρ·((|f_x| + |s|)·z + |f_x·x + s·y|) / (z·(z − ρ))` along `u` and
-/// `ρ·(|f_y|·z + |f_y·y|) / (z·(z − ρ))` along `v` (`s` the skew), which
-/// bounds the rectangle looked up.
-fn ball_views(views: &Views, near: &[TileDistance], p: [f64; 3], rho: f64) -> Option<u128> {
-    let mut mixed = 0u128;
-    for (v, cam) in views.cams.iter().enumerate() {
-        let c = cam.to_camera(p);
-        let z = c[2];
-        if cam.distortion.is_some() || !(z > rho) {
-            mixed |= 1 << v;
-            continue;
-        }
-        let k = &cam.k;
-        let (fx, sk, fy) = (k[0][0], k[0][1], k[1][1]);
-        let iz = 1.0 / z;
-        let (a, b) = (fx * c[0] + sk * c[1], fy * c[1]);
-        let (u, w) = (a * iz + k[0][2], b * iz + k[1][2]);
-        // A hair wider than the bound, for its own rounding.
-        let g = rho * iz / (z - rho) * (1.0 + 1e-9);
-        let bu = ((fx.abs() + sk.abs()) * z + a.abs()) * g + 1e-9;
-        let bv = (fy.abs() * z + b.abs()) * g + 1e-9;
-        let (x0, x1) = (pixel_of(u - bu), pixel_of(u + bu));
-        let (y0, y1) = (pixel_of(w - bv), pixel_of(w + bv));
-        let coverage = near[v]
-            .coverage(x0, y0, x1, y1)
-            .unwrap_or_else(|| views.tables[v].coverage(x0, y0, x1, y1));
-        match coverage {
-            Coverage::Full => {}
-            Coverage::Empty => return None,
-            Coverage::Mixed => mixed |= 1 << v,
-        }
-    }
-    Some(mixed)
-}
-
-/// The lines `p + s·n` of the views in `mask`, in homogeneous pixel
-/// coordinates (pinhole cameras) or to be projected point by point.
-fn line_views(views: &Views, mask: u128, p: [f64; 3], n: [f64; 3], out: &mut Vec<LineView>) {
-    out.clear();
-    let mut bits = mask;
-    while bits != 0 {
-        let v = bits.trailing_zeros() as usize;
-        bits &= bits - 1;
-        let cam = &views.cams[v];
-        if cam.distortion.is_some() {
-            out.push(LineView {
-                view: v,
-                line: None,
-            });
-            continue;
-        }
-        let m = &views.proj[v];
-        let row =
-            |x: [f64; 3], w: f64| m.map(|r| r[0] * x[0] + r[1] * x[1] + r[2] * x[2] + w * r[3]);
-        out.push(LineView {
-            view: v,
-            line: Some((row(p, 1.0), row(n, 0.0))),
-        });
-    }
-}
-
 /// The offsets, in voxels, at which [`project_to_cones`] brackets the
 /// change of the predicate: doubling from 1/16 to 1, then up to 2.
 const BRACKETS: [f64; 7] = [0.0625, 0.125, 0.25, 0.5, 1.0, 1.5, 2.0];
 
-/// Moves `p` along `n` (outward) to where the carving predicate (inside
-/// every silhouette of `lines`' views) changes, within `±2·step`: the
-/// nearest of the [`BRACKETS`] offsets (in the direction that leaves the
-/// state of `p`) where the predicate differs brackets the change with the
-/// previous one, and bisection narrows the bracket to `tol`
-/// (`step / 2^bisection_steps`); the result is its midpoint. Returns `p` when no
-/// change lies in that range.
-fn project_to_cones(
-    views: &Views,
+/// Views per group in the projection kernels: four `f64` lanes, one AVX2
+/// register.
+const LANES: usize = 4;
+
+/// `a < b ? a : b` (what `minpd` computes: `b` when either is NaN).
+#[inline(always)]
+fn min_sel(a: f64, b: f64) -> f64 {
+    if a < b { a } else { b }
+}
+
+/// `a > b ? a : b` (what `maxpd` computes: `b` when either is NaN).
+#[inline(always)]
+fn max_sel(a: f64, b: f64) -> f64 {
+    if a > b { a } else { b }
+}
+
+/// Up to [`LANES`] pinhole views side by side: `p[r][c][l]` is entry
+/// `(r, c)` of `P = K·[R | t]` of view `view[l]`, and `size[0][l]`,
+/// `size[1][l]` its image width and height. Lanes past `len` repeat lane 0
+/// and are never read back.
+#[derive(Clone, Copy)]
+struct ViewLanes {
+    p: [[[f64; LANES]; 4]; 3],
+    size: [[f64; LANES]; 2],
+    /// Where each lane's mask starts in the words of all masks, and its
+    /// words per row (as `f64`: exact integers below 2⁵³).
+    base: [f64; LANES],
+    per_row: [f64; LANES],
+    /// Where each lane's [`TileDistance`] codes start in the codes of all
+    /// views, and its tiles per row and per column.
+    code_base: [f64; LANES],
+    tiles: [[f64; LANES]; 2],
+    view: [u32; LANES],
+    len: usize,
+}
+
+impl ViewLanes {
+    /// The pinhole views of `views`, four per group, in view order (views
+    /// with distortion project point by point and are left out); `base[v]`
+    /// is where view `v`'s mask starts in the words of all masks and
+    /// `code_base[v]` where its tile codes start in the codes of all views.
+    fn groups(
+        views: &Views,
+        near: &[TileDistance],
+        base: &[usize],
+        code_base: &[usize],
+    ) -> Vec<ViewLanes> {
+        let pinhole: Vec<usize> = (0..views.cams.len())
+            .filter(|&v| views.cams[v].distortion.is_none())
+            .collect();
+        pinhole
+            .chunks(LANES)
+            .map(|chunk| {
+                let mut g = ViewLanes {
+                    p: [[[0.0; LANES]; 4]; 3],
+                    size: [[0.0; LANES]; 2],
+                    base: [0.0; LANES],
+                    per_row: [0.0; LANES],
+                    code_base: [0.0; LANES],
+                    tiles: [[0.0; LANES]; 2],
+                    view: [chunk[0] as u32; LANES],
+                    len: chunk.len(),
+                };
+                for l in 0..LANES {
+                    let v = chunk[l.min(chunk.len() - 1)];
+                    g.view[l] = v as u32;
+                    for (r, row) in views.proj[v].iter().enumerate() {
+                        for (c, &e) in row.iter().enumerate() {
+                            g.p[r][c][l] = e;
+                        }
+                    }
+                    g.size[0][l] = views.cams[v].width as f64;
+                    g.size[1][l] = views.cams[v].height as f64;
+                    g.base[l] = base[v] as f64;
+                    g.per_row[l] = views.bits[v].per_row as f64;
+                    g.code_base[l] = code_base[v] as f64;
+                    g.tiles[0][l] = near[v].tiles[0] as f64;
+                    g.tiles[1][l] = near[v].tiles[1] as f64;
+                }
+                g
+            })
+            .collect()
+    }
+}
+
+/// The lines `h(s) = hp + s·hn` of a vertex's search segment in the
+/// homogeneous pixel coordinates of up to [`LANES`] views (`hp[r][l]`,
+/// `hn[r][l]`), with those views' image sizes; lanes past `len` are
+/// never read back.
+#[derive(Clone, Copy)]
+struct LineLanes {
+    hp: [[f64; LANES]; 3],
+    hn: [[f64; LANES]; 3],
+    size: [[f64; LANES]; 2],
+    base: [f64; LANES],
+    per_row: [f64; LANES],
+    view: [u32; LANES],
+    len: usize,
+}
+
+impl LineLanes {
+    const EMPTY: LineLanes = LineLanes {
+        hp: [[0.0; LANES], [0.0; LANES], [1.0; LANES]],
+        hn: [[0.0; LANES]; 3],
+        size: [[0.0; LANES]; 2],
+        base: [0.0; LANES],
+        per_row: [0.0; LANES],
+        view: [0; LANES],
+        len: 0,
+    };
+}
+
+/// The lines of one group of views and the pixel rectangles the segment
+/// `|s| ≤ reach` spans in them: `rect = [x0, y0, x1, y1]` per lane,
+/// clamped to one pixel outside the image (which changes no answer:
+/// outside counts as background), and the bit set `ok` of the lanes whose
+/// ends both lie in front of the camera with finite projections (the
+/// rectangle is unknown elsewhere).
+///
+/// `hp = P·(p, 1)` and `hn = P·(n, 0)` per lane. With `z > 0` at both
+/// ends, `z` stays positive in between and `u(s) = (hp₀ + s·hn₀) / (hp₂ +
+/// s·hn₂)` is monotone (a Möbius map), so the rectangle of the two ends'
+/// projections, widened by `10⁻⁹·(1 + |u₀| + |u₁|)` for rounding, holds
+/// every pixel a sample of the segment looks up.
+#[inline(always)]
+fn segment_lanes(
+    g: &ViewLanes,
     p: [f64; 3],
     n: [f64; 3],
-    step: f64,
+    reach: f64,
+) -> (LineLanes, [[f64; LANES]; 4], u32) {
+    let mut line = LineLanes {
+        size: g.size,
+        base: g.base,
+        per_row: g.per_row,
+        view: g.view,
+        len: g.len,
+        ..LineLanes::EMPTY
+    };
+    for r in 0..3 {
+        let m = &g.p[r];
+        for l in 0..LANES {
+            line.hp[r][l] = m[0][l] * p[0] + m[1][l] * p[1] + m[2][l] * p[2] + m[3][l];
+            line.hn[r][l] = m[0][l] * n[0] + m[1][l] * n[1] + m[2][l] * n[2];
+        }
+    }
+    let (hp, hn) = (&line.hp, &line.hn);
+    let mut rect = [[0.0; LANES]; 4];
+    let mut ok = 0u32;
+    for l in 0..LANES {
+        let (z0, z1) = (hp[2][l] - reach * hn[2][l], hp[2][l] + reach * hn[2][l]);
+        let u0 = (hp[0][l] - reach * hn[0][l]) / z0;
+        let u1 = (hp[0][l] + reach * hn[0][l]) / z1;
+        let w0 = (hp[1][l] - reach * hn[1][l]) / z0;
+        let w1 = (hp[1][l] + reach * hn[1][l]) / z1;
+        let mu = 1e-9 * (1.0 + u0.abs() + u1.abs());
+        let mw = 1e-9 * (1.0 + w0.abs() + w1.abs());
+        let (w, h) = (g.size[0][l], g.size[1][l]);
+        let edge = |c: f64, hi: f64| min_sel(max_sel((c + 0.5).floor(), -1.0), hi);
+        rect[0][l] = edge(min_sel(u0, u1) - mu, w);
+        rect[1][l] = edge(min_sel(w0, w1) - mw, h);
+        rect[2][l] = edge(max_sel(u0, u1) + mu, w);
+        rect[3][l] = edge(max_sel(w0, w1) + mw, h);
+        // Finite ends: `x − x` is 0 for finite x and NaN otherwise.
+        let finite = (u0 - u0) + (u1 - u1) + (w0 - w0) + (w1 - w1) == 0.0;
+        ok |= (((z0 > 0.0) & (z1 > 0.0) & finite) as u32) << l;
+    }
+    (line, rect, ok)
+}
+
+/// The two lane kernels of a projection round, for one instruction set.
+/// Integers are exact in `f64` (all below 2⁵³; `⌊x / 2^k⌋` of an integer
+/// is exact).
+trait Kernels {
+    /// Where the sample `h(s)` of each lane's line falls, as the index of
+    /// its mask word among the words of all masks and the bit in that word
+    /// (pixel `(⌊u + ½⌋, ⌊v + ½⌋)`, see [`crate::mask`]), and the bit set
+    /// of the lanes whose sample lies in front of the camera and inside the
+    /// image (the index and bit are meaningful only there).
+    fn sample(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32);
+
+    /// What each lane's silhouette shows over the pixel rectangle
+    /// `rect = [x0, y0, x1, y1]` of the lanes in `ok`, from its
+    /// [`TileDistance`]: the bit sets `(full, empty)` of the lanes found
+    /// all foreground and all background (the others are undecided). The
+    /// tile `(cx, cy)` around the rectangle's centre (`cx = ⌊(tx0 + tx1) /
+    /// 2⌋` of the corner tiles `tx = ⌊x / 4⌋`, the same along y) decides
+    /// when it is not mixed and its distance is at least the rectangle's
+    /// reach `k = max(tx1 − cx, cx − tx0, ty1 − cy, cy − ty0)` from it.
+    /// `codes` holds the codes of all views and three more bytes.
+    fn decide(g: &ViewLanes, rect: &[[f64; LANES]; 4], ok: u32, codes: &[u8]) -> (u32, u32);
+}
+
+/// [`Kernels`] in plain scalar code.
+struct Portable;
+
+impl Kernels for Portable {
+    #[inline(always)]
+    fn sample(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32) {
+        let (mut word, mut bit, mut ok) = ([0.0; LANES], [0.0; LANES], 0u32);
+        for l in 0..LANES {
+            let z = g.hp[2][l] + s * g.hn[2][l];
+            let iz = 1.0 / z;
+            let u = (g.hp[0][l] + s * g.hn[0][l]) * iz;
+            let w = (g.hp[1][l] + s * g.hn[1][l]) * iz;
+            let (fx, fy) = ((u + 0.5).floor(), (w + 0.5).floor());
+            let inside =
+                (z > 0.0) & (fx >= 0.0) & (fx < g.size[0][l]) & (fy >= 0.0) & (fy < g.size[1][l]);
+            ok |= (inside as u32) << l;
+            let q = (fx * (1.0 / 64.0)).floor();
+            word[l] = g.base[l] + (fy * g.per_row[l] + q);
+            bit[l] = fx - q * 64.0;
+        }
+        (word, bit, ok)
+    }
+
+    #[inline(always)]
+    fn decide(g: &ViewLanes, rect: &[[f64; LANES]; 4], ok: u32, codes: &[u8]) -> (u32, u32) {
+        let (mut full, mut empty) = (0u32, 0u32);
+        for l in 0..LANES {
+            let [tx0, ty0, tx1, ty1] = [0, 1, 2, 3].map(|c| (rect[c][l] * 0.25).floor());
+            let cx = ((tx0 + tx1) * 0.5).floor();
+            let cy = ((ty0 + ty1) * 0.5).floor();
+            let k = max_sel(max_sel(tx1 - cx, cx - tx0), max_sel(ty1 - cy, cy - ty0));
+            let (tw, th) = (g.tiles[0][l], g.tiles[1][l]);
+            let valid = (cx >= 0.0) & (cy >= 0.0) & (cx < tw) & (cy < th);
+            if !valid || ok >> l & 1 == 0 {
+                continue;
+            }
+            // SAFETY: `valid`: an integer index inside lane l's codes.
+            let code =
+                codes[unsafe { (g.code_base[l] + (cy * tw + cx)).to_int_unchecked::<usize>() }];
+            let (class, dist) = (code >> 6, (code & 63) as f64);
+            if class != MIXED && dist >= k {
+                full |= ((class == FULL) as u32) << l;
+                empty |= ((class == EMPTY) as u32) << l;
+            }
+        }
+        (full, empty)
+    }
+}
+
+/// [`Kernels`] in AVX2, four lanes at once: the same IEEE operations
+/// as [`Portable`] in the same order, so the same bits.
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl Kernels for Avx2 {
+    #[inline(always)]
+    fn sample(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32) {
+        #[target_feature(enable = "avx2")]
+        fn kernel(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32) {
+            use std::arch::x86_64::*;
+            // SAFETY: every load reads one `[f64; 4]`.
+            let ld = |a: &[f64; LANES]| unsafe { _mm256_loadu_pd(a.as_ptr()) };
+            let sv = _mm256_set1_pd(s);
+            let at = |r: usize| _mm256_add_pd(ld(&g.hp[r]), _mm256_mul_pd(sv, ld(&g.hn[r])));
+            let z = at(2);
+            let iz = _mm256_div_pd(_mm256_set1_pd(1.0), z);
+            let u = _mm256_mul_pd(at(0), iz);
+            let w = _mm256_mul_pd(at(1), iz);
+            let half = _mm256_set1_pd(0.5);
+            let fx = _mm256_floor_pd(_mm256_add_pd(u, half));
+            let fy = _mm256_floor_pd(_mm256_add_pd(w, half));
+            let zero = _mm256_setzero_pd();
+            let inside = _mm256_and_pd(
+                _mm256_and_pd(
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GT_OQ>(z, zero),
+                        _mm256_cmp_pd::<_CMP_GE_OQ>(fx, zero),
+                    ),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(fx, ld(&g.size[0])),
+                ),
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(fy, zero),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(fy, ld(&g.size[1])),
+                ),
+            );
+            let q = _mm256_floor_pd(_mm256_mul_pd(fx, _mm256_set1_pd(1.0 / 64.0)));
+            let word = _mm256_add_pd(
+                ld(&g.base),
+                _mm256_add_pd(_mm256_mul_pd(fy, ld(&g.per_row)), q),
+            );
+            let bit = _mm256_sub_pd(fx, _mm256_mul_pd(q, _mm256_set1_pd(64.0)));
+            let (mut wo, mut bo) = ([0.0; LANES], [0.0; LANES]);
+            // SAFETY: each store writes one `[f64; 4]`.
+            unsafe {
+                _mm256_storeu_pd(wo.as_mut_ptr(), word);
+                _mm256_storeu_pd(bo.as_mut_ptr(), bit);
+            }
+            (wo, bo, _mm256_movemask_pd(inside) as u32)
+        }
+        // SAFETY: this kernel is only used after `Isa::detect` found AVX2.
+        unsafe { kernel(g, s) }
+    }
+
+    #[inline(always)]
+    fn decide(g: &ViewLanes, rect: &[[f64; LANES]; 4], ok: u32, codes: &[u8]) -> (u32, u32) {
+        #[target_feature(enable = "avx2")]
+        fn kernel(g: &ViewLanes, rect: &[[f64; LANES]; 4], ok: u32, codes: &[u8]) -> (u32, u32) {
+            use std::arch::x86_64::*;
+            // SAFETY: every load reads one `[f64; 4]`.
+            let ld = |a: &[f64; LANES]| unsafe { _mm256_loadu_pd(a.as_ptr()) };
+            let quarter = _mm256_set1_pd(0.25);
+            let tile = |c: usize| _mm256_floor_pd(_mm256_mul_pd(ld(&rect[c]), quarter));
+            let (tx0, ty0, tx1, ty1) = (tile(0), tile(1), tile(2), tile(3));
+            let half = _mm256_set1_pd(0.5);
+            let cx = _mm256_floor_pd(_mm256_mul_pd(_mm256_add_pd(tx0, tx1), half));
+            let cy = _mm256_floor_pd(_mm256_mul_pd(_mm256_add_pd(ty0, ty1), half));
+            let k = _mm256_max_pd(
+                _mm256_max_pd(_mm256_sub_pd(tx1, cx), _mm256_sub_pd(cx, tx0)),
+                _mm256_max_pd(_mm256_sub_pd(ty1, cy), _mm256_sub_pd(cy, ty0)),
+            );
+            let (tw, th) = (ld(&g.tiles[0]), ld(&g.tiles[1]));
+            let zero = _mm256_setzero_pd();
+            let valid = _mm256_and_pd(
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(cx, zero),
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(cy, zero),
+                ),
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(cx, tw),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(cy, th),
+                ),
+            );
+            // Index 0 (a real code) where not valid.
+            let index = _mm256_and_pd(
+                valid,
+                _mm256_add_pd(ld(&g.code_base), _mm256_add_pd(_mm256_mul_pd(cy, tw), cx)),
+            );
+            // SAFETY: every index is inside `codes` (0 or a valid lane's
+            // code), and the gather reads four bytes from there: `codes`
+            // ends with three spare bytes.
+            let code = unsafe {
+                _mm_and_si128(
+                    _mm_i32gather_epi32::<1>(
+                        codes.as_ptr() as *const i32,
+                        _mm256_cvttpd_epi32(index),
+                    ),
+                    _mm_set1_epi32(0xFF),
+                )
+            };
+            let class = _mm_srli_epi32::<6>(code);
+            let dist = _mm_and_si128(code, _mm_set1_epi32(63));
+            let near = _mm_cmpgt_epi32(_mm256_cvttpd_epi32(k), dist);
+            let bits = |m: __m128i| _mm_movemask_ps(_mm_castsi128_ps(m)) as u32;
+            let decided = ok
+                & _mm256_movemask_pd(valid) as u32
+                & !bits(near)
+                & !bits(_mm_cmpeq_epi32(class, _mm_set1_epi32(MIXED as i32)));
+            (
+                decided & bits(_mm_cmpeq_epi32(class, _mm_set1_epi32(FULL as i32))),
+                decided & bits(_mm_cmpeq_epi32(class, _mm_set1_epi32(EMPTY as i32))),
+            )
+        }
+        // SAFETY: this kernel is only used after `Isa::detect` found AVX2.
+        unsafe { kernel(g, rect, ok, codes) }
+    }
+}
+
+/// A vertex's search lines, reused from vertex to vertex: the pinhole
+/// views that can change the predicate along the segment, [`LANES`] per
+/// group.
+struct SearchLines {
+    groups: Vec<LineLanes>,
+}
+
+impl SearchLines {
+    fn push(&mut self, from: &LineLanes, l: usize) {
+        if self.groups.last().is_none_or(|g| g.len == LANES) {
+            self.groups.push(LineLanes::EMPTY);
+        }
+        let g = self.groups.last_mut().expect("a group");
+        let k = g.len;
+        for r in 0..3 {
+            g.hp[r][k] = from.hp[r][l];
+            g.hn[r][k] = from.hn[r][l];
+        }
+        g.size[0][k] = from.size[0][l];
+        g.size[1][k] = from.size[1][l];
+        g.base[k] = from.base[l];
+        g.per_row[k] = from.per_row[l];
+        g.view[k] = from.view[l];
+        g.len += 1;
+    }
+}
+
+/// What one projection round needs besides the positions.
+struct Projection<'a> {
+    views: &'a Views<'a>,
+    groups: &'a [ViewLanes],
+    /// The [`TileDistance`] codes of every view, one after the other (see
+    /// [`ViewLanes`]), and three spare bytes for [`Kernels::decide`].
+    codes: &'a [u8],
+    /// Views with distortion, tested point by point.
+    distorted: u128,
+    /// The words of every mask, one after the other (see [`ViewLanes`]).
+    words: &'a [u64],
+    ring: &'a FaceRing,
+    spacing: f64,
     tol: f64,
-    lines: &[LineView],
-) -> [f64; 3] {
-    let at = |s: f64| [p[0] + s * n[0], p[1] + s * n[1], p[2] + s * n[2]];
-    let inside = |s: f64| {
-        lines.iter().all(|lv| match lv.line {
-            Some((hp, hn)) => {
-                let z = hp[2] + s * hn[2];
-                z > 0.0 && {
-                    let iz = 1.0 / z;
-                    let u = (hp[0] + s * hn[0]) * iz;
-                    let w = (hp[1] + s * hn[1]) * iz;
-                    views.bits[lv.view].get(pixel_of(u), pixel_of(w))
+}
+
+impl Projection<'_> {
+    /// Collects into `lines` the pinhole views that can change the carving
+    /// predicate along the segment `p + s·n`, `|s| ≤ reach` (the views
+    /// whose silhouette is full over the segment's projection accept every
+    /// point and are left out, decided by one lookup in the tile distance
+    /// transform, else the summed-area table). Returns `false` when no
+    /// point of the segment can be inside (some view shows no foreground
+    /// anywhere over its projection) or when no view can change the
+    /// predicate.
+    #[inline(always)]
+    fn segment_views<K: Kernels>(
+        &self,
+        p: [f64; 3],
+        n: [f64; 3],
+        reach: f64,
+        lines: &mut SearchLines,
+    ) -> bool {
+        lines.groups.clear();
+        for g in self.groups {
+            let (line, rect, ok) = segment_lanes(g, p, n, reach);
+            let (full, empty) = K::decide(g, &rect, ok, self.codes);
+            let lanes = (1u32 << g.len) - 1;
+            if empty & lanes != 0 {
+                return false;
+            }
+            let mut mixed = lanes & !full;
+            while mixed != 0 {
+                lines.push(&line, mixed.trailing_zeros() as usize);
+                mixed &= mixed - 1;
+            }
+        }
+        !lines.groups.is_empty() || self.distorted != 0
+    }
+
+    /// The carving predicate at `p + s·n` in the views of `lines` and the
+    /// views with distortion.
+    #[inline(always)]
+    fn inside<K: Kernels>(&self, lines: &SearchLines, p: [f64; 3], n: [f64; 3], s: f64) -> bool {
+        for g in &lines.groups {
+            let (word, bit, ok) = K::sample(g, s);
+            let all = (1u32 << g.len) - 1;
+            if ok & all != all {
+                return false;
+            }
+            for l in 0..g.len {
+                // SAFETY: `ok`: both are exact non-negative integers, the
+                // word inside lane l's mask and the bit below 64.
+                let (wi, b) = unsafe {
+                    (
+                        word[l].to_int_unchecked::<usize>(),
+                        bit[l].to_int_unchecked::<u32>(),
+                    )
+                };
+                if self.words[wi] >> b & 1 == 0 {
+                    return false;
                 }
             }
-            None => views.point_inside(at(s), 1u128 << lv.view),
-        })
-    };
-    let inside0 = inside(0.0);
-    let dir = if inside0 { step } else { -step };
-    // Bracket outwards from the vertex, finest first: after a first round
-    // the change is usually within a small fraction of a voxel.
-    let (mut a, mut b) = (0.0, f64::NAN);
-    for f in BRACKETS {
-        let s = dir * f;
-        if inside(s) != inside0 {
-            b = s;
-            break;
         }
-        a = s;
+        self.distorted == 0
+            || self
+                .views
+                .point_inside([0, 1, 2].map(|a| p[a] + s * n[a]), self.distorted)
     }
-    if b.is_nan() {
-        return p;
+
+    /// Moves `p` along `n` (outward) to where the carving predicate
+    /// changes, within `±2·spacing`: the nearest of the [`BRACKETS`]
+    /// offsets (in the direction that leaves the state of `p`) where the
+    /// predicate differs brackets the change with the previous one, and
+    /// bisection narrows the bracket to `tol`; the result is its midpoint.
+    /// Returns `p` when no change lies in that range.
+    #[inline(always)]
+    fn project<K: Kernels>(&self, lines: &SearchLines, p: [f64; 3], n: [f64; 3]) -> [f64; 3] {
+        let inside = |s: f64| self.inside::<K>(lines, p, n, s);
+        let inside0 = inside(0.0);
+        let dir = if inside0 { self.spacing } else { -self.spacing };
+        // Bracket outwards from the vertex, finest first: after a first
+        // round the change is usually within a small fraction of a voxel.
+        let (mut a, mut b) = (0.0, f64::NAN);
+        for f in BRACKETS {
+            let s = dir * f;
+            if inside(s) != inside0 {
+                b = s;
+                break;
+            }
+            a = s;
+        }
+        if b.is_nan() {
+            return p;
+        }
+        // a keeps inside0's state, b the other one.
+        while (b - a).abs() > self.tol {
+            let m = 0.5 * (a + b);
+            if inside(m) == inside0 {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        let s = 0.5 * (a + b);
+        [p[0] + s * n[0], p[1] + s * n[1], p[2] + s * n[2]]
     }
-    // a keeps inside0's state, b the other one.
-    while (b - a).abs() > tol {
-        let m = 0.5 * (a + b);
-        if inside(m) == inside0 {
-            a = m;
-        } else {
-            b = m;
+
+    /// The projection of vertices `first..first + out.len()` of `smoothed`
+    /// into `out`, along their area-weighted normals.
+    #[inline(always)]
+    fn chunk<K: Kernels>(
+        &self,
+        smoothed: &[[f64; 3]],
+        first: usize,
+        out: &mut [[f64; 3]],
+        lines: &mut SearchLines,
+    ) {
+        let reach = BRACKETS[BRACKETS.len() - 1] * self.spacing;
+        for (v, out) in (first..).zip(out.iter_mut()) {
+            let p = smoothed[v];
+            *out = p;
+            let mut n = [0.0; 3];
+            for &[a, b] in self.ring.around(v) {
+                let fnrm = cross(sub(smoothed[a as usize], p), sub(smoothed[b as usize], p));
+                for i in 0..3 {
+                    n[i] += fnrm[i];
+                }
+            }
+            let l = norm(n);
+            if l > 0.0 {
+                let n = scale3(n, 1.0 / l);
+                if self.segment_views::<K>(p, n, reach, lines) {
+                    *out = self.project::<K>(lines, p, n);
+                }
+            }
         }
     }
-    at(0.5 * (a + b))
+
+    /// [`Projection::chunk`] compiled for the instruction set `isa`: the
+    /// same IEEE operations in the same order (no contraction), so every
+    /// instruction set gives the same bits.
+    fn chunk_for(
+        &self,
+        isa: Isa,
+        smoothed: &[[f64; 3]],
+        first: usize,
+        out: &mut [[f64; 3]],
+        lines: &mut SearchLines,
+    ) {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => {
+                #[target_feature(enable = "avx2")]
+                fn avx2(
+                    pr: &Projection,
+                    smoothed: &[[f64; 3]],
+                    first: usize,
+                    out: &mut [[f64; 3]],
+                    lines: &mut SearchLines,
+                ) {
+                    pr.chunk::<Avx2>(smoothed, first, out, lines)
+                }
+                // SAFETY: `Isa::Avx2` is only chosen when the CPU has AVX2
+                // (`Isa::detect`).
+                unsafe { avx2(self, smoothed, first, out, lines) }
+            }
+            Isa::Portable => self.chunk::<Portable>(smoothed, first, out, lines),
+        }
+    }
+
+    /// One projection round: every vertex of `smoothed` moved along its
+    /// normal onto the cones, into `pos`. Deterministic for any thread
+    /// count (each vertex depends only on `smoothed`).
+    fn round(&self, isa: Isa, smoothed: &[[f64; 3]], pos: &mut [[f64; 3]]) {
+        const CHUNK: usize = 2048;
+        pos.par_chunks_mut(CHUNK).enumerate().for_each_init(
+            || SearchLines { groups: Vec::new() },
+            |lines, (c, out)| self.chunk_for(isa, smoothed, c * CHUNK, out, lines),
+        );
+    }
+}
+
+/// The instruction sets the projection kernels are compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Isa {
+    Portable,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+impl Isa {
+    /// AVX2 when this CPU has it (runtime detection), else portable code.
+    fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") {
+            return Isa::Avx2;
+        }
+        Isa::Portable
+    }
 }
 
 /// One umbrella step `out = p + λ·(mean of the one-ring − p)`, the mean
 /// over the two other corners of every face around the vertex (each
 /// neighbour counts once per face it shares with the vertex, twice on a
-/// closed 2-manifold: the plain mean).
+/// closed 2-manifold: the plain mean). Kept out of line (one parallel
+/// pass), so profiles show the smoothing's stages apart.
+#[inline(never)]
 fn umbrella(pos: &[[f64; 3]], out: &mut [[f64; 3]], ring: &FaceRing, lambda: f64) {
     out.par_iter_mut().enumerate().for_each(|(v, out)| {
         let around = ring.around(v);
@@ -460,15 +893,28 @@ impl FaceRing {
 /// The one-ring mean is gathered over the faces around each vertex, each
 /// neighbour weighted by the faces it shares with the vertex: on a closed
 /// 2-manifold (what [`polygonize`] returns) every neighbour shares two, so
-/// this is the plain umbrella operator. Along each normal, views whose
-/// silhouette is full over the projection of a ball of radius `4·spacing`
-/// around the vertex are skipped (one lookup in a distance transform of
-/// the mask tiles, else the summed-area tables); the ball and its views
-/// are kept for the next rounds while the vertex stays within `2·spacing`
-/// of its centre (the whole search segment stays inside the ball), so
-/// later rounds project to the few views that can matter. This leaves
-/// the result exactly that of testing every view.
+/// this is the plain umbrella operator. Along each normal, the search
+/// segment (`±2·spacing`) is projected into every pinhole view at once,
+/// four views per AVX2 register where the CPU has it: views whose
+/// silhouette is full over the segment's pixel rectangle are skipped, one
+/// that is empty over it leaves the vertex where it is (one lookup each in
+/// a distance transform of the mask tiles), and the samples of the
+/// bracketing and bisection are tested in the remaining views only, four
+/// at a time. This leaves the result exactly that of testing every view,
+/// and the portable and AVX2 kernels give the same bits.
 pub fn silhouette_aware_smoothing(
+    mesh: &TriMesh,
+    cameras: &[Camera],
+    masks: &[Mask],
+    spacing: f64,
+    options: &SmoothingOptions,
+) -> Result<TriMesh> {
+    smoothing_for(Isa::detect(), mesh, cameras, masks, spacing, options)
+}
+
+/// [`silhouette_aware_smoothing`] with the projection kernels of `isa`.
+fn smoothing_for(
+    isa: Isa,
     mesh: &TriMesh,
     cameras: &[Camera],
     masks: &[Mask],
@@ -496,12 +942,41 @@ pub fn silhouette_aware_smoothing(
     let tris = mesh.triangles();
     let ring = FaceRing::new(mesh.vertex_count(), tris);
     let mut pos = mesh.positions().to_vec();
-    // Per vertex: the centre of a ball of radius 4·spacing and the views
-    // that can change the predicate in it, found once and kept for the
-    // following rounds while the vertex stays near the centre.
-    let mut views_near = vec![([f64::NAN; 3], None::<u128>); pos.len()];
     let lambda = options.lambda;
     let tol = spacing * 0.5f64.powi(options.bisection_steps.min(60) as i32);
+    let mut base = Vec::with_capacity(views.bits.len());
+    let mut words = Vec::new();
+    for b in &views.bits {
+        base.push(words.len());
+        words.extend_from_slice(&b.words);
+    }
+    let mut code_base = Vec::with_capacity(near.len());
+    let mut codes = Vec::new();
+    for t in &near {
+        code_base.push(codes.len());
+        codes.extend_from_slice(&t.code);
+    }
+    codes.extend_from_slice(&[0; 3]);
+    // The AVX2 gather takes 32-bit indices.
+    let isa = if codes.len() > i32::MAX as usize {
+        Isa::Portable
+    } else {
+        isa
+    };
+    let groups = ViewLanes::groups(&views, &near, &base, &code_base);
+    let distorted = (0..cameras.len())
+        .filter(|&v| cameras[v].distortion.is_some())
+        .fold(0u128, |m, v| m | 1 << v);
+    let projection = Projection {
+        views: &views,
+        groups: &groups,
+        codes: &codes,
+        distorted,
+        words: &words,
+        ring: &ring,
+        spacing,
+        tol,
+    };
     let mut smoothed = vec![[0.0; 3]; pos.len()];
     for _ in 0..options.iterations {
         umbrella(&pos, &mut smoothed, &ring, lambda);
@@ -509,36 +984,7 @@ pub fn silhouette_aware_smoothing(
             umbrella(&smoothed, &mut pos, &ring, lambda);
             std::mem::swap(&mut pos, &mut smoothed);
         }
-        pos.par_iter_mut()
-            .zip(views_near.par_iter_mut())
-            .enumerate()
-            .for_each_init(Vec::new, |lines, (v, (out, (anchor, near_views)))| {
-                let p = smoothed[v];
-                *out = p;
-                let mut n = [0.0; 3];
-                for &[a, b] in ring.around(v) {
-                    let fnrm = cross(sub(smoothed[a as usize], p), sub(smoothed[b as usize], p));
-                    for i in 0..3 {
-                        n[i] += fnrm[i];
-                    }
-                }
-                let l = norm(n);
-                if l > 0.0 {
-                    let n = scale3(n, 1.0 / l);
-                    // The search segment stays within the ball while the
-                    // vertex is within 2·spacing of the ball's centre.
-                    if !(norm(sub(p, *anchor)) <= 2.0 * spacing) {
-                        *anchor = p;
-                        *near_views = ball_views(&views, &near, p, 4.0 * spacing);
-                    }
-                    if let Some(mask) = *near_views {
-                        if mask != 0 {
-                            line_views(&views, mask, p, n, lines);
-                            *out = project_to_cones(&views, p, n, spacing, tol, lines);
-                        }
-                    }
-                }
-            });
+        projection.round(isa, &smoothed, &mut pos);
     }
     // Same connectivity as the input (already checked): only the new
     // positions need checking.
@@ -598,7 +1044,39 @@ pub fn sample_oriented_points(mesh: &TriMesh, count: usize) -> (Vec<[f64; 3]>, V
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mask::pixel_of;
     use std::collections::HashMap;
+
+    /// The instruction sets this CPU can run the kernels in.
+    fn isas() -> Vec<Isa> {
+        let mut v = vec![Isa::Portable];
+        if Isa::detect() != Isa::Portable {
+            v.push(Isa::detect());
+        }
+        v
+    }
+
+    fn decide(
+        isa: Isa,
+        g: &ViewLanes,
+        rect: &[[f64; LANES]; 4],
+        ok: u32,
+        codes: &[u8],
+    ) -> (u32, u32) {
+        match isa {
+            Isa::Portable => Portable::decide(g, rect, ok, codes),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => Avx2::decide(g, rect, ok, codes),
+        }
+    }
+
+    fn sample(isa: Isa, g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32) {
+        match isa {
+            Isa::Portable => Portable::sample(g, s),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => Avx2::sample(g, s),
+        }
+    }
 
     #[test]
     fn tile_distance_decides_only_what_the_pixels_say() {
@@ -616,37 +1094,170 @@ mod tests {
                 m.set(x, y, blob != ((s >> 33) % 97 == 0));
             }
         }
-        let table = MaskTable::new(&m);
-        let near = TileDistance::new(&table);
+        let near = TileDistance::new(&MaskTable::new(&m));
+        // The codes after another view's 5 codes, as in a projection.
+        let mut codes = vec![0u8; 5];
+        codes.extend_from_slice(&near.code);
+        codes.extend_from_slice(&[0; 3]);
+        let g = ViewLanes {
+            p: [[[0.0; LANES]; 4]; 3],
+            size: [[w as f64; LANES], [h as f64; LANES]],
+            base: [0.0; LANES],
+            per_row: [0.0; LANES],
+            code_base: [5.0; LANES],
+            tiles: [[near.tiles[0] as f64; LANES], [near.tiles[1] as f64; LANES]],
+            view: [0; LANES],
+            len: LANES,
+        };
+        let truth = |[x0, y0, x1, y1]: [i64; 4]| {
+            let mut n = 0;
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    n += m.get(x, y) as i64;
+                }
+            }
+            (n == (x1 - x0 + 1) * (y1 - y0 + 1), n == 0)
+        };
         let (mut decided, mut mixed) = (0, 0);
+        let mut rects = Vec::new();
         for y0 in -6..h as i64 + 2 {
             for x0 in -6..w as i64 + 2 {
                 for (dx, dy) in [(0, 0), (2, 1), (5, 5), (11, 3), (17, 13)] {
-                    let (x1, y1) = (x0 + dx, y0 + dy);
-                    let Some(c) = near.coverage(x0, y0, x1, y1) else {
-                        continue;
-                    };
-                    let mut n = 0;
-                    for y in y0..=y1 {
-                        for x in x0..=x1 {
-                            n += m.get(x, y) as i64;
-                        }
-                    }
-                    match c {
-                        Coverage::Empty => assert_eq!(n, 0, "{x0} {y0} {x1} {y1}"),
-                        Coverage::Full => assert_eq!(n, (dx + 1) * (dy + 1), "{x0} {y0}"),
-                        Coverage::Mixed => {
-                            // Undecided (always allowed: the view is tested).
-                            mixed += 1;
-                            continue;
-                        }
-                    }
-                    decided += 1;
-                    assert_eq!(table.coverage(x0, y0, x1, y1), c);
+                    rects.push([x0, y0, x0 + dx, y0 + dy]);
                 }
             }
         }
+        for (c, batch) in rects.chunks_exact(LANES).enumerate() {
+            let mut rect = [[0.0; LANES]; 4];
+            for (l, r) in batch.iter().enumerate() {
+                for k in 0..4 {
+                    rect[k][l] = r[k] as f64;
+                }
+            }
+            // Lanes left out by `ok` are never decided.
+            let ok = if c % 7 == 3 { 0b1011 } else { 0b1111 };
+            let expect = decide(Isa::Portable, &g, &rect, ok, &codes);
+            for isa in isas() {
+                assert_eq!(decide(isa, &g, &rect, ok, &codes), expect, "{isa:?}");
+            }
+            let (full, empty) = expect;
+            assert_eq!((full | empty) & !ok, 0);
+            assert_eq!(full & empty, 0);
+            for (l, &r) in batch.iter().enumerate() {
+                let (all, none) = truth(r);
+                if full >> l & 1 == 1 {
+                    assert!(all, "{r:?} called full");
+                } else if empty >> l & 1 == 1 {
+                    assert!(none, "{r:?} called empty");
+                } else {
+                    mixed += 1;
+                    continue;
+                }
+                decided += 1;
+            }
+        }
         assert!(decided > 1000 && mixed > 100, "{decided} {mixed}");
+    }
+
+    #[test]
+    fn sample_kernels_agree_on_every_lane() {
+        let mut s = 3u64;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..20_000 {
+            let mut g = LineLanes::EMPTY;
+            g.len = LANES;
+            for l in 0..LANES {
+                let z = 4.0 * next() - 0.5;
+                g.hp[2][l] = z;
+                g.hp[0][l] = (70.0 * next() - 5.0) * z;
+                g.hp[1][l] = (50.0 * next() - 5.0) * z;
+                for r in 0..3 {
+                    g.hn[r][l] = 20.0 * next() - 10.0;
+                }
+                g.size[0][l] = 61.0;
+                g.size[1][l] = 47.0;
+                g.per_row[l] = 1.0;
+                g.base[l] = 47.0 * l as f64;
+            }
+            let t = 2.0 * next() - 1.0;
+            let (word, bit, ok) = sample(Isa::Portable, &g, t);
+            for isa in isas() {
+                let (w2, b2, ok2) = sample(isa, &g, t);
+                assert_eq!(ok2, ok, "{isa:?}");
+                for l in (0..LANES).filter(|l| ok >> l & 1 == 1) {
+                    assert_eq!((w2[l], b2[l]), (word[l], bit[l]), "{isa:?}");
+                }
+            }
+            // The pixel of `pixel_of`, as word and bit.
+            for l in 0..LANES {
+                let z = g.hp[2][l] + t * g.hn[2][l];
+                let iz = 1.0 / z;
+                let x = pixel_of((g.hp[0][l] + t * g.hn[0][l]) * iz);
+                let y = pixel_of((g.hp[1][l] + t * g.hn[1][l]) * iz);
+                let inside = z > 0.0 && (0..61).contains(&x) && (0..47).contains(&y);
+                assert_eq!(ok >> l & 1 == 1, inside);
+                if inside {
+                    assert_eq!(word[l], (47 * l as i64 + y) as f64);
+                    assert_eq!(bit[l], x as f64);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn smoothing_gives_the_same_bits_on_every_instruction_set() {
+        use crate::{carve, render_silhouette};
+        use cagecap_geom::isosurface::{ScalarGrid, extract_isosurface};
+        // A torus seen by five pinhole cameras and one with distortion.
+        let field = ScalarGrid::from_fn([-1.6, -0.7, -1.6], 0.05, [65, 29, 65], |p| {
+            let q = (p[0] * p[0] + p[2] * p[2]).sqrt() - 1.0;
+            q * q + p[1] * p[1] - 0.16
+        });
+        let torus = extract_isosurface(&field, 0.0).unwrap();
+        let mut cams: Vec<Camera> = (0..6)
+            .map(|i| {
+                let a = i as f64 * 1.1;
+                let eye = [5.0 * a.cos(), 2.0 + 0.5 * (i % 2) as f64, 5.0 * a.sin()];
+                Camera::look_at(
+                    &format!("c{i}"),
+                    160,
+                    120,
+                    150.0,
+                    eye,
+                    [0.0; 3],
+                    [0.0, 1.0, 0.0],
+                )
+                .unwrap()
+            })
+            .collect();
+        cams[4].distortion = Some([-0.05, 0.01, 0.001, -0.001, 0.0]);
+        let masks: Vec<Mask> = cams.iter().map(|c| render_silhouette(&torus, c)).collect();
+        let grid = carve(&cams, &masks, 48, None).unwrap();
+        let raw = polygonize(&grid).unwrap();
+        let opts = SmoothingOptions::default();
+        let expect =
+            smoothing_for(Isa::Portable, &raw, &cams, &masks, grid.spacing, &opts).unwrap();
+        let moved = raw
+            .positions()
+            .iter()
+            .zip(expect.positions())
+            .filter(|(a, b)| a != b)
+            .count();
+        assert!(moved > raw.vertex_count() / 2, "{moved}");
+        for isa in isas() {
+            let got = smoothing_for(isa, &raw, &cams, &masks, grid.spacing, &opts).unwrap();
+            let same = got
+                .positions()
+                .iter()
+                .zip(expect.positions())
+                .all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits));
+            assert!(same, "{isa:?}");
+        }
     }
 
     #[test]
