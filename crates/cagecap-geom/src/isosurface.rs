@@ -409,20 +409,26 @@ impl Bits {
 /// crossing bits, so nothing is hashed and the result does not depend on
 /// the thread count. `vertex(node, direction)` places the vertex of the
 /// lattice edge from `node` to `node + direction`.
+///
+/// Three passes over `z` slabs in parallel, each with its own buffers:
+/// crossing counts per row and direction (their prefix sums are every
+/// row's first vertex id), the vertices written in place, and the
+/// triangles, whose vertex ids come from running popcounts of the crossing
+/// words of the cell's four corner rows. The triangle pass slides along
+/// `y`, so each row's crossings are found once per slab. Rows without an
+/// inside node next to them are skipped. Hardware `popcnt` is used where
+/// the CPU has it (runtime detection; same results).
 fn march(bits: &Bits, vertex: impl Fn([usize; 3], u8) -> [f64; 3] + Sync) -> Result<TriMesh> {
-    let [nx, ny, nz] = bits.dims;
-    let pr = bits.per_row;
+    let [_, ny, nz] = bits.dims;
+    let popcnt = has_popcnt();
     // Crossing counts per (row, direction), then global bases in vertex order.
-    let counts: Vec<[u32; 7]> = (0..ny * nz)
-        .into_par_iter()
-        .map(|r| {
-            let mut buf = vec![0u64; pr];
-            std::array::from_fn(|d| {
-                bits.crossings(r % ny, r / ny, d as u8 + 1, &mut buf);
-                buf.iter().map(|w| w.count_ones()).sum()
-            })
-        })
-        .collect();
+    let mut counts = vec![[0u32; 7]; ny * nz];
+    counts
+        .par_chunks_mut(ny)
+        .enumerate()
+        .for_each_init(Vec::new, |buf, (k, slab)| {
+            with_popcnt(popcnt, || slab_counts(bits, k, slab, buf))
+        });
     let mut base = vec![[0u32; 7]; ny * nz];
     let mut total = 0u64;
     for (b, c) in base.iter_mut().zip(&counts) {
@@ -436,106 +442,260 @@ fn march(bits: &Bits, vertex: impl Fn([usize; 3], u8) -> [f64; 3] + Sync) -> Res
             "the isosurface has more than 2³² vertices".into(),
         ));
     }
-    let positions: Vec<[f64; 3]> = (0..ny * nz)
+    // Each slab's vertices, in place.
+    let mut positions = vec![[0.0f64; 3]; total as usize];
+    let mut slabs = Vec::with_capacity(nz);
+    let mut rest = positions.as_mut_slice();
+    for k in 0..nz {
+        let end = if k + 1 < nz {
+            base[(k + 1) * ny][0] as usize
+        } else {
+            total as usize
+        };
+        let (slab, tail) = rest.split_at_mut(end - base[k * ny][0] as usize);
+        slabs.push(slab);
+        rest = tail;
+    }
+    slabs
         .into_par_iter()
-        .flat_map_iter(|r| {
-            let (j, k) = (r % ny, r / ny);
-            let mut buf = vec![0u64; pr];
-            let mut out = Vec::with_capacity(counts[r].iter().sum::<u32>() as usize);
-            for d in 1..=7u8 {
-                bits.crossings(j, k, d, &mut buf);
-                for (w, &word) in buf.iter().enumerate() {
-                    let mut x = word;
-                    while x != 0 {
-                        let i = w * 64 + x.trailing_zeros() as usize;
-                        x &= x - 1;
-                        out.push(vertex([i, j, k], d));
-                    }
-                }
-            }
-            out
-        })
-        .collect();
+        .enumerate()
+        .for_each_init(Vec::new, |buf, (k, out)| {
+            slab_vertices(bits, k, out, buf, &vertex)
+        });
     let cases = CellCases::new();
-    let triangles: Vec<[u32; 3]> = (0..nz - 1)
+    let triangles: Vec<Vec<[u32; 3]>> = (0..nz - 1)
         .into_par_iter()
-        .flat_map_iter(|k| {
-            let mut tris = Vec::new();
-            // Per corner row (dy, dz) and direction: crossing words and
-            // their running popcounts, for O(1) vertex ids.
-            let mut cross = vec![0u64; 4 * 7 * pr];
-            let mut prefix = vec![0u32; 4 * 7 * pr];
-            let mut any = vec![0u64; pr];
-            let mut all = vec![0u64; pr];
-            for j in 0..ny - 1 {
-                let rows = [
-                    bits.row(j, k),
-                    bits.row(j + 1, k),
-                    bits.row(j, k + 1),
-                    bits.row(j + 1, k + 1),
-                ];
-                for w in 0..pr {
-                    any[w] = rows.iter().fold(0, |a, r| a | r[w]);
-                    all[w] = rows.iter().fold(!0, |a, r| a & r[w]);
-                }
-                if any.iter().all(|&a| a == 0) {
-                    continue;
-                }
-                for r in 0..4 {
-                    for d in 0..7 {
-                        let slot = (r * 7 + d) * pr;
-                        bits.crossings(
-                            j + (r & 1),
-                            k + (r >> 1),
-                            d as u8 + 1,
-                            &mut cross[slot..slot + pr],
-                        );
-                        let mut run = 0;
-                        for w in 0..pr {
-                            prefix[slot + w] = run;
-                            run += cross[slot + w].count_ones();
-                        }
-                    }
-                }
-                let id = |r: usize, d: usize, i: usize| -> u32 {
-                    let slot = (r * 7 + d) * pr;
-                    let (w, b) = (i / 64, i % 64);
-                    let below = cross[slot + w] & ((1u64 << b) - 1);
-                    base[j + (r & 1) + ny * (k + (r >> 1))][d]
-                        + prefix[slot + w]
-                        + below.count_ones()
-                };
-                let bit = |r: usize, i: usize| rows[r][i / 64] >> (i % 64) & 1 == 1;
-                for w in 0..pr {
-                    // Cell i mixes inside and outside corners.
-                    let mut m = (any[w] | Bits::shifted(&any, w, 1))
-                        & !(all[w] & Bits::shifted(&all, w, 1));
-                    let lo = w * 64;
-                    if nx - 1 <= lo {
-                        m = 0;
-                    } else if nx - 1 - lo < 64 {
-                        m &= (1u64 << (nx - 1 - lo)) - 1;
-                    }
-                    while m != 0 {
-                        let i = lo + m.trailing_zeros() as usize;
-                        m &= m - 1;
-                        let mut code = 0u8;
-                        for c in 0..8 {
-                            code |= (bit(c >> 1, i + (c & 1)) as u8) << c;
-                        }
-                        for tri in cases.of(code) {
-                            tris.push(tri.map(|(c, d)| {
-                                let c = c as usize;
-                                id(c >> 1, d as usize - 1, i + (c & 1))
-                            }));
-                        }
-                    }
-                }
-            }
-            tris
+        .map_init(SlabWindows::default, |win, k| {
+            with_popcnt(popcnt, || slab_triangles(bits, &cases, &base, k, win))
         })
         .collect();
-    TriMesh::new(positions, triangles)
+    TriMesh::new(positions, triangles.concat())
+}
+
+/// Whether this CPU has the `popcnt` instruction.
+fn has_popcnt() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        is_x86_feature_detected!("popcnt")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Runs `f` (inlined) compiled with `popcnt` when `popcnt` is set (which
+/// only [`has_popcnt`] does), so its `count_ones` become one instruction.
+#[inline(always)]
+fn with_popcnt<T>(popcnt: bool, f: impl FnOnce() -> T) -> T {
+    #[cfg(target_arch = "x86_64")]
+    if popcnt {
+        #[target_feature(enable = "popcnt")]
+        fn run<T>(f: impl FnOnce() -> T) -> T {
+            f()
+        }
+        // SAFETY: `popcnt` comes from `has_popcnt`: the CPU has it.
+        return unsafe { run(f) };
+    }
+    let _ = popcnt;
+    f()
+}
+
+/// Whether row `(j, k)` or the row of its lattice edges in direction `d`
+/// can hold a crossing (one of them has an inside node).
+#[inline(always)]
+fn row_pair_empty(bits: &Bits, j: usize, k: usize, d: u8) -> bool {
+    let [_, ny, nz] = bits.dims;
+    if j + dy(d) >= ny || k + dz(d) >= nz {
+        return true;
+    }
+    let zero = |r: &[u64]| r.iter().all(|&w| w == 0);
+    zero(bits.row(j, k)) && zero(bits.row(j + dy(d), k + dz(d)))
+}
+
+/// The crossing counts of slab `k`'s rows, per direction.
+#[inline(always)]
+fn slab_counts(bits: &Bits, k: usize, out: &mut [[u32; 7]], buf: &mut Vec<u64>) {
+    buf.resize(bits.per_row, 0);
+    for (j, c) in out.iter_mut().enumerate() {
+        for d in 1..=7u8 {
+            c[d as usize - 1] = if row_pair_empty(bits, j, k, d) {
+                0
+            } else {
+                bits.crossings(j, k, d, buf);
+                buf.iter().map(|w| w.count_ones()).sum()
+            };
+        }
+    }
+}
+
+/// The vertices of slab `k`'s lattice edges, in vertex order, into `out`.
+fn slab_vertices(
+    bits: &Bits,
+    k: usize,
+    out: &mut [[f64; 3]],
+    buf: &mut Vec<u64>,
+    vertex: &impl Fn([usize; 3], u8) -> [f64; 3],
+) {
+    buf.resize(bits.per_row, 0);
+    let mut o = 0;
+    for j in 0..bits.dims[1] {
+        for d in 1..=7u8 {
+            if row_pair_empty(bits, j, k, d) {
+                continue;
+            }
+            bits.crossings(j, k, d, buf);
+            for (w, &word) in buf.iter().enumerate() {
+                let mut x = word;
+                while x != 0 {
+                    let i = w * 64 + x.trailing_zeros() as usize;
+                    x &= x - 1;
+                    out[o] = vertex([i, j, k], d);
+                    o += 1;
+                }
+            }
+        }
+    }
+    debug_assert_eq!(o, out.len());
+}
+
+/// The crossing words of the rows `(j, k)` and `(j, k + 1)` for the seven
+/// directions, with their running popcounts (`prefix[s + w]` counts the
+/// crossings of words `0..w` of slot `s`), for the vertex ids of the
+/// cells between `y = j − 1, j` and `y = j, j + 1`. `j` is `usize::MAX`
+/// while the window holds nothing.
+struct Window {
+    j: usize,
+    cross: Vec<u64>,
+    prefix: Vec<u32>,
+}
+
+impl Window {
+    fn fill(&mut self, bits: &Bits, j: usize, k: usize) {
+        let pr = bits.per_row;
+        self.cross.resize(2 * 7 * pr, 0);
+        self.prefix.resize(2 * 7 * pr, 0);
+        for dzk in 0..2 {
+            for d in 0..7 {
+                let slot = (dzk * 7 + d) * pr;
+                let cross = &mut self.cross[slot..slot + pr];
+                if row_pair_empty(bits, j, k + dzk, d as u8 + 1) {
+                    cross.fill(0);
+                } else {
+                    bits.crossings(j, k + dzk, d as u8 + 1, cross);
+                }
+                let mut run = 0;
+                for (p, c) in self.prefix[slot..slot + pr].iter_mut().zip(cross.iter()) {
+                    *p = run;
+                    run += c.count_ones();
+                }
+            }
+        }
+        self.j = j;
+    }
+}
+
+/// The two [`Window`]s a slab's triangle pass slides along `y`.
+struct SlabWindows {
+    lo: Window,
+    hi: Window,
+}
+
+impl Default for SlabWindows {
+    fn default() -> Self {
+        let empty = || Window {
+            j: usize::MAX,
+            cross: Vec::new(),
+            prefix: Vec::new(),
+        };
+        SlabWindows {
+            lo: empty(),
+            hi: empty(),
+        }
+    }
+}
+
+/// The triangles of the cells between `z = k` and `z = k + 1`, in the
+/// order `(y, x, tetrahedron)`.
+#[inline(always)]
+fn slab_triangles(
+    bits: &Bits,
+    cases: &CellCases,
+    base: &[[u32; 7]],
+    k: usize,
+    win: &mut SlabWindows,
+) -> Vec<[u32; 3]> {
+    let [nx, ny, _] = bits.dims;
+    let pr = bits.per_row;
+    let mut tris = Vec::new();
+    let mut any = vec![0u64; pr];
+    let mut all = vec![0u64; pr];
+    win.lo.j = usize::MAX;
+    win.hi.j = usize::MAX;
+    for j in 0..ny - 1 {
+        let rows = [
+            bits.row(j, k),
+            bits.row(j + 1, k),
+            bits.row(j, k + 1),
+            bits.row(j + 1, k + 1),
+        ];
+        for w in 0..pr {
+            any[w] = rows.iter().fold(0, |a, r| a | r[w]);
+            all[w] = rows.iter().fold(!0, |a, r| a & r[w]);
+        }
+        if any.iter().all(|&a| a == 0) {
+            continue;
+        }
+        // Rows y = j and y = j + 1 of both z; the upper one of the last
+        // cell row is this one's lower.
+        if win.lo.j != j {
+            if win.hi.j == j {
+                std::mem::swap(&mut win.lo, &mut win.hi);
+            } else {
+                win.lo.fill(bits, j, k);
+            }
+        }
+        if win.hi.j != j + 1 {
+            win.hi.fill(bits, j + 1, k);
+        }
+        let (lo, hi) = (&win.lo, &win.hi);
+        // Vertex id of the edge from corner row r (bit 0: +y, bit 1: +z),
+        // node i, direction d + 1.
+        let id = |r: usize, d: usize, i: usize| -> u32 {
+            let w = if r & 1 == 0 { lo } else { hi };
+            let slot = ((r >> 1) * 7 + d) * pr;
+            let (q, b) = (i / 64, i % 64);
+            let below = w.cross[slot + q] & ((1u64 << b) - 1);
+            base[j + (r & 1) + ny * (k + (r >> 1))][d] + w.prefix[slot + q] + below.count_ones()
+        };
+        let bit = |r: usize, i: usize| rows[r][i / 64] >> (i % 64) & 1 == 1;
+        for w in 0..pr {
+            // Cell i mixes inside and outside corners.
+            let mut m =
+                (any[w] | Bits::shifted(&any, w, 1)) & !(all[w] & Bits::shifted(&all, w, 1));
+            let first = w * 64;
+            if nx - 1 <= first {
+                m = 0;
+            } else if nx - 1 - first < 64 {
+                m &= (1u64 << (nx - 1 - first)) - 1;
+            }
+            while m != 0 {
+                let i = first + m.trailing_zeros() as usize;
+                m &= m - 1;
+                let mut code = 0u8;
+                for c in 0..8 {
+                    code |= (bit(c >> 1, i + (c & 1)) as u8) << c;
+                }
+                for tri in cases.of(code) {
+                    tris.push(tri.map(|(c, d)| {
+                        let c = c as usize;
+                        id(c >> 1, d as usize - 1, i + (c & 1))
+                    }));
+                }
+            }
+        }
+    }
+    tris
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
