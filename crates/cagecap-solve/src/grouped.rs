@@ -16,25 +16,10 @@ use crate::rows::{SparseRows, rows_strictly_increasing};
 /// duplicates merged), weighted: what the dense path keeps of a sparse
 /// energy to form its part of new right-hand sides.
 ///
-/// Large energies are grouped in [`PARTS`] fixed halves of their rows (in
-/// parallel); each part's groups are numbered in order of first appearance
-/// and keep their rows in order, so every sum over them has a fixed order
-/// that does not depend on the thread count.
+/// Groups are numbered in order of first appearance and keep their rows in
+/// order, so every sum over them has a fixed order.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct GroupedRows {
-    parts: Vec<Part>,
-}
-
-/// Stored entries from which an energy is grouped in [`PARTS`] halves in
-/// parallel (below, one part: the fork costs more than it saves).
-const PARALLEL_ENTRIES: usize = 16_384;
-/// Parts of a large energy: a fixed split, so sums do not depend on the
-/// number of threads.
-const PARTS: usize = 2;
-
-/// The groups of one contiguous range of an energy's rows.
-#[derive(Debug, Clone, Default)]
-struct Part {
     /// Group `g`'s columns (free indices, increasing):
     /// `cols[col_start[g]..col_start[g + 1]]`.
     col_start: Vec<usize>,
@@ -49,23 +34,17 @@ struct Part {
     wv: Vec<f64>,
 }
 
-/// Borrowed CSR rows `first..first + offsets.len() - 1` of an energy.
+/// Borrowed CSR rows.
 struct Csr<'a> {
-    /// The energy's row of local row 0.
-    first: usize,
     offsets: &'a [usize],
     cols: &'a [u32],
     vals: &'a [f64],
 }
 
 impl Csr<'_> {
-    /// The energy's row `k` (in `first..`).
     #[inline(always)]
     fn row(&self, k: usize) -> (&[u32], &[f64]) {
-        let (a, b) = (
-            self.offsets[k - self.first],
-            self.offsets[k - self.first + 1],
-        );
+        let (a, b) = (self.offsets[k], self.offsets[k + 1]);
         (&self.cols[a..b], &self.vals[a..b])
     }
 }
@@ -90,80 +69,35 @@ pub(crate) fn group_rows(
     w: &[f64],
     slot: &[u32],
 ) -> GroupedRows {
-    let m = rows.nrows();
-    if nf == 0 || m == 0 {
+    if nf == 0 || rows.nrows() == 0 {
         return GroupedRows::default();
     }
-    if rows.nnz() < PARALLEL_ENTRIES || m < PARTS {
-        return GroupedRows {
-            parts: vec![group_part(g, nf, rows, w, slot, 0, m)],
-        };
-    }
-    // Two fixed halves: the first scattered into `g`, the second into its
-    // own lower triangle, added afterwards (same order on any thread count).
-    let mid = m / PARTS;
-    let (p0, (p1, g1)) = rayon::join(
-        || group_part(g, nf, rows, w, slot, 0, mid),
-        || {
-            let mut g1 = vec![0.0; nf * nf];
-            let p = group_part(&mut g1, nf, rows, w, slot, mid, m);
-            (p, g1)
-        },
-    );
-    for j in 0..nf {
-        let (col, add) = (
-            &mut g[j * nf + j..(j + 1) * nf],
-            &g1[j * nf + j..(j + 1) * nf],
-        );
-        for (x, &y) in col.iter_mut().zip(add) {
-            *x += y;
-        }
-    }
-    GroupedRows {
-        parts: vec![p0, p1],
-    }
-}
-
-/// [`group_rows`] for the energy's rows `a..b`.
-fn group_part(
-    g: &mut [f64],
-    nf: usize,
-    rows: &SparseRows,
-    w: &[f64],
-    slot: &[u32],
-    a: usize,
-    b: usize,
-) -> Part {
     // The rows over free indices, sorted and merged: the rows themselves
     // when every unknown is free and every row strictly increasing, else a
     // compact copy.
-    let offsets = &rows.offsets[a..=b];
-    let clean = nf == slot.len() && rows_strictly_increasing(offsets, &rows.cols);
+    let clean = nf == slot.len() && rows_strictly_increasing(&rows.offsets, &rows.cols);
     let copy;
     let src = if clean {
         Csr {
-            first: a,
-            offsets,
+            offsets: &rows.offsets,
             cols: &rows.cols,
             vals: &rows.vals,
         }
     } else {
-        copy = compact_rows(rows, slot, a, b);
+        copy = compact_rows(rows, slot);
         Csr {
-            first: a,
             offsets: &copy.0,
             cols: &copy.1,
             vals: &copy.2,
         }
     };
     let src = &src;
-    dispatch_fma!(grouped_kernel(g: &mut [f64], nf: usize, src: &Csr, w: &[f64]) -> Part)
+    dispatch_fma!(grouped_kernel(g: &mut [f64], nf: usize, src: &Csr, w: &[f64]) -> GroupedRows)
 }
 
 #[inline(always)]
-fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64]) -> Part {
+fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64]) -> GroupedRows {
     let m = src.offsets.len() - 1;
-    let k0 = src.first;
     // Group of each row (u32::MAX: no weight or no entry).
     let size = (2 * m).next_power_of_two().max(16);
     let mask = size - 1;
@@ -171,8 +105,7 @@ fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64
     let mut first: Vec<u32> = Vec::new();
     let mut count: Vec<usize> = Vec::new();
     let mut group = vec![u32::MAX; m];
-    for (kl, gk) in group.iter_mut().enumerate() {
-        let k = k0 + kl;
+    for (k, gk) in group.iter_mut().enumerate() {
         let cs = src.row(k).0;
         if w[k] == 0.0 || cs.is_empty() {
             continue;
@@ -194,7 +127,7 @@ fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64
         };
     }
     let groups = first.len();
-    let mut out = Part {
+    let mut out = GroupedRows {
         col_start: Vec::with_capacity(groups + 1),
         cols: Vec::new(),
         member_start: Vec::with_capacity(groups + 1),
@@ -219,9 +152,9 @@ fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64
     // Rows by group (a counting sort keeps the row order inside a group).
     let mut next: Vec<usize> = out.member_start[..groups].to_vec();
     out.member_row = vec![0; m0];
-    for (kl, &id) in group.iter().enumerate() {
+    for (k, &id) in group.iter().enumerate() {
         if id != u32::MAX {
-            out.member_row[next[id as usize]] = (k0 + kl) as u32;
+            out.member_row[next[id as usize]] = k as u32;
             next[id as usize] += 1;
         }
     }
@@ -447,18 +380,16 @@ impl GroupedRows {
     /// times their targets summed into an `L × r` block, added to `out`
     /// once.
     pub(crate) fn add_rhs(&self, b: &[f64], r: usize, out: &mut [f64]) {
-        let parts = &self.parts[..];
-        dispatch_fma!(rhs_kernel(parts: &[Part], b: &[f64], r: usize, out: &mut [f64]) -> ())
+        let grouped = self;
+        dispatch_fma!(rhs_kernel(grouped: &GroupedRows, b: &[f64], r: usize, out: &mut [f64]) -> ())
     }
 }
 
 #[inline(always)]
-fn rhs_kernel<const FMA: bool>(parts: &[Part], b: &[f64], r: usize, out: &mut [f64]) {
+fn rhs_kernel<const FMA: bool>(grouped: &GroupedRows, b: &[f64], r: usize, out: &mut [f64]) {
+    let gr = grouped;
     let mut acc: Vec<f64> = Vec::new();
-    for (gr, id) in parts
-        .iter()
-        .flat_map(|gr| (0..gr.member_start.len().saturating_sub(1)).map(move |id| (gr, id)))
-    {
+    for id in 0..gr.member_start.len().saturating_sub(1) {
         let cs = &gr.cols[gr.col_start[id]..gr.col_start[id + 1]];
         let members = &gr.member_row[gr.member_start[id]..gr.member_start[id + 1]];
         let wv = &gr.wv[gr.val_start[id]..gr.val_start[id + 1]];
@@ -516,18 +447,13 @@ fn column_set_hash(cs: &[u32]) -> u64 {
     (x ^ (x >> 29) ^ cs.len() as u64).wrapping_mul(K) >> 7
 }
 
-/// `rows` `a..b` over the free indices `slot` (entries on fixed unknowns and
+/// `rows` over the free indices `slot` (entries on fixed unknowns and
 /// zeros dropped), each row sorted with duplicates added up, as CSR arrays.
-fn compact_rows(
-    rows: &SparseRows,
-    slot: &[u32],
-    a: usize,
-    b: usize,
-) -> (Vec<usize>, Vec<u32>, Vec<f64>) {
-    let mut offsets = Vec::with_capacity(b - a + 1);
+fn compact_rows(rows: &SparseRows, slot: &[u32]) -> (Vec<usize>, Vec<u32>, Vec<f64>) {
+    let mut offsets = Vec::with_capacity(rows.nrows() + 1);
     offsets.push(0);
-    let mut idx: Vec<(u32, f64)> = Vec::with_capacity(rows.offsets[b] - rows.offsets[a]);
-    for k in a..b {
+    let mut idx: Vec<(u32, f64)> = Vec::with_capacity(rows.nnz());
+    for k in 0..rows.nrows() {
         let start = idx.len();
         let (cs, vs) = rows.row(k);
         idx.extend(cs.iter().zip(vs).filter_map(|(&c, &v)| {

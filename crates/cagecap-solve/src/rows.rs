@@ -143,19 +143,9 @@ impl SparseRows {
                 self.vals.len()
             )));
         }
-        // Branch-free reductions first (they vectorize; long arrays in two
-        // halves on two threads); the offending entry is searched only when
-        // there is one.
-        let (max_col, finite) = if nnz >= PARALLEL_CHECK {
-            let h = nnz / 2;
-            let ((c0, f0), (c1, f1)) = rayon::join(
-                || (max_u32(&self.cols[..h]), all_finite(&self.vals[..h])),
-                || (max_u32(&self.cols[h..]), all_finite(&self.vals[h..])),
-            );
-            (c0.max(c1), f0 && f1)
-        } else {
-            (max_u32(&self.cols), all_finite(&self.vals))
-        };
+        // Branch-free reductions first (they vectorize); the offending entry
+        // is searched only when there is one.
+        let max_col = max_u32(&self.cols);
         if !self.cols.is_empty() && max_col as usize >= self.ncols {
             let p = self
                 .cols
@@ -167,7 +157,7 @@ impl SparseRows {
                 self.cols[p], self.ncols
             )));
         }
-        if !finite {
+        if !all_finite(&self.vals) {
             let p = self.vals.iter().position(|v| !v.is_finite()).unwrap_or(0);
             return Err(Error::NonFinite(format!(
                 "matrix entry {p} is {}",
@@ -177,10 +167,6 @@ impl SparseRows {
         Ok(())
     }
 }
-
-/// Stored entries from which [`SparseRows::validate`] checks two halves on
-/// two threads.
-const PARALLEL_CHECK: usize = 32_768;
 
 /// Runs `$body` compiled for AVX2 when the CPU has it, else for the
 /// baseline (branch-free reductions over long arrays).
@@ -223,20 +209,17 @@ pub(crate) fn max_u32(values: &[u32]) -> u32 {
     })
 }
 
-/// Whether every row of a run of CSR rows has strictly increasing columns:
-/// `offsets` (non-decreasing, into `cols`) delimits the rows, which need
-/// not start at entry 0; descents over the run's entries, minus those
-/// across row starts.
+/// Whether every row of the CSR arrays has strictly increasing columns:
+/// descents over the whole array, minus those across row starts.
 pub(crate) fn rows_strictly_increasing(offsets: &[usize], cols: &[u32]) -> bool {
     with_avx2!(kernel(offsets: &[usize], cols: &[u32]) -> bool {
-        let (a, b) = (offsets[0], offsets[offsets.len() - 1]);
-        let all: usize = cols[a..b]
+        let all: usize = cols
             .windows(2)
             .map(|p| usize::from(p[0] >= p[1]))
             .sum();
         let across: usize = offsets
             .iter()
-            .filter(|&&s| s > a && s < b)
+            .filter(|&&s| s > 0 && s < cols.len())
             .map(|&s| usize::from(cols[s - 1] >= cols[s]))
             .sum();
         all == across
