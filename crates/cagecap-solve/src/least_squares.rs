@@ -1208,9 +1208,10 @@ mod tests {
         (SparseRows::from_rows(n, &rows).unwrap(), w)
     }
 
-    /// The grouped assembly splits large energies into two fixed halves
-    /// run in parallel: the factor and a solve are the same to the bit on
-    /// one thread and on three, with and without fixed unknowns.
+    /// The factor and a solve are the same to the bit on one thread and on
+    /// three, with and without fixed unknowns (the grouped assembly is
+    /// serial; the dense normal-matrix update and the Cholesky must keep
+    /// their fixed split when they run in parallel).
     #[test]
     fn grouped_assembly_is_the_same_on_any_thread_count() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
