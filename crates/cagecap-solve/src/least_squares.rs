@@ -884,18 +884,25 @@ impl Factorization {
         Ok(())
     }
 
+    /// The number of right-hand sides in `len` values over the free
+    /// unknowns, or an error when `len` is not a multiple of their count.
+    fn rhs_count(&self, len: usize) -> Result<usize> {
+        let nf = self.free.len();
+        let r = len / nf.max(1);
+        if len != nf * r {
+            return Err(Error::Invalid(format!(
+                "right-hand side has {len} values, not a multiple of {nf}"
+            )));
+        }
+        Ok(r)
+    }
+
     /// Solves the normal equations in place for a right-hand side over the
     /// free unknowns (`n_free × r` row-major, any `r`): the two triangular
     /// solves.
     pub fn solve_normal_in_place(&self, rhs: &mut [f64]) -> Result<()> {
         let nf = self.free.len();
-        let r = rhs.len() / nf.max(1);
-        if rhs.len() != nf * r {
-            return Err(Error::Invalid(format!(
-                "right-hand side has {} values, not a multiple of {nf}",
-                rhs.len()
-            )));
-        }
+        let r = self.rhs_count(rhs.len())?;
         if nf == 0 {
             return Ok(());
         }
@@ -938,13 +945,7 @@ impl Factorization {
     /// §2.3.5, forms its right-hand side this way).
     pub fn solve_normal_columns_in_place(&self, columns: &mut [f64]) -> Result<()> {
         let nf = self.free.len();
-        let r = columns.len() / nf.max(1);
-        if columns.len() != nf * r {
-            return Err(Error::Invalid(format!(
-                "right-hand side has {} values, not a multiple of {nf}",
-                columns.len()
-            )));
-        }
+        let r = self.rhs_count(columns.len())?;
         if nf == 0 {
             return Ok(());
         }
