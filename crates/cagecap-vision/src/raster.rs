@@ -795,6 +795,55 @@ mod avx512 {
         x[head + body..].fill(v);
     }
 
+    /// The touched columns of the [`BAND`] rows of a band, `[lo, hi]` per
+    /// row, in registers: [`super::touch`] for a run of rows as two masked
+    /// minima and two masked maxima.
+    struct Touched {
+        lo: [__m512i; 2],
+        hi: [__m512i; 2],
+    }
+
+    const _: () = assert!(BAND == 2 * LANES);
+
+    impl Touched {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        fn new() -> Touched {
+            Touched {
+                lo: [_mm512_set1_epi32(i32::MAX); 2],
+                hi: [_mm512_set1_epi32(-1); 2],
+            }
+        }
+
+        /// Columns `x0..=x1` of rows `r0..=r1` (`r0 ≤ r1 < BAND`).
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        fn add(&mut self, r0: u32, r1: u32, x0: i32, x1: i32) {
+            let rows = (u32::MAX >> (31 - r1)) & (u32::MAX << r0);
+            let (a, b) = (_mm512_set1_epi32(x0), _mm512_set1_epi32(x1));
+            for (h, m) in [rows as u16, (rows >> 16) as u16].into_iter().enumerate() {
+                self.lo[h] = _mm512_mask_min_epi32(self.lo[h], m, self.lo[h], a);
+                self.hi[h] = _mm512_mask_max_epi32(self.hi[h], m, self.hi[h], b);
+            }
+        }
+
+        /// Folds the registers into `lo`/`hi`.
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        fn merge_into(&self, lo: &mut [i32; BAND], hi: &mut [i32; BAND]) {
+            for h in 0..2 {
+                let (l, u) = (&mut lo[h * LANES..], &mut hi[h * LANES..]);
+                // SAFETY: each half holds LANES i32.
+                unsafe {
+                    let pl = l.as_mut_ptr().cast();
+                    let pu = u.as_mut_ptr().cast();
+                    _mm512_storeu_si512(pl, _mm512_min_epi32(_mm512_loadu_si512(pl), self.lo[h]));
+                    _mm512_storeu_si512(pu, _mm512_max_epi32(_mm512_loadu_si512(pu), self.hi[h]));
+                }
+            }
+        }
+    }
+
     /// How many triangles ahead [`cover_band`] prefetches.
     const PREFETCH: usize = 6;
 
@@ -834,6 +883,7 @@ mod avx512 {
         let lane_hi = _mm512_setr_pd(8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0);
         let half_x = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
         let half_y = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
+        let mut touched = Touched::new();
         for (j, &ti) in list.iter().enumerate() {
             // A band's triangles are scattered over the array: fetch the
             // lines of one a few places ahead.
@@ -898,7 +948,7 @@ mod avx512 {
                 let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
                 let xf = _mm512_add_pd(_mm512_set1_pd(x0 as f64), lane_lo);
                 let step = _mm512_mul_pd(dx, xf);
-                super::touch(lo, hi, (ys - y0) as usize, (ye - y0) as usize, x0, x1);
+                touched.add((ys - y0) as u32, (ye - y0) as u32, x0, x1);
                 // The farthest element any row below reaches.
                 let end = (ye - y0) as usize * ws + x0 as usize + HALF;
                 if DEPTH {
@@ -971,7 +1021,7 @@ mod avx512 {
                 let b = t.step_y();
                 let va = a.map(|a| _mm512_mullo_epi32(_mm512_set1_epi32(a), lane));
                 let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
-                super::touch(lo, hi, (ys - y0) as usize, (ye - y0) as usize, x0, x1);
+                touched.add((ys - y0) as u32, (ye - y0) as u32, x0, x1);
                 for y in ys..=ye {
                     let r = (y - y0) as usize;
                     let base = if DEPTH { t.iz_row(y) } else { 0.0 };
@@ -1010,6 +1060,7 @@ mod avx512 {
                 }
             }
         }
+        touched.merge_into(lo, hi);
     }
 }
 
