@@ -639,6 +639,13 @@ fn depth_band(
             &mut hi,
         );
     }
+    #[cfg(target_arch = "x86_64")]
+    if band.stream && bary.is_none() && !band.screen.pieces {
+        // SAFETY: `stream` only with `Isa::Avx512`, which comes from
+        // `Isa::detect`'s runtime checks.
+        unsafe { avx512::resolve_depth(band.w, (&lo, &hi), depth, face, s) };
+        return;
+    }
     resolve(isa, band, (&lo, &hi), depth, face, bary, s);
 }
 
@@ -840,6 +847,95 @@ mod avx512 {
                     _mm512_storeu_si512(pl, _mm512_min_epi32(_mm512_loadu_si512(pl), self.lo[h]));
                     _mm512_storeu_si512(pu, _mm512_max_epi32(_mm512_loadu_si512(pu), self.hi[h]));
                 }
+            }
+        }
+    }
+
+    /// [`super::resolve`] of a band without barycentric map or clipped
+    /// pieces (face id = slot − 1): each output row written in one pass of
+    /// streaming stores, [`LANES`] pixels at a time, the covered ones
+    /// from the scratch and the rest as background, the read scratch
+    /// cleared (no read of the output lines, no second pass). The same values: an untouched scratch pixel is zero, whose
+    /// `1/0` is `+∞` and slot `0 − 1` is [`NO_FACE`](super::NO_FACE); the
+    /// caller fences.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn resolve_depth(
+        w: usize,
+        (lo, hi): (&[i32; BAND], &[i32; BAND]),
+        depth: &mut [f32],
+        face: &mut [u32],
+        s: &mut super::BandScratch,
+    ) {
+        let ws = w + LANES;
+        let as_bits = |x: &mut [f32]| {
+            // SAFETY: f32 and u32 have the same size and alignment, and
+            // every u32 is a valid f32 bit pattern.
+            unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast::<u32>(), x.len()) }
+        };
+        let (depth, iz) = (as_bits(depth), as_bits(&mut s.iz));
+        let one = _mm512_set1_ps(1.0);
+        for r in 0..depth.len() / w {
+            let (a, z) = if lo[r] <= hi[r] {
+                (lo[r] as usize, hi[r] as usize + 1)
+            } else {
+                (0, 0)
+            };
+            let sr = r * ws..(r + 1) * ws;
+            resolve_row(
+                &mut depth[r * w..(r + 1) * w],
+                &mut iz[sr.clone()],
+                (a, z),
+                |v| _mm512_castps_si512(_mm512_div_ps(one, _mm512_castsi512_ps(v))),
+                |v| (1.0 / f32::from_bits(v)).to_bits(),
+            );
+            resolve_row(
+                &mut face[r * w..(r + 1) * w],
+                &mut s.slot[sr],
+                (a, z),
+                |v| _mm512_sub_epi32(v, _mm512_set1_epi32(1)),
+                |v| v.wrapping_sub(1),
+            );
+        }
+        // Streaming stores are weakly ordered: fence them before the band
+        // is handed back to other threads.
+        _mm_sfence();
+    }
+
+    /// One output row `out` from its scratch row `scratch` (`LANES` longer)
+    /// touched in columns `a..z`: `vf`/`sf` map scratch bits to output
+    /// bits (the background from a zero); the 64-byte-aligned middle with
+    /// streaming stores, chunks outside `a..z` without reading the scratch.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn resolve_row(
+        out: &mut [u32],
+        scratch: &mut [u32],
+        (a, z): (usize, usize),
+        vf: impl Fn(__m512i) -> __m512i,
+        sf: impl Fn(u32) -> u32,
+    ) {
+        let n = out.len();
+        assert!(scratch.len() >= n + LANES);
+        let head = out.as_ptr().align_offset(64).min(n);
+        let body = head + (n - head) / LANES * LANES;
+        let background = _mm512_set1_epi32(sf(0) as i32);
+        for i in (0..head).chain(body..n) {
+            out[i] = sf(scratch[i]);
+            scratch[i] = 0;
+        }
+        let (o, sp) = (out.as_mut_ptr(), scratch.as_mut_ptr());
+        for x in (head..body).step_by(LANES) {
+            // SAFETY: x + LANES ≤ body ≤ n ≤ scratch.len() (asserted), and
+            // out[x..] is 64-byte aligned.
+            unsafe {
+                let v = if x + LANES <= a || x >= z {
+                    background
+                } else {
+                    let v = _mm512_loadu_si512(sp.add(x).cast());
+                    _mm512_storeu_si512(sp.add(x).cast(), _mm512_setzero_si512());
+                    vf(v)
+                };
+                _mm512_stream_si512(o.add(x).cast(), v);
             }
         }
     }
