@@ -1977,11 +1977,24 @@ mod tests {
         render(Isa::Portable, &m, &c, &mut want, true);
         assert!(want.face.iter().filter(|&&f| f != NO_FACE).count() > 5000);
         assert!(want.face.iter().any(|&f| f as usize == m.face_count() - 1));
+        // The depth-only resolve of a view without clipped pieces (its own
+        // AVX-512 path), 203 pixels wide: rows start off the 64-byte lines.
+        let (p, t) = cagecap_testkit::shapes::uv_sphere(40, [0.0, 0.0, 0.0]);
+        let sphere = TriMesh::new(p, t).unwrap();
+        let mut want_sphere = Raster::default();
+        render(Isa::Portable, &sphere, &c, &mut want_sphere, true);
+        assert!(want_sphere.face.iter().filter(|&&f| f != NO_FACE).count() > 5000);
         for isa in isas {
             let mut r = Raster::default();
             render(isa, &m, &c, &mut r, true);
             assert!(r == want, "{isa:?}");
             assert_eq!(silhouette(isa, &m, &c), want.silhouette(), "{isa:?}");
+            render(isa, &m, &c, &mut r, false);
+            assert!(r.face == want.face && r.depth == want.depth, "{isa:?}");
+            // Reused buffers holding the other scene are fully rewritten.
+            render(isa, &sphere, &c, &mut r, false);
+            assert_eq!(r.face, want_sphere.face, "{isa:?}");
+            assert_eq!(r.depth, want_sphere.depth, "{isa:?}");
         }
     }
 
