@@ -473,6 +473,9 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
         .zip(out.face.par_chunks_mut(BAND * w))
         .zip(bary.par_iter_mut())
         .enumerate()
+        // One band (chunk) per task: stealing balances the threads by
+        // the work of each, not by its share of the rows.
+        .with_max_len(1)
         .for_each(|(b, ((depth, face), bary))| {
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
@@ -803,22 +806,22 @@ mod avx512 {
     }
 
     /// The touched columns of the [`BAND`] rows of a band, `[lo, hi]` per
-    /// row, in registers: [`super::touch`] for a run of rows as two masked
-    /// minima and two masked maxima.
+    /// row, in registers ([`LANES`] rows each): [`super::touch`] for a run
+    /// of rows as masked minima and maxima.
     struct Touched {
-        lo: [__m512i; 2],
-        hi: [__m512i; 2],
+        lo: [__m512i; BAND / LANES],
+        hi: [__m512i; BAND / LANES],
     }
 
-    const _: () = assert!(BAND == 2 * LANES);
+    const _: () = assert!(BAND % LANES == 0 && BAND <= 64);
 
     impl Touched {
         #[inline]
         #[target_feature(enable = "avx512f")]
         fn new() -> Touched {
             Touched {
-                lo: [_mm512_set1_epi32(i32::MAX); 2],
-                hi: [_mm512_set1_epi32(-1); 2],
+                lo: [_mm512_set1_epi32(i32::MAX); BAND / LANES],
+                hi: [_mm512_set1_epi32(-1); BAND / LANES],
             }
         }
 
@@ -826,9 +829,10 @@ mod avx512 {
         #[inline]
         #[target_feature(enable = "avx512f")]
         fn add(&mut self, r0: u32, r1: u32, x0: i32, x1: i32) {
-            let rows = (u32::MAX >> (31 - r1)) & (u32::MAX << r0);
+            let rows = (u64::MAX >> (63 - r1)) & (u64::MAX << r0);
             let (a, b) = (_mm512_set1_epi32(x0), _mm512_set1_epi32(x1));
-            for (h, m) in [rows as u16, (rows >> 16) as u16].into_iter().enumerate() {
+            for h in 0..BAND / LANES {
+                let m = (rows >> (LANES * h)) as u16;
                 self.lo[h] = _mm512_mask_min_epi32(self.lo[h], m, self.lo[h], a);
                 self.hi[h] = _mm512_mask_max_epi32(self.hi[h], m, self.hi[h], b);
             }
@@ -838,9 +842,9 @@ mod avx512 {
         #[inline]
         #[target_feature(enable = "avx512f")]
         fn merge_into(&self, lo: &mut [i32; BAND], hi: &mut [i32; BAND]) {
-            for h in 0..2 {
+            for h in 0..BAND / LANES {
                 let (l, u) = (&mut lo[h * LANES..], &mut hi[h * LANES..]);
-                // SAFETY: each half holds LANES i32.
+                // SAFETY: each part holds LANES i32.
                 unsafe {
                     let pl = l.as_mut_ptr().cast();
                     let pu = u.as_mut_ptr().cast();
@@ -855,9 +859,9 @@ mod avx512 {
     /// pieces (face id = slot − 1): each output row written in one pass of
     /// streaming stores, [`LANES`] pixels at a time, the covered ones
     /// from the scratch and the rest as background, the read scratch
-    /// cleared (no read of the output lines, no second pass). The same values: an untouched scratch pixel is zero, whose
-    /// `1/0` is `+∞` and slot `0 − 1` is [`NO_FACE`](super::NO_FACE); the
-    /// caller fences.
+    /// cleared (no read of the output lines, no second pass). The same
+    /// values: an untouched scratch pixel is zero, whose `1/0` is `+∞` and
+    /// slot `0 − 1` is [`NO_FACE`](super::NO_FACE).
     #[target_feature(enable = "avx512f")]
     pub(super) fn resolve_depth(
         w: usize,
@@ -1359,6 +1363,9 @@ fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
         .par_iter_mut()
         .zip(faces.par_chunks(BIN_CHUNK))
         .enumerate()
+        // One band (chunk) per task: stealing balances the threads by
+        // the work of each, not by its share of the rows.
+        .with_max_len(1)
         .for_each(|(c, (chunk, fs))| {
             let Chunk {
                 tris,
@@ -1634,6 +1641,9 @@ fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
     mask.data
         .par_chunks_mut(BAND * w)
         .enumerate()
+        // One band (chunk) per task: stealing balances the threads by
+        // the work of each, not by its share of the rows.
+        .with_max_len(1)
         .for_each(|(b, out)| {
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
