@@ -1045,7 +1045,13 @@ mod avx512 {
                     )
                 });
                 let cols = run(x1 - x0 + 1) & 0xFF;
-                let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
+                let n = t.pixel_edges(x0, ys).map(|v| v as i32);
+                // The edge values of the row pair, stepped by two rows.
+                let mut e = [0, 1, 2].map(|i| _mm512_add_epi32(_mm512_set1_epi32(n[i]), va[i]));
+                let e_step = b.map(|b| _mm512_set1_epi32(2 * b));
+                // iz_row of rows y and y + 1 in the two lanes of one
+                // register: the same operations in the same order.
+                let [p0, p1, p2, p3] = [0, 1, 2, 3].map(|k| _mm_set1_pd(t.iz[k]));
                 let xf = _mm512_add_pd(_mm512_set1_pd(x0 as f64), lane_lo);
                 let step = _mm512_mul_pd(dx, xf);
                 touched.add((ys - y0) as u32, (ye - y0) as u32, x0, x1);
@@ -1058,13 +1064,7 @@ mod avx512 {
                 while y <= ye {
                     let two = y < ye;
                     let r = (y - y0) as usize;
-                    let v = _mm512_or_si512(
-                        _mm512_or_si512(
-                            _mm512_add_epi32(_mm512_set1_epi32(n[0]), va[0]),
-                            _mm512_add_epi32(_mm512_set1_epi32(n[1]), va[1]),
-                        ),
-                        _mm512_add_epi32(_mm512_set1_epi32(n[2]), va[2]),
-                    );
+                    let v = _mm512_or_si512(_mm512_or_si512(e[0], e[1]), e[2]);
                     let lanes = if two { cols | cols << HALF } else { cols };
                     let m = _mm512_mask_cmpge_epi32_mask(lanes, v, _mm512_setzero_si512());
                     if m != 0 {
@@ -1072,12 +1072,13 @@ mod avx512 {
                         // A lone last row pairs with itself, its lanes off.
                         let o1 = if two { o0 + ws } else { o0 };
                         if DEPTH {
-                            let b0 = _mm512_set1_pd(t.iz_row(y));
-                            let b1 = if two {
-                                _mm512_set1_pd(t.iz_row(y + 1))
-                            } else {
-                                b0
-                            };
+                            // Without a second row, row y + 1's lanes
+                            // are off and its value unused.
+                            let yy = _mm_cvtepi32_pd(_mm_setr_epi32(y, y + 1, 0, 0));
+                            let bb =
+                                _mm_sub_pd(_mm_add_pd(p0, _mm_mul_pd(p1, _mm_sub_pd(yy, p2))), p3);
+                            let b0 = _mm512_broadcastsd_pd(bb);
+                            let b1 = _mm512_broadcastsd_pd(_mm_unpackhi_pd(bb, bb));
                             let zl = _mm512_cvtpd_ps(_mm512_add_pd(b0, step));
                             let zh = _mm512_cvtpd_ps(_mm512_add_pd(b1, step));
                             let z = _mm512_insertf32x8::<1>(_mm512_castps256_ps512(zl), zh);
@@ -1110,7 +1111,7 @@ mod avx512 {
                         }
                     }
                     for i in 0..3 {
-                        n[i] += 2 * b[i];
+                        e[i] = _mm512_add_epi32(e[i], e_step[i]);
                     }
                     y += 2;
                 }
