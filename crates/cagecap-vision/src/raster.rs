@@ -473,6 +473,9 @@ fn render(isa: Isa, mesh: &TriMesh, camera: &Camera, out: &mut Raster, with_bary
         .zip(out.face.par_chunks_mut(BAND * w))
         .zip(bary.par_iter_mut())
         .enumerate()
+        // One band (chunk) per task: stealing balances the threads by
+        // the work of each, not by its share of the rows.
+        .with_max_len(1)
         .for_each(|(b, ((depth, face), bary))| {
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
@@ -639,6 +642,13 @@ fn depth_band(
             &mut hi,
         );
     }
+    #[cfg(target_arch = "x86_64")]
+    if band.stream && bary.is_none() && !band.screen.pieces {
+        // SAFETY: `stream` only with `Isa::Avx512`, which comes from
+        // `Isa::detect`'s runtime checks.
+        unsafe { avx512::resolve_depth(band.w, (&lo, &hi), depth, face, s) };
+        return;
+    }
     resolve(isa, band, (&lo, &hi), depth, face, bary, s);
 }
 
@@ -795,6 +805,145 @@ mod avx512 {
         x[head + body..].fill(v);
     }
 
+    /// The touched columns of the [`BAND`] rows of a band, `[lo, hi]` per
+    /// row, in registers ([`LANES`] rows each): [`super::touch`] for a run
+    /// of rows as masked minima and maxima.
+    struct Touched {
+        lo: [__m512i; BAND / LANES],
+        hi: [__m512i; BAND / LANES],
+    }
+
+    const _: () = assert!(BAND % LANES == 0 && BAND <= 64);
+
+    impl Touched {
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        fn new() -> Touched {
+            Touched {
+                lo: [_mm512_set1_epi32(i32::MAX); BAND / LANES],
+                hi: [_mm512_set1_epi32(-1); BAND / LANES],
+            }
+        }
+
+        /// Columns `x0..=x1` of rows `r0..=r1` (`r0 ≤ r1 < BAND`).
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        fn add(&mut self, r0: u32, r1: u32, x0: i32, x1: i32) {
+            let rows = (u64::MAX >> (63 - r1)) & (u64::MAX << r0);
+            let (a, b) = (_mm512_set1_epi32(x0), _mm512_set1_epi32(x1));
+            for h in 0..BAND / LANES {
+                let m = (rows >> (LANES * h)) as u16;
+                self.lo[h] = _mm512_mask_min_epi32(self.lo[h], m, self.lo[h], a);
+                self.hi[h] = _mm512_mask_max_epi32(self.hi[h], m, self.hi[h], b);
+            }
+        }
+
+        /// Folds the registers into `lo`/`hi`.
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        fn merge_into(&self, lo: &mut [i32; BAND], hi: &mut [i32; BAND]) {
+            for h in 0..BAND / LANES {
+                let (l, u) = (&mut lo[h * LANES..], &mut hi[h * LANES..]);
+                // SAFETY: each part holds LANES i32.
+                unsafe {
+                    let pl = l.as_mut_ptr().cast();
+                    let pu = u.as_mut_ptr().cast();
+                    _mm512_storeu_si512(pl, _mm512_min_epi32(_mm512_loadu_si512(pl), self.lo[h]));
+                    _mm512_storeu_si512(pu, _mm512_max_epi32(_mm512_loadu_si512(pu), self.hi[h]));
+                }
+            }
+        }
+    }
+
+    /// [`super::resolve`] of a band without barycentric map or clipped
+    /// pieces (face id = slot − 1): each output row written in one pass of
+    /// streaming stores, [`LANES`] pixels at a time, the covered ones
+    /// from the scratch and the rest as background, the read scratch
+    /// cleared (no read of the output lines, no second pass). The same
+    /// values: an untouched scratch pixel is zero, whose `1/0` is `+∞` and
+    /// slot `0 − 1` is [`NO_FACE`](super::NO_FACE).
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn resolve_depth(
+        w: usize,
+        (lo, hi): (&[i32; BAND], &[i32; BAND]),
+        depth: &mut [f32],
+        face: &mut [u32],
+        s: &mut super::BandScratch,
+    ) {
+        let ws = w + LANES;
+        let as_bits = |x: &mut [f32]| {
+            // SAFETY: f32 and u32 have the same size and alignment, and
+            // every u32 is a valid f32 bit pattern.
+            unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast::<u32>(), x.len()) }
+        };
+        let (depth, iz) = (as_bits(depth), as_bits(&mut s.iz));
+        let one = _mm512_set1_ps(1.0);
+        for r in 0..depth.len() / w {
+            let (a, z) = if lo[r] <= hi[r] {
+                (lo[r] as usize, hi[r] as usize + 1)
+            } else {
+                (0, 0)
+            };
+            let sr = r * ws..(r + 1) * ws;
+            resolve_row(
+                &mut depth[r * w..(r + 1) * w],
+                &mut iz[sr.clone()],
+                (a, z),
+                |v| _mm512_castps_si512(_mm512_div_ps(one, _mm512_castsi512_ps(v))),
+                |v| (1.0 / f32::from_bits(v)).to_bits(),
+            );
+            resolve_row(
+                &mut face[r * w..(r + 1) * w],
+                &mut s.slot[sr],
+                (a, z),
+                |v| _mm512_sub_epi32(v, _mm512_set1_epi32(1)),
+                |v| v.wrapping_sub(1),
+            );
+        }
+        // Streaming stores are weakly ordered: fence them before the band
+        // is handed back to other threads.
+        _mm_sfence();
+    }
+
+    /// One output row `out` from its scratch row `scratch` (`LANES` longer)
+    /// touched in columns `a..z`: `vf`/`sf` map scratch bits to output
+    /// bits (the background from a zero); the 64-byte-aligned middle with
+    /// streaming stores, chunks outside `a..z` without reading the scratch.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn resolve_row(
+        out: &mut [u32],
+        scratch: &mut [u32],
+        (a, z): (usize, usize),
+        vf: impl Fn(__m512i) -> __m512i,
+        sf: impl Fn(u32) -> u32,
+    ) {
+        let n = out.len();
+        assert!(scratch.len() >= n + LANES);
+        let head = out.as_ptr().align_offset(64).min(n);
+        let body = head + (n - head) / LANES * LANES;
+        let background = _mm512_set1_epi32(sf(0) as i32);
+        for i in (0..head).chain(body..n) {
+            out[i] = sf(scratch[i]);
+            scratch[i] = 0;
+        }
+        let (o, sp) = (out.as_mut_ptr(), scratch.as_mut_ptr());
+        for x in (head..body).step_by(LANES) {
+            // SAFETY: x + LANES ≤ body ≤ n ≤ scratch.len() (asserted), and
+            // out[x..] is 64-byte aligned.
+            unsafe {
+                let v = if x + LANES <= a || x >= z {
+                    background
+                } else {
+                    let v = _mm512_loadu_si512(sp.add(x).cast());
+                    _mm512_storeu_si512(sp.add(x).cast(), _mm512_setzero_si512());
+                    vf(v)
+                };
+                _mm512_stream_si512(o.add(x).cast(), v);
+            }
+        }
+    }
+
     /// How many triangles ahead [`cover_band`] prefetches.
     const PREFETCH: usize = 6;
 
@@ -834,6 +983,7 @@ mod avx512 {
         let lane_hi = _mm512_setr_pd(8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0);
         let half_x = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
         let half_y = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
+        let mut touched = Touched::new();
         for (j, &ti) in list.iter().enumerate() {
             // A band's triangles are scattered over the array: fetch the
             // lines of one a few places ahead.
@@ -895,10 +1045,16 @@ mod avx512 {
                     )
                 });
                 let cols = run(x1 - x0 + 1) & 0xFF;
-                let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
+                let n = t.pixel_edges(x0, ys).map(|v| v as i32);
+                // The edge values of the row pair, stepped by two rows.
+                let mut e = [0, 1, 2].map(|i| _mm512_add_epi32(_mm512_set1_epi32(n[i]), va[i]));
+                let e_step = b.map(|b| _mm512_set1_epi32(2 * b));
+                // iz_row of rows y and y + 1 in the two lanes of one
+                // register: the same operations in the same order.
+                let [p0, p1, p2, p3] = [0, 1, 2, 3].map(|k| _mm_set1_pd(t.iz[k]));
                 let xf = _mm512_add_pd(_mm512_set1_pd(x0 as f64), lane_lo);
                 let step = _mm512_mul_pd(dx, xf);
-                super::touch(lo, hi, (ys - y0) as usize, (ye - y0) as usize, x0, x1);
+                touched.add((ys - y0) as u32, (ye - y0) as u32, x0, x1);
                 // The farthest element any row below reaches.
                 let end = (ye - y0) as usize * ws + x0 as usize + HALF;
                 if DEPTH {
@@ -908,13 +1064,7 @@ mod avx512 {
                 while y <= ye {
                     let two = y < ye;
                     let r = (y - y0) as usize;
-                    let v = _mm512_or_si512(
-                        _mm512_or_si512(
-                            _mm512_add_epi32(_mm512_set1_epi32(n[0]), va[0]),
-                            _mm512_add_epi32(_mm512_set1_epi32(n[1]), va[1]),
-                        ),
-                        _mm512_add_epi32(_mm512_set1_epi32(n[2]), va[2]),
-                    );
+                    let v = _mm512_or_si512(_mm512_or_si512(e[0], e[1]), e[2]);
                     let lanes = if two { cols | cols << HALF } else { cols };
                     let m = _mm512_mask_cmpge_epi32_mask(lanes, v, _mm512_setzero_si512());
                     if m != 0 {
@@ -922,12 +1072,13 @@ mod avx512 {
                         // A lone last row pairs with itself, its lanes off.
                         let o1 = if two { o0 + ws } else { o0 };
                         if DEPTH {
-                            let b0 = _mm512_set1_pd(t.iz_row(y));
-                            let b1 = if two {
-                                _mm512_set1_pd(t.iz_row(y + 1))
-                            } else {
-                                b0
-                            };
+                            // Without a second row, row y + 1's lanes
+                            // are off and its value unused.
+                            let yy = _mm_cvtepi32_pd(_mm_setr_epi32(y, y + 1, 0, 0));
+                            let bb =
+                                _mm_sub_pd(_mm_add_pd(p0, _mm_mul_pd(p1, _mm_sub_pd(yy, p2))), p3);
+                            let b0 = _mm512_broadcastsd_pd(bb);
+                            let b1 = _mm512_broadcastsd_pd(_mm_unpackhi_pd(bb, bb));
                             let zl = _mm512_cvtpd_ps(_mm512_add_pd(b0, step));
                             let zh = _mm512_cvtpd_ps(_mm512_add_pd(b1, step));
                             let z = _mm512_insertf32x8::<1>(_mm512_castps256_ps512(zl), zh);
@@ -960,7 +1111,7 @@ mod avx512 {
                         }
                     }
                     for i in 0..3 {
-                        n[i] += 2 * b[i];
+                        e[i] = _mm512_add_epi32(e[i], e_step[i]);
                     }
                     y += 2;
                 }
@@ -971,7 +1122,7 @@ mod avx512 {
                 let b = t.step_y();
                 let va = a.map(|a| _mm512_mullo_epi32(_mm512_set1_epi32(a), lane));
                 let mut n = t.pixel_edges(x0, ys).map(|v| v as i32);
-                super::touch(lo, hi, (ys - y0) as usize, (ye - y0) as usize, x0, x1);
+                touched.add((ys - y0) as u32, (ye - y0) as u32, x0, x1);
                 for y in ys..=ye {
                     let r = (y - y0) as usize;
                     let base = if DEPTH { t.iz_row(y) } else { 0.0 };
@@ -1010,6 +1161,7 @@ mod avx512 {
                 }
             }
         }
+        touched.merge_into(lo, hi);
     }
 }
 
@@ -1212,6 +1364,9 @@ fn setup(mesh: &TriMesh, camera: &Camera, with_planes: bool) -> Screen {
         .par_iter_mut()
         .zip(faces.par_chunks(BIN_CHUNK))
         .enumerate()
+        // One band (chunk) per task: stealing balances the threads by
+        // the work of each, not by its share of the rows.
+        .with_max_len(1)
         .for_each(|(c, (chunk, fs))| {
             let Chunk {
                 tris,
@@ -1487,6 +1642,9 @@ fn silhouette(isa: Isa, mesh: &TriMesh, camera: &Camera) -> Mask {
     mask.data
         .par_chunks_mut(BAND * w)
         .enumerate()
+        // One band (chunk) per task: stealing balances the threads by
+        // the work of each, not by its share of the rows.
+        .with_max_len(1)
         .for_each(|(b, out)| {
             SCRATCH.with_borrow_mut(|s| {
                 s.ensure(BAND * (w + LANES));
@@ -1830,11 +1988,24 @@ mod tests {
         render(Isa::Portable, &m, &c, &mut want, true);
         assert!(want.face.iter().filter(|&&f| f != NO_FACE).count() > 5000);
         assert!(want.face.iter().any(|&f| f as usize == m.face_count() - 1));
+        // The depth-only resolve of a view without clipped pieces (its own
+        // AVX-512 path), 203 pixels wide: rows start off the 64-byte lines.
+        let (p, t) = cagecap_testkit::shapes::uv_sphere(40, [0.0, 0.0, 0.0]);
+        let sphere = TriMesh::new(p, t).unwrap();
+        let mut want_sphere = Raster::default();
+        render(Isa::Portable, &sphere, &c, &mut want_sphere, true);
+        assert!(want_sphere.face.iter().filter(|&&f| f != NO_FACE).count() > 5000);
         for isa in isas {
             let mut r = Raster::default();
             render(isa, &m, &c, &mut r, true);
             assert!(r == want, "{isa:?}");
             assert_eq!(silhouette(isa, &m, &c), want.silhouette(), "{isa:?}");
+            render(isa, &m, &c, &mut r, false);
+            assert!(r.face == want.face && r.depth == want.depth, "{isa:?}");
+            // Reused buffers holding the other scene are fully rewritten.
+            render(isa, &sphere, &c, &mut r, false);
+            assert_eq!(r.face, want_sphere.face, "{isa:?}");
+            assert_eq!(r.depth, want_sphere.depth, "{isa:?}");
         }
     }
 
