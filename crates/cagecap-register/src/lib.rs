@@ -24,6 +24,7 @@
 //! ICP-like registration to silhouettes (§4.3) is not built yet.
 
 pub mod cage_fit;
+pub mod cage_start;
 pub mod compress;
 mod compress_bits;
 pub mod drag;

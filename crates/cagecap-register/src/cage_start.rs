@@ -1,0 +1,779 @@
+//! Motion-aware start cages for small vertex budgets (beyond the book).
+//!
+//! With fixed mean value weights (Savoye 2014, §3.3) and every vertex
+//! constrained, the conversion error depends on the rest cage `C` alone:
+//!
+//! `R(C) = Σ_f ‖(I − P_{W(C)}) A_f‖²_Ω`,  `P_W = W (WᵀΩW)⁻¹ WᵀΩ`
+//!
+//! (the objective of [`crate::cage_fit`], evaluated here by [`FitResidual`]).
+//! [`crate::cage_fit::place_cage`] only moves vertices, so it keeps the
+//! connectivity that the purely geometric decimation of
+//! [`cagecap_cage::automatic_cage`] chose. [`motion_aware_decimation`]
+//! chooses that connectivity from the motion instead: starting from a finer
+//! valid cage, each step collapses one edge (Hoppe 1996's edge collapse),
+//! picking among the few cheapest valid collapses by quadric error
+//! (Garland & Heckbert 1997) the one whose cage has the lowest `R`, so the
+//! vertex budget goes where the frames need it (joints, legs, neck) and the
+//! rigid parts get few vertices. [`start_cage`] builds the finer cage with
+//! the automatic pipeline at the target's offset and margin, and decimates
+//! it; the result is the start for [`crate::cage_fit::place_cage`].
+//!
+//! Every intermediate cage stays valid: a collapse is taken only when it
+//! keeps the mesh a closed 2-manifold (link condition, Dey et al. 1999),
+//! flips or folds no face and makes no sliver, creates no self-intersection
+//! (all face pairs checked, [`cagecap_cage::self_intersections`]), keeps
+//! every rest template vertex inside (the generalized winding number,
+//! Jacobson et al. 2013, of the closed surface old ring − new ring is 0 at
+//! every template vertex) and at least the margin away from the new faces.
+//!
+//! Deterministic: candidates in a total order (cost, then vertex indices),
+//! candidates evaluated independently, ties to the earlier candidate.
+
+use crate::cage_fit::PlacementSamples;
+use crate::{Error, Result};
+use cagecap_cage::{AutocageOptions, Cage, automatic_cage, mean_value_coordinates};
+use cagecap_cage::{enclosure, self_intersections};
+use cagecap_geom::TriMesh;
+use cagecap_geom::bvh::closest_point_on_triangle;
+use faer::linalg::matmul::matmul;
+use faer::linalg::solvers::Solve;
+use faer::{Accum, Mat, Par, Side};
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// The fixed-weight conversion error `R(C)` of a sampled animation for any
+/// cage (module docs), with every sample constrained and weighted by
+/// `samples.weights` (`Ω`). The same definition as the objective of
+/// [`crate::cage_fit::place_cage`]: the frames are reduced once to the
+/// leading right singular subspace of `Ω^{1/2} A` (dropping at most 10⁻⁷
+/// of `‖A‖²`), so an evaluation costs one mean value coordinate matrix and
+/// one small normal solve whatever the number of frames.
+#[derive(Debug, Clone)]
+pub struct FitResidual {
+    points: Vec<[f64; 3]>,
+    sqrt_w: Vec<f64>,
+    /// `Ω^{1/2} A V_r` (samples × rank).
+    a: Mat<f64>,
+    total: f64,
+    /// `3 · F · ΣΩ`.
+    count: f64,
+    diag: f64,
+}
+
+impl FitResidual {
+    /// The residual of the animation whose frame `f` puts sample `k`
+    /// (`samples.indices[k]` of `rest`) at `frames[f][k]`. Frames of the
+    /// wrong size, non-finite positions or samples out of range are
+    /// [`Error::Invalid`].
+    pub fn new(
+        rest: &[[f64; 3]],
+        samples: &PlacementSamples,
+        frames: &[Vec<[f64; 3]>],
+    ) -> Result<Self> {
+        let s = samples.indices.len();
+        if s == 0 || samples.weights.len() != s {
+            return Err(Error::Invalid(format!(
+                "start cage: {s} samples with {} weights",
+                samples.weights.len()
+            )));
+        }
+        if let Some(&i) = samples.indices.iter().find(|&&i| i >= rest.len()) {
+            return Err(Error::Invalid(format!(
+                "start cage: sample {i} out of range ({} template vertices)",
+                rest.len()
+            )));
+        }
+        if frames.is_empty() {
+            return Err(Error::Invalid("start cage: no frames".into()));
+        }
+        for (f, fr) in frames.iter().enumerate() {
+            if fr.len() != s {
+                return Err(Error::Invalid(format!(
+                    "start cage: frame {f} has {} sampled positions for {s} samples",
+                    fr.len()
+                )));
+            }
+            if fr.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "start cage: frame {f} has a non-finite position"
+                )));
+            }
+        }
+        let cols = 3 * frames.len();
+        let sqrt_w: Vec<f64> = samples.weights.iter().map(|w| w.max(0.0).sqrt()).collect();
+        let full = Mat::from_fn(s, cols, |i, c| sqrt_w[i] * frames[c / 3][i][c % 3]);
+        let mut gram = Mat::<f64>::zeros(cols, cols);
+        matmul(
+            gram.as_mut(),
+            Accum::Replace,
+            full.transpose(),
+            full.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        let evd = gram
+            .self_adjoint_eigen(Side::Lower)
+            .map_err(|e| Error::Invalid(format!("start cage: eigendecomposition failed: {e:?}")))?;
+        let lam: Vec<f64> = (0..cols).map(|i| evd.S()[i].max(0.0)).collect();
+        let sum: f64 = lam.iter().sum();
+        // Ascending eigenvalues: drop the smallest while their sum stays
+        // below 1e-7 of the whole.
+        let (mut dropped, mut first) = (0.0, 0);
+        while first < cols && dropped + lam[first] <= 1e-7 * sum {
+            dropped += lam[first];
+            first += 1;
+        }
+        let rank = (cols - first).max(1);
+        let v = evd.U().subcols(cols - rank, rank);
+        let mut a = Mat::<f64>::zeros(s, rank);
+        matmul(a.as_mut(), Accum::Replace, full.as_ref(), v, 1.0, Par::Seq);
+        let total = (0..rank)
+            .map(|c| a.col_as_slice(c).iter().map(|x| x * x).sum::<f64>())
+            .sum();
+        Ok(FitResidual {
+            points: samples.indices.iter().map(|&i| rest[i]).collect(),
+            sqrt_w,
+            a,
+            total,
+            count: cols as f64 * samples.weights.iter().sum::<f64>(),
+            diag: cagecap_geom::geometry::bounding_box_diagonal(rest),
+        })
+    }
+
+    /// `R(C)`: `‖Ω^{1/2}A‖² − tr(BᵀX)`, `B = WᵀΩA`, `X = (WᵀΩW)⁻¹B`, `W`
+    /// the mean value coordinates (Ju, Schaefer & Warren 2005) of the
+    /// samples in `cage`. A cage whose weights do not determine it (fewer
+    /// samples than independent weight columns) is [`Error::Invalid`].
+    pub fn evaluate(&self, cage: &Cage) -> Result<f64> {
+        let n = cage.vertex_count();
+        let s = self.points.len();
+        let w = mean_value_coordinates(cage, &self.points).values;
+        let ws = Mat::from_fn(s, n, |i, k| self.sqrt_w[i] * w[i * n + k]);
+        let mut normal = Mat::<f64>::zeros(n, n);
+        matmul(
+            normal.as_mut(),
+            Accum::Replace,
+            ws.transpose(),
+            ws.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        let mut b = Mat::<f64>::zeros(n, self.a.ncols());
+        matmul(
+            b.as_mut(),
+            Accum::Replace,
+            ws.transpose(),
+            self.a.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        let llt = normal.llt(Side::Lower).map_err(|_| {
+            Error::Invalid(
+                "start cage: the sample weights do not determine the cage (add samples)".into(),
+            )
+        })?;
+        let x = llt.solve(&b);
+        let explained: f64 = (0..b.ncols())
+            .map(|c| {
+                b.col_as_slice(c)
+                    .iter()
+                    .zip(x.col_as_slice(c))
+                    .map(|(u, v)| u * v)
+                    .sum::<f64>()
+            })
+            .sum();
+        Ok((self.total - explained).max(0.0))
+    }
+
+    /// `R` as the E_RMS it estimates for every vertex constrained
+    /// (Kavan et al. 2010: `1000·sqrt(R / (3·F·ΣΩ))·2/diag`).
+    pub fn e_rms(&self, r: f64) -> f64 {
+        1000.0 * (r.max(0.0) / self.count).sqrt() * 2.0 / self.diag
+    }
+}
+
+/// Parameters of [`motion_aware_decimation`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecimationOptions {
+    /// Vertex count to reach.
+    pub vertices: usize,
+    /// Smallest allowed distance from a rest template vertex to a new cage
+    /// face (absolute); the start cage's own smallest distance is used if
+    /// it is already closer.
+    pub margin: f64,
+    /// Valid collapses, cheapest by quadric error first, whose `R` is
+    /// evaluated per step (1 is plain quadric decimation).
+    pub candidates: usize,
+}
+
+/// What [`motion_aware_decimation`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecimationReport {
+    /// Vertices of the start cage.
+    pub start_vertices: usize,
+    /// Vertices of the result.
+    pub vertices: usize,
+    /// Residual evaluations (cages whose weights were computed).
+    pub evaluations: usize,
+    /// Collapses turned down by the validity checks.
+    pub rejected: usize,
+    /// `R` of the start cage, in E_RMS units ([`FitResidual::e_rms`]).
+    pub objective_before: f64,
+    /// `R` of the result, same units.
+    pub objective_after: f64,
+    /// Wall seconds.
+    pub seconds: f64,
+}
+
+/// Symmetric 4×4 plane quadric `Σ area · (n, −n·x)(n, −n·x)ᵀ` (Garland &
+/// Heckbert 1997), upper triangle row by row.
+type Quadric = [f64; 10];
+
+fn face_quadric(p: [DVec3; 3]) -> Quadric {
+    let c = (p[1] - p[0]).cross(p[2] - p[0]);
+    let len = c.length();
+    if len == 0.0 {
+        return [0.0; 10];
+    }
+    let n = c / len;
+    let d = -n.dot(p[0]);
+    let area = 0.5 * len;
+    let v = [n.x, n.y, n.z, d];
+    let mut q = [0.0; 10];
+    let mut k = 0;
+    for i in 0..4 {
+        for j in i..4 {
+            q[k] = area * v[i] * v[j];
+            k += 1;
+        }
+    }
+    q
+}
+
+fn quadric_cost(q: &Quadric, p: DVec3) -> f64 {
+    let v = [p.x, p.y, p.z, 1.0];
+    let mut sum = 0.0;
+    let mut k = 0;
+    for i in 0..4 {
+        for j in i..4 {
+            let f = if i == j { 1.0 } else { 2.0 };
+            sum += f * q[k] * v[i] * v[j];
+            k += 1;
+        }
+    }
+    sum.max(0.0)
+}
+
+/// The minimizer of the quadric, when its 3×3 part is well conditioned.
+fn quadric_optimum(q: &Quadric) -> Option<DVec3> {
+    let m = glam::DMat3::from_cols(
+        DVec3::new(q[0], q[1], q[2]),
+        DVec3::new(q[1], q[4], q[5]),
+        DVec3::new(q[2], q[5], q[7]),
+    );
+    let det = m.determinant();
+    let scale = (q[0] + q[4] + q[7]).powi(3);
+    if !(det.abs() > 1e-6 * scale) {
+        return None;
+    }
+    let p = m.inverse() * -DVec3::new(q[3], q[6], q[8]);
+    p.is_finite().then_some(p)
+}
+
+/// `4√3·area / Σ e²`: 1 for an equilateral triangle, 0 for a degenerate one.
+fn quality(p: [DVec3; 3]) -> f64 {
+    let e2 = (p[1] - p[0]).length_squared()
+        + (p[2] - p[1]).length_squared()
+        + (p[0] - p[2]).length_squared();
+    if e2 == 0.0 {
+        return 0.0;
+    }
+    2.0 * 3f64.sqrt() * (p[1] - p[0]).cross(p[2] - p[0]).length() / e2
+}
+
+/// Smallest quality of a face made by a collapse.
+const MIN_QUALITY: f64 = 0.05;
+
+/// Signed solid angle of triangle `t` seen from `q` (Van Oosterom &
+/// Strackee 1983), over 4π.
+fn solid_angle(t: [DVec3; 3], q: DVec3) -> f64 {
+    let (a, b, c) = (t[0] - q, t[1] - q, t[2] - q);
+    let (la, lb, lc) = (a.length(), b.length(), c.length());
+    let num = a.dot(b.cross(c));
+    let den = la * lb * lc + a.dot(b) * lc + b.dot(c) * la + c.dot(a) * lb;
+    2.0 * num.atan2(den) / (4.0 * std::f64::consts::PI)
+}
+
+/// Six times the signed volume of tetrahedron `abcd`.
+fn orient(a: DVec3, b: DVec3, c: DVec3, d: DVec3) -> f64 {
+    (b - a).cross(c - a).dot(d - a)
+}
+
+/// A cage under decimation: positions, faces and accumulated quadrics.
+struct Work {
+    pos: Vec<DVec3>,
+    tris: Vec<[u32; 3]>,
+    quadrics: Vec<Quadric>,
+}
+
+/// One collapse: edge `(a, b)`, `b` removed and `a` moved to `p`.
+#[derive(Debug, Clone, Copy)]
+struct Collapse {
+    a: u32,
+    b: u32,
+    p: DVec3,
+}
+
+impl Work {
+    fn corners(&self, t: [u32; 3]) -> [DVec3; 3] {
+        t.map(|i| self.pos[i as usize])
+    }
+
+    /// Faces around each vertex.
+    fn vertex_faces(&self) -> Vec<Vec<usize>> {
+        let mut vf = vec![Vec::new(); self.pos.len()];
+        for (f, t) in self.tris.iter().enumerate() {
+            for &v in t {
+                vf[v as usize].push(f);
+            }
+        }
+        vf
+    }
+
+    /// The compact cage after `c`: `b`'s faces go to `a`, the two faces of
+    /// the edge vanish, the vertices after `b` shift down by one.
+    fn collapsed(&self, c: &Collapse) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
+        let remap = |v: u32| -> u32 {
+            let v = if v == c.b { c.a } else { v };
+            if v > c.b { v - 1 } else { v }
+        };
+        let tris = self
+            .tris
+            .iter()
+            .filter(|t| !(t.contains(&c.a) && t.contains(&c.b)))
+            .map(|t| t.map(remap))
+            .collect();
+        let pos = self
+            .pos
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| i != c.b as usize)
+            .map(|(i, &p)| if i == c.a as usize { c.p } else { p }.to_array())
+            .collect();
+        (pos, tris)
+    }
+
+    /// Whether collapse `c` keeps the cage valid around `rest` (module docs).
+    fn valid(
+        &self,
+        c: &Collapse,
+        vf: &[Vec<usize>],
+        rest: &[DVec3],
+        margin: f64,
+    ) -> Option<(Vec<[f64; 3]>, Vec<[u32; 3]>)> {
+        let (a, b) = (c.a as usize, c.b as usize);
+        // Link condition: the only common neighbours of a and b are the
+        // apexes of the edge's two faces.
+        let neighbours = |v: usize| -> Vec<u32> {
+            let mut n: Vec<u32> = vf[v]
+                .iter()
+                .flat_map(|&f| self.tris[f])
+                .filter(|&u| u as usize != v)
+                .collect();
+            n.sort_unstable();
+            n.dedup();
+            n
+        };
+        let (na, nb) = (neighbours(a), neighbours(b));
+        let common = na.iter().filter(|u| nb.binary_search(u).is_ok()).count();
+        let edge_faces: Vec<usize> = vf[a]
+            .iter()
+            .copied()
+            .filter(|&f| self.tris[f].contains(&c.b))
+            .collect();
+        if edge_faces.len() != 2 || common != 2 || self.pos.len() <= 4 {
+            return None;
+        }
+        // Old ring (faces of a or b) and the new faces it becomes.
+        let mut ring: Vec<usize> = vf[a].iter().chain(&vf[b]).copied().collect();
+        ring.sort_unstable();
+        ring.dedup();
+        let mut old_faces = Vec::with_capacity(ring.len());
+        let mut new_faces = Vec::with_capacity(ring.len());
+        for &f in &ring {
+            let t = self.tris[f];
+            let old = self.corners(t);
+            old_faces.push(old);
+            if edge_faces.contains(&f) {
+                continue;
+            }
+            let new = t.map(|v| {
+                if v == c.a || v == c.b {
+                    c.p
+                } else {
+                    self.pos[v as usize]
+                }
+            });
+            let (n0, n1) = (
+                (old[1] - old[0]).cross(old[2] - old[0]),
+                (new[1] - new[0]).cross(new[2] - new[0]),
+            );
+            // No flip, no fold past ~78°, no sliver.
+            if n0.dot(n1) <= 0.2 * n0.length() * n1.length() || quality(new) < MIN_QUALITY {
+                return None;
+            }
+            new_faces.push(new);
+        }
+        // Dihedral folds between new faces and their neighbours are caught by
+        // the self-intersection test below only when they cross; require
+        // neighbouring normals within ~165°.
+        let (pos, tris) = self.collapsed(c);
+        let na_new = if c.a > c.b { c.a - 1 } else { c.a };
+        let normal = |t: [u32; 3]| {
+            let p = t.map(|i| DVec3::from_array(pos[i as usize]));
+            (p[1] - p[0]).cross(p[2] - p[0]).normalize()
+        };
+        let around: Vec<usize> = (0..tris.len())
+            .filter(|&f| tris[f].contains(&na_new))
+            .collect();
+        for &f in &around {
+            let t = tris[f];
+            for k in 0..3 {
+                let (u, v) = (t[k], t[(k + 1) % 3]);
+                if let Some(g) = tris
+                    .iter()
+                    .position(|s| (0..3).any(|j| s[j] == v && s[(j + 1) % 3] == u))
+                    && normal(t).dot(normal(tris[g])) < -0.966
+                {
+                    return None;
+                }
+            }
+        }
+        if !self_intersections(&pos, &tris).is_empty() {
+            return None;
+        }
+        // Enclosure: the winding number of old ring − new ring is 0 at every
+        // template vertex. That closed surface bounds the chain of cone
+        // tetrahedra (p, old face), so only a vertex in one of them can have
+        // a non-zero winding number; those (with a tolerance) get the exact
+        // solid angles. Then the margin to the new faces.
+        let tets: Vec<([DVec3; 4], f64)> = old_faces
+            .iter()
+            .map(|f| {
+                let t = [c.p, f[0], f[1], f[2]];
+                let vol = orient(t[0], t[1], t[2], t[3]);
+                (t, vol)
+            })
+            .collect();
+        let scale = tets.iter().map(|t| t.1.abs()).fold(0.0, f64::max);
+        let tol = 1e-9 * scale.max(f64::MIN_POSITIVE);
+        let in_tet = |q: DVec3| {
+            tets.iter().any(|(t, vol)| {
+                let s = vol.signum();
+                let faces = [
+                    orient(q, t[1], t[2], t[3]),
+                    orient(t[0], q, t[2], t[3]),
+                    orient(t[0], t[1], q, t[3]),
+                    orient(t[0], t[1], t[2], q),
+                ];
+                faces.iter().all(|&d| s * d >= -tol)
+            })
+        };
+        let boxes: Vec<(DVec3, DVec3)> = new_faces
+            .iter()
+            .map(|t| {
+                let m = DVec3::splat(margin);
+                (t[0].min(t[1]).min(t[2]) - m, t[0].max(t[1]).max(t[2]) + m)
+            })
+            .collect();
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for p in old_faces.iter().flatten() {
+            lo = lo.min(*p);
+            hi = hi.max(*p);
+        }
+        lo = lo.min(c.p) - DVec3::splat(margin);
+        hi = hi.max(c.p) + DVec3::splat(margin);
+        let m2 = margin * margin;
+        let bad = rest.par_iter().any(|&q| {
+            if q.cmplt(lo).any() || q.cmpgt(hi).any() {
+                return false;
+            }
+            if in_tet(q) {
+                let w: f64 = old_faces.iter().map(|&t| solid_angle(t, q)).sum::<f64>()
+                    - new_faces.iter().map(|&t| solid_angle(t, q)).sum::<f64>();
+                if w.abs() > 0.5 {
+                    return true;
+                }
+            }
+            new_faces.iter().zip(&boxes).any(|(t, (blo, bhi))| {
+                if q.cmplt(*blo).any() || q.cmpgt(*bhi).any() {
+                    return false;
+                }
+                let (cp, _) = closest_point_on_triangle(q.to_array(), t.map(|p| p.to_array()));
+                (DVec3::from_array(cp) - q).length_squared() < m2
+            })
+        });
+        if bad {
+            return None;
+        }
+        Some((pos, tris))
+    }
+}
+
+/// Decimates `cage` to `options.vertices` vertices by edge collapses chosen
+/// from the motion (module docs): per step the `options.candidates`
+/// cheapest valid collapses by quadric error (optimal, midpoint or endpoint
+/// position, the cheapest valid one per edge) are evaluated with
+/// `residual`, and the one with the lowest `R` is taken. `cage` must
+/// enclose `rest` (the rest template) without self-intersections. Fails
+/// with [`Error::Invalid`] when no valid collapse is left before the
+/// target count, or the start cage is not valid around `rest`.
+pub fn motion_aware_decimation(
+    cage: &Cage,
+    rest: &[[f64; 3]],
+    residual: &FitResidual,
+    options: &DecimationOptions,
+) -> Result<(Cage, DecimationReport)> {
+    let start = std::time::Instant::now();
+    if !(options.margin >= 0.0 && options.margin.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "start cage: margin {} must be finite and ≥ 0",
+            options.margin
+        )));
+    }
+    if options.vertices < 4 || options.candidates == 0 {
+        return Err(Error::Invalid(format!(
+            "start cage: {} vertices and {} candidates asked (need ≥ 4 and ≥ 1)",
+            options.vertices, options.candidates
+        )));
+    }
+    let enc = enclosure(cage, rest);
+    if !enc.encloses_all() {
+        return Err(Error::Invalid(format!(
+            "start cage: {} of {} template vertices lie outside the cage",
+            enc.outside.len(),
+            enc.total
+        )));
+    }
+    if !self_intersections(cage.positions(), cage.triangles()).is_empty() {
+        return Err(Error::Invalid(
+            "start cage: the cage intersects itself".into(),
+        ));
+    }
+    let margin = options.margin.min(enc.min_margin);
+    let rest_v: Vec<DVec3> = rest.iter().map(|&p| DVec3::from_array(p)).collect();
+    let mut work = Work {
+        pos: cage
+            .positions()
+            .iter()
+            .map(|&p| DVec3::from_array(p))
+            .collect(),
+        tris: cage.triangles().to_vec(),
+        quadrics: vec![[0.0; 10]; cage.vertex_count()],
+    };
+    for t in &work.tris {
+        let q = face_quadric(work.corners(*t));
+        for &v in t {
+            let acc = &mut work.quadrics[v as usize];
+            acc.iter_mut().zip(&q).for_each(|(a, b)| *a += b);
+        }
+    }
+    let before = residual.evaluate(cage)?;
+    let mut current = cage.clone();
+    let mut current_r = before;
+    let (mut evaluations, mut rejected) = (1, 0);
+    while work.pos.len() > options.vertices {
+        let vf = work.vertex_faces();
+        let mut edges: Vec<(u32, u32)> = work
+            .tris
+            .iter()
+            .flat_map(|t| (0..3).map(move |k| (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]))))
+            .collect();
+        edges.sort_unstable();
+        edges.dedup();
+        // Candidate positions per edge, cheapest first (cost, a, b, kind).
+        let mut list: Vec<(f64, u32, u32, usize, DVec3)> = Vec::new();
+        for &(a, b) in &edges {
+            let mut q = work.quadrics[a as usize];
+            q.iter_mut()
+                .zip(&work.quadrics[b as usize])
+                .for_each(|(x, y)| *x += y);
+            let (pa, pb) = (work.pos[a as usize], work.pos[b as usize]);
+            let mut spots = vec![0.5 * (pa + pb), pa, pb];
+            if let Some(o) = quadric_optimum(&q) {
+                spots.insert(0, o);
+            }
+            for (k, p) in spots.into_iter().enumerate() {
+                list.push((quadric_cost(&q, p), a, b, k, p));
+            }
+        }
+        list.sort_by(|x, y| {
+            x.0.total_cmp(&y.0)
+                .then(x.1.cmp(&y.1))
+                .then(x.2.cmp(&y.2))
+                .then(x.3.cmp(&y.3))
+        });
+        let mut chosen: Vec<(Collapse, Vec<[f64; 3]>, Vec<[u32; 3]>)> = Vec::new();
+        let mut done: Vec<(u32, u32)> = Vec::new();
+        for &(_, a, b, _, p) in &list {
+            if chosen.len() >= options.candidates {
+                break;
+            }
+            if done.contains(&(a, b)) {
+                continue;
+            }
+            let c = Collapse { a, b, p };
+            match work.valid(&c, &vf, &rest_v, margin) {
+                Some((pos, tris)) => {
+                    done.push((a, b));
+                    chosen.push((c, pos, tris));
+                }
+                None => rejected += 1,
+            }
+        }
+        if chosen.is_empty() {
+            return Err(Error::Invalid(format!(
+                "start cage: no valid collapse left at {} vertices (target {})",
+                work.pos.len(),
+                options.vertices
+            )));
+        }
+        let scored: Vec<Result<(f64, Cage)>> = chosen
+            .par_iter()
+            .map(|(_, pos, tris)| {
+                let (c, _) = Cage::new(TriMesh::new(pos.clone(), tris.clone())?)?;
+                Ok((residual.evaluate(&c)?, c))
+            })
+            .collect();
+        evaluations += scored.len();
+        let mut best: Option<(usize, f64, Cage)> = None;
+        for (i, s) in scored.into_iter().enumerate() {
+            let (r, c) = s?;
+            if best.as_ref().is_none_or(|b| r < b.1) {
+                best = Some((i, r, c));
+            }
+        }
+        let (i, r, c) = best.expect("at least one candidate");
+        let col = chosen[i].0;
+        let mut q = work.quadrics[col.a as usize];
+        q.iter_mut()
+            .zip(&work.quadrics[col.b as usize])
+            .for_each(|(x, y)| *x += y);
+        work.quadrics[col.a as usize] = q;
+        work.quadrics.remove(col.b as usize);
+        work.pos = c
+            .positions()
+            .iter()
+            .map(|&p| DVec3::from_array(p))
+            .collect();
+        work.tris = c.triangles().to_vec();
+        current = c;
+        current_r = r;
+    }
+    let report = DecimationReport {
+        start_vertices: cage.vertex_count(),
+        vertices: current.vertex_count(),
+        evaluations,
+        rejected,
+        objective_before: residual.e_rms(before),
+        objective_after: residual.e_rms(current_r),
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    Ok((current, report))
+}
+
+/// Parameters of [`start_cage`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartOptions {
+    /// Vertex count of the start cage.
+    pub vertices: usize,
+    /// Vertex count of the finer automatic cage that is decimated.
+    pub fine_vertices: usize,
+    /// Offset of the automatic cage's surface, as a fraction of the
+    /// template's diagonal; `None` takes the automatic cage's default for
+    /// `vertices` (not for `fine_vertices`), so the margin is the one an
+    /// automatic cage of `vertices` vertices keeps.
+    pub offset: Option<f64>,
+    /// [`DecimationOptions::candidates`].
+    pub candidates: usize,
+}
+
+impl StartOptions {
+    /// Candidates evaluated per collapse by default.
+    pub const CANDIDATES: usize = 8;
+
+    /// Defaults for a start cage of `vertices` vertices: a finer cage of
+    /// twice as many, the automatic cage's offset for `vertices`.
+    pub fn new(vertices: usize) -> Self {
+        StartOptions {
+            vertices,
+            fine_vertices: 2 * vertices,
+            offset: None,
+            candidates: Self::CANDIDATES,
+        }
+    }
+}
+
+/// What [`start_cage`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StartReport {
+    /// The finer automatic cage.
+    pub fine: cagecap_cage::AutocageReport,
+    /// The decimation.
+    pub decimation: DecimationReport,
+    /// The margin kept (absolute): the automatic cage's margin fraction of
+    /// the offset it used. Pass it to [`crate::cage_fit::place_cage`].
+    pub margin: f64,
+}
+
+/// The automatic cage's default offset for `vertices` (the formula of
+/// [`AutocageOptions::offset`]).
+fn default_offset(vertices: usize) -> f64 {
+    let n = 141.0 / vertices.max(1) as f64;
+    (0.015 * n).min(0.03 * n.powf(0.35)).clamp(0.012, 0.06)
+}
+
+/// A motion-aware start cage of `options.vertices` vertices around
+/// `template` for the animation of `residual` (module docs): an automatic
+/// cage of `options.fine_vertices` vertices at the offset of a
+/// `options.vertices` cage, decimated by [`motion_aware_decimation`] with
+/// the automatic cage's margin. The result is closed, 2-manifold, outward,
+/// free of self-intersections and encloses `template`'s vertices with the
+/// returned margin; place it with [`crate::cage_fit::place_cage`].
+pub fn start_cage(
+    template: &TriMesh,
+    residual: &FitResidual,
+    options: &StartOptions,
+) -> Result<(Cage, StartReport)> {
+    if options.fine_vertices < options.vertices {
+        return Err(Error::Invalid(format!(
+            "start cage: finer cage of {} vertices for a {}-vertex cage",
+            options.fine_vertices, options.vertices
+        )));
+    }
+    let auto = AutocageOptions {
+        offset: Some(options.offset.unwrap_or(default_offset(options.vertices))),
+        ..AutocageOptions::new(options.fine_vertices)
+    };
+    let (fine, report) = automatic_cage(template, &auto)?;
+    let margin = auto.margin * report.offset;
+    let (cage, decimation) = motion_aware_decimation(
+        &fine,
+        template.positions(),
+        residual,
+        &DecimationOptions {
+            vertices: options.vertices,
+            margin,
+            candidates: options.candidates,
+        },
+    )?;
+    let margin = margin.min(report.min_margin);
+    Ok((
+        cage,
+        StartReport {
+            fine: report,
+            decimation,
+            margin,
+        },
+    ))
+}
