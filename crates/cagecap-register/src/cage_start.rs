@@ -204,6 +204,8 @@ pub struct DecimationOptions {
     /// Valid collapses, cheapest by quadric error first, whose `R` is
     /// evaluated per step (1 is plain quadric decimation).
     pub candidates: usize,
+    /// Passes of edge flips that lower `R` after the decimation (0: none).
+    pub flip_passes: usize,
 }
 
 /// What [`motion_aware_decimation`] did.
@@ -217,6 +219,8 @@ pub struct DecimationReport {
     pub evaluations: usize,
     /// Collapses turned down by the validity checks.
     pub rejected: usize,
+    /// Edge flips made after the decimation.
+    pub flips: usize,
     /// `R` of the start cage, in E_RMS units ([`FitResidual::e_rms`]).
     pub objective_before: f64,
     /// `R` of the result, same units.
@@ -424,100 +428,230 @@ impl Work {
             }
             new_faces.push(new);
         }
-        // Dihedral folds between new faces and their neighbours are caught by
-        // the self-intersection test below only when they cross; require
-        // neighbouring normals within ~165°.
         let (pos, tris) = self.collapsed(c);
-        let na_new = if c.a > c.b { c.a - 1 } else { c.a };
-        let normal = |t: [u32; 3]| {
-            let p = t.map(|i| DVec3::from_array(pos[i as usize]));
-            (p[1] - p[0]).cross(p[2] - p[0]).normalize()
-        };
-        let around: Vec<usize> = (0..tris.len())
-            .filter(|&f| tris[f].contains(&na_new))
-            .collect();
-        for &f in &around {
-            let t = tris[f];
-            for k in 0..3 {
-                let (u, v) = (t[k], t[(k + 1) % 3]);
-                if let Some(g) = tris
-                    .iter()
-                    .position(|s| (0..3).any(|j| s[j] == v && s[(j + 1) % 3] == u))
-                    && normal(t).dot(normal(tris[g])) < -0.966
-                {
-                    return None;
-                }
-            }
-        }
-        if !self_intersections(&pos, &tris).is_empty() {
-            return None;
-        }
-        // Enclosure: the winding number of old ring − new ring is 0 at every
-        // template vertex. That closed surface bounds the chain of cone
-        // tetrahedra (p, old face), so only a vertex in one of them can have
-        // a non-zero winding number; those (with a tolerance) get the exact
-        // solid angles. Then the margin to the new faces.
-        let tets: Vec<([DVec3; 4], f64)> = old_faces
-            .iter()
-            .map(|f| {
-                let t = [c.p, f[0], f[1], f[2]];
-                let vol = orient(t[0], t[1], t[2], t[3]);
-                (t, vol)
-            })
-            .collect();
-        let scale = tets.iter().map(|t| t.1.abs()).fold(0.0, f64::max);
-        let tol = 1e-9 * scale.max(f64::MIN_POSITIVE);
-        let in_tet = |q: DVec3| {
-            tets.iter().any(|(t, vol)| {
-                let s = vol.signum();
-                let faces = [
-                    orient(q, t[1], t[2], t[3]),
-                    orient(t[0], q, t[2], t[3]),
-                    orient(t[0], t[1], q, t[3]),
-                    orient(t[0], t[1], t[2], q),
-                ];
-                faces.iter().all(|&d| s * d >= -tol)
-            })
-        };
-        let boxes: Vec<(DVec3, DVec3)> = new_faces
-            .iter()
-            .map(|t| {
-                let m = DVec3::splat(margin);
-                (t[0].min(t[1]).min(t[2]) - m, t[0].max(t[1]).max(t[2]) + m)
-            })
-            .collect();
-        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        for p in old_faces.iter().flatten() {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
-        lo = lo.min(c.p) - DVec3::splat(margin);
-        hi = hi.max(c.p) + DVec3::splat(margin);
-        let m2 = margin * margin;
-        let bad = rest.par_iter().any(|&q| {
-            if q.cmplt(lo).any() || q.cmpgt(hi).any() {
-                return false;
-            }
-            if in_tet(q) {
-                let w: f64 = old_faces.iter().map(|&t| solid_angle(t, q)).sum::<f64>()
-                    - new_faces.iter().map(|&t| solid_angle(t, q)).sum::<f64>();
-                if w.abs() > 0.5 {
-                    return true;
-                }
-            }
-            new_faces.iter().zip(&boxes).any(|(t, (blo, bhi))| {
-                if q.cmplt(*blo).any() || q.cmpgt(*bhi).any() {
-                    return false;
-                }
-                let (cp, _) = closest_point_on_triangle(q.to_array(), t.map(|p| p.to_array()));
-                (DVec3::from_array(cp) - q).length_squared() < m2
-            })
-        });
-        if bad {
+        let moved = if c.a > c.b { c.a - 1 } else { c.a };
+        let tets: Vec<[DVec3; 4]> = old_faces.iter().map(|f| [c.p, f[0], f[1], f[2]]).collect();
+        if !admissible(
+            &pos,
+            &tris,
+            &[moved],
+            &old_faces,
+            &new_faces,
+            &tets,
+            rest,
+            margin,
+        ) {
             return None;
         }
         Some((pos, tris))
     }
+}
+
+/// Whether a local change of a valid cage keeps it valid (module docs): the
+/// changed cage `pos`, `tris`, whose faces `old_faces` (old positions) were
+/// replaced by `new_faces` around the vertices `moved`, the region swept
+/// between them being the union of the tetrahedra `tets`.
+#[allow(clippy::too_many_arguments)]
+fn admissible(
+    pos: &[[f64; 3]],
+    tris: &[[u32; 3]],
+    moved: &[u32],
+    old_faces: &[[DVec3; 3]],
+    new_faces: &[[DVec3; 3]],
+    tets: &[[DVec3; 4]],
+    rest: &[DVec3],
+    margin: f64,
+) -> bool {
+    // Dihedral folds between new faces and their neighbours are caught by
+    // the self-intersection test below only when they cross; require
+    // neighbouring normals within ~165°.
+    let normal = |t: [u32; 3]| {
+        let p = t.map(|i| DVec3::from_array(pos[i as usize]));
+        (p[1] - p[0]).cross(p[2] - p[0]).normalize()
+    };
+    let around: Vec<usize> = (0..tris.len())
+        .filter(|&f| moved.iter().any(|m| tris[f].contains(m)))
+        .collect();
+    for &f in &around {
+        let t = tris[f];
+        for k in 0..3 {
+            let (u, v) = (t[k], t[(k + 1) % 3]);
+            if let Some(g) = tris
+                .iter()
+                .position(|s| (0..3).any(|j| s[j] == v && s[(j + 1) % 3] == u))
+                && normal(t).dot(normal(tris[g])) < -0.966
+            {
+                return false;
+            }
+        }
+    }
+    if !self_intersections(&pos, &tris).is_empty() {
+        return false;
+    }
+    // Enclosure: the winding number of old ring − new ring is 0 at every
+    // template vertex. That closed surface bounds the chain of cone
+    // tetrahedra `tets`, so only a vertex in one of them can have
+    // a non-zero winding number; those (with a tolerance) get the exact
+    // solid angles. Then the margin to the new faces.
+    let tets: Vec<([DVec3; 4], f64)> = tets
+        .iter()
+        .map(|&t| (t, orient(t[0], t[1], t[2], t[3])))
+        .collect();
+    let scale = tets.iter().map(|t| t.1.abs()).fold(0.0, f64::max);
+    let tol = 1e-9 * scale.max(f64::MIN_POSITIVE);
+    let in_tet = |q: DVec3| {
+        tets.iter().any(|(t, vol)| {
+            let s = vol.signum();
+            let faces = [
+                orient(q, t[1], t[2], t[3]),
+                orient(t[0], q, t[2], t[3]),
+                orient(t[0], t[1], q, t[3]),
+                orient(t[0], t[1], t[2], q),
+            ];
+            faces.iter().all(|&d| s * d >= -tol)
+        })
+    };
+    let boxes: Vec<(DVec3, DVec3)> = new_faces
+        .iter()
+        .map(|t| {
+            let m = DVec3::splat(margin);
+            (t[0].min(t[1]).min(t[2]) - m, t[0].max(t[1]).max(t[2]) + m)
+        })
+        .collect();
+    let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+    for p in old_faces.iter().flatten() {
+        lo = lo.min(*p);
+        hi = hi.max(*p);
+    }
+    for p in new_faces.iter().flatten() {
+        lo = lo.min(*p);
+        hi = hi.max(*p);
+    }
+    lo -= DVec3::splat(margin);
+    hi += DVec3::splat(margin);
+    let m2 = margin * margin;
+    let bad = rest.par_iter().any(|&q| {
+        if q.cmplt(lo).any() || q.cmpgt(hi).any() {
+            return false;
+        }
+        if in_tet(q) {
+            let w: f64 = old_faces.iter().map(|&t| solid_angle(t, q)).sum::<f64>()
+                - new_faces.iter().map(|&t| solid_angle(t, q)).sum::<f64>();
+            if w.abs() > 0.5 {
+                return true;
+            }
+        }
+        new_faces.iter().zip(&boxes).any(|(t, (blo, bhi))| {
+            if q.cmplt(*blo).any() || q.cmpgt(*bhi).any() {
+                return false;
+            }
+            let (cp, _) = closest_point_on_triangle(q.to_array(), t.map(|p| p.to_array()));
+            (DVec3::from_array(cp) - q).length_squared() < m2
+        })
+    });
+    !bad
+}
+
+/// Flips the edges of `cage` that lower `R` (connectivity changes at a fixed
+/// vertex count), in passes over the edges in index order, each flip taken
+/// when it keeps the cage valid ([`admissible`]) and lowers `R` by more than
+/// 10⁻⁶ of it; stops after `passes` passes or a pass without a flip.
+/// Returns the cage, its `R` and the flips made.
+fn flip_edges(
+    cage: Cage,
+    mut r: f64,
+    rest: &[DVec3],
+    residual: &FitResidual,
+    margin: f64,
+    passes: usize,
+    evaluations: &mut usize,
+) -> Result<(Cage, f64, usize)> {
+    let mut current = cage;
+    let mut flips = 0;
+    for _ in 0..passes {
+        let mut changed = false;
+        let mut edges: Vec<(u32, u32)> = current
+            .triangles()
+            .iter()
+            .flat_map(|t| (0..3).map(move |k| (t[k], t[(k + 1) % 3])))
+            .filter(|&(u, v)| u < v)
+            .collect();
+        edges.sort_unstable();
+        for (u, v) in edges {
+            let tris = current.triangles();
+            let pos: Vec<DVec3> = current
+                .positions()
+                .iter()
+                .map(|&p| DVec3::from_array(p))
+                .collect();
+            // Faces (u, v, x) and (v, u, y), rotated so the edge comes first.
+            let find = |a: u32, b: u32| {
+                tris.iter().enumerate().find_map(|(f, t)| {
+                    (0..3)
+                        .find(|&k| t[k] == a && t[(k + 1) % 3] == b)
+                        .map(|k| (f, t[(k + 2) % 3]))
+                })
+            };
+            let (Some((f1, x)), Some((f2, y))) = (find(u, v), find(v, u)) else {
+                continue;
+            };
+            if x == y || tris.iter().any(|t| t.contains(&x) && t.contains(&y)) {
+                continue;
+            }
+            let (n1, n2) = ([u, y, x], [v, x, y]);
+            let corners = |t: [u32; 3]| t.map(|i| pos[i as usize]);
+            let old_faces = [corners(tris[f1]), corners(tris[f2])];
+            let new_faces = [corners(n1), corners(n2)];
+            let sum = {
+                let n = |t: [DVec3; 3]| (t[1] - t[0]).cross(t[2] - t[0]);
+                n(old_faces[0]) + n(old_faces[1])
+            };
+            let ok = new_faces.iter().all(|t| {
+                let n = (t[1] - t[0]).cross(t[2] - t[0]);
+                n.dot(sum) > 0.2 * n.length() * sum.length() && quality(*t) >= MIN_QUALITY
+            });
+            if !ok {
+                continue;
+            }
+            let mut new_tris = tris.to_vec();
+            new_tris[f1] = n1;
+            new_tris[f2] = n2;
+            let p = current.positions();
+            let tets = [[
+                pos[u as usize],
+                pos[v as usize],
+                pos[x as usize],
+                pos[y as usize],
+            ]];
+            if !admissible(
+                p,
+                &new_tris,
+                &[u, v, x, y],
+                &old_faces,
+                &new_faces,
+                &tets,
+                rest,
+                margin,
+            ) {
+                continue;
+            }
+            let Ok((flipped, _)) = Cage::new(TriMesh::new(p.to_vec(), new_tris)?) else {
+                continue;
+            };
+            *evaluations += 1;
+            let rf = residual.evaluate(&flipped)?;
+            if rf < r * (1.0 - 1e-6) {
+                current = flipped;
+                r = rf;
+                flips += 1;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    Ok((current, r, flips))
 }
 
 /// Decimates `cage` to `options.vertices` vertices by edge collapses chosen
@@ -670,11 +804,21 @@ pub fn motion_aware_decimation(
         current = c;
         current_r = r;
     }
+    let (current, current_r, flips) = flip_edges(
+        current,
+        current_r,
+        &rest_v,
+        residual,
+        margin,
+        options.flip_passes,
+        &mut evaluations,
+    )?;
     let report = DecimationReport {
         start_vertices: cage.vertex_count(),
         vertices: current.vertex_count(),
         evaluations,
         rejected,
+        flips,
         objective_before: residual.e_rms(before),
         objective_after: residual.e_rms(current_r),
         seconds: start.elapsed().as_secs_f64(),
@@ -696,6 +840,8 @@ pub struct StartOptions {
     pub offset: Option<f64>,
     /// [`DecimationOptions::candidates`].
     pub candidates: usize,
+    /// [`DecimationOptions::flip_passes`].
+    pub flip_passes: usize,
 }
 
 impl StartOptions {
@@ -703,13 +849,15 @@ impl StartOptions {
     pub const CANDIDATES: usize = 8;
 
     /// Defaults for a start cage of `vertices` vertices: a finer cage of
-    /// twice as many, the automatic cage's offset for `vertices`.
+    /// three times as many, the automatic cage's offset for `vertices`,
+    /// [`StartOptions::CANDIDATES`] candidates per collapse, 3 flip passes.
     pub fn new(vertices: usize) -> Self {
         StartOptions {
             vertices,
-            fine_vertices: 2 * vertices,
+            fine_vertices: 3 * vertices,
             offset: None,
             candidates: Self::CANDIDATES,
+            flip_passes: 3,
         }
     }
 }
@@ -765,6 +913,7 @@ pub fn start_cage(
             vertices: options.vertices,
             margin,
             candidates: options.candidates,
+            flip_passes: options.flip_passes,
         },
     )?;
     let margin = margin.min(report.min_margin);

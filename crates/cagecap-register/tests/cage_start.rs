@@ -55,15 +55,28 @@ fn e_rms(
     acc.finish().e_rms
 }
 
-fn table(tag: &str, cage: &Cage, template: &TriMesh, frames: &[Vec<[f64; 3]>], margin: f64) {
+/// Checks `cage` (encloses `template` with `margin`, no self-intersection)
+/// and logs its E_RMS at every density and volume ratio; returns the 100 %
+/// E_RMS.
+fn table(tag: &str, cage: &Cage, template: &TriMesh, frames: &[Vec<[f64; 3]>], margin: f64) -> f64 {
     let enc = enclosure(cage, template.positions());
-    assert!(enc.encloses_all());
+    assert!(
+        enc.encloses_all(),
+        "{tag}: {} vertices outside",
+        enc.outside.len()
+    );
+    assert!(
+        enc.min_margin >= margin * (1.0 - 1e-9),
+        "{tag}: margin {}",
+        enc.min_margin
+    );
     assert!(self_intersections(cage.positions(), cage.triangles()).is_empty());
     let vol = signed_volume(cage.mesh()) / signed_volume(template).abs();
-    let e: Vec<String> = DENSITIES
+    let values: Vec<f64> = DENSITIES
         .iter()
-        .map(|&(_, f, a)| format!("{:.3}", e_rms(cage, template, frames, f, a)))
+        .map(|&(_, f, a)| e_rms(cage, template, frames, f, a))
         .collect();
+    let e: Vec<String> = values.iter().map(|v| format!("{v:.3}")).collect();
     eprintln!(
         "{tag}: n={} E_RMS {} vol {vol:.2}x margin {:.5} (min {:.5})",
         cage.vertex_count(),
@@ -71,18 +84,14 @@ fn table(tag: &str, cage: &Cage, template: &TriMesh, frames: &[Vec<[f64; 3]>], m
         margin,
         enc.min_margin
     );
+    values[0]
 }
 
-#[test]
-fn explore() {
-    let Ok(name) = std::env::var("CAGE40_NAME") else {
-        return;
-    };
-    let n: usize = std::env::var("CAGE40_N").unwrap().parse().unwrap();
-    let fine: usize = std::env::var("CAGE40_FINE").unwrap().parse().unwrap();
-    let k: usize = std::env::var("CAGE40_K").unwrap().parse().unwrap();
-    let baseline = std::env::var("CAGE40_BASE").is_ok();
-    let dir = cagecap_testkit::dataset(&name).unwrap();
+/// The session-6 pipeline (automatic cage of `n` vertices, placed) against
+/// the motion-aware start ([`start_cage`] with its defaults, placed), E_RMS
+/// at every density in the log; returns the two placed 100 % E_RMS.
+fn compare(name: &str, n: usize) -> Option<(f64, f64)> {
+    let dir = cagecap_testkit::dataset(name)?;
     let seq = MeshSequence::open(&dir).unwrap();
     let template = seq.template().clone();
     let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
@@ -91,71 +100,98 @@ fn explore() {
         .iter()
         .map(|f| samples.indices.iter().map(|&i| f[i]).collect())
         .collect();
-    let residual = FitResidual::new(template.positions(), &samples, &sampled).unwrap();
-    if baseline {
-        let t = std::time::Instant::now();
-        let options = AutocageOptions::new(n);
-        let (cage, rep) = automatic_cage(&template, &options).unwrap();
-        let margin = options.margin * rep.offset;
-        eprintln!(
-            "base autocage {:.2}s R {:.3}",
-            t.elapsed().as_secs_f64(),
-            residual.e_rms(residual.evaluate(&cage).unwrap())
-        );
-        table("base built", &cage, &template, &frames, margin);
-        let (placed, pr) = place_cage(
-            &cage,
-            template.positions(),
-            &samples,
-            &sampled,
-            &PlacementOptions::new(n, margin),
-        )
-        .unwrap();
-        eprintln!(
-            "base placed {:.2}s obj {:.3}->{:.3} total {:.2}s",
-            pr.seconds,
-            pr.objective_before,
-            pr.objective_after,
-            t.elapsed().as_secs_f64()
-        );
-        table("base placed", &placed, &template, &frames, margin);
-    }
     let t = std::time::Instant::now();
-    let mut opts = StartOptions::new(n);
-    opts.fine_vertices = fine;
-    opts.candidates = k;
-    if let Ok(o) = std::env::var("CAGE40_OFFSET") {
-        opts.offset = Some(o.parse().unwrap());
-    }
-    let (cage, rep) = start_cage(&template, &residual, &opts).unwrap();
-    eprintln!(
-        "start {:.2}s fine {} -> {} evals {} rejected {} obj {:.3} -> {:.3} (decim {:.2}s)",
-        t.elapsed().as_secs_f64(),
-        rep.fine.vertices,
-        rep.decimation.vertices,
-        rep.decimation.evaluations,
-        rep.decimation.rejected,
-        rep.decimation.objective_before,
-        rep.decimation.objective_after,
-        rep.decimation.seconds
-    );
-    table("start built", &cage, &template, &frames, rep.margin);
+    let options = AutocageOptions::new(n);
+    let (cage, rep) = automatic_cage(&template, &options).unwrap();
+    let margin = options.margin * rep.offset;
     let (placed, pr) = place_cage(
         &cage,
         template.positions(),
         &samples,
         &sampled,
-        &PlacementOptions::new(n, rep.margin),
+        &PlacementOptions::new(n, margin),
     )
     .unwrap();
     eprintln!(
-        "start placed {:.2}s obj {:.3}->{:.3} total {:.2}s",
-        pr.seconds,
+        "{name} {n}, session 6: autocage + placement {:.2}s, sample E_RMS {:.3} -> {:.3}",
+        t.elapsed().as_secs_f64(),
         pr.objective_before,
-        pr.objective_after,
-        t.elapsed().as_secs_f64()
+        pr.objective_after
     );
-    table("start placed", &placed, &template, &frames, rep.margin);
+    table(
+        &format!("{name} {n} session-6 built"),
+        &cage,
+        &template,
+        &frames,
+        margin,
+    );
+    let base = table(
+        &format!("{name} {n} session-6 placed"),
+        &placed,
+        &template,
+        &frames,
+        margin,
+    );
+    let t = std::time::Instant::now();
+    let residual = FitResidual::new(template.positions(), &samples, &sampled).unwrap();
+    let (start, sr) = start_cage(&template, &residual, &StartOptions::new(n)).unwrap();
+    let start_seconds = t.elapsed().as_secs_f64();
+    let (placed, pr) = place_cage(
+        &start,
+        template.positions(),
+        &samples,
+        &sampled,
+        &PlacementOptions::new(n, sr.margin),
+    )
+    .unwrap();
+    eprintln!(
+        "{name} {n}, start cage: {:.2}s (fine cage {} vertices, decimation {:.2}s, {} evaluations, \
+         {} flips), sample E_RMS {:.3} -> {:.3}; placement {:.2}s -> {:.3}",
+        start_seconds,
+        sr.fine.vertices,
+        sr.decimation.seconds,
+        sr.decimation.evaluations,
+        sr.decimation.flips,
+        sr.decimation.objective_before,
+        sr.decimation.objective_after,
+        pr.seconds,
+        pr.objective_after
+    );
+    assert_eq!(start.vertex_count(), n);
+    table(
+        &format!("{name} {n} start built"),
+        &start,
+        &template,
+        &frames,
+        sr.margin,
+    );
+    let ours = table(
+        &format!("{name} {n} start placed"),
+        &placed,
+        &template,
+        &frames,
+        sr.margin,
+    );
+    Some((base, ours))
+}
+
+#[test]
+#[ignore = "release, about a minute: cargo test --release -p cagecap-register --test cage_start -- --ignored"]
+fn horse_gallop_40_start_cage() {
+    if let Some((base, ours)) = compare("horse-gallop", 40) {
+        assert!(
+            ours < base && ours <= 10.0,
+            "horse 40: {ours} (session 6: {base})"
+        );
+    }
+}
+
+#[test]
+#[ignore = "release, about two minutes: cargo test --release -p cagecap-register --test cage_start -- --ignored"]
+fn crane_40_start_cage() {
+    if let Some((base, ours)) = compare("crane", 40) {
+        assert!(ours < base, "crane 40: {ours} (session 6: {base})");
+    }
 }
 
 /// An ellipsoid template (642 vertices) whose right half bends about the z
@@ -318,6 +354,7 @@ fn decimation_keeps_a_valid_cage_and_is_deterministic() {
         vertices: 30,
         margin,
         candidates: 4,
+        flip_passes: 2,
     };
     let (small, report) =
         motion_aware_decimation(&cage, rest.positions(), &residual, &options).unwrap();
@@ -361,6 +398,7 @@ fn bad_input_is_an_error() {
         vertices: 6,
         margin: 0.0,
         candidates: 2,
+        flip_passes: 0,
     };
     let err = motion_aware_decimation(&small, rest.positions(), &residual, &options).unwrap_err();
     assert!(err.to_string().contains("outside"), "{err}");
@@ -370,6 +408,7 @@ fn bad_input_is_an_error() {
             vertices,
             margin: 0.0,
             candidates,
+            flip_passes: 0,
         };
         assert!(motion_aware_decimation(&cage, rest.positions(), &residual, &o).is_err());
     }
