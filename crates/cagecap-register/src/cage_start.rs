@@ -5,7 +5,9 @@
 //!
 //! `R(C) = Σ_f ‖(I − P_{W(C)}) A_f‖²_Ω`,  `P_W = W (WᵀΩW)⁻¹ WᵀΩ`
 //!
-//! (the objective of [`crate::cage_fit`], evaluated here by [`FitResidual`]).
+//! (the objective of [`crate::cage_fit`], evaluated here by [`FitResidual`],
+//! which repeats the definition of `cage_fit`'s private evaluator so the
+//! two can be folded together).
 //! [`crate::cage_fit::place_cage`] only moves vertices, so it keeps the
 //! connectivity that the purely geometric decimation of
 //! [`cagecap_cage::automatic_cage`] chose. [`motion_aware_decimation`]
@@ -14,9 +16,24 @@
 //! picking among the few cheapest valid collapses by quadric error
 //! (Garland & Heckbert 1997) the one whose cage has the lowest `R`, so the
 //! vertex budget goes where the frames need it (joints, legs, neck) and the
-//! rigid parts get few vertices. [`start_cage`] builds the finer cage with
-//! the automatic pipeline at the target's offset and margin, and decimates
-//! it; the result is the start for [`crate::cage_fit::place_cage`].
+//! rigid parts get few vertices. After the decimation, edge flips that
+//! lower `R` change the connectivity at the same vertex count.
+//! [`start_cage`] builds the finer cage with the automatic pipeline at the
+//! target's offset and margin, and decimates it; the result is the start
+//! for [`crate::cage_fit::place_cage`].
+//!
+//! Measured (E_RMS at 100 / 5 / 1 % constraints after placement with its
+//! default effort, mean value coordinates, 1 500 samples; release test
+//! `--ignored` of `tests/cage_start.rs`): horse-gallop N = 40, automatic
+//! cage 11.54 / 13.19 / 17.80, this start 8.54 / 9.84 / 14.42; crane
+//! N = 40, 17.69 / 18.86 / 20.76 against 12.23 / 13.09 / 15.20. The greedy
+//! choice is not smooth in its settings: horse-gallop 40 placed at 100 %
+//! from finer cages of 80 / 100 / 120 / 140 / 160 vertices (600 samples in
+//! the decimation where marked) gave 10.74, 10.00†, 9.10 (9.55†), 10.08†,
+//! 9.70 without flips and 9.89†, 9.77†, 9.64† (100 / 120 / 140) with
+//! them; 4 candidates instead of 8 gave 10.20, 24 from 80 gave 11.28.
+//! Flips always lower the start's `R` (horse 40: 11.29 → 10.97), less
+//! reliably the placed result.
 //!
 //! Every intermediate cage stays valid: a collapse is taken only when it
 //! keeps the mesh a closed 2-manifold (link condition, Dey et al. 1999),

@@ -293,8 +293,21 @@ fn residual_matches_numpy_least_squares() {
     );
     let expected = answer.as_f64().unwrap();
     assert!(expected > 0.0);
+    // The reduction to the leading singular subspace drops at most 1e-7 of
+    // ‖Ω^{1/2}A‖² (and can only lower R by that much).
+    let norm: f64 = sf
+        .iter()
+        .flat_map(|f| f.iter().zip(&samples.weights))
+        .map(|(p, w)| w * (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]))
+        .sum();
+    let slack = 1e-7 * norm;
     assert!(
-        (r - expected).abs() <= 1e-6 * expected,
+        r <= expected * (1.0 + 1e-9) && r >= expected - slack - 1e-9 * expected,
+        "R {r} against NumPy {expected} (slack {slack})"
+    );
+    // Without the reduction's slack it is the same number to 1e-3.
+    assert!(
+        (r - expected).abs() <= 1e-3 * expected,
         "R {r} against NumPy {expected}"
     );
 }
