@@ -26,7 +26,11 @@
 //! default effort, mean value coordinates, 1 500 samples; release test
 //! `--ignored` of `tests/cage_start.rs`): horse-gallop N = 40, automatic
 //! cage 11.54 / 13.19 / 17.80, this start 8.54 / 9.84 / 14.42; crane
-//! N = 40, 17.69 / 18.86 / 20.76 against 12.23 / 13.09 / 15.20. The greedy
+//! N = 40, 17.69 / 18.86 / 20.76 against 12.23 / 13.09 / 15.20; N = 141
+//! (finer cage of 221): horse-gallop 4.40 / 5.36 / 11.24 against 3.80 /
+//! 4.73 / 10.68, crane 4.92 / 5.15 / 9.09 against 4.35 / 4.62 / 8.95. The
+//! cost is in the decimation (about 0.75 s per collapse-step and 100
+//! candidate cages at N = 141 under a shared host's load). The greedy
 //! choice is not smooth in its settings: horse-gallop 40 placed at 100 %
 //! from finer cages of 80 / 100 / 120 / 140 / 160 vertices (600 samples in
 //! the decimation where marked) gave 10.74, 10.00†, 9.10 (9.55†), 10.08†,
@@ -866,12 +870,13 @@ impl StartOptions {
     pub const CANDIDATES: usize = 8;
 
     /// Defaults for a start cage of `vertices` vertices: a finer cage of
-    /// three times as many, the automatic cage's offset for `vertices`,
+    /// three times as many but at most 80 more (the decimation's cost grows
+    /// with the collapses times the cage size), the automatic cage's offset for `vertices`,
     /// [`StartOptions::CANDIDATES`] candidates per collapse, 3 flip passes.
     pub fn new(vertices: usize) -> Self {
         StartOptions {
             vertices,
-            fine_vertices: 3 * vertices,
+            fine_vertices: (3 * vertices).min(vertices + 80),
             offset: None,
             candidates: Self::CANDIDATES,
             flip_passes: 3,

@@ -194,6 +194,25 @@ fn crane_40_start_cage() {
     }
 }
 
+#[test]
+#[ignore = "release, about two minutes: cargo test --release -p cagecap-register --test cage_start -- --ignored"]
+fn horse_gallop_141_start_cage() {
+    if let Some((base, ours)) = compare("horse-gallop", 141) {
+        assert!(
+            ours < base && ours <= 5.0,
+            "horse 141: {ours} (session 6: {base})"
+        );
+    }
+}
+
+#[test]
+#[ignore = "release, about four minutes: cargo test --release -p cagecap-register --test cage_start -- --ignored"]
+fn crane_141_start_cage() {
+    if let Some((base, ours)) = compare("crane", 141) {
+        assert!(ours <= 6.5, "crane 141: {ours} (session 6: {base})");
+    }
+}
+
 /// An ellipsoid template (642 vertices) whose right half bends about the z
 /// axis through frames, and a lumpy 162-vertex sphere cage around it.
 fn bending() -> (TriMesh, Cage, Vec<Vec<[f64; 3]>>) {
