@@ -658,16 +658,11 @@ fn slab_triangles(
         if win.hi.j != j + 1 {
             win.hi.fill(bits, j + 1, k);
         }
-        let (lo, hi) = (&win.lo, &win.hi);
-        // Vertex id of the edge from corner row r (bit 0: +y, bit 1: +z),
-        // node i, direction d + 1.
-        let id = |r: usize, d: usize, i: usize| -> u32 {
-            let w = if r & 1 == 0 { lo } else { hi };
-            let slot = ((r >> 1) * 7 + d) * pr;
-            let (q, b) = (i / 64, i % 64);
-            let below = w.cross[slot + q] & ((1u64 << b) - 1);
-            base[j + (r & 1) + ny * (k + (r >> 1))][d] + w.prefix[slot + q] + below.count_ones()
-        };
+        let wins = [&win.lo, &win.hi];
+        // The first vertex id of each corner row's edges (row r: bit 0
+        // +y, bit 1 +z), per direction.
+        let row_base: [[u32; 7]; 4] =
+            std::array::from_fn(|r| base[j + (r & 1) + ny * (k + (r >> 1))]);
         let bit = |r: usize, i: usize| rows[r][i / 64] >> (i % 64) & 1 == 1;
         for w in 0..pr {
             // Cell i mixes inside and outside corners.
@@ -686,16 +681,40 @@ fn slab_triangles(
                 for c in 0..8 {
                     code |= (bit(c >> 1, i + (c & 1)) as u8) << c;
                 }
-                for tri in cases.of(code) {
-                    tris.push(tri.map(|(c, d)| {
-                        let c = c as usize;
-                        id(c >> 1, d as usize - 1, i + (c & 1))
-                    }));
+                for &[a, b, c] in cases.of(code) {
+                    tris.push([
+                        edge_id(&wins, &row_base, pr, a, i),
+                        edge_id(&wins, &row_base, pr, b, i),
+                        edge_id(&wins, &row_base, pr, c, i),
+                    ]);
                 }
             }
         }
     }
     tris
+}
+
+/// The vertex id of the lattice edge `(corner, direction)` of cell `i` in
+/// [`slab_triangles`]: the corner's row (bit 0 of `corner >> 1`: +y, bit 1:
+/// +z) has its first id per direction in `row_base`, and the edges before
+/// node `i + (corner & 1)` in that row are counted from the window's
+/// running popcounts. Inlined, so its `count_ones` is the caller's
+/// (hardware `popcnt` under [`with_popcnt`]).
+#[inline(always)]
+fn edge_id(
+    wins: &[&Window; 2],
+    row_base: &[[u32; 7]; 4],
+    pr: usize,
+    (corner, dir): (u8, u8),
+    i: usize,
+) -> u32 {
+    let (r, d) = ((corner >> 1) as usize, dir as usize - 1);
+    let x = i + (corner & 1) as usize;
+    let w = wins[r & 1];
+    let slot = ((r >> 1) * 7 + d) * pr;
+    let (q, b) = (slot + x / 64, x % 64);
+    let below = w.cross[q] & ((1u64 << b) - 1);
+    row_base[r][d] + w.prefix[q] + below.count_ones()
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
