@@ -133,53 +133,60 @@ impl MaskTable {
 
     /// [`MaskTable::new`] from the packed mask: per row of tiles, the OR and
     /// the AND of its (up to) four pixel rows, word by word, then one nibble
-    /// per tile (pixels beyond the right edge count as foreground for "all").
+    /// per tile (pixels beyond the right edge count as foreground for "all"),
+    /// reduced word-wide: bit 0 of nibble `n` of `or | or >> 1 | or >> 2 |
+    /// or >> 3` says tile `n` has some foreground, the same with `&` over
+    /// `and` that it is all foreground. Both tables come from one pass.
     pub(crate) fn from_bits(bits: &BitMask) -> MaskTable {
         let (w, h) = (bits.width, bits.height);
         let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
         let pr = bits.per_row;
         // Bits of the last word of a row that lie beyond the image.
         let pad = if w % 64 == 0 { 0 } else { u64::MAX << (w % 64) };
+        const LOW: u64 = 0x1111_1111_1111_1111;
         let mut flags = vec![0u8; tw * th];
         flags
             .par_chunks_mut(tw.max(1))
             .enumerate()
             .for_each(|(ty, out)| {
-                let rows = (ty * TILE)..((ty + 1) * TILE).min(h);
-                for q in 0..pr {
+                let rows = &bits.words[ty * TILE * pr..((ty + 1) * TILE).min(h) * pr];
+                for (q, out) in out.chunks_mut(16).enumerate() {
                     let (mut or, mut and) = (0u64, u64::MAX);
-                    for y in rows.clone() {
-                        let word = bits.words[y * pr + q];
+                    for word in rows.iter().skip(q).step_by(pr) {
                         or |= word;
                         and &= word;
                     }
                     if q + 1 == pr {
                         and |= pad;
                     }
-                    for (n, f) in out.iter_mut().skip(16 * q).take(16).enumerate() {
-                        let any = (or >> (4 * n)) & 0xF != 0;
-                        let all = (and >> (4 * n)) & 0xF == 0xF;
-                        *f = any as u8 | ((all as u8) << 1);
+                    let any = (or | or >> 1 | or >> 2 | or >> 3) & LOW;
+                    let all = and & and >> 1 & and >> 2 & and >> 3 & LOW;
+                    let code = any | all << 1;
+                    for (n, f) in out.iter_mut().enumerate() {
+                        *f = (code >> (4 * n)) as u8 & 3;
                     }
                 }
             });
-        let sat = |bit: u8| {
-            let mut s = vec![0u32; (tw + 1) * (th + 1)];
-            for ty in 0..th {
-                let mut run = 0u32;
-                for tx in 0..tw {
-                    run += (flags[ty * tw + tx] & bit != 0) as u32;
-                    s[(ty + 1) * (tw + 1) + tx + 1] = s[ty * (tw + 1) + tx + 1] + run;
-                }
+        let stride = tw + 1;
+        let mut any = vec![0u32; stride * (th + 1)];
+        let mut full = vec![0u32; stride * (th + 1)];
+        for ty in 0..th {
+            let (a_prev, a_cur) = any[ty * stride..(ty + 2) * stride].split_at_mut(stride);
+            let (f_prev, f_cur) = full[ty * stride..(ty + 2) * stride].split_at_mut(stride);
+            let (mut ra, mut rf) = (0u32, 0u32);
+            for (tx, &f) in flags[ty * tw..(ty + 1) * tw].iter().enumerate() {
+                ra += (f & 1) as u32;
+                rf += (f >> 1) as u32;
+                a_cur[tx + 1] = a_prev[tx + 1] + ra;
+                f_cur[tx + 1] = f_prev[tx + 1] + rf;
             }
-            s
-        };
+        }
         MaskTable {
             width: w,
             height: h,
             tiles: [tw, th],
-            any: sat(1),
-            full: sat(2),
+            any,
+            full,
             flags,
         }
     }
