@@ -389,12 +389,66 @@ fn segment_lanes(
 /// Integers are exact in `f64` (all below 2⁵³; `⌊x / 2^k⌋` of an integer
 /// is exact).
 trait Kernels {
+    /// `Σ (q_next − p) × (q_prev − p)` over the faces around vertex `v`
+    /// (`ring.around(v)`), its unnormalized area-weighted normal, by
+    /// [`cross`] and a running sum per coordinate. `pos` holds every
+    /// vertex the ring refers to.
+    #[inline(always)]
+    fn normal(pos: &[Padded], ring: &FaceRing, v: usize) -> [f64; 3] {
+        let at = |v: u32| -> [f64; 3] {
+            let q = &pos[v as usize];
+            [q[0], q[1], q[2]]
+        };
+        let p = at(v as u32);
+        let mut n = [0.0; 3];
+        for &[a, b] in ring.around(v) {
+            let fnrm = cross(sub(at(a), p), sub(at(b), p));
+            for i in 0..3 {
+                n[i] += fnrm[i];
+            }
+        }
+        n
+    }
+
+    /// [`segment_lanes`]: the lines of one group of views and the pixel
+    /// rectangles of the search segment in them.
+    fn segment(
+        g: &ViewLanes,
+        p: [f64; 3],
+        n: [f64; 3],
+        reach: f64,
+    ) -> (LineLanes, [[f64; LANES]; 4], u32);
+
     /// Where the sample `h(s)` of each lane's line falls, as the index of
     /// its mask word among the words of all masks and the bit in that word
     /// (pixel `(⌊u + ½⌋, ⌊v + ½⌋)`, see [`crate::mask`]), and the bit set
     /// of the lanes whose sample lies in front of the camera and inside the
     /// image (the index and bit are meaningful only there).
     fn sample(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32);
+
+    /// Whether the sample `h(s)` of every lane `< len` lies in front of its
+    /// camera, inside its image and on a foreground pixel of its mask
+    /// (`words`: the words of all masks, fewer than 2³¹; see
+    /// [`Kernels::sample`]).
+    #[inline(always)]
+    fn all_inside(g: &LineLanes, s: f64, words: &[u64]) -> bool {
+        let (word, bit, ok) = Self::sample(g, s);
+        let all = (1u32 << g.len) - 1;
+        if ok & all != all {
+            return false;
+        }
+        (0..g.len).all(|l| {
+            // SAFETY: `ok`: both are exact non-negative integers, the word
+            // inside lane l's mask and the bit below 64.
+            let (wi, b) = unsafe {
+                (
+                    word[l].to_int_unchecked::<usize>(),
+                    bit[l].to_int_unchecked::<u32>(),
+                )
+            };
+            words[wi] >> b & 1 == 1
+        })
+    }
 
     /// What each lane's silhouette shows over the pixel rectangle
     /// `rect = [x0, y0, x1, y1]` of the lanes in `ok`, from its
@@ -412,6 +466,16 @@ trait Kernels {
 struct Portable;
 
 impl Kernels for Portable {
+    #[inline(always)]
+    fn segment(
+        g: &ViewLanes,
+        p: [f64; 3],
+        n: [f64; 3],
+        reach: f64,
+    ) -> (LineLanes, [[f64; LANES]; 4], u32) {
+        segment_lanes(g, p, n, reach)
+    }
+
     #[inline(always)]
     fn sample(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32) {
         let (mut word, mut bit, mut ok) = ([0.0; LANES], [0.0; LANES], 0u32);
@@ -464,42 +528,162 @@ struct Avx2;
 
 #[cfg(target_arch = "x86_64")]
 impl Kernels for Avx2 {
+    /// Both differences and the cross product per register: `a.yzx·b.zxy −
+    /// a.zxy·b.yzx` lane by lane is [`cross`]'s operations.
+    #[inline(always)]
+    fn normal(pos: &[Padded], ring: &FaceRing, v: usize) -> [f64; 3] {
+        #[target_feature(enable = "avx2")]
+        fn kernel(pos: &[Padded], ring: &FaceRing, v: usize) -> [f64; 3] {
+            use std::arch::x86_64::*;
+            let around = ring.around(v);
+            debug_assert!(around.iter().flatten().all(|&q| (q as usize) < pos.len()));
+            // SAFETY: the ring's vertices are the mesh's (checked by
+            // `TriMesh`, and `pos` has one entry per mesh vertex, see
+            // `smoothing_for`): every load reads one `[f64; 4]` of `pos`.
+            let ld = |q: u32| unsafe { _mm256_loadu_pd(pos.get_unchecked(q as usize).as_ptr()) };
+            // SAFETY: the load reads one `[f64; 4]`.
+            let p = unsafe { _mm256_loadu_pd(pos[v].as_ptr()) };
+            let mut n = _mm256_setzero_pd();
+            for &[a, b] in around {
+                let (da, db) = (_mm256_sub_pd(ld(a), p), _mm256_sub_pd(ld(b), p));
+                // Lanes [1, 2, 0, 3] and [2, 0, 1, 3].
+                let yzx = |x: __m256d| _mm256_permute4x64_pd::<0b11_00_10_01>(x);
+                let zxy = |x: __m256d| _mm256_permute4x64_pd::<0b11_01_00_10>(x);
+                let c = _mm256_sub_pd(
+                    _mm256_mul_pd(yzx(da), zxy(db)),
+                    _mm256_mul_pd(zxy(da), yzx(db)),
+                );
+                n = _mm256_add_pd(n, c);
+            }
+            let mut out = [0.0; 4];
+            // SAFETY: the store writes one `[f64; 4]`.
+            unsafe { _mm256_storeu_pd(out.as_mut_ptr(), n) };
+            [out[0], out[1], out[2]]
+        }
+        // SAFETY: this kernel is only used after `Isa::detect` found AVX2.
+        unsafe { kernel(pos, ring, v) }
+    }
+
+    #[inline(always)]
+    fn segment(
+        g: &ViewLanes,
+        p: [f64; 3],
+        n: [f64; 3],
+        reach: f64,
+    ) -> (LineLanes, [[f64; LANES]; 4], u32) {
+        #[target_feature(enable = "avx2")]
+        fn kernel(
+            g: &ViewLanes,
+            p: [f64; 3],
+            n: [f64; 3],
+            reach: f64,
+        ) -> (LineLanes, [[f64; LANES]; 4], u32) {
+            use std::arch::x86_64::*;
+            // SAFETY: every load reads one `[f64; 4]`.
+            let ld = |a: &[f64; LANES]| unsafe { _mm256_loadu_pd(a.as_ptr()) };
+            let (px, py, pz) = (
+                _mm256_set1_pd(p[0]),
+                _mm256_set1_pd(p[1]),
+                _mm256_set1_pd(p[2]),
+            );
+            let (nx, ny, nz) = (
+                _mm256_set1_pd(n[0]),
+                _mm256_set1_pd(n[1]),
+                _mm256_set1_pd(n[2]),
+            );
+            let row = |r: usize| {
+                let m = &g.p[r];
+                let hp = _mm256_add_pd(
+                    _mm256_add_pd(
+                        _mm256_add_pd(_mm256_mul_pd(ld(&m[0]), px), _mm256_mul_pd(ld(&m[1]), py)),
+                        _mm256_mul_pd(ld(&m[2]), pz),
+                    ),
+                    ld(&m[3]),
+                );
+                let hn = _mm256_add_pd(
+                    _mm256_add_pd(_mm256_mul_pd(ld(&m[0]), nx), _mm256_mul_pd(ld(&m[1]), ny)),
+                    _mm256_mul_pd(ld(&m[2]), nz),
+                );
+                (hp, hn)
+            };
+            let (h0, n0) = row(0);
+            let (h1, n1) = row(1);
+            let (h2, n2) = row(2);
+            let mut line = LineLanes {
+                size: g.size,
+                base: g.base,
+                per_row: g.per_row,
+                view: g.view,
+                len: g.len,
+                ..LineLanes::EMPTY
+            };
+            // SAFETY: each store writes one `[f64; 4]`.
+            unsafe {
+                for (r, (h, d)) in [(h0, n0), (h1, n1), (h2, n2)].into_iter().enumerate() {
+                    _mm256_storeu_pd(line.hp[r].as_mut_ptr(), h);
+                    _mm256_storeu_pd(line.hn[r].as_mut_ptr(), d);
+                }
+            }
+            let rv = _mm256_set1_pd(reach);
+            let (z0, z1) = (
+                _mm256_sub_pd(h2, _mm256_mul_pd(rv, n2)),
+                _mm256_add_pd(h2, _mm256_mul_pd(rv, n2)),
+            );
+            let u0 = _mm256_div_pd(_mm256_sub_pd(h0, _mm256_mul_pd(rv, n0)), z0);
+            let u1 = _mm256_div_pd(_mm256_add_pd(h0, _mm256_mul_pd(rv, n0)), z1);
+            let w0 = _mm256_div_pd(_mm256_sub_pd(h1, _mm256_mul_pd(rv, n1)), z0);
+            let w1 = _mm256_div_pd(_mm256_add_pd(h1, _mm256_mul_pd(rv, n1)), z1);
+            let sign = _mm256_set1_pd(-0.0);
+            let abs = |x: __m256d| _mm256_andnot_pd(sign, x);
+            let (one, tiny) = (_mm256_set1_pd(1.0), _mm256_set1_pd(1e-9));
+            let mu = _mm256_mul_pd(tiny, _mm256_add_pd(_mm256_add_pd(one, abs(u0)), abs(u1)));
+            let mw = _mm256_mul_pd(tiny, _mm256_add_pd(_mm256_add_pd(one, abs(w0)), abs(w1)));
+            let (half, minus) = (_mm256_set1_pd(0.5), _mm256_set1_pd(-1.0));
+            let edge = |c: __m256d, hi: __m256d| {
+                _mm256_min_pd(
+                    _mm256_max_pd(_mm256_floor_pd(_mm256_add_pd(c, half)), minus),
+                    hi,
+                )
+            };
+            let (w, h) = (ld(&g.size[0]), ld(&g.size[1]));
+            let mut rect = [[0.0; LANES]; 4];
+            let corners = [
+                edge(_mm256_sub_pd(_mm256_min_pd(u0, u1), mu), w),
+                edge(_mm256_sub_pd(_mm256_min_pd(w0, w1), mw), h),
+                edge(_mm256_add_pd(_mm256_max_pd(u0, u1), mu), w),
+                edge(_mm256_add_pd(_mm256_max_pd(w0, w1), mw), h),
+            ];
+            // SAFETY: each store writes one `[f64; 4]`.
+            unsafe {
+                for (r, c) in rect.iter_mut().zip(corners) {
+                    _mm256_storeu_pd(r.as_mut_ptr(), c);
+                }
+            }
+            let d = |x: __m256d| _mm256_sub_pd(x, x);
+            let finite = _mm256_cmp_pd::<_CMP_EQ_OQ>(
+                _mm256_add_pd(_mm256_add_pd(_mm256_add_pd(d(u0), d(u1)), d(w0)), d(w1)),
+                _mm256_setzero_pd(),
+            );
+            let zero = _mm256_setzero_pd();
+            let ok = _mm256_and_pd(
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GT_OQ>(z0, zero),
+                    _mm256_cmp_pd::<_CMP_GT_OQ>(z1, zero),
+                ),
+                finite,
+            );
+            (line, rect, _mm256_movemask_pd(ok) as u32)
+        }
+        // SAFETY: this kernel is only used after `Isa::detect` found AVX2.
+        unsafe { kernel(g, p, n, reach) }
+    }
+
     #[inline(always)]
     fn sample(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32) {
         #[target_feature(enable = "avx2")]
         fn kernel(g: &LineLanes, s: f64) -> ([f64; LANES], [f64; LANES], u32) {
             use std::arch::x86_64::*;
-            // SAFETY: every load reads one `[f64; 4]`.
-            let ld = |a: &[f64; LANES]| unsafe { _mm256_loadu_pd(a.as_ptr()) };
-            let sv = _mm256_set1_pd(s);
-            let at = |r: usize| _mm256_add_pd(ld(&g.hp[r]), _mm256_mul_pd(sv, ld(&g.hn[r])));
-            let z = at(2);
-            let iz = _mm256_div_pd(_mm256_set1_pd(1.0), z);
-            let u = _mm256_mul_pd(at(0), iz);
-            let w = _mm256_mul_pd(at(1), iz);
-            let half = _mm256_set1_pd(0.5);
-            let fx = _mm256_floor_pd(_mm256_add_pd(u, half));
-            let fy = _mm256_floor_pd(_mm256_add_pd(w, half));
-            let zero = _mm256_setzero_pd();
-            let inside = _mm256_and_pd(
-                _mm256_and_pd(
-                    _mm256_and_pd(
-                        _mm256_cmp_pd::<_CMP_GT_OQ>(z, zero),
-                        _mm256_cmp_pd::<_CMP_GE_OQ>(fx, zero),
-                    ),
-                    _mm256_cmp_pd::<_CMP_LT_OQ>(fx, ld(&g.size[0])),
-                ),
-                _mm256_and_pd(
-                    _mm256_cmp_pd::<_CMP_GE_OQ>(fy, zero),
-                    _mm256_cmp_pd::<_CMP_LT_OQ>(fy, ld(&g.size[1])),
-                ),
-            );
-            let q = _mm256_floor_pd(_mm256_mul_pd(fx, _mm256_set1_pd(1.0 / 64.0)));
-            let word = _mm256_add_pd(
-                ld(&g.base),
-                _mm256_add_pd(_mm256_mul_pd(fy, ld(&g.per_row)), q),
-            );
-            let bit = _mm256_sub_pd(fx, _mm256_mul_pd(q, _mm256_set1_pd(64.0)));
+            let (word, bit, inside) = avx2_sample(g, s);
             let (mut wo, mut bo) = ([0.0; LANES], [0.0; LANES]);
             // SAFETY: each store writes one `[f64; 4]`.
             unsafe {
@@ -510,6 +694,42 @@ impl Kernels for Avx2 {
         }
         // SAFETY: this kernel is only used after `Isa::detect` found AVX2.
         unsafe { kernel(g, s) }
+    }
+
+    /// The mask words of the lanes gathered at once (`vpgatherqq` on
+    /// 32-bit indices, only lanes `< len` read), shifted by their bits.
+    #[inline(always)]
+    fn all_inside(g: &LineLanes, s: f64, words: &[u64]) -> bool {
+        #[target_feature(enable = "avx2")]
+        fn kernel(g: &LineLanes, s: f64, words: &[u64]) -> bool {
+            use std::arch::x86_64::*;
+            let (word, bit, inside) = avx2_sample(g, s);
+            let all = (1u32 << g.len) - 1;
+            if _mm256_movemask_pd(inside) as u32 & all != all {
+                return false;
+            }
+            let lanes = _mm256_cmpgt_epi64(
+                _mm256_set1_epi64x(g.len as i64),
+                _mm256_setr_epi64x(0, 1, 2, 3),
+            );
+            // SAFETY: the lanes `< len` are inside their images, so their
+            // word indices are exact integers inside `words` (fewer than
+            // 2³¹ of them: exact as i32); the other lanes are not read.
+            let got = unsafe {
+                _mm256_mask_i64gather_epi64::<8>(
+                    _mm256_setzero_si256(),
+                    words.as_ptr() as *const i64,
+                    _mm256_cvtepi32_epi64(_mm256_cvttpd_epi32(word)),
+                    lanes,
+                )
+            };
+            let shift = _mm256_cvtepi32_epi64(_mm256_cvttpd_epi32(bit));
+            let set = _mm256_and_si256(_mm256_srlv_epi64(got, shift), _mm256_set1_epi64x(1));
+            let clear = _mm256_cmpeq_epi64(set, _mm256_setzero_si256());
+            _mm256_movemask_pd(_mm256_castsi256_pd(clear)) as u32 & all == 0
+        }
+        // SAFETY: this kernel is only used after `Isa::detect` found AVX2.
+        unsafe { kernel(g, s, words) }
     }
 
     #[inline(always)]
@@ -576,6 +796,55 @@ impl Kernels for Avx2 {
     }
 }
 
+/// [`Kernels::sample`] in AVX2 registers: the word index, the bit and the
+/// in-front-and-inside lane mask, the same IEEE operations as
+/// [`Portable::sample`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn avx2_sample(
+    g: &LineLanes,
+    s: f64,
+) -> (
+    std::arch::x86_64::__m256d,
+    std::arch::x86_64::__m256d,
+    std::arch::x86_64::__m256d,
+) {
+    use std::arch::x86_64::*;
+    // SAFETY: every load reads one `[f64; 4]`.
+    let ld = |a: &[f64; LANES]| unsafe { _mm256_loadu_pd(a.as_ptr()) };
+    let sv = _mm256_set1_pd(s);
+    let at = |r: usize| _mm256_add_pd(ld(&g.hp[r]), _mm256_mul_pd(sv, ld(&g.hn[r])));
+    let z = at(2);
+    let iz = _mm256_div_pd(_mm256_set1_pd(1.0), z);
+    let u = _mm256_mul_pd(at(0), iz);
+    let w = _mm256_mul_pd(at(1), iz);
+    let half = _mm256_set1_pd(0.5);
+    let fx = _mm256_floor_pd(_mm256_add_pd(u, half));
+    let fy = _mm256_floor_pd(_mm256_add_pd(w, half));
+    let zero = _mm256_setzero_pd();
+    let inside = _mm256_and_pd(
+        _mm256_and_pd(
+            _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GT_OQ>(z, zero),
+                _mm256_cmp_pd::<_CMP_GE_OQ>(fx, zero),
+            ),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(fx, ld(&g.size[0])),
+        ),
+        _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GE_OQ>(fy, zero),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(fy, ld(&g.size[1])),
+        ),
+    );
+    let q = _mm256_floor_pd(_mm256_mul_pd(fx, _mm256_set1_pd(1.0 / 64.0)));
+    let word = _mm256_add_pd(
+        ld(&g.base),
+        _mm256_add_pd(_mm256_mul_pd(fy, ld(&g.per_row)), q),
+    );
+    let bit = _mm256_sub_pd(fx, _mm256_mul_pd(q, _mm256_set1_pd(64.0)));
+    (word, bit, inside)
+}
+
 /// A vertex's search lines, reused from vertex to vertex: the pinhole
 /// views that can change the predicate along the segment, [`LANES`] per
 /// group.
@@ -638,7 +907,7 @@ impl Projection<'_> {
     ) -> bool {
         lines.groups.clear();
         for g in self.groups {
-            let (line, rect, ok) = segment_lanes(g, p, n, reach);
+            let (line, rect, ok) = K::segment(g, p, n, reach);
             let (full, empty) = K::decide(g, &rect, ok, self.codes);
             let lanes = (1u32 << g.len) - 1;
             if empty & lanes != 0 {
@@ -658,23 +927,8 @@ impl Projection<'_> {
     #[inline(always)]
     fn inside<K: Kernels>(&self, lines: &SearchLines, p: [f64; 3], n: [f64; 3], s: f64) -> bool {
         for g in &lines.groups {
-            let (word, bit, ok) = K::sample(g, s);
-            let all = (1u32 << g.len) - 1;
-            if ok & all != all {
+            if !K::all_inside(g, s, self.words) {
                 return false;
-            }
-            for l in 0..g.len {
-                // SAFETY: `ok`: both are exact non-negative integers, the
-                // word inside lane l's mask and the bit below 64.
-                let (wi, b) = unsafe {
-                    (
-                        word[l].to_int_unchecked::<usize>(),
-                        bit[l].to_int_unchecked::<u32>(),
-                    )
-                };
-                if self.words[wi] >> b & 1 == 0 {
-                    return false;
-                }
             }
         }
         self.distorted == 0
@@ -726,27 +980,22 @@ impl Projection<'_> {
     #[inline(always)]
     fn chunk<K: Kernels>(
         &self,
-        smoothed: &[[f64; 3]],
+        smoothed: &[Padded],
         first: usize,
-        out: &mut [[f64; 3]],
+        out: &mut [Padded],
         lines: &mut SearchLines,
     ) {
         let reach = BRACKETS[BRACKETS.len() - 1] * self.spacing;
         for (v, out) in (first..).zip(out.iter_mut()) {
-            let p = smoothed[v];
-            *out = p;
-            let mut n = [0.0; 3];
-            for &[a, b] in self.ring.around(v) {
-                let fnrm = cross(sub(smoothed[a as usize], p), sub(smoothed[b as usize], p));
-                for i in 0..3 {
-                    n[i] += fnrm[i];
-                }
-            }
+            *out = smoothed[v];
+            let p = [out[0], out[1], out[2]];
+            let n = K::normal(smoothed, self.ring, v);
             let l = norm(n);
             if l > 0.0 {
                 let n = scale3(n, 1.0 / l);
                 if self.segment_views::<K>(p, n, reach, lines) {
-                    *out = self.project::<K>(lines, p, n);
+                    let [x, y, z] = self.project::<K>(lines, p, n);
+                    *out = [x, y, z, 0.0];
                 }
             }
         }
@@ -758,9 +1007,9 @@ impl Projection<'_> {
     fn chunk_for(
         &self,
         isa: Isa,
-        smoothed: &[[f64; 3]],
+        smoothed: &[Padded],
         first: usize,
-        out: &mut [[f64; 3]],
+        out: &mut [Padded],
         lines: &mut SearchLines,
     ) {
         match isa {
@@ -769,9 +1018,9 @@ impl Projection<'_> {
                 #[target_feature(enable = "avx2")]
                 fn avx2(
                     pr: &Projection,
-                    smoothed: &[[f64; 3]],
+                    smoothed: &[Padded],
                     first: usize,
-                    out: &mut [[f64; 3]],
+                    out: &mut [Padded],
                     lines: &mut SearchLines,
                 ) {
                     pr.chunk::<Avx2>(smoothed, first, out, lines)
@@ -787,8 +1036,7 @@ impl Projection<'_> {
     /// One projection round: every vertex of `smoothed` moved along its
     /// normal onto the cones, into `pos`. Deterministic for any thread
     /// count (each vertex depends only on `smoothed`).
-    fn round(&self, isa: Isa, smoothed: &[[f64; 3]], pos: &mut [[f64; 3]]) {
-        const CHUNK: usize = 2048;
+    fn round(&self, isa: Isa, smoothed: &[Padded], pos: &mut [Padded]) {
         pos.par_chunks_mut(CHUNK).enumerate().for_each_init(
             || SearchLines { groups: Vec::new() },
             |lines, (c, out)| self.chunk_for(isa, smoothed, c * CHUNK, out, lines),
@@ -815,30 +1063,93 @@ impl Isa {
     }
 }
 
+/// A vertex position padded to four `f64` (the last one 0), one AVX2
+/// register, so the smoothing reads a neighbour with one load.
+type Padded = [f64; 4];
+
+/// Vertices per parallel task of [`umbrella`] and [`Projection::round`].
+const CHUNK: usize = 2048;
+
 /// One umbrella step `out = p + λ·(mean of the one-ring − p)`, the mean
 /// over the two other corners of every face around the vertex (each
 /// neighbour counts once per face it shares with the vertex, twice on a
-/// closed 2-manifold: the plain mean). Kept out of line (one parallel
-/// pass), so profiles show the smoothing's stages apart.
+/// closed 2-manifold: the plain mean), `m += q_next + q_prev` face by face
+/// then `p + λ·(m·k − p)` with `k = 1 / (2·faces)`, per coordinate, in
+/// AVX2 where the CPU has it (the same IEEE operations in the same order:
+/// the same bits). Kept out of line (one parallel pass over chunks of
+/// [`CHUNK`] vertices), so profiles show the smoothing's stages apart.
 #[inline(never)]
-fn umbrella(pos: &[[f64; 3]], out: &mut [[f64; 3]], ring: &FaceRing, lambda: f64) {
-    out.par_iter_mut().enumerate().for_each(|(v, out)| {
+fn umbrella(isa: Isa, pos: &[Padded], out: &mut [Padded], ring: &FaceRing, lambda: f64) {
+    out.par_chunks_mut(CHUNK)
+        .enumerate()
+        .for_each(|(c, out)| match isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::Avx2` is only chosen when the CPU has AVX2.
+            Isa::Avx2 => unsafe { umbrella_avx2(pos, c * CHUNK, out, ring, lambda) },
+            Isa::Portable => umbrella_portable(pos, c * CHUNK, out, ring, lambda),
+        });
+}
+
+/// [`umbrella`] of vertices `first..first + out.len()`, scalar.
+fn umbrella_portable(
+    pos: &[Padded],
+    first: usize,
+    out: &mut [Padded],
+    ring: &FaceRing,
+    lambda: f64,
+) {
+    for (v, out) in (first..).zip(out.iter_mut()) {
         let around = ring.around(v);
         let p = pos[v];
         if around.is_empty() {
             *out = p;
-            return;
+            continue;
         }
-        let mut m = [0.0; 3];
+        let mut m = [0.0; 4];
         for &[a, b] in around {
-            let (qa, qb) = (pos[a as usize], pos[b as usize]);
-            m[0] += qa[0] + qb[0];
-            m[1] += qa[1] + qb[1];
-            m[2] += qa[2] + qb[2];
+            let (qa, qb) = (&pos[a as usize], &pos[b as usize]);
+            for c in 0..4 {
+                m[c] += qa[c] + qb[c];
+            }
         }
         let k = 1.0 / (2 * around.len()) as f64;
-        *out = [0, 1, 2].map(|a| p[a] + lambda * (m[a] * k - p[a]));
-    });
+        *out = std::array::from_fn(|c| p[c] + lambda * (m[c] * k - p[c]));
+    }
+}
+
+/// [`umbrella_portable`] in AVX2, one position per register.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn umbrella_avx2(pos: &[Padded], first: usize, out: &mut [Padded], ring: &FaceRing, lambda: f64) {
+    use std::arch::x86_64::*;
+    debug_assert!(
+        ring.corners
+            .iter()
+            .flatten()
+            .all(|&q| (q as usize) < pos.len())
+    );
+    // SAFETY: the ring's vertices are the mesh's (checked by `TriMesh`),
+    // and `pos` has one entry per mesh vertex (`smoothing_for`): every
+    // load reads one `[f64; 4]` of `pos`.
+    let ld = |v: u32| unsafe { _mm256_loadu_pd(pos.get_unchecked(v as usize).as_ptr()) };
+    let lam = _mm256_set1_pd(lambda);
+    for (v, out) in (first..).zip(out.iter_mut()) {
+        let around = ring.around(v);
+        if around.is_empty() {
+            *out = pos[v];
+            continue;
+        }
+        let mut m = _mm256_setzero_pd();
+        for &[a, b] in around {
+            m = _mm256_add_pd(m, _mm256_add_pd(ld(a), ld(b)));
+        }
+        let k = _mm256_set1_pd(1.0 / (2 * around.len()) as f64);
+        // SAFETY: the load reads one `[f64; 4]`.
+        let p = unsafe { _mm256_loadu_pd(pos[v].as_ptr()) };
+        let r = _mm256_add_pd(p, _mm256_mul_pd(lam, _mm256_sub_pd(_mm256_mul_pd(m, k), p)));
+        // SAFETY: the store writes one `[f64; 4]`.
+        unsafe { _mm256_storeu_pd(out.as_mut_ptr(), r) };
+    }
 }
 
 /// Per vertex, the faces around it as the pairs of their other two
@@ -941,7 +1252,11 @@ fn smoothing_for(
     let near: Vec<TileDistance> = views.tables.par_iter().map(TileDistance::new).collect();
     let tris = mesh.triangles();
     let ring = FaceRing::new(mesh.vertex_count(), tris);
-    let mut pos = mesh.positions().to_vec();
+    let mut pos: Vec<Padded> = mesh
+        .positions()
+        .iter()
+        .map(|&[x, y, z]| [x, y, z, 0.0])
+        .collect();
     let lambda = options.lambda;
     let tol = spacing * 0.5f64.powi(options.bisection_steps.min(60) as i32);
     let mut base = Vec::with_capacity(views.bits.len());
@@ -957,8 +1272,8 @@ fn smoothing_for(
         codes.extend_from_slice(&t.code);
     }
     codes.extend_from_slice(&[0; 3]);
-    // The AVX2 gather takes 32-bit indices.
-    let isa = if codes.len() > i32::MAX as usize {
+    // The AVX2 gathers take 32-bit indices.
+    let isa = if codes.len() > i32::MAX as usize || words.len() > i32::MAX as usize {
         Isa::Portable
     } else {
         isa
@@ -977,11 +1292,11 @@ fn smoothing_for(
         spacing,
         tol,
     };
-    let mut smoothed = vec![[0.0; 3]; pos.len()];
+    let mut smoothed = vec![[0.0; 4]; pos.len()];
     for _ in 0..options.iterations {
-        umbrella(&pos, &mut smoothed, &ring, lambda);
+        umbrella(isa, &pos, &mut smoothed, &ring, lambda);
         for _ in 1..options.laplacian_steps {
-            umbrella(&smoothed, &mut pos, &ring, lambda);
+            umbrella(isa, &smoothed, &mut pos, &ring, lambda);
             std::mem::swap(&mut pos, &mut smoothed);
         }
         projection.round(isa, &smoothed, &mut pos);
@@ -989,7 +1304,7 @@ fn smoothing_for(
     // Same connectivity as the input (already checked): only the new
     // positions need checking.
     let mut out = mesh.clone();
-    out.set_positions(pos)?;
+    out.set_positions(pos.into_iter().map(|[x, y, z, _]| [x, y, z]).collect())?;
     Ok(out)
 }
 
