@@ -276,10 +276,36 @@ fn tet_cases() -> [[TetCase; 16]; 6] {
 
 /// The triangles of the six tetrahedra of a cell, in [`TETS`] order, for
 /// each of the 256 inside patterns of its corners (bit `c` = corner `c`):
-/// `tris[start[code]..start[code + 1]]`.
+/// `tris[start[code]..start[code + 1]]`, each corner as the [`EdgeRef`] of
+/// its lattice edge.
 struct CellCases {
     start: [u16; 257],
-    tris: Vec<[(u8, u8); 3]>,
+    tris: Vec<[EdgeRef; 3]>,
+}
+
+/// A lattice edge `(corner, direction)` of a cell, decoded for
+/// [`slab_triangles`]: the corner's row `r = corner >> 1` (bit 0: +y, bit
+/// 1: +z) lies in window `win = r & 1` at crossing slot `slot = (r >> 1)·7
+/// + direction − 1`, its first vertex id is `row_base[rb]` with `rb = r·7 +
+/// direction − 1`, and its node is the cell's `i + dx`, `dx = corner & 1`.
+#[derive(Clone, Copy)]
+struct EdgeRef {
+    win: u8,
+    slot: u8,
+    rb: u8,
+    dx: u8,
+}
+
+impl EdgeRef {
+    fn new((corner, dir): (u8, u8)) -> EdgeRef {
+        let (r, d) = (corner >> 1, dir - 1);
+        EdgeRef {
+            win: r & 1,
+            slot: (r >> 1) * 7 + d,
+            rb: r * 7 + d,
+            dx: corner & 1,
+        }
+    }
 }
 
 impl CellCases {
@@ -292,7 +318,7 @@ impl CellCases {
             for (t, tet) in TETS.iter().enumerate() {
                 let pattern = (0..4).fold(0u8, |p, m| p | ((code >> tet[m]) as u8 & 1) << m);
                 let (tt, n) = &cases[t][pattern as usize];
-                tris.extend_from_slice(&tt[..*n as usize]);
+                tris.extend(tt[..*n as usize].iter().map(|t| t.map(EdgeRef::new)));
             }
         }
         start[256] = tris.len() as u16;
@@ -300,7 +326,7 @@ impl CellCases {
     }
 
     #[inline]
-    fn of(&self, code: u8) -> &[[(u8, u8); 3]] {
+    fn of(&self, code: u8) -> &[[EdgeRef; 3]] {
         &self.tris[self.start[code as usize] as usize..self.start[code as usize + 1] as usize]
     }
 }
@@ -347,13 +373,15 @@ impl Bits {
             .for_each(|(w, row)| {
                 for (o, chunk) in w.iter_mut().zip(row.chunks(64)) {
                     let mut word = 0u64;
-                    for (b, eight) in chunk.chunks(8).enumerate() {
-                        let mut bytes = [0u8; 8];
-                        for (x, &f) in bytes.iter_mut().zip(eight) {
-                            *x = f as u8;
-                        }
-                        let x = u64::from_le_bytes(bytes);
+                    let mut eights = chunk.chunks_exact(8);
+                    for (b, eight) in eights.by_ref().enumerate() {
+                        let flags: [bool; 8] = eight.try_into().expect("8 flags");
+                        let x = u64::from_le_bytes(flags.map(u8::from));
                         word |= (x.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * b);
+                    }
+                    let done = chunk.len() - eights.remainder().len();
+                    for (i, &f) in eights.remainder().iter().enumerate() {
+                        word |= (f as u64) << (done + i);
                     }
                     *o = word;
                 }
@@ -658,11 +686,22 @@ fn slab_triangles(
         if win.hi.j != j + 1 {
             win.hi.fill(bits, j + 1, k);
         }
-        let wins = [&win.lo, &win.hi];
+        let cross = [&win.lo.cross[..], &win.hi.cross[..]];
+        let prefix = [&win.lo.prefix[..], &win.hi.prefix[..]];
         // The first vertex id of each corner row's edges (row r: bit 0
-        // +y, bit 1 +z), per direction.
-        let row_base: [[u32; 7]; 4] =
-            std::array::from_fn(|r| base[j + (r & 1) + ny * (k + (r >> 1))]);
+        // +y, bit 1 +z), per direction: `row_base[r·7 + direction − 1]`.
+        let row_base: [u32; 28] =
+            std::array::from_fn(|e| base[j + (e / 7 & 1) + ny * (k + (e / 14))][e % 7]);
+        // The vertex id of lattice edge `e` of cell `i`: the row's first id
+        // and the crossings before node `i + dx` in that row, from the
+        // window's running popcounts.
+        let id = |e: EdgeRef, i: usize| -> u32 {
+            let x = i + e.dx as usize;
+            let q = e.slot as usize * pr + x / 64;
+            let w = (e.win & 1) as usize;
+            let below = cross[w][q] & ((1u64 << (x % 64)) - 1);
+            row_base[e.rb as usize] + prefix[w][q] + below.count_ones()
+        };
         let bit = |r: usize, i: usize| rows[r][i / 64] >> (i % 64) & 1 == 1;
         for w in 0..pr {
             // Cell i mixes inside and outside corners.
@@ -682,39 +721,12 @@ fn slab_triangles(
                     code |= (bit(c >> 1, i + (c & 1)) as u8) << c;
                 }
                 for &[a, b, c] in cases.of(code) {
-                    tris.push([
-                        edge_id(&wins, &row_base, pr, a, i),
-                        edge_id(&wins, &row_base, pr, b, i),
-                        edge_id(&wins, &row_base, pr, c, i),
-                    ]);
+                    tris.push([id(a, i), id(b, i), id(c, i)]);
                 }
             }
         }
     }
     tris
-}
-
-/// The vertex id of the lattice edge `(corner, direction)` of cell `i` in
-/// [`slab_triangles`]: the corner's row (bit 0 of `corner >> 1`: +y, bit 1:
-/// +z) has its first id per direction in `row_base`, and the edges before
-/// node `i + (corner & 1)` in that row are counted from the window's
-/// running popcounts. Inlined, so its `count_ones` is the caller's
-/// (hardware `popcnt` under [`with_popcnt`]).
-#[inline(always)]
-fn edge_id(
-    wins: &[&Window; 2],
-    row_base: &[[u32; 7]; 4],
-    pr: usize,
-    (corner, dir): (u8, u8),
-    i: usize,
-) -> u32 {
-    let (r, d) = ((corner >> 1) as usize, dir as usize - 1);
-    let x = i + (corner & 1) as usize;
-    let w = wins[r & 1];
-    let slot = ((r >> 1) * 7 + d) * pr;
-    let (q, b) = (slot + x / 64, x % 64);
-    let below = w.cross[q] & ((1u64 << b) - 1);
-    row_base[r][d] + w.prefix[q] + below.count_ones()
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
