@@ -1254,7 +1254,7 @@ fn smoothing_for(
     let ring = FaceRing::new(mesh.vertex_count(), tris);
     let mut pos: Vec<Padded> = mesh
         .positions()
-        .iter()
+        .par_iter()
         .map(|&[x, y, z]| [x, y, z, 0.0])
         .collect();
     let lambda = options.lambda;
@@ -1304,7 +1304,7 @@ fn smoothing_for(
     // Same connectivity as the input (already checked): only the new
     // positions need checking.
     let mut out = mesh.clone();
-    out.set_positions(pos.into_iter().map(|[x, y, z, _]| [x, y, z]).collect())?;
+    out.set_positions(pos.into_par_iter().map(|[x, y, z, _]| [x, y, z]).collect())?;
     Ok(out)
 }
 
