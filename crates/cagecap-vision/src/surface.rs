@@ -1301,10 +1301,23 @@ fn smoothing_for(
         }
         projection.round(isa, &smoothed, &mut pos);
     }
-    // Same connectivity as the input (already checked): only the new
-    // positions need checking.
+    // Same connectivity as the input (already checked): the new positions
+    // are written over the copy's (no third buffer) and checked finite.
     let mut out = mesh.clone();
-    out.set_positions(pos.into_par_iter().map(|[x, y, z, _]| [x, y, z]).collect())?;
+    out.positions_mut()
+        .par_iter_mut()
+        .zip(&pos)
+        .for_each(|(o, &[x, y, z, _])| *o = [x, y, z]);
+    if let Some(v) = out
+        .positions()
+        .par_iter()
+        .position_first(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return Err(Error::Invalid(format!(
+            "smoothing moved vertex {v} to a non-finite position {:?}",
+            out.positions()[v]
+        )));
+    }
     Ok(out)
 }
 
