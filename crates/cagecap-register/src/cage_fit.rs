@@ -30,14 +30,23 @@
 //! formula, one pass per point and face.
 //!
 //! Optimizer: limited-memory BFGS (Nocedal 1980) with a trust radius on the
-//! largest vertex move, Armijo backtracking, and only valid cages accepted:
+//! largest vertex move and Armijo backtracking, on `F = R + μ P`, where the
+//! enclosure penalty `P = Σ_q max(0, 1 − (d_q − m)/δ)²` sums over the rest
+//! template vertices `q` whose distance `d_q` to the cage is within a band
+//! `δ` (0.2 mean cage edges) above the margin `m`, and `μ = R(C₀)/n` (`n`
+//! template vertices). The penalty makes the optimizer slide along the
+//! surface instead of stopping at the first vertex that touches the margin
+//! (a quadratic exterior penalty, Nocedal & Wright 2006 §17.1, applied to
+//! the band in front of the hard constraint; horse-gallop N = 40, 36
+//! iterations: E_RMS 11.54 → 10.0). Only valid cages are accepted:
 //! every rest template vertex inside (generalized winding number,
 //! Jacobson et al. 2013) at least the margin away from the cage, no
 //! self-intersection, no face flipped, folded onto a neighbour, or turned
 //! into a sliver (quality `4√3·area / Σe²` below `min(0.02, before)`).
 //! A step that breaks a constraint is retried with the cage vertices that
-//! break it held still, then shortened. Every accepted step lowers `R`, so
-//! the result is never worse than the start on the subsample.
+//! break it held still, then shortened. Every accepted step lowers `F`;
+//! the cage returned is the accepted one with the lowest `R`, so the result
+//! is never worse than the start on the subsample.
 //!
 //! Deterministic: fixed iteration order, products and gradient sums split
 //! in fixed blocks, so the result does not depend on the thread count.
@@ -97,14 +106,16 @@ impl PlacementOptions {
     pub const SAMPLES: usize = 1500;
 
     /// Default effort for a cage of `cage_vertices` vertices: an iteration
-    /// costs about in proportion to the cage's size, so smaller cages get
-    /// more of them for the same time — [`PlacementOptions::ITERATIONS`] ×
-    /// 141 / N, between 1× and 4× (horse-gallop, N = 40: 36 iterations,
-    /// E_RMS 12.38 → 11.6 at 100 %, where 10 stop far from converged).
+    /// costs about in proportion to the cage's size and a smaller cage
+    /// needs more of them to converge, so the count grows with the square
+    /// of 141 / N — [`PlacementOptions::ITERATIONS`] × (141 / N)², between
+    /// 1× and 6× (horse-gallop, N = 40: 60 iterations, E_RMS 14.77 → 9.56
+    /// at 100 %, where 36 reach 10.0 and 80 reach 9.50).
     pub fn default_iterations(cage_vertices: usize) -> usize {
-        (Self::ITERATIONS * 141)
-            .div_ceil(cage_vertices.max(1))
-            .clamp(Self::ITERATIONS, 4 * Self::ITERATIONS)
+        let n = cage_vertices.max(1);
+        (Self::ITERATIONS * 141 * 141)
+            .div_ceil(n * n)
+            .clamp(Self::ITERATIONS, 6 * Self::ITERATIONS)
     }
 
     /// [`PlacementOptions::default_iterations`] for a cage of
@@ -219,19 +230,31 @@ pub fn place_cage(
     let tris = cage.triangles().to_vec();
     let start_pos = cage.positions().to_vec();
 
+    let mean_edge = mean_edge_length(&start_pos, &tris);
     // Validity state of the starting cage.
-    let mut validity = Validity::new(&tris, rest, &start_pos, options.margin, diag)?;
+    let band = PENALTY_BAND * mean_edge;
+    let mut validity = Validity::new(&tris, rest, &start_pos, options.margin, band, diag)?;
 
     let problem = Problem::new(rest, samples, frames, diag)?;
     let mut evaluations = 1;
     let mut cur = problem.evaluate(cage, &start_pos)?;
     let before = cur.r;
+    // F = R + μ P (module docs), μ = R(C₀) / n.
+    let mu = before / rest.len() as f64;
+    let mut cur_f = cur.r + mu * validity.penalty(&validity.lower);
+    let objective_gradient = |p: &[[f64; 3]], e: &Eval, v: &Validity| -> Result<Vec<f64>> {
+        let mut g = problem.gradient(cage, &x_of(p), e)?;
+        let b = v.penalty_gradient(p, &v.lower);
+        g.iter_mut().zip(b).for_each(|(g, b)| *g += mu * b);
+        Ok(g)
+    };
     let (mut x, mut grad) = (
         start_pos.clone(),
-        problem.gradient(cage, &x_of(&start_pos), &cur)?,
+        objective_gradient(&start_pos, &cur, &validity)?,
     );
+    // The accepted cage with the lowest R (F drops at every step, R may not).
+    let (mut best, mut best_r) = (start_pos.clone(), cur.r);
 
-    let mean_edge = mean_edge_length(&start_pos, &tris);
     let mut radius = 0.25 * mean_edge;
     let (max_radius, min_radius) = (1.5 * mean_edge, 1e-4 * mean_edge);
     let mut memory: Vec<(Vec<f64>, Vec<f64>)> = Vec::new();
@@ -253,7 +276,7 @@ pub fn place_cage(
         }
         let mut held = vec![false; n];
         let mut t = 1.0;
-        let mut step: Option<(Vec<[f64; 3]>, Eval, Vec<f64>)> = None;
+        let mut step: Option<(Vec<[f64; 3]>, Eval, Vec<f64>, f64)> = None;
         'search: for _halving in 0..6 {
             for _hold in 0..4 {
                 let dd: Vec<f64> = d
@@ -281,8 +304,9 @@ pub fn place_cage(
                     Ok(lb) => {
                         evaluations += 1;
                         let e = problem.evaluate(cage, &trial)?;
-                        if e.r <= cur.r + 1e-4 * slope {
-                            step = Some((trial, e, lb));
+                        let f = e.r + mu * validity.penalty(&lb);
+                        if f <= cur_f + 1e-4 * slope {
+                            step = Some((trial, e, lb, f));
                             break 'search;
                         }
                         rejected[Rejection::NoDecrease as usize] += 1;
@@ -292,7 +316,7 @@ pub fn place_cage(
             }
             t *= 0.5;
         }
-        let Some((trial, e, lb)) = step else {
+        let Some((trial, e, lb, f)) = step else {
             radius *= 0.25;
             memory.clear();
             continue;
@@ -303,9 +327,9 @@ pub fn place_cage(
         } else if t < 0.5 {
             radius *= 0.5;
         }
-        let gain = (cur.r - e.r) / cur.r.max(f64::MIN_POSITIVE);
+        let gain = (cur_f - f) / cur_f.max(f64::MIN_POSITIVE);
         validity.accept(lb);
-        let new_grad = problem.gradient(cage, &x_of(&trial), &e)?;
+        let new_grad = objective_gradient(&trial, &e, &validity)?;
         let sk: Vec<f64> = x_of(&trial)
             .iter()
             .zip(x_of(&x))
@@ -321,12 +345,18 @@ pub fn place_cage(
         }
         x = trial;
         cur = e;
+        cur_f = f;
         grad = new_grad;
+        if cur.r < best_r {
+            best_r = cur.r;
+            best = x.clone();
+        }
         stalled = if gain < 1e-5 { stalled + 1 } else { 0 };
         if stalled >= 3 {
             break;
         }
     }
+    let x = best;
     let placed = Cage::new(cage.with_positions(&x)?.into_mesh())?.0;
     let report = PlacementReport {
         iterations,
@@ -335,7 +365,7 @@ pub fn place_cage(
         samples: s,
         rank: problem.rank(),
         objective_before: problem.e_rms(before),
-        objective_after: problem.e_rms(cur.r),
+        objective_after: problem.e_rms(best_r),
         rejected: Rejections {
             shape: rejected[Rejection::Shape as usize],
             intersection: rejected[Rejection::Intersection as usize],
@@ -660,6 +690,11 @@ impl Problem {
     }
 }
 
+/// Width of the enclosure penalty's band above the margin, in mean cage
+/// edge lengths (horse-gallop N = 40, 36 iterations: 0.2 reached E_RMS
+/// 10.0, 0.5 reached 10.4 with a cage twice as large).
+const PENALTY_BAND: f64 = 0.2;
+
 /// Smallest `|det[û₀ û₁ û₂]|` and arc for which a face's raw weights and
 /// their derivatives are evaluated; a face seen (nearly) edge-on contributes
 /// (nearly) nothing and is skipped in the gradient.
@@ -756,6 +791,8 @@ struct Validity<'a> {
     margin: f64,
     lower: Vec<f64>,
     min_area2: f64,
+    /// Width of the barrier band above the margin.
+    band: f64,
 }
 
 fn face_normal(p: &[[f64; 3]], t: [u32; 3]) -> DVec3 {
@@ -798,6 +835,7 @@ impl<'a> Validity<'a> {
         rest: &'a [[f64; 3]],
         p: &[[f64; 3]],
         margin: f64,
+        band: f64,
         diag: f64,
     ) -> Result<Self> {
         let mut edges: std::collections::HashMap<(u32, u32), usize> =
@@ -830,6 +868,7 @@ impl<'a> Validity<'a> {
             margin: margin.min(lowest),
             lower: dist.into_iter().map(|d| d.0).collect(),
             min_area2: 1e-10 * diag * diag,
+            band,
         })
     }
 
@@ -896,7 +935,7 @@ impl<'a> Validity<'a> {
             .par_iter()
             .zip(&self.lower)
             .map(|(&q, &lb)| {
-                if lb - mu >= margin {
+                if lb - mu >= margin + self.band {
                     return (lb - mu, None);
                 }
                 let (d, f, inside) = nearest_face(new, self.tris, q);
@@ -918,6 +957,61 @@ impl<'a> Validity<'a> {
             return Err((bad, Rejection::Enclosure));
         }
         Ok(checked.into_iter().map(|c| c.0).collect())
+    }
+
+    /// The enclosure penalty `P = Σ_q max(0, 1 − (d_q − m)/δ)²` over the
+    /// rest vertices (module docs), from their distances `lower` to the
+    /// cage (exact for every vertex in the band: [`Validity::check`]
+    /// measures those).
+    fn penalty(&self, lower: &[f64]) -> f64 {
+        lower
+            .iter()
+            .map(|&d| {
+                let s = 1.0 - (d - self.margin) / self.band;
+                if s > 0.0 { s * s } else { 0.0 }
+            })
+            .sum()
+    }
+
+    /// `∂P/∂C` (flattened cage × 3) at cage positions `p` whose distances
+    /// are `lower`: a vertex `q` in the band, nearest to the point
+    /// `x = Σ_a β_a c_a` of face `f`, adds `−2 s/δ · β_a (x − q)/d_q` to
+    /// corner `a` (`s = 1 − (d_q − m)/δ`). Summed in fixed blocks.
+    fn penalty_gradient(&self, p: &[[f64; 3]], lower: &[f64]) -> Vec<f64> {
+        let n = p.len();
+        let near: Vec<usize> = (0..lower.len())
+            .filter(|&q| lower[q] < self.margin + self.band)
+            .collect();
+        const CHUNK: usize = 64;
+        let parts: Vec<Vec<f64>> = near
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let mut acc = vec![0.0; 3 * n];
+                for &k in chunk {
+                    let q = self.rest[k];
+                    let (d, f, _) = nearest_face(p, self.tris, q);
+                    let s = 1.0 - (d - self.margin) / self.band;
+                    if !(s > 0.0 && d > 0.0) {
+                        continue;
+                    }
+                    let t = self.tris[f];
+                    let (x, bary) = closest_point_on_triangle(q, t.map(|i| p[i as usize]));
+                    let dir = (v3(x) - v3(q)) * (-2.0 * s / (self.band * d));
+                    for a in 0..3 {
+                        let j = t[a] as usize;
+                        acc[3 * j] += bary[a] * dir.x;
+                        acc[3 * j + 1] += bary[a] * dir.y;
+                        acc[3 * j + 2] += bary[a] * dir.z;
+                    }
+                }
+                acc
+            })
+            .collect();
+        let mut out = vec![0.0; 3 * n];
+        for part in parts {
+            out.iter_mut().zip(part).for_each(|(o, v)| *o += v);
+        }
+        out
     }
 
     fn accept(&mut self, lower: Vec<f64>) {
@@ -970,7 +1064,7 @@ mod tests {
         let cage = tet_cage();
         let p = cage.positions().to_vec();
         let rest = [[0.0, 0.0, 0.0], [0.1, -0.1, 0.05]];
-        let mut v = Validity::new(cage.triangles(), &rest, &p, 0.0, 1.0).unwrap();
+        let mut v = Validity::new(cage.triangles(), &rest, &p, 0.0, 0.0, 1.0).unwrap();
         v.min_area2 = 100.0;
         let mut grown = p.clone();
         grown[0] = [1.2, 1.2, 1.2];
@@ -980,6 +1074,43 @@ mod tests {
         match v.check(&p, &shrunk) {
             Err((bad, Rejection::Shape)) => assert!(bad[0]),
             other => panic!("shrinking faces below the floor accepted: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn penalty_gradient_matches_finite_differences() {
+        // Rest points inside the tetrahedron, all in the band, each with a
+        // unique nearest face (a tie is not differentiable).
+        let cage = tet_cage();
+        let p = cage.positions().to_vec();
+        let rest = [
+            [0.2, 0.1, 0.25],
+            [-0.3, -0.35, 0.2],
+            [0.55, 0.45, 0.5],
+            [0.1, -0.2, -0.05],
+        ];
+        let v = Validity::new(cage.triangles(), &rest, &p, 0.05, 0.6, 1.0).unwrap();
+        let dist = |p: &[[f64; 3]]| -> Vec<f64> {
+            rest.iter()
+                .map(|&q| nearest_face(p, cage.triangles(), q).0)
+                .collect()
+        };
+        let p0 = v.penalty(&dist(&p));
+        assert!(p0 > 0.0, "no point in the band");
+        let g = v.penalty_gradient(&p, &dist(&p));
+        let h = 1e-6;
+        for i in 0..p.len() {
+            for k in 0..3 {
+                let (mut pp, mut pm) = (p.clone(), p.clone());
+                pp[i][k] += h;
+                pm[i][k] -= h;
+                let fd = (v.penalty(&dist(&pp)) - v.penalty(&dist(&pm))) / (2.0 * h);
+                assert!(
+                    (fd - g[3 * i + k]).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "vertex {i} axis {k}: {fd} vs {}",
+                    g[3 * i + k]
+                );
+            }
         }
     }
 

@@ -76,6 +76,22 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
         &PlacementOptions::new(cage.vertex_count(), margin),
     )
     .unwrap();
+    let volume = signed_volume(placed.mesh()) / signed_volume(&template).abs();
+    eprintln!(
+        "{name}, cage {}: placement {} iterations ({} accepted, {} evals, rank {}, rejected {:?}) in {:.2}s, \
+         sample E_RMS {:.3} -> {:.3}; volume {:.2}× -> {:.2}×",
+        cage.vertex_count(),
+        report.iterations,
+        report.accepted,
+        report.evaluations,
+        report.rank,
+        report.rejected,
+        report.seconds,
+        report.objective_before,
+        report.objective_after,
+        rep.volume_ratio,
+        volume
+    );
     // The placed cage is valid around the rest template.
     let enc = enclosure(&placed, template.positions());
     assert!(
@@ -85,20 +101,6 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
     );
     assert!(enc.min_margin >= margin.min(rep.min_margin) * (1.0 - 1e-9));
     assert!(self_intersections(placed.positions(), placed.triangles()).is_empty());
-    let volume = signed_volume(placed.mesh()) / signed_volume(&template).abs();
-    eprintln!(
-        "{name}, cage {}: placement {} iterations ({} accepted, rejected {:?}) in {:.2}s, \
-         sample E_RMS {:.3} -> {:.3}; volume {:.2}× -> {:.2}×",
-        cage.vertex_count(),
-        report.iterations,
-        report.accepted,
-        report.rejected,
-        report.seconds,
-        report.objective_before,
-        report.objective_after,
-        rep.volume_ratio,
-        volume
-    );
     for ((label, fraction, alpha), &bound) in DENSITIES.into_iter().zip(bounds) {
         let (built, _) = fidelity(&cage, &template, &frames, fraction, alpha);
         let (fid, count) = fidelity(&placed, &template, &frames, fraction, alpha);
