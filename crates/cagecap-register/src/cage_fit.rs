@@ -98,8 +98,8 @@ pub struct PlacementOptions {
 
 impl PlacementOptions {
     /// Default effort at 141 cage vertices and more: most of the gain
-    /// (horse-gallop, N = 141: sample E_RMS 6.38 → 4.42 in 10 iterations,
-    /// 4.13 in 20) at about 7 s of one core in release.
+    /// (horse-gallop, N = 141: sample E_RMS 6.38 → 4.06 in 10 iterations)
+    /// at about 7 s of one core in release.
     pub const ITERATIONS: usize = 10;
 
     /// Default sample count for [`placement_samples`].

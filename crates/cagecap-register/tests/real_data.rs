@@ -126,15 +126,15 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
 
 #[test]
 fn crane_141() {
-    convert("crane", 141, &[5.5, 6.0, 10.0]);
+    convert("crane", 141, &[5.2, 5.4, 9.3]);
 }
 
 #[test]
 fn horse_gallop_141() {
-    convert("horse-gallop", 141, &[5.0, 6.5, 12.0]);
+    convert("horse-gallop", 141, &[4.4, 5.5, 11.5]);
 }
 
 #[test]
 fn horse_gallop_40() {
-    convert("horse-gallop", 40, &[12.5, 14.0, 19.0]);
+    convert("horse-gallop", 40, &[10.0, 13.2, 18.5]);
 }

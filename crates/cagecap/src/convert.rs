@@ -8,8 +8,9 @@
 //! When the cage is built automatically and the sequence has more than one
 //! frame, its vertices are first placed to fit the animation
 //! ([`cagecap_register::cage_fit::place_cage`]: the fixed-weight conversion
-//! error of a farthest-point sample of the template is lowered while the
-//! cage stays valid around the rest template with the autocage margin);
+//! error of a farthest-point sample of the template, plus a penalty on
+//! template vertices approaching the cage, is lowered while the cage stays
+//! valid around the rest template with the autocage margin);
 //! `--no-cage-fit` keeps the automatic cage as built,
 //! `--cage-fit-iterations` sets the effort. Report key `cage_fit`:
 //! `{iterations, accepted, evaluations, samples, rank, objective_before,
@@ -127,8 +128,8 @@ pub struct Args {
     no_cage_fit: bool,
     /// Most iterations of the cage placement (its effort; each takes one
     /// gradient of the fit error over the sampled template). Default: 10
-    /// at 141 cage vertices and more, up to 40 for smaller cages
-    /// (10 × 141 / N).
+    /// at 141 cage vertices and more, up to 60 for smaller cages
+    /// (10 × (141 / N)²).
     #[arg(long)]
     cage_fit_iterations: Option<usize>,
     /// Print the report as JSON on stdout.
