@@ -692,7 +692,7 @@ impl Problem {
 
 /// Width of the enclosure penalty's band above the margin, in mean cage
 /// edge lengths (horse-gallop N = 40, 36 iterations: 0.2 reached E_RMS
-/// 10.0, 0.5 reached 10.4 with a cage twice as large).
+/// 10.0, 0.5 reached 10.4 with a cage 1.5× as large).
 const PENALTY_BAND: f64 = 0.2;
 
 /// Smallest `|det[û₀ û₁ û₂]|` and arc for which a face's raw weights and
