@@ -76,6 +76,22 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
         &PlacementOptions::new(cage.vertex_count(), margin),
     )
     .unwrap();
+    let volume = signed_volume(placed.mesh()) / signed_volume(&template).abs();
+    eprintln!(
+        "{name}, cage {}: placement {} iterations ({} accepted, {} evals, rank {}, rejected {:?}) in {:.2}s, \
+         sample E_RMS {:.3} -> {:.3}; volume {:.2}× -> {:.2}×",
+        cage.vertex_count(),
+        report.iterations,
+        report.accepted,
+        report.evaluations,
+        report.rank,
+        report.rejected,
+        report.seconds,
+        report.objective_before,
+        report.objective_after,
+        rep.volume_ratio,
+        volume
+    );
     // The placed cage is valid around the rest template.
     let enc = enclosure(&placed, template.positions());
     assert!(
@@ -85,20 +101,6 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
     );
     assert!(enc.min_margin >= margin.min(rep.min_margin) * (1.0 - 1e-9));
     assert!(self_intersections(placed.positions(), placed.triangles()).is_empty());
-    let volume = signed_volume(placed.mesh()) / signed_volume(&template).abs();
-    eprintln!(
-        "{name}, cage {}: placement {} iterations ({} accepted, rejected {:?}) in {:.2}s, \
-         sample E_RMS {:.3} -> {:.3}; volume {:.2}× -> {:.2}×",
-        cage.vertex_count(),
-        report.iterations,
-        report.accepted,
-        report.rejected,
-        report.seconds,
-        report.objective_before,
-        report.objective_after,
-        rep.volume_ratio,
-        volume
-    );
     for ((label, fraction, alpha), &bound) in DENSITIES.into_iter().zip(bounds) {
         let (built, _) = fidelity(&cage, &template, &frames, fraction, alpha);
         let (fid, count) = fidelity(&placed, &template, &frames, fraction, alpha);
@@ -124,15 +126,15 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
 
 #[test]
 fn crane_141() {
-    convert("crane", 141, &[5.5, 6.0, 10.0]);
+    convert("crane", 141, &[5.2, 5.4, 9.3]);
 }
 
 #[test]
 fn horse_gallop_141() {
-    convert("horse-gallop", 141, &[5.0, 6.5, 12.0]);
+    convert("horse-gallop", 141, &[4.4, 5.5, 11.5]);
 }
 
 #[test]
 fn horse_gallop_40() {
-    convert("horse-gallop", 40, &[12.5, 14.0, 19.0]);
+    convert("horse-gallop", 40, &[10.0, 13.2, 18.5]);
 }
