@@ -10,7 +10,7 @@
 //! once: `L (L + 1) / 2` scattered updates per group instead of per row.
 
 use crate::madd;
-use crate::rows::{SparseRows, rows_strictly_increasing};
+use crate::rows::SparseRows;
 
 /// Sparse rows grouped by their set of columns (over free unknowns, sorted,
 /// duplicates merged), weighted: what the dense path keeps of a sparse
@@ -50,103 +50,433 @@ impl Csr<'_> {
 }
 
 /// `G += Σ_k w_k a_k a_kᵀ` on the lower triangle of the column-major
-/// `nf × nf` `g` for sparse rows (validated: columns below `slot.len()`,
-/// `slot` mapping unknowns to free indices or `u32::MAX` when fixed), and
-/// the rows grouped for right-hand sides.
+/// `nf × nf` `g` for sparse rows, and the rows grouped for right-hand
+/// sides; `slot` maps unknowns to free indices (`u32::MAX` when fixed).
 ///
-/// Rows get a group by open addressing on a hash of their column set,
-/// compared exactly; a counting sort lists each group's rows in order.
-/// Each group's lower block `Σ w_k v_k v_kᵀ` is then summed densely (rows
-/// of 16 entries in registers: 24 AVX-512 accumulators over all the
-/// group's rows; 8 and other lengths by the same loop over smaller
-/// arrays), the weighted rows `w_k v_k` are written out as the group's
-/// copy, and its triangle is added to `g`: `L (L + 1) / 2` scattered
-/// updates per group.
+/// The rows' offsets must be valid ([`SparseRows::validate_structure`]);
+/// their entries are checked here, fused into the passes that read them:
+/// `None` when a column is out of range or a value is not finite (the
+/// caller names the entry by [`SparseRows::validate`]).
+///
+/// When every unknown is free, one pass over the columns checks each row
+/// (strictly increasing, in range) and gives it a group: the previous
+/// row's group when it has the same columns (neighbouring template points
+/// share their top-k set), else by open addressing on a hash of its
+/// columns, compared exactly (16 columns: one AVX-512 register). A row
+/// that is not strictly increasing, or fixed unknowns, send the rows
+/// through a compact copy over free indices (sorted, duplicates merged)
+/// instead. A counting sort lists each group's rows in order. Each group's
+/// lower block `Σ w_k v_k v_kᵀ` is then summed densely (rows of 16 entries
+/// in registers: 24 AVX-512 accumulators over all the group's rows; 8 and
+/// other lengths by the same loop over smaller arrays), the values checked
+/// finite on the way (`Σ (v − v)` is NaN exactly when some `v` is not
+/// finite), the weighted rows `w_k v_k` written out as the group's copy,
+/// and its triangle added to `g`: `L (L + 1) / 2` scattered updates per
+/// group.
 pub(crate) fn group_rows(
     g: &mut [f64],
     nf: usize,
     rows: &SparseRows,
     w: &[f64],
     slot: &[u32],
-) -> GroupedRows {
+) -> Option<GroupedRows> {
     if nf == 0 || rows.nrows() == 0 {
-        return GroupedRows::default();
+        return rows.validate_content().is_ok().then(GroupedRows::default);
     }
-    // The rows over free indices, sorted and merged: the rows themselves
-    // when every unknown is free and every row strictly increasing, else a
-    // compact copy.
-    let clean = nf == slot.len() && rows_strictly_increasing(&rows.offsets, &rows.cols);
-    let copy;
-    let src = if clean {
-        Csr {
-            offsets: &rows.offsets,
-            cols: &rows.cols,
-            vals: &rows.vals,
-        }
+    let direct = Csr {
+        offsets: &rows.offsets,
+        cols: &rows.cols,
+        vals: &rows.vals,
+    };
+    let clean = if nf == slot.len() {
+        assign_clean(&direct, rows.ncols, w)
     } else {
-        copy = compact_rows(rows, slot);
-        Csr {
-            offsets: &copy.0,
-            cols: &copy.1,
-            vals: &copy.2,
+        None
+    };
+    let copy;
+    let (src, assignment) = match clean {
+        Some(Ok(a)) => (direct, a),
+        Some(Err(Unclean::Invalid)) => return None,
+        Some(Err(Unclean::Unsorted)) | None => {
+            rows.validate_content().ok()?;
+            copy = compact_rows(rows, slot);
+            let src = Csr {
+                offsets: &copy.0,
+                cols: &copy.1,
+                vals: &copy.2,
+            };
+            let a = assign_any(&src, w);
+            (src, a)
         }
     };
-    let src = &src;
-    dispatch_fma!(grouped_kernel(g: &mut [f64], nf: usize, src: &Csr, w: &[f64]) -> GroupedRows)
+    let (grouped, bad) = sum_groups(g, nf, &src, w, &assignment);
+    (bad == 0.0).then_some(grouped)
 }
 
+/// [`grouped_kernel`] for the CPU: the grouped rows and `Σ (v − v)` over
+/// their values.
+fn sum_groups(
+    g: &mut [f64],
+    nf: usize,
+    src: &Csr,
+    w: &[f64],
+    assignment: &Assignment,
+) -> (GroupedRows, f64) {
+    dispatch_fma!(grouped_kernel(g: &mut [f64], nf: usize, src: &Csr, w: &[f64], assignment: &Assignment) -> (GroupedRows, f64))
+}
+
+/// The group of each row (`u32::MAX`: no weight or no entry), and each
+/// group's first row and number of rows, groups numbered in order of first
+/// appearance.
+struct Assignment {
+    group: Vec<u32>,
+    first: Vec<u32>,
+    count: Vec<usize>,
+    /// Group `g`'s columns: `cols[col_start[g]..col_start[g + 1]]`.
+    cols: Vec<u32>,
+    col_start: Vec<usize>,
+}
+
+/// Why rows cannot be grouped as they are.
+enum Unclean {
+    /// A row is not strictly increasing (it may still be valid).
+    Unsorted,
+    /// A column is out of range or a value of a row without weight is not
+    /// finite.
+    Invalid,
+}
+
+/// Open addressing over group ids by a 64-bit hash of their column set:
+/// slot `h >> (64 − bits)` and on, grown ×2 when half full (the ids are
+/// re-inserted by their kept hashes).
+struct Table {
+    slots: Vec<u32>,
+    bits: u32,
+    hashes: Vec<u64>,
+}
+
+impl Table {
+    fn new() -> Self {
+        Table {
+            slots: vec![u32::MAX; 1024],
+            bits: 10,
+            hashes: Vec::new(),
+        }
+    }
+
+    /// The id of the group with hash `h` for which `same(id)`, or a new id
+    /// (the next one) inserted; with whether it is new.
+    #[inline(always)]
+    fn find_or_insert(&mut self, h: u64, mut same: impl FnMut(u32) -> bool) -> (u32, bool) {
+        let mask = self.slots.len() - 1;
+        let mut p = (h >> (64 - self.bits)) as usize;
+        loop {
+            let id = self.slots[p];
+            if id == u32::MAX {
+                let id = self.hashes.len() as u32;
+                self.slots[p] = id;
+                self.hashes.push(h);
+                if 2 * self.hashes.len() > self.slots.len() {
+                    self.grow();
+                }
+                return (id, true);
+            }
+            if self.hashes[id as usize] == h && same(id) {
+                return (id, false);
+            }
+            p = (p + 1) & mask;
+        }
+    }
+
+    #[cold]
+    fn grow(&mut self) {
+        self.bits += 1;
+        self.slots = vec![u32::MAX; 1 << self.bits];
+        let mask = self.slots.len() - 1;
+        for (id, &h) in self.hashes.iter().enumerate() {
+            let mut p = (h >> (64 - self.bits)) as usize;
+            while self.slots[p] != u32::MAX {
+                p = (p + 1) & mask;
+            }
+            self.slots[p] = id as u32;
+        }
+    }
+}
+
+/// Groups rows that are strictly increasing and in range (`ncols`), the
+/// check fused into the pass; rows without weight are only checked (in
+/// range, finite). 16-column rows are read as one AVX-512 register where
+/// the CPU has it.
+fn assign_clean(src: &Csr, ncols: usize, w: &[f64]) -> Option<Result<Assignment, Unclean>> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked above).
+            return Some(unsafe { assign_clean_avx512(src, ncols, w) });
+        }
+    }
+    Some(assign_clean_scalar(src, ncols, w))
+}
+
+/// A weightless row's check: columns in range, values finite.
 #[inline(always)]
-fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64]) -> GroupedRows {
+fn weightless_ok(cs: &[u32], vs: &[f64], ncols: usize) -> bool {
+    let top = cs.iter().fold(0u32, |a, &c| a.max(c));
+    let nan = vs.iter().fold(0.0f64, |a, &v| a + (v - v));
+    (top as usize) < ncols && nan == 0.0
+}
+
+/// Whether `cs` is strictly increasing and below `ncols`.
+#[inline(always)]
+fn increasing_below(cs: &[u32], ncols: usize) -> bool {
+    let descents = cs.windows(2).fold(0u32, |a, p| a | u32::from(p[0] >= p[1]));
+    descents == 0 && cs.last().is_none_or(|&c| (c as usize) < ncols)
+}
+
+/// Bookkeeping shared by the grouping passes: besides the
+/// [`Assignment`], each group's columns, packed (compared with new rows
+/// there, not in the rows).
+struct Groups {
+    table: Table,
+    group: Vec<u32>,
+    first: Vec<u32>,
+    count: Vec<usize>,
+    cols: Vec<u32>,
+    col_start: Vec<usize>,
+}
+
+impl Groups {
+    fn new(m: usize) -> Self {
+        Groups {
+            table: Table::new(),
+            group: vec![u32::MAX; m],
+            first: Vec::new(),
+            count: Vec::new(),
+            cols: Vec::new(),
+            col_start: vec![0],
+        }
+    }
+
+    /// Row `k` (columns `cs`) into group `id` (new: `k` is its first row).
+    #[inline(always)]
+    fn add(&mut self, k: usize, id: u32, new: bool, cs: &[u32]) {
+        if new {
+            self.first.push(k as u32);
+            self.count.push(1);
+            self.cols.extend_from_slice(cs);
+            self.col_start.push(self.cols.len());
+        } else {
+            self.count[id as usize] += 1;
+        }
+        self.group[k] = id;
+    }
+
+    /// Whether group `id` has the columns `cs`.
+    #[inline(always)]
+    fn has(cols: &[u32], col_start: &[usize], id: u32, cs: &[u32]) -> bool {
+        let id = id as usize;
+        same_columns(&cols[col_start[id]..col_start[id + 1]], cs)
+    }
+
+    fn done(self) -> Assignment {
+        Assignment {
+            group: self.group,
+            first: self.first,
+            count: self.count,
+            cols: self.cols,
+            col_start: self.col_start,
+        }
+    }
+}
+
+/// [`assign_clean`] on any CPU: rows compared with the previous grouped
+/// row first, then hashed by [`column_set_hash`].
+fn assign_clean_scalar(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assignment, Unclean> {
     let m = src.offsets.len() - 1;
-    // Group of each row (u32::MAX: no weight or no entry).
-    let size = (2 * m).next_power_of_two().max(16);
-    let mask = size - 1;
-    let mut table = vec![u32::MAX; size];
-    let mut first: Vec<u32> = Vec::new();
-    let mut count: Vec<usize> = Vec::new();
-    let mut group = vec![u32::MAX; m];
-    for (k, gk) in group.iter_mut().enumerate() {
+    let mut gs = Groups::new(m);
+    let mut prev: (&[u32], u32) = (&[], u32::MAX);
+    for k in 0..m {
+        let (cs, vs) = src.row(k);
+        if cs.is_empty() {
+            continue;
+        }
+        if w[k] == 0.0 {
+            if !weightless_ok(cs, vs, ncols) {
+                return Err(Unclean::Invalid);
+            }
+            continue;
+        }
+        let id = if same_columns(prev.0, cs) {
+            gs.add(k, prev.1, false, cs);
+            prev.1
+        } else {
+            if !increasing_below(cs, ncols) {
+                return Err(Unclean::Unsorted);
+            }
+            let (cols, col_start) = (&gs.cols, &gs.col_start);
+            let (id, new) = gs.table.find_or_insert(column_set_hash(cs), |id| {
+                Groups::has(cols, col_start, id, cs)
+            });
+            gs.add(k, id, new, cs);
+            id
+        };
+        prev = (cs, id);
+    }
+    Ok(gs.done())
+}
+
+/// Groups rows already known valid, strictly increasing and over free
+/// indices (the compact copy): as [`assign_clean_scalar`] without checks.
+fn assign_any(src: &Csr, w: &[f64]) -> Assignment {
+    let m = src.offsets.len() - 1;
+    let mut gs = Groups::new(m);
+    for k in 0..m {
         let cs = src.row(k).0;
         if w[k] == 0.0 || cs.is_empty() {
             continue;
         }
-        let mut p = column_set_hash(cs) as usize & mask;
-        *gk = loop {
-            let id = table[p];
-            if id == u32::MAX {
-                table[p] = first.len() as u32;
-                first.push(k as u32);
-                count.push(1);
-                break table[p];
-            }
-            if same_columns(src.row(first[id as usize] as usize).0, cs) {
-                count[id as usize] += 1;
-                break id;
-            }
-            p = (p + 1) & mask;
-        };
+        let (cols, col_start) = (&gs.cols, &gs.col_start);
+        let (id, new) = gs.table.find_or_insert(column_set_hash(cs), |id| {
+            Groups::has(cols, col_start, id, cs)
+        });
+        gs.add(k, id, new, cs);
     }
+    gs.done()
+}
+
+/// [`assign_clean_scalar`] with rows of 16 columns in one AVX-512
+/// register: checked (each lane below the next, the last below `ncols`),
+/// compared with the previous row and with the group's first row in one
+/// compare each, hashed by two multiply–xorshift rounds over the lanes and
+/// a sum (other lengths: the scalar way).
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn assign_clean_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assignment, Unclean> {
+    use std::arch::x86_64::*;
+    const LANE_K: [u32; 16] = [
+        0x9e37_79b1,
+        0x85eb_ca77,
+        0xc2b2_ae3d,
+        0x27d4_eb2f,
+        0x1656_67b1,
+        0xd3a2_646d,
+        0xfd70_46c5,
+        0xb55a_4f09,
+        0x8ebc_6af1,
+        0x7fe3_1d2b,
+        0x4cf5_ad43,
+        0xa24b_aed5,
+        0x68e3_1da5,
+        0x3c6e_f373,
+        0xe654_6b65,
+        0x5bd1_e995,
+    ];
+    let m = src.offsets.len() - 1;
+    let mut gs = Groups::new(m);
+    // SAFETY: 16 values.
+    let k1 = unsafe { _mm512_loadu_si512(LANE_K.as_ptr().cast()) };
+    let k2 = _mm512_set1_epi32(0x2c1b_3c6d);
+    let load16 = |cs: &[u32]| {
+        debug_assert_eq!(cs.len(), 16);
+        // SAFETY: `cs` holds 16 values.
+        unsafe { _mm512_loadu_si512(cs.as_ptr().cast()) }
+    };
+    let mut prev: (&[u32], u32) = (&[], u32::MAX);
+    // The last hashed 16-column row and its group.
+    let (mut prev16, mut prev16_id) = (_mm512_set1_epi32(-1), u32::MAX);
+    for k in 0..m {
+        let (cs, vs) = src.row(k);
+        if cs.is_empty() {
+            continue;
+        }
+        if w[k] == 0.0 {
+            if !weightless_ok(cs, vs, ncols) {
+                return Err(Unclean::Invalid);
+            }
+            continue;
+        }
+        let id = if cs.len() == 16 {
+            let v = load16(cs);
+            if _mm512_cmpneq_epi32_mask(v, prev16) == 0 {
+                gs.add(k, prev16_id, false, cs);
+                prev16_id
+            } else {
+                // SAFETY: lanes 0..15 read cs[1..16]; lane 15 is masked
+                // off and not read.
+                let next = unsafe { _mm512_maskz_loadu_epi32(0x7fff, cs.as_ptr().add(1).cast()) };
+                if _mm512_mask_cmplt_epu32_mask(0x7fff, v, next) != 0x7fff
+                    || cs[15] as usize >= ncols
+                {
+                    return Err(Unclean::Unsorted);
+                }
+                let x = _mm512_mullo_epi32(v, k1);
+                let x = _mm512_xor_si512(x, _mm512_srli_epi32(x, 15));
+                let x = _mm512_mullo_epi32(x, k2);
+                let x = _mm512_xor_si512(x, _mm512_srli_epi32(x, 13));
+                let h = (_mm512_reduce_add_epi32(x) as u32 as u64 | (16 << 32))
+                    .wrapping_mul(0x9e37_79b9_7f4a_7c15);
+                let (cols, col_start) = (&gs.cols, &gs.col_start);
+                let (id, new) = gs.table.find_or_insert(h, |id| {
+                    let f = &cols[col_start[id as usize]..col_start[id as usize + 1]];
+                    f.len() == 16 && _mm512_cmpneq_epi32_mask(v, load16(f)) == 0
+                });
+                gs.add(k, id, new, cs);
+                (prev16, prev16_id) = (v, id);
+                id
+            }
+        } else if same_columns(prev.0, cs) {
+            gs.add(k, prev.1, false, cs);
+            prev.1
+        } else {
+            if !increasing_below(cs, ncols) {
+                return Err(Unclean::Unsorted);
+            }
+            let (cols, col_start) = (&gs.cols, &gs.col_start);
+            let (id, new) = gs.table.find_or_insert(column_set_hash(cs), |id| {
+                Groups::has(cols, col_start, id, cs)
+            });
+            gs.add(k, id, new, cs);
+            id
+        };
+        prev = (cs, id);
+    }
+    Ok(gs.done())
+}
+
+#[inline(always)]
+fn grouped_kernel<const FMA: bool>(
+    g: &mut [f64],
+    nf: usize,
+    src: &Csr,
+    w: &[f64],
+    assignment: &Assignment,
+) -> (GroupedRows, f64) {
+    let Assignment {
+        group,
+        first,
+        count,
+        cols,
+        col_start,
+    } = assignment;
     let groups = first.len();
     let mut out = GroupedRows {
-        col_start: Vec::with_capacity(groups + 1),
-        cols: Vec::new(),
+        col_start: col_start.clone(),
+        cols: cols.clone(),
         member_start: Vec::with_capacity(groups + 1),
         val_start: Vec::with_capacity(groups + 1),
         member_row: Vec::new(),
         wv: Vec::new(),
     };
-    let (mut c0, mut m0, mut v0) = (0, 0, 0);
-    for (&f, &n) in first.iter().zip(&count) {
-        let cs = src.row(f as usize).0;
-        out.col_start.push(c0);
+    let (mut m0, mut v0) = (0, 0);
+    for (id, &n) in count.iter().enumerate() {
         out.member_start.push(m0);
         out.val_start.push(v0);
-        out.cols.extend_from_slice(cs);
-        c0 += cs.len();
         m0 += n;
-        v0 += n * cs.len();
+        v0 += n * (col_start[id + 1] - col_start[id]);
     }
-    out.col_start.push(c0);
     out.member_start.push(m0);
     out.val_start.push(v0);
     // Rows by group (a counting sort keeps the row order inside a group).
@@ -160,6 +490,7 @@ fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64
     }
     out.wv = Vec::with_capacity(v0);
     let mut local: Vec<f64> = Vec::new();
+    let mut bad = 0.0;
     for id in 0..groups {
         let cs = &out.cols[out.col_start[id]..out.col_start[id + 1]];
         let members = &out.member_row[out.member_start[id]..out.member_start[id + 1]];
@@ -167,13 +498,13 @@ fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64
         let l = cs.len();
         local.clear();
         local.resize(l * l, 0.0);
-        match l {
+        bad += match l {
             16 => {
                 #[cfg(target_arch = "x86_64")]
                 {
                     if std::arch::is_x86_feature_detected!("avx512f") {
                         // SAFETY: the CPU supports AVX-512F (checked above).
-                        unsafe { block16_avx512(&mut local, members, src, w, wv) };
+                        bad += unsafe { block16_avx512(&mut local, members, src, w, wv) };
                         continue_scatter(g, nf, cs, &local);
                         continue;
                     }
@@ -182,10 +513,10 @@ fn grouped_kernel<const FMA: bool>(g: &mut [f64], nf: usize, src: &Csr, w: &[f64
             }
             8 => block_fixed::<FMA, 8>(&mut local, members, src, w, wv),
             _ => block_any::<FMA>(&mut local, l, members, src, w, wv),
-        }
+        };
         continue_scatter(g, nf, cs, &local);
     }
-    out
+    (out, bad)
 }
 
 /// Adds the lower triangle of a group's block (`l × l`, row `t` holding
@@ -218,11 +549,12 @@ unsafe fn block16_avx512(
     src: &Csr,
     w: &[f64],
     wv: &mut Vec<f64>,
-) {
+) -> f64 {
     use std::arch::x86_64::*;
     let z = _mm512_setzero_pd();
     let mut lo = [[z; 2]; 8];
     let mut hi = [z; 8];
+    let mut bad = z;
     for &k in members {
         let k = k as usize;
         let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
@@ -235,6 +567,8 @@ unsafe fn block16_avx512(
                 _mm512_loadu_pd(v.as_ptr().add(8)),
             )
         };
+        bad = _mm512_add_pd(bad, _mm512_sub_pd(v0, v0));
+        bad = _mm512_add_pd(bad, _mm512_sub_pd(v1, v1));
         let wk = _mm512_set1_pd(w[k]);
         let (s0, s1) = (_mm512_mul_pd(wk, v0), _mm512_mul_pd(wk, v1));
         let mut dst = [0.0f64; 16];
@@ -264,6 +598,7 @@ unsafe fn block16_avx512(
         // SAFETY: as above.
         unsafe { _mm512_storeu_pd(local[16 * (t + 8) + 8..].as_mut_ptr(), *a) };
     }
+    _mm512_reduce_add_pd(bad)
 }
 
 /// Whether two column sets are equal (branch-free over the entries).
@@ -283,9 +618,10 @@ fn block16<const FMA: bool>(
     src: &Csr,
     w: &[f64],
     wv: &mut Vec<f64>,
-) {
+) -> f64 {
     let mut lo = [[0.0f64; 16]; 8];
     let mut hi = [[0.0f64; 8]; 8];
+    let mut bad = [0.0f64; 16];
     for &k in members {
         let k = k as usize;
         let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
@@ -293,8 +629,9 @@ fn block16<const FMA: bool>(
         };
         let wk = w[k];
         let mut s = [0.0f64; 16];
-        for (x, &y) in s.iter_mut().zip(v) {
+        for ((x, &y), b) in s.iter_mut().zip(v).zip(&mut bad) {
             *x = wk * y;
+            *b += y - y;
         }
         wv.extend_from_slice(&s);
         for (a, &st) in lo.iter_mut().zip(&s[..8]) {
@@ -314,6 +651,7 @@ fn block16<const FMA: bool>(
     for (t, a) in hi.iter().enumerate() {
         local[16 * (t + 8) + 8..16 * (t + 9)].copy_from_slice(a);
     }
+    bad.iter().sum()
 }
 
 /// [`block16`] for rows of exactly `L` entries, the full block in
@@ -325,8 +663,9 @@ fn block_fixed<const FMA: bool, const L: usize>(
     src: &Csr,
     w: &[f64],
     wv: &mut Vec<f64>,
-) {
+) -> f64 {
     let mut acc = [[0.0f64; L]; L];
+    let mut bad = [0.0f64; L];
     for &k in members {
         let k = k as usize;
         let Ok(v) = <&[f64; L]>::try_from(src.row(k).1) else {
@@ -334,8 +673,9 @@ fn block_fixed<const FMA: bool, const L: usize>(
         };
         let wk = w[k];
         let mut s = [0.0f64; L];
-        for (x, &y) in s.iter_mut().zip(v) {
+        for ((x, &y), b) in s.iter_mut().zip(v).zip(&mut bad) {
             *x = wk * y;
+            *b += y - y;
         }
         wv.extend_from_slice(&s);
         for (a, &st) in acc.iter_mut().zip(&s) {
@@ -347,6 +687,7 @@ fn block_fixed<const FMA: bool, const L: usize>(
     for (o, a) in local.chunks_exact_mut(L).zip(&acc) {
         o.copy_from_slice(a);
     }
+    bad.iter().sum()
 }
 
 /// [`block16`] for rows of any length `l` (entries `u ≥ t` only).
@@ -358,10 +699,12 @@ fn block_any<const FMA: bool>(
     src: &Csr,
     w: &[f64],
     wv: &mut Vec<f64>,
-) {
+) -> f64 {
+    let mut bad = 0.0;
     for &k in members {
         let k = k as usize;
         let (wk, vs) = (w[k], src.row(k).1);
+        bad += vs.iter().fold(0.0, |a, &y| a + (y - y));
         let start = wv.len();
         wv.extend(vs.iter().map(|&y| wk * y));
         let dst = &wv[start..];
@@ -372,6 +715,7 @@ fn block_any<const FMA: bool>(
             }
         }
     }
+    bad
 }
 
 impl GroupedRows {
@@ -444,7 +788,7 @@ fn column_set_hash(cs: &[u32]) -> u64 {
         h[l] = (h[l] ^ u64::from(c)).wrapping_mul(K);
     }
     let x = h[0] ^ h[1].rotate_left(16) ^ h[2].rotate_left(32) ^ h[3].rotate_left(48);
-    (x ^ (x >> 29) ^ cs.len() as u64).wrapping_mul(K) >> 7
+    (x ^ (x >> 29) ^ cs.len() as u64).wrapping_mul(K)
 }
 
 /// `rows` over the free indices `slot` (entries on fixed unknowns and

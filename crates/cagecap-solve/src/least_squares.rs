@@ -107,6 +107,20 @@ impl Problem {
 
     /// Checks sizes, indices, finiteness and signs of everything.
     pub fn validate(&self) -> Result<()> {
+        self.validate_except(&|_| false)
+    }
+
+    /// [`Problem::validate`] with the sparse rows of the energies where
+    /// `fused` is true checked only for their structure (their columns and
+    /// values are checked by the pass that reads them, which on a failure
+    /// calls [`Problem::validate`] for the error); an error here is the one
+    /// [`Problem::validate`] gives.
+    fn validate_except(&self, fused: &dyn Fn(usize) -> bool) -> Result<()> {
+        self.check(fused)
+            .or_else(|e| self.check(&|_| false).and(Err(e)))
+    }
+
+    fn check(&self, fused: &dyn Fn(usize) -> bool) -> Result<()> {
         let r = self.n_rhs;
         if r == 0 {
             return Err(Error::Invalid(
@@ -114,9 +128,11 @@ impl Problem {
             ));
         }
         for (i, e) in self.energies.iter().enumerate() {
-            e.rows
-                .validate()
-                .map_err(|err| Error::Invalid(format!("energy {i}: {err}")))?;
+            match &e.rows {
+                Rows::Sparse(s) if fused(i) => s.validate_structure(),
+                rows => rows.validate(),
+            }
+            .map_err(|err| Error::Invalid(format!("energy {i}: {err}")))?;
             let m = e.rows.nrows();
             if e.rows.ncols() != self.n_unknowns {
                 return Err(Error::Invalid(format!(
@@ -317,7 +333,15 @@ impl Factorization {
     /// touches, [`Error::Singular`] when the energies touch every unknown but
     /// leave the system rank deficient, [`Error::NotPositiveDefinite`].
     pub fn new(problem: &Problem, method: Method) -> Result<Self> {
-        problem.validate()?;
+        // (With valid fixed unknowns this is the number of free ones; with
+        // invalid ones the validation fails whatever it is.)
+        let nf = problem.n_unknowns.saturating_sub(problem.fixed.len());
+        let dense = match method {
+            Method::Auto => nf <= DENSE_LIMIT,
+            Method::Dense => true,
+            Method::Sparse => false,
+        };
+        problem.validate_except(&|i| grouped_on_dense_path(problem, i, dense, nf))?;
         let n = problem.n_unknowns;
         let mut slot = vec![0u32; n];
         for (u, _) in &problem.fixed {
@@ -330,11 +354,6 @@ impl Factorization {
                 free.push(u);
             }
         }
-        let dense = match method {
-            Method::Auto => free.len() <= DENSE_LIMIT,
-            Method::Dense => true,
-            Method::Sparse => false,
-        };
         let mut this = Factorization {
             n_unknowns: n,
             n_rhs: problem.n_rhs,
@@ -355,7 +374,8 @@ impl Factorization {
     /// the same as at [`Factorization::new`] (else [`Error::PatternChanged`]).
     /// The sparse path reuses its symbolic analysis.
     pub fn refactorize(&mut self, problem: &Problem) -> Result<()> {
-        problem.validate()?;
+        let (dense, nf) = (self.is_dense(), self.free.len());
+        problem.validate_except(&|i| grouped_on_dense_path(problem, i, dense, nf))?;
         let same = problem.n_unknowns == self.n_unknowns
             && problem.n_rhs == self.n_rhs
             && problem.energies.len() == self.shape.len()
@@ -365,11 +385,13 @@ impl Factorization {
                 .zip(&self.shape)
                 .all(|(e, s)| (e.rows.nrows(), e.rows.nnz()) == *s)
             && problem.fixed.len() == self.n_unknowns - self.free.len()
-            && problem.fixed.iter().all(|(u, _)| self.slot[*u] == u32::MAX);
+            && problem
+                .fixed
+                .iter()
+                .all(|(u, _)| self.slot.get(*u) == Some(&u32::MAX));
         if !same {
             return Err(Error::PatternChanged);
         }
-        let dense = self.is_dense();
         self.build(problem, dense, false)
     }
 
@@ -402,7 +424,12 @@ impl Factorization {
             .map(|(e, w)| if dense { block_of(e, w, nf) } else { None })
             .collect();
         if dense && nf > 0 {
-            let (g, grouped) = self.dense_normal(problem);
+            let Some((g, grouped)) = self.dense_normal(problem) else {
+                // A sparse energy's entries failed the fused check.
+                return Err(problem.validate().err().unwrap_or_else(|| {
+                    Error::NonFinite("a sparse row has a non-finite value".into())
+                }));
+            };
             self.columns = problem
                 .energies
                 .iter()
@@ -578,8 +605,9 @@ impl Factorization {
     /// Dense `N` over the free unknowns, column-major, lower triangle
     /// filled: dense blocks by [`add_gram`] (`N += A_{e,F}ᵀ Γ_e A_{e,F}`, a
     /// symmetric rank-k update), sparse rows by [`group_rows`], which also
-    /// returns them grouped for right-hand sides.
-    fn dense_normal(&self, problem: &Problem) -> (Vec<f64>, Vec<Option<GroupedRows>>) {
+    /// returns them grouped for right-hand sides (`None` when their
+    /// entries fail its check: see [`grouped_on_dense_path`]).
+    fn dense_normal(&self, problem: &Problem) -> Option<(Vec<f64>, Vec<Option<GroupedRows>>)> {
         let nf = self.free.len();
         let mut g = vec![0.0; nf * nf];
         let free = (nf < self.n_unknowns).then_some(&self.free[..]);
@@ -589,13 +617,14 @@ impl Factorization {
             match (b, &e.rows) {
                 (Some(b), _) => add_gram(&mut g, nf, &b.rows, w, b.uniform, free),
                 (None, Rows::Sparse(rows)) => {
-                    *grouped.last_mut().unwrap() = Some(group_rows(&mut g, nf, rows, w, &self.slot))
+                    *grouped.last_mut().unwrap() =
+                        Some(group_rows(&mut g, nf, rows, w, &self.slot)?)
                 }
                 // (`block_of` makes a block of all dense rows.)
                 (None, Rows::Dense(d)) => add_gram(&mut g, nf, d, w, None, free),
             }
         }
-        (g, grouped)
+        Some((g, grouped))
     }
     /// Sparse `N` with both triangles, column by column in parallel; each
     /// column is one serial sum in a fixed order, so the result does not
@@ -1038,9 +1067,7 @@ impl Factorization {
 fn block_of(e: &Energy, w: &[f64], nf: usize) -> Option<Block> {
     let rows = match &e.rows {
         Rows::Dense(d) => d.clone(),
-        Rows::Sparse(s) if s.nrows() >= 64 && s.nnz() * 4 >= s.nrows() * nf => {
-            DenseRows::from_sparse(s)
-        }
+        Rows::Sparse(s) if densified(s, nf) => DenseRows::from_sparse(s),
         Rows::Sparse(_) => return None,
     };
     let uniform = match w.first() {
@@ -1049,6 +1076,23 @@ fn block_of(e: &Energy, w: &[f64], nf: usize) -> Option<Block> {
         None => Some(0.0),
     };
     Some(Block { rows, uniform })
+}
+
+/// Whether the dense path over `nf` free unknowns makes a dense block of
+/// sparse rows (see [`block_of`]).
+fn densified(s: &crate::SparseRows, nf: usize) -> bool {
+    s.nrows() >= 64 && s.nnz() * 4 >= s.nrows() * nf
+}
+
+/// Whether energy `i` of `problem` is sparse rows that the dense path
+/// (`dense`, over `nf > 0` free unknowns) groups by [`group_rows`], which
+/// checks their columns and values as it reads them: the validation leaves
+/// those two checks to it (one pass over the entries instead of three).
+fn grouped_on_dense_path(problem: &Problem, i: usize, dense: bool, nf: usize) -> bool {
+    match &problem.energies[i].rows {
+        Rows::Sparse(s) => dense && nf > 0 && !densified(s, nf),
+        Rows::Dense(_) => false,
+    }
 }
 
 /// `N += A_Fᵀ Γ A_F` (lower triangle of the column-major `nf × nf` `g`) for
@@ -1236,7 +1280,10 @@ mod tests {
                     .unwrap();
                 pool.install(|| {
                     let f = Factorization::new(&problem, Method::Dense).unwrap();
-                    (f.dense_normal(&problem).0, f.solve(&problem).unwrap())
+                    (
+                        f.dense_normal(&problem).unwrap().0,
+                        f.solve(&problem).unwrap(),
+                    )
                 })
             };
             let (g1, x1) = run(1);
@@ -1271,7 +1318,7 @@ mod tests {
             }
             let dense = Factorization::new(&problem, Method::Dense).unwrap();
             let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
-            let g = dense.dense_normal(&problem).0;
+            let g = dense.dense_normal(&problem).unwrap().0;
             let s = sparse.sparse_normal(&problem);
             let nf = dense.n_free();
             let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));

@@ -129,6 +129,14 @@ impl SparseRows {
 
     /// Checks the invariants listed on [`SparseRows::new`].
     pub fn validate(&self) -> Result<()> {
+        self.validate_structure()?;
+        self.validate_content()
+    }
+
+    /// The offsets' part of [`SparseRows::validate`]: starting at 0,
+    /// non-decreasing, ending at the number of columns and values (what
+    /// reading row by row needs).
+    pub(crate) fn validate_structure(&self) -> Result<()> {
         if self.offsets.first() != Some(&0) {
             return Err(Error::Invalid("row offsets must start at 0".into()));
         }
@@ -143,6 +151,12 @@ impl SparseRows {
                 self.vals.len()
             )));
         }
+        Ok(())
+    }
+
+    /// The entries' part of [`SparseRows::validate`]: columns in range,
+    /// values finite.
+    pub(crate) fn validate_content(&self) -> Result<()> {
         // Branch-free reductions first (they vectorize); the offending entry
         // is searched only when there is one.
         let max_col = max_u32(&self.cols);
@@ -206,23 +220,6 @@ pub(crate) fn all_finite(values: &[f64]) -> bool {
 pub(crate) fn max_u32(values: &[u32]) -> u32 {
     with_avx2!(kernel(values: &[u32]) -> u32 {
         values.iter().fold(0u32, |a, &c| a.max(c))
-    })
-}
-
-/// Whether every row of the CSR arrays has strictly increasing columns:
-/// descents over the whole array, minus those across row starts.
-pub(crate) fn rows_strictly_increasing(offsets: &[usize], cols: &[u32]) -> bool {
-    with_avx2!(kernel(offsets: &[usize], cols: &[u32]) -> bool {
-        let all: usize = cols
-            .windows(2)
-            .map(|p| usize::from(p[0] >= p[1]))
-            .sum();
-        let across: usize = offsets
-            .iter()
-            .filter(|&&s| s > 0 && s < cols.len())
-            .map(|&s| usize::from(cols[s - 1] >= cols[s]))
-            .sum();
-        all == across
     })
 }
 
