@@ -532,6 +532,10 @@ fn continue_scatter(g: &mut [f64], nf: usize, cs: &[u32], local: &[f64]) {
     }
 }
 
+/// Members ahead whose values [`block16_avx512`] prefetches.
+#[cfg(target_arch = "x86_64")]
+const PREFETCH: usize = 6;
+
 /// [`block16`] in AVX-512 registers: the 24 accumulators (rows `t < 8`
 /// of the block as two vectors, rows `t ≥ 8` as one) stay in registers
 /// over all the members; each member is two loads, two multiplies, two
@@ -555,7 +559,14 @@ unsafe fn block16_avx512(
     let mut lo = [[z; 2]; 8];
     let mut hi = [z; 8];
     let mut bad = z;
-    for &k in members {
+    for (i, &k) in members.iter().enumerate() {
+        // The rows of a group lie anywhere in the energy: fetch a later
+        // member's values ahead (both cache lines; a no-op past the end).
+        if let Some(&ahead) = members.get(i + PREFETCH) {
+            let p = src.vals[src.offsets[ahead as usize]..].as_ptr();
+            _mm_prefetch::<_MM_HINT_T0>(p.cast());
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(15).cast());
+        }
         let k = k as usize;
         let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
             unreachable!("a group's rows have its length")

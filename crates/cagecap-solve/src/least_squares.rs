@@ -390,7 +390,8 @@ impl Factorization {
                 .iter()
                 .all(|(u, _)| self.slot.get(*u) == Some(&u32::MAX));
         if !same {
-            return Err(Error::PatternChanged);
+            // (The entries the grouping would check come first.)
+            return problem.validate().and(Err(Error::PatternChanged));
         }
         self.build(problem, dense, false)
     }
@@ -1212,6 +1213,17 @@ mod tests {
     /// entries (the unrolled kernels), some of other lengths, some unsorted
     /// with duplicates, some of weight 0.
     fn random_rows(rng: &mut ChaCha8Rng, n: usize, m: usize) -> (SparseRows, Vec<f64>) {
+        random_rows_with(rng, n, m, true)
+    }
+
+    /// [`random_rows`]; without `unsorted`, every row strictly increasing
+    /// (the grouping's direct path).
+    fn random_rows_with(
+        rng: &mut ChaCha8Rng,
+        n: usize,
+        m: usize,
+        unsorted: bool,
+    ) -> (SparseRows, Vec<f64>) {
         let sets: Vec<Vec<usize>> = (0..24)
             .map(|s| {
                 let len = [16, 8, 5, 16, 1, 12][s % 6];
@@ -1221,7 +1233,7 @@ mod tests {
                     cols.swap(i, j);
                 }
                 cols.truncate(len);
-                if s % 4 != 3 {
+                if s % 4 != 3 || !unsorted {
                     cols.sort_unstable();
                 } else {
                     cols.push(cols[0]);
@@ -1305,8 +1317,16 @@ mod tests {
     #[test]
     fn grouped_sparse_gram_matches_the_sparse_assembly() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        for (n, m, fixed) in [(141, 4000, 0), (60, 700, 0), (90, 5000, 7), (30, 200, 3)] {
-            let (rows, w) = random_rows(&mut rng, n, m);
+        for (n, m, fixed, unsorted) in [
+            (141, 4000, 0, true),
+            (141, 4000, 0, false),
+            (60, 700, 0, true),
+            (60, 700, 0, false),
+            (90, 5000, 7, true),
+            (90, 5000, 7, false),
+            (30, 200, 3, true),
+        ] {
+            let (rows, w) = random_rows_with(&mut rng, n, m, unsorted);
             let mut problem = Problem::new(n, 3)
                 .with_energy(Energy::new(rows, vec![0.0; m * 3]).with_row_weights(w));
             // A regularization so that every unknown is touched.
@@ -1348,6 +1368,196 @@ mod tests {
                 diff <= 1e-8 * norm,
                 "n {n} m {m}: solutions differ by {diff:e}"
             );
+        }
+    }
+
+    /// A top-16 stack like the benchmark's (each row's 16 largest of
+    /// `1.5 + sin(0.37 k + 1.13 i)`), every row strictly increasing, plus
+    /// a ring Laplacian.
+    fn top16_problem(n: usize, m: usize) -> Problem {
+        let rows: Vec<Vec<(usize, f64)>> = (0..m)
+            .map(|k| {
+                let mut w: Vec<(usize, f64)> = (0..n)
+                    .map(|i| (i, 1.5 + (0.37 * k as f64 + 1.13 * i as f64).sin()))
+                    .collect();
+                w.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+                w.truncate(16);
+                w.sort_by_key(|e| e.0);
+                w
+            })
+            .collect();
+        let lap: Vec<Vec<(usize, f64)>> = (0..n)
+            .map(|i| vec![(i, 1.0), ((i + 1) % n, -0.5), ((i + n - 1) % n, -0.5)])
+            .collect();
+        let t = (0..m * 3).map(|j| (j as f64 * 0.01).cos()).collect();
+        Problem::new(n, 3)
+            .with_energy(Energy::new(SparseRows::from_rows(n, &rows).unwrap(), t))
+            .with_energy(
+                Energy::new(SparseRows::from_rows(n, &lap).unwrap(), vec![0.0; n * 3])
+                    .with_weight(0.1),
+            )
+    }
+
+    /// The dense path checks the grouped energies' columns and values in
+    /// the grouping pass instead of the validation: every bad entry it can
+    /// meet (on a 16-column row, a row of another length, a row without
+    /// weight, an unsorted row, with fixed unknowns, through
+    /// `refactorize`) still gives exactly the error `Problem::validate`
+    /// gives, never a panic or a factorization.
+    #[test]
+    fn fused_entry_checks_give_the_validation_error() {
+        // (141 columns: sparse enough not to be densified, so grouped.)
+        let base = top16_problem(141, 300);
+        let mut cases: Vec<(&str, Problem)> = Vec::new();
+        for (what, value) in [("nan", f64::NAN), ("inf", f64::INFINITY)] {
+            for (row, how) in [(17, "weighted"), (200, "weightless"), (299, "last")] {
+                let mut p = base.clone();
+                let k = row;
+                let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                    unreachable!()
+                };
+                let at = s.offsets[k] + 5;
+                s.vals[at] = value;
+                if how == "weightless" {
+                    let mut w = vec![1.0; s.nrows()];
+                    w[k] = 0.0;
+                    p.energies[0].row_weights = w;
+                }
+                cases.push((what, p));
+            }
+        }
+        for row in [0, 150, 299] {
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            let at = s.offsets[row + 1] - 1;
+            s.cols[at] = 141;
+            cases.push(("column 141 of 141", p.clone()));
+            // The same row also unsorted.
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            s.cols.swap(at, at - 1);
+            cases.push(("unsorted, out of range", p));
+        }
+        {
+            // A row of 3 entries among the 16-column rows, its value NaN.
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            let mut rows: Vec<Vec<(usize, f64)>> = (0..s.nrows())
+                .map(|k| {
+                    let (c, v) = s.row(k);
+                    c.iter()
+                        .map(|&c| c as usize)
+                        .zip(v.iter().copied())
+                        .collect()
+                })
+                .collect();
+            rows[33] = vec![(1, 0.5), (4, f64::NAN), (9, 0.1)];
+            let mut fresh = SparseRows {
+                ncols: 141,
+                offsets: vec![0],
+                cols: Vec::new(),
+                vals: Vec::new(),
+            };
+            for r in &rows {
+                for &(c, v) in r {
+                    fresh.cols.push(c as u32);
+                    fresh.vals.push(v);
+                }
+                fresh.offsets.push(fresh.cols.len());
+            }
+            *s = fresh;
+            cases.push(("short row", p));
+        }
+        {
+            // Unsorted with a NaN; and a NaN with fixed unknowns.
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            s.cols.swap(3, 4);
+            s.vals[100] = f64::NAN;
+            cases.push(("unsorted nan", p));
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            s.vals[100] = f64::NAN;
+            p.fixed.push((3, vec![0.0; 3]));
+            cases.push(("fixed nan", p));
+        }
+        {
+            // The bad entry in the second energy, the first energy valid.
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[1].rows else {
+                unreachable!()
+            };
+            s.vals[2] = f64::NAN;
+            cases.push(("laplacian nan", p));
+        }
+        let mut kept = Factorization::new(&base, Method::Dense).unwrap();
+        for (what, p) in &cases {
+            let want = p.validate().expect_err(what).to_string();
+            for method in [Method::Dense, Method::Auto, Method::Sparse] {
+                let got = Factorization::new(p, method).expect_err(what).to_string();
+                assert_eq!(got, want, "{what} ({method:?})");
+            }
+            if p.fixed.is_empty() {
+                let got = kept.refactorize(p).expect_err(what).to_string();
+                assert_eq!(got, want, "{what} (refactorize)");
+            }
+        }
+        // The kept factorization is still the valid one.
+        kept.refactorize(&base).unwrap();
+        let fresh = Factorization::new(&base, Method::Dense).unwrap();
+        assert_eq!(kept.solve(&base).unwrap(), fresh.solve(&base).unwrap());
+    }
+
+    /// The top-16 benchmark-like stack: the grouped normal matrix equals
+    /// the sparse path's to 1e-12 of its largest entry, with and without
+    /// fixed unknowns and with zero row weights, and both solve alike.
+    #[test]
+    fn top16_grouped_gram_matches_the_sparse_assembly() {
+        for (fixed, zero) in [(0, false), (0, true), (5, false)] {
+            let mut problem = top16_problem(141, 4000);
+            if zero {
+                problem.energies[0].row_weights = (0..4000)
+                    .map(|k| if k % 9 == 0 { 0.0 } else { 1.0 })
+                    .collect();
+            }
+            for u in 0..fixed {
+                problem.fixed.push((u * 20 + 3, vec![0.25; 3]));
+            }
+            let dense = Factorization::new(&problem, Method::Dense).unwrap();
+            let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
+            let g = dense.dense_normal(&problem).unwrap().0;
+            let s = sparse.sparse_normal(&problem);
+            let nf = dense.n_free();
+            let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for j in 0..nf {
+                for i in j..nf {
+                    let want = s.get(i, j).unwrap_or(0.0);
+                    assert!(
+                        (g[j * nf + i] - want).abs() <= 1e-12 * scale,
+                        "({i}, {j}): {} vs {want}",
+                        g[j * nf + i]
+                    );
+                }
+            }
+            let (xd, xs) = (
+                dense.solve(&problem).unwrap(),
+                sparse.solve(&problem).unwrap(),
+            );
+            let norm = xs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let diff = xd
+                .iter()
+                .zip(&xs)
+                .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
+            assert!(diff <= 1e-8 * norm, "solutions differ by {diff:e}");
         }
     }
 }
