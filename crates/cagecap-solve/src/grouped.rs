@@ -214,6 +214,14 @@ fn assign_clean(src: &Csr, ncols: usize, w: &[f64]) -> Option<Result<Assignment,
             // SAFETY: the CPU supports AVX-512F (checked above).
             return Some(unsafe { assign_clean_avx512(src, ncols, w) });
         }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            #[target_feature(enable = "avx2")]
+            fn mid(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assignment, Unclean> {
+                assign_clean_scalar(src, ncols, w)
+            }
+            // SAFETY: the CPU supports AVX2 (checked above).
+            return Some(unsafe { mid(src, ncols, w) });
+        }
     }
     Some(assign_clean_scalar(src, ncols, w))
 }
@@ -229,7 +237,11 @@ fn weightless_ok(cs: &[u32], vs: &[f64], ncols: usize) -> bool {
 /// Whether `cs` is strictly increasing and below `ncols`.
 #[inline(always)]
 fn increasing_below(cs: &[u32], ncols: usize) -> bool {
-    let descents = cs.windows(2).fold(0u32, |a, p| a | u32::from(p[0] >= p[1]));
+    let next = cs.get(1..).unwrap_or(&[]);
+    let descents = cs
+        .iter()
+        .zip(next)
+        .fold(0u32, |a, (&x, &y)| a | u32::from(x >= y));
     descents == 0 && cs.last().is_none_or(|&c| (c as usize) < ncols)
 }
 
@@ -291,6 +303,7 @@ impl Groups {
 
 /// [`assign_clean`] on any CPU: rows compared with the previous grouped
 /// row first, then hashed by [`column_set_hash`].
+#[inline(always)]
 fn assign_clean_scalar(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assignment, Unclean> {
     let m = src.offsets.len() - 1;
     let mut gs = Groups::new(m);
@@ -782,24 +795,22 @@ fn rhs_kernel<const FMA: bool>(grouped: &GroupedRows, b: &[f64], r: usize, out: 
     }
 }
 
-/// A hash of a sorted column set (four independent multiply–xor lanes,
-/// mixed at the end).
+/// A hash of a column set: its columns two at a time as 64-bit words,
+/// each xor-ed in and mixed by a multiply and a rotation, the length
+/// first and a final xor-shift multiply.
 #[inline(always)]
 fn column_set_hash(cs: &[u32]) -> u64 {
     const K: u64 = 0x9e37_79b9_7f4a_7c15;
-    let mut h = [1u64, 2, 3, 4];
-    let chunks = cs.chunks_exact(4);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for l in 0..4 {
-            h[l] = (h[l] ^ u64::from(c[l])).wrapping_mul(K);
-        }
+    let pairs = cs.chunks_exact(2);
+    let tail = pairs.remainder().first().map_or(0, |&c| u64::from(c) + 1);
+    let mut h = (cs.len() as u64).wrapping_mul(K);
+    for p in pairs {
+        h = (h ^ (u64::from(p[0]) | u64::from(p[1]) << 32))
+            .wrapping_mul(K)
+            .rotate_left(29);
     }
-    for (l, &c) in tail.iter().enumerate() {
-        h[l] = (h[l] ^ u64::from(c)).wrapping_mul(K);
-    }
-    let x = h[0] ^ h[1].rotate_left(16) ^ h[2].rotate_left(32) ^ h[3].rotate_left(48);
-    (x ^ (x >> 29) ^ cs.len() as u64).wrapping_mul(K)
+    let x = (h ^ tail).wrapping_mul(K);
+    (x ^ (x >> 32)).wrapping_mul(K)
 }
 
 /// `rows` over the free indices `slot` (entries on fixed unknowns and
