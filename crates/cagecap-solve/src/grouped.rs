@@ -509,8 +509,15 @@ fn grouped_kernel<const FMA: bool>(
         let members = &out.member_row[out.member_start[id]..out.member_start[id + 1]];
         let wv = &mut out.wv;
         let l = cs.len();
-        local.clear();
-        local.resize(l * l, 0.0);
+        // The 16- and 8-entry kernels write every entry the scatter reads
+        // (`u ≥ t`); the general one accumulates into zeros.
+        if l == 16 || l == 8 {
+            local.resize(l * l, 0.0);
+            local.truncate(l * l);
+        } else {
+            local.clear();
+            local.resize(l * l, 0.0);
+        }
         bad += match l {
             16 => {
                 #[cfg(target_arch = "x86_64")]
