@@ -107,6 +107,20 @@ impl Problem {
 
     /// Checks sizes, indices, finiteness and signs of everything.
     pub fn validate(&self) -> Result<()> {
+        self.validate_except(&|_| false)
+    }
+
+    /// [`Problem::validate`] with the sparse rows of the energies where
+    /// `fused` is true checked only for their structure (their columns and
+    /// values are checked by the pass that reads them, which on a failure
+    /// calls [`Problem::validate`] for the error); an error here is the one
+    /// [`Problem::validate`] gives.
+    fn validate_except(&self, fused: &dyn Fn(usize) -> bool) -> Result<()> {
+        self.check(fused)
+            .or_else(|e| self.check(&|_| false).and(Err(e)))
+    }
+
+    fn check(&self, fused: &dyn Fn(usize) -> bool) -> Result<()> {
         let r = self.n_rhs;
         if r == 0 {
             return Err(Error::Invalid(
@@ -114,9 +128,11 @@ impl Problem {
             ));
         }
         for (i, e) in self.energies.iter().enumerate() {
-            e.rows
-                .validate()
-                .map_err(|err| Error::Invalid(format!("energy {i}: {err}")))?;
+            match &e.rows {
+                Rows::Sparse(s) if fused(i) => s.validate_structure(),
+                rows => rows.validate(),
+            }
+            .map_err(|err| Error::Invalid(format!("energy {i}: {err}")))?;
             let m = e.rows.nrows();
             if e.rows.ncols() != self.n_unknowns {
                 return Err(Error::Invalid(format!(
@@ -317,7 +333,15 @@ impl Factorization {
     /// touches, [`Error::Singular`] when the energies touch every unknown but
     /// leave the system rank deficient, [`Error::NotPositiveDefinite`].
     pub fn new(problem: &Problem, method: Method) -> Result<Self> {
-        problem.validate()?;
+        // (With valid fixed unknowns this is the number of free ones; with
+        // invalid ones the validation fails whatever it is.)
+        let nf = problem.n_unknowns.saturating_sub(problem.fixed.len());
+        let dense = match method {
+            Method::Auto => nf <= DENSE_LIMIT,
+            Method::Dense => true,
+            Method::Sparse => false,
+        };
+        problem.validate_except(&|i| grouped_on_dense_path(problem, i, dense, nf))?;
         let n = problem.n_unknowns;
         let mut slot = vec![0u32; n];
         for (u, _) in &problem.fixed {
@@ -330,11 +354,6 @@ impl Factorization {
                 free.push(u);
             }
         }
-        let dense = match method {
-            Method::Auto => free.len() <= DENSE_LIMIT,
-            Method::Dense => true,
-            Method::Sparse => false,
-        };
         let mut this = Factorization {
             n_unknowns: n,
             n_rhs: problem.n_rhs,
@@ -355,7 +374,8 @@ impl Factorization {
     /// the same as at [`Factorization::new`] (else [`Error::PatternChanged`]).
     /// The sparse path reuses its symbolic analysis.
     pub fn refactorize(&mut self, problem: &Problem) -> Result<()> {
-        problem.validate()?;
+        let (dense, nf) = (self.is_dense(), self.free.len());
+        problem.validate_except(&|i| grouped_on_dense_path(problem, i, dense, nf))?;
         let same = problem.n_unknowns == self.n_unknowns
             && problem.n_rhs == self.n_rhs
             && problem.energies.len() == self.shape.len()
@@ -365,11 +385,14 @@ impl Factorization {
                 .zip(&self.shape)
                 .all(|(e, s)| (e.rows.nrows(), e.rows.nnz()) == *s)
             && problem.fixed.len() == self.n_unknowns - self.free.len()
-            && problem.fixed.iter().all(|(u, _)| self.slot[*u] == u32::MAX);
+            && problem
+                .fixed
+                .iter()
+                .all(|(u, _)| self.slot.get(*u) == Some(&u32::MAX));
         if !same {
-            return Err(Error::PatternChanged);
+            // (The entries the grouping would check come first.)
+            return problem.validate().and(Err(Error::PatternChanged));
         }
-        let dense = self.is_dense();
         self.build(problem, dense, false)
     }
 
@@ -402,7 +425,12 @@ impl Factorization {
             .map(|(e, w)| if dense { block_of(e, w, nf) } else { None })
             .collect();
         if dense && nf > 0 {
-            let (g, grouped) = self.dense_normal(problem);
+            let Some((g, grouped)) = self.dense_normal(problem) else {
+                // A sparse energy's entries failed the fused check.
+                return Err(problem.validate().err().unwrap_or_else(|| {
+                    Error::NonFinite("a sparse row has a non-finite value".into())
+                }));
+            };
             self.columns = problem
                 .energies
                 .iter()
@@ -578,8 +606,9 @@ impl Factorization {
     /// Dense `N` over the free unknowns, column-major, lower triangle
     /// filled: dense blocks by [`add_gram`] (`N += A_{e,F}ᵀ Γ_e A_{e,F}`, a
     /// symmetric rank-k update), sparse rows by [`group_rows`], which also
-    /// returns them grouped for right-hand sides.
-    fn dense_normal(&self, problem: &Problem) -> (Vec<f64>, Vec<Option<GroupedRows>>) {
+    /// returns them grouped for right-hand sides (`None` when their
+    /// entries fail its check: see [`grouped_on_dense_path`]).
+    fn dense_normal(&self, problem: &Problem) -> Option<(Vec<f64>, Vec<Option<GroupedRows>>)> {
         let nf = self.free.len();
         let mut g = vec![0.0; nf * nf];
         let free = (nf < self.n_unknowns).then_some(&self.free[..]);
@@ -589,13 +618,14 @@ impl Factorization {
             match (b, &e.rows) {
                 (Some(b), _) => add_gram(&mut g, nf, &b.rows, w, b.uniform, free),
                 (None, Rows::Sparse(rows)) => {
-                    *grouped.last_mut().unwrap() = Some(group_rows(&mut g, nf, rows, w, &self.slot))
+                    *grouped.last_mut().unwrap() =
+                        Some(group_rows(&mut g, nf, rows, w, &self.slot)?)
                 }
                 // (`block_of` makes a block of all dense rows.)
                 (None, Rows::Dense(d)) => add_gram(&mut g, nf, d, w, None, free),
             }
         }
-        (g, grouped)
+        Some((g, grouped))
     }
     /// Sparse `N` with both triangles, column by column in parallel; each
     /// column is one serial sum in a fixed order, so the result does not
@@ -1038,9 +1068,7 @@ impl Factorization {
 fn block_of(e: &Energy, w: &[f64], nf: usize) -> Option<Block> {
     let rows = match &e.rows {
         Rows::Dense(d) => d.clone(),
-        Rows::Sparse(s) if s.nrows() >= 64 && s.nnz() * 4 >= s.nrows() * nf => {
-            DenseRows::from_sparse(s)
-        }
+        Rows::Sparse(s) if densified(s, nf) => DenseRows::from_sparse(s),
         Rows::Sparse(_) => return None,
     };
     let uniform = match w.first() {
@@ -1049,6 +1077,23 @@ fn block_of(e: &Energy, w: &[f64], nf: usize) -> Option<Block> {
         None => Some(0.0),
     };
     Some(Block { rows, uniform })
+}
+
+/// Whether the dense path over `nf` free unknowns makes a dense block of
+/// sparse rows (see [`block_of`]).
+fn densified(s: &crate::SparseRows, nf: usize) -> bool {
+    s.nrows() >= 64 && s.nnz() * 4 >= s.nrows() * nf
+}
+
+/// Whether energy `i` of `problem` is sparse rows that the dense path
+/// (`dense`, over `nf > 0` free unknowns) groups by [`group_rows`], which
+/// checks their columns and values as it reads them: the validation leaves
+/// those two checks to it (one pass over the entries instead of three).
+fn grouped_on_dense_path(problem: &Problem, i: usize, dense: bool, nf: usize) -> bool {
+    match &problem.energies[i].rows {
+        Rows::Sparse(s) => dense && nf > 0 && !densified(s, nf),
+        Rows::Dense(_) => false,
+    }
 }
 
 /// `N += A_Fᵀ Γ A_F` (lower triangle of the column-major `nf × nf` `g`) for
@@ -1168,6 +1213,17 @@ mod tests {
     /// entries (the unrolled kernels), some of other lengths, some unsorted
     /// with duplicates, some of weight 0.
     fn random_rows(rng: &mut ChaCha8Rng, n: usize, m: usize) -> (SparseRows, Vec<f64>) {
+        random_rows_with(rng, n, m, true)
+    }
+
+    /// [`random_rows`]; without `unsorted`, every row strictly increasing
+    /// (the grouping's direct path).
+    fn random_rows_with(
+        rng: &mut ChaCha8Rng,
+        n: usize,
+        m: usize,
+        unsorted: bool,
+    ) -> (SparseRows, Vec<f64>) {
         let sets: Vec<Vec<usize>> = (0..24)
             .map(|s| {
                 let len = [16, 8, 5, 16, 1, 12][s % 6];
@@ -1177,7 +1233,7 @@ mod tests {
                     cols.swap(i, j);
                 }
                 cols.truncate(len);
-                if s % 4 != 3 {
+                if s % 4 != 3 || !unsorted {
                     cols.sort_unstable();
                 } else {
                     cols.push(cols[0]);
@@ -1236,7 +1292,10 @@ mod tests {
                     .unwrap();
                 pool.install(|| {
                     let f = Factorization::new(&problem, Method::Dense).unwrap();
-                    (f.dense_normal(&problem).0, f.solve(&problem).unwrap())
+                    (
+                        f.dense_normal(&problem).unwrap().0,
+                        f.solve(&problem).unwrap(),
+                    )
                 })
             };
             let (g1, x1) = run(1);
@@ -1258,8 +1317,16 @@ mod tests {
     #[test]
     fn grouped_sparse_gram_matches_the_sparse_assembly() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        for (n, m, fixed) in [(141, 4000, 0), (60, 700, 0), (90, 5000, 7), (30, 200, 3)] {
-            let (rows, w) = random_rows(&mut rng, n, m);
+        for (n, m, fixed, unsorted) in [
+            (141, 4000, 0, true),
+            (141, 4000, 0, false),
+            (60, 700, 0, true),
+            (60, 700, 0, false),
+            (90, 5000, 7, true),
+            (90, 5000, 7, false),
+            (30, 200, 3, true),
+        ] {
+            let (rows, w) = random_rows_with(&mut rng, n, m, unsorted);
             let mut problem = Problem::new(n, 3)
                 .with_energy(Energy::new(rows, vec![0.0; m * 3]).with_row_weights(w));
             // A regularization so that every unknown is touched.
@@ -1271,7 +1338,7 @@ mod tests {
             }
             let dense = Factorization::new(&problem, Method::Dense).unwrap();
             let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
-            let g = dense.dense_normal(&problem).0;
+            let g = dense.dense_normal(&problem).unwrap().0;
             let s = sparse.sparse_normal(&problem);
             let nf = dense.n_free();
             let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
@@ -1301,6 +1368,196 @@ mod tests {
                 diff <= 1e-8 * norm,
                 "n {n} m {m}: solutions differ by {diff:e}"
             );
+        }
+    }
+
+    /// A top-16 stack like the benchmark's (each row's 16 largest of
+    /// `1.5 + sin(0.37 k + 1.13 i)`), every row strictly increasing, plus
+    /// a ring Laplacian.
+    fn top16_problem(n: usize, m: usize) -> Problem {
+        let rows: Vec<Vec<(usize, f64)>> = (0..m)
+            .map(|k| {
+                let mut w: Vec<(usize, f64)> = (0..n)
+                    .map(|i| (i, 1.5 + (0.37 * k as f64 + 1.13 * i as f64).sin()))
+                    .collect();
+                w.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+                w.truncate(16);
+                w.sort_by_key(|e| e.0);
+                w
+            })
+            .collect();
+        let lap: Vec<Vec<(usize, f64)>> = (0..n)
+            .map(|i| vec![(i, 1.0), ((i + 1) % n, -0.5), ((i + n - 1) % n, -0.5)])
+            .collect();
+        let t = (0..m * 3).map(|j| (j as f64 * 0.01).cos()).collect();
+        Problem::new(n, 3)
+            .with_energy(Energy::new(SparseRows::from_rows(n, &rows).unwrap(), t))
+            .with_energy(
+                Energy::new(SparseRows::from_rows(n, &lap).unwrap(), vec![0.0; n * 3])
+                    .with_weight(0.1),
+            )
+    }
+
+    /// The dense path checks the grouped energies' columns and values in
+    /// the grouping pass instead of the validation: every bad entry it can
+    /// meet (on a 16-column row, a row of another length, a row without
+    /// weight, an unsorted row, with fixed unknowns, through
+    /// `refactorize`) still gives exactly the error `Problem::validate`
+    /// gives, never a panic or a factorization.
+    #[test]
+    fn fused_entry_checks_give_the_validation_error() {
+        // (141 columns: sparse enough not to be densified, so grouped.)
+        let base = top16_problem(141, 300);
+        let mut cases: Vec<(&str, Problem)> = Vec::new();
+        for (what, value) in [("nan", f64::NAN), ("inf", f64::INFINITY)] {
+            for (row, how) in [(17, "weighted"), (200, "weightless"), (299, "last")] {
+                let mut p = base.clone();
+                let k = row;
+                let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                    unreachable!()
+                };
+                let at = s.offsets[k] + 5;
+                s.vals[at] = value;
+                if how == "weightless" {
+                    let mut w = vec![1.0; s.nrows()];
+                    w[k] = 0.0;
+                    p.energies[0].row_weights = w;
+                }
+                cases.push((what, p));
+            }
+        }
+        for row in [0, 150, 299] {
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            let at = s.offsets[row + 1] - 1;
+            s.cols[at] = 141;
+            cases.push(("column 141 of 141", p.clone()));
+            // The same row also unsorted.
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            s.cols.swap(at, at - 1);
+            cases.push(("unsorted, out of range", p));
+        }
+        {
+            // A row of 3 entries among the 16-column rows, its value NaN.
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            let mut rows: Vec<Vec<(usize, f64)>> = (0..s.nrows())
+                .map(|k| {
+                    let (c, v) = s.row(k);
+                    c.iter()
+                        .map(|&c| c as usize)
+                        .zip(v.iter().copied())
+                        .collect()
+                })
+                .collect();
+            rows[33] = vec![(1, 0.5), (4, f64::NAN), (9, 0.1)];
+            let mut fresh = SparseRows {
+                ncols: 141,
+                offsets: vec![0],
+                cols: Vec::new(),
+                vals: Vec::new(),
+            };
+            for r in &rows {
+                for &(c, v) in r {
+                    fresh.cols.push(c as u32);
+                    fresh.vals.push(v);
+                }
+                fresh.offsets.push(fresh.cols.len());
+            }
+            *s = fresh;
+            cases.push(("short row", p));
+        }
+        {
+            // Unsorted with a NaN; and a NaN with fixed unknowns.
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            s.cols.swap(3, 4);
+            s.vals[100] = f64::NAN;
+            cases.push(("unsorted nan", p));
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[0].rows else {
+                unreachable!()
+            };
+            s.vals[100] = f64::NAN;
+            p.fixed.push((3, vec![0.0; 3]));
+            cases.push(("fixed nan", p));
+        }
+        {
+            // The bad entry in the second energy, the first energy valid.
+            let mut p = base.clone();
+            let Rows::Sparse(s) = &mut p.energies[1].rows else {
+                unreachable!()
+            };
+            s.vals[2] = f64::NAN;
+            cases.push(("laplacian nan", p));
+        }
+        let mut kept = Factorization::new(&base, Method::Dense).unwrap();
+        for (what, p) in &cases {
+            let want = p.validate().expect_err(what).to_string();
+            for method in [Method::Dense, Method::Auto, Method::Sparse] {
+                let got = Factorization::new(p, method).expect_err(what).to_string();
+                assert_eq!(got, want, "{what} ({method:?})");
+            }
+            if p.fixed.is_empty() {
+                let got = kept.refactorize(p).expect_err(what).to_string();
+                assert_eq!(got, want, "{what} (refactorize)");
+            }
+        }
+        // The kept factorization is still the valid one.
+        kept.refactorize(&base).unwrap();
+        let fresh = Factorization::new(&base, Method::Dense).unwrap();
+        assert_eq!(kept.solve(&base).unwrap(), fresh.solve(&base).unwrap());
+    }
+
+    /// The top-16 benchmark-like stack: the grouped normal matrix equals
+    /// the sparse path's to 1e-12 of its largest entry, with and without
+    /// fixed unknowns and with zero row weights, and both solve alike.
+    #[test]
+    fn top16_grouped_gram_matches_the_sparse_assembly() {
+        for (fixed, zero) in [(0, false), (0, true), (5, false)] {
+            let mut problem = top16_problem(141, 4000);
+            if zero {
+                problem.energies[0].row_weights = (0..4000)
+                    .map(|k| if k % 9 == 0 { 0.0 } else { 1.0 })
+                    .collect();
+            }
+            for u in 0..fixed {
+                problem.fixed.push((u * 20 + 3, vec![0.25; 3]));
+            }
+            let dense = Factorization::new(&problem, Method::Dense).unwrap();
+            let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
+            let g = dense.dense_normal(&problem).unwrap().0;
+            let s = sparse.sparse_normal(&problem);
+            let nf = dense.n_free();
+            let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for j in 0..nf {
+                for i in j..nf {
+                    let want = s.get(i, j).unwrap_or(0.0);
+                    assert!(
+                        (g[j * nf + i] - want).abs() <= 1e-12 * scale,
+                        "({i}, {j}): {} vs {want}",
+                        g[j * nf + i]
+                    );
+                }
+            }
+            let (xd, xs) = (
+                dense.solve(&problem).unwrap(),
+                sparse.solve(&problem).unwrap(),
+            );
+            let norm = xs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let diff = xd
+                .iter()
+                .zip(&xs)
+                .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
+            assert!(diff <= 1e-8 * norm, "solutions differ by {diff:e}");
         }
     }
 }
