@@ -248,11 +248,19 @@ impl TriangleBvh {
                 ((lo, hi), c)
             })
             .unzip();
+        // Which faces the closest-point routine must treat as edges, here in
+        // parallel rather than in the serial collapse.
+        let degenerate: Vec<bool> = (0..m)
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|f| is_degenerate(&mesh.face_corners(f)))
+            .collect();
         let mut order: Vec<u32> = (0..m as u32).collect();
         let (nodes, depth) = build_subtree(&mut order, 0, &centroids, &boxes);
-        drop((boxes, centroids));
+        drop(centroids);
         let tris: Vec<[[f64; 3]; 3]> = order
-            .iter()
+            .par_iter()
+            .with_min_len(4096)
             .map(|&f| mesh.face_corners(f as usize))
             .collect();
         let faces = order;
@@ -260,7 +268,7 @@ impl TriangleBvh {
         // The collapse is serial: the closed-cycle test runs beside it
         // rather than beside the parallel build.
         let (wide, closed) = rayon::join(
-            || wide::collapse(&nodes, &tris, &faces),
+            || wide::collapse(&nodes, &tris, &faces, &boxes, &degenerate),
             || is_closed_cycle(mesh.vertex_count(), mesh.triangles()),
         );
         let out = TriangleBvh {
@@ -775,13 +783,14 @@ const BLANK: Node = Node {
 
 /// Splits `order` (a node's faces) in two: binned SAH along the widest axis
 /// of the centroid box, or a median split where SAH finds no split.
-/// Returns the size of the left part. `keys` is scratch space for median
-/// splits.
+/// Returns the size of the left part. `keys` and `bins` are scratch space
+/// for median and SAH splits.
 fn split_node(
     order: &mut [u32],
     centroids: &[[f64; 3]],
     boxes: &[([f64; 3], [f64; 3])],
     keys: &mut Vec<u128>,
+    bins: &mut Vec<u8>,
 ) -> usize {
     let mut bmin = [f64::INFINITY; 3];
     let mut bmax = [f64::NEG_INFINITY; 3];
@@ -796,7 +805,7 @@ fn split_node(
         .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
         .unwrap_or(0);
     let sah = if order.len() > SAH_MIN_FACES {
-        sah_partition(order, centroids, boxes, axis, bmin[axis], bmax[axis])
+        sah_partition(order, centroids, boxes, axis, bmin[axis], bmax[axis], bins)
     } else {
         None
     };
@@ -855,7 +864,7 @@ fn build_subtree(
 ) -> (Vec<Node>, usize) {
     let m = order.len();
     if m > PARALLEL_BUILD {
-        let mid = split_node(order, centroids, boxes, &mut Vec::new());
+        let mid = split_node(order, centroids, boxes, &mut Vec::new(), &mut Vec::new());
         let (left, right) = order.split_at_mut(mid);
         let ((l, dl), (r, dr)) = rayon::join(
             || build_subtree(left, offset, centroids, boxes),
@@ -888,6 +897,7 @@ fn build_subtree(
     // (node, range of `order`, depth)
     let mut stack = vec![(0usize, 0usize, m, 1usize)];
     let mut keys = Vec::with_capacity(MEDIAN_KEYS.min(m));
+    let mut bins = Vec::new();
     while let Some((dst, lo, hi, d)) = stack.pop() {
         depth = depth.max(d);
         if hi - lo <= MAX_LEAF_TRIANGLES as usize {
@@ -895,7 +905,7 @@ fn build_subtree(
             nodes[dst].count = (hi - lo) as u32;
             continue;
         }
-        let mid = split_node(&mut order[lo..hi], centroids, boxes, &mut keys);
+        let mid = split_node(&mut order[lo..hi], centroids, boxes, &mut keys, &mut bins);
         let child = nodes.len();
         nodes[dst].first = child as u32;
         nodes.push(BLANK);
@@ -951,7 +961,7 @@ const SAH_BINS: usize = 16;
 /// Wald 2007, "On fast construction of SAH-based bounding volume
 /// hierarchies"). Partitions `slice` in place (left first, order
 /// deterministic) and returns the size of the left part, or `None` when
-/// every centroid falls in one bin.
+/// every centroid falls in one bin. `bins` is scratch space.
 fn sah_partition(
     slice: &mut [u32],
     centroids: &[[f64; 3]],
@@ -959,19 +969,25 @@ fn sah_partition(
     axis: usize,
     cmin: f64,
     cmax: f64,
+    bins: &mut Vec<u8>,
 ) -> Option<usize> {
     let extent = cmax - cmin;
     if !(extent > 0.0) {
         return None;
     }
     let scale = SAH_BINS as f64 / extent;
-    let bin_of =
-        |f: u32| (((centroids[f as usize][axis] - cmin) * scale) as usize).min(SAH_BINS - 1);
+    // Each face's bin, computed once for the binning and the partition.
+    // The product is ≥ 0 or NaN: `as u32` saturates like `as usize` would
+    // (NaN to 0, anything past 15 clamped by `min`), in fewer instructions.
+    bins.clear();
+    bins.extend(slice.iter().map(|&f| {
+        (((centroids[f as usize][axis] - cmin) * scale) as u32).min(SAH_BINS as u32 - 1) as u8
+    }));
     let mut count = [0usize; SAH_BINS];
     let mut lo = [[f64::INFINITY; 3]; SAH_BINS];
     let mut hi = [[f64::NEG_INFINITY; 3]; SAH_BINS];
-    for &f in slice.iter() {
-        let b = bin_of(f);
+    for (&f, &b) in slice.iter().zip(bins.iter()) {
+        let b = b as usize;
         count[b] += 1;
         let (bl, bh) = &boxes[f as usize];
         for k in 0..3 {
@@ -1015,14 +1031,17 @@ fn sah_partition(
         }
     }
     let (_, split) = best?;
-    // In-place partition: bins 0..=split first.
+    // In-place partition: bins 0..=split first (the bins move with their
+    // faces).
+    let split = split as u8;
     let (mut a, mut b) = (0usize, slice.len());
     while a < b {
-        if bin_of(slice[a]) <= split {
+        if bins[a] <= split {
             a += 1;
         } else {
             b -= 1;
             slice.swap(a, b);
+            bins.swap(a, b);
         }
     }
     Some(a)

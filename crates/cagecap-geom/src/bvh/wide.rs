@@ -19,10 +19,7 @@
 //! they fit in eight slots. Nodes are laid out depth first (a node's first
 //! child right after it).
 
-use super::{
-    Node, closest_point_on_proper_triangle, closest_point_on_triangle, dot, greater, is_degenerate,
-    lesser, sub,
-};
+use super::{Node, closest_point_on_proper_triangle, closest_point_on_triangle, dot, sub};
 
 /// Children per node.
 pub(super) const WIDTH: usize = 8;
@@ -91,91 +88,124 @@ enum Slot {
 
 /// The eight-wide tree over `nodes` (the binary tree with its boxes, root 0,
 /// children of an inner node at `first` and `first + 1`), `tris` (its
-/// triangles in leaf order) and `faces` (their mesh face indices).
-pub(super) fn collapse(nodes: &[Node], tris: &[[[f64; 3]; 3]], faces: &[u32]) -> Wide {
-    let mut out = Wide {
-        nodes: Vec::with_capacity(nodes.len() / 4 + 1),
-        corners: std::array::from_fn(|_| Vec::with_capacity(tris.len())),
-        faces: Vec::with_capacity(tris.len()),
-        depth: 0,
-    };
-    // (binary node, parent wide node and slot to point at it, depth)
-    let mut work: Vec<(u32, Option<(usize, usize)>, usize)> = vec![(0, None, 1)];
-    while let Some((b, parent, d)) = work.pop() {
-        out.depth = out.depth.max(d);
-        let index = out.nodes.len();
-        if let Some((pi, slot)) = parent {
-            out.nodes[pi].child[slot] = index as u32;
-        }
-        let (mut slots, count) = gather(nodes, b);
-        // Triangles first, each group in its gathered order.
-        slots[..count].sort_by_key(|s| matches!(s, Slot::Binary(_)));
-        let node = wide_node(nodes, tris, faces, &slots[..count], &mut out);
-        out.nodes.push(node);
-        // Reversed, so that the first child is built (and placed) next.
-        for (i, slot) in slots[..count].iter().enumerate().rev() {
-            if let Slot::Binary(n) = *slot {
-                work.push((n, Some((index, i)), d + 1));
-            }
-        }
-    }
-    out
-}
-
-/// A wide node over `slots` (triangles first): their boxes and masks, its
-/// triangles appended to `out`'s arrays, subtree slots left for the caller
-/// to point at their nodes.
-fn wide_node(
+/// triangles in leaf order) and `faces` (their mesh face indices), with
+/// `boxes` (each mesh face's corner extremes) and `degenerate` (each mesh
+/// face's [`is_degenerate`]) computed beforehand in parallel.
+///
+/// Every wide node stands for one binary node, so `nodes.len()` bounds the
+/// node count and every array is allocated once, at its final size; nodes
+/// are filled in place (no copies of the 256-byte node), and the corner
+/// arrays are gathered at the end from the triangles' wide order.
+pub(super) fn collapse(
     nodes: &[Node],
     tris: &[[[f64; 3]; 3]],
     faces: &[u32],
-    slots: &[Slot],
-    out: &mut Wide,
-) -> WideNode {
-    let mut node = WideNode {
-        lo: [[f64::INFINITY; WIDTH]; 3],
-        hi: [[f64::NEG_INFINITY; WIDTH]; 3],
-        child: [0; WIDTH],
-        first: out.faces.len() as u32,
-        triangles: 0,
-        subtrees: 0,
-        degenerate: 0,
-    };
-    for (i, slot) in slots.iter().enumerate() {
-        let (lo, hi) = match *slot {
-            Slot::Binary(n) => {
-                node.subtrees |= 1 << i;
-                let n = &nodes[n as usize];
-                (n.min, n.max)
+    boxes: &[([f64; 3], [f64; 3])],
+    degenerate: &[bool],
+) -> Wide {
+    let n = tris.len();
+    let mut wnodes: Vec<WideNode> = Vec::with_capacity(nodes.len());
+    // Leaf-order index of each wide triangle, in wide order.
+    let mut perm: Vec<u32> = Vec::with_capacity(n);
+    let mut depth = 0;
+    // (binary node, parent wide node and slot to point at it, depth)
+    let mut work: Vec<(u32, Option<(usize, usize)>, usize)> = Vec::with_capacity(64);
+    work.push((0, None, 1));
+    while let Some((b, parent, d)) = work.pop() {
+        depth = depth.max(d);
+        let index = wnodes.len();
+        if let Some((pi, slot)) = parent {
+            wnodes[pi].child[slot] = index as u32;
+        }
+        let (gathered, count) = gather(nodes, b);
+        // Triangles first, each group in its gathered order.
+        let mut slots = [Slot::Triangle(0); WIDTH];
+        let mut k = 0;
+        for s in &gathered[..count] {
+            if let Slot::Triangle(_) = s {
+                slots[k] = *s;
+                k += 1;
             }
-            Slot::Triangle(k) => {
-                let t = &tris[k as usize];
-                node.triangles |= 1 << i;
-                if is_degenerate(t) {
-                    node.degenerate |= 1 << i;
+        }
+        for s in &gathered[..count] {
+            if let Slot::Binary(_) = s {
+                slots[k] = *s;
+                k += 1;
+            }
+        }
+        wnodes.push(WideNode {
+            lo: [[f64::INFINITY; WIDTH]; 3],
+            hi: [[f64::NEG_INFINITY; WIDTH]; 3],
+            child: [0; WIDTH],
+            first: perm.len() as u32,
+            triangles: 0,
+            subtrees: 0,
+            degenerate: 0,
+        });
+        let node = &mut wnodes[index];
+        for (i, slot) in slots[..count].iter().enumerate() {
+            let (lo, hi) = match *slot {
+                Slot::Binary(c) => {
+                    node.subtrees |= 1 << i;
+                    let c = &nodes[c as usize];
+                    (c.min, c.max)
                 }
-                for (v, corner) in t.iter().enumerate() {
-                    for a in 0..3 {
-                        out.corners[3 * v + a].push(corner[a]);
+                Slot::Triangle(k) => {
+                    let f = faces[k as usize] as usize;
+                    node.triangles |= 1 << i;
+                    if degenerate[f] {
+                        node.degenerate |= 1 << i;
                     }
+                    perm.push(k);
+                    boxes[f]
                 }
-                out.faces.push(faces[k as usize]);
-                (
-                    [0, 1, 2].map(|a| lesser(lesser(t[0][a], t[1][a]), t[2][a])),
-                    [0, 1, 2].map(|a| greater(greater(t[0][a], t[1][a]), t[2][a])),
-                )
+            };
+            for a in 0..3 {
+                node.lo[a][i] = lo[a];
+                node.hi[a][i] = hi[a];
             }
-        };
-        for a in 0..3 {
-            node.lo[a][i] = lo[a];
-            node.hi[a][i] = hi[a];
+        }
+        // Reversed, so that the first child is built (and placed) next.
+        for (i, slot) in slots[..count].iter().enumerate().rev() {
+            if let Slot::Binary(c) = *slot {
+                work.push((c, Some((index, i)), d + 1));
+            }
         }
     }
-    node
+    debug_assert_eq!(perm.len(), n, "every triangle in exactly one wide node");
+    Wide {
+        nodes: wnodes,
+        corners: [
+            coordinate::<0, 0>(&perm, tris),
+            coordinate::<0, 1>(&perm, tris),
+            coordinate::<0, 2>(&perm, tris),
+            coordinate::<1, 0>(&perm, tris),
+            coordinate::<1, 1>(&perm, tris),
+            coordinate::<1, 2>(&perm, tris),
+            coordinate::<2, 0>(&perm, tris),
+            coordinate::<2, 1>(&perm, tris),
+            coordinate::<2, 2>(&perm, tris),
+        ],
+        faces: perm.iter().map(|&k| faces[k as usize]).collect(),
+        depth,
+    }
+}
+
+/// Coordinate `A` of corner `V` of the triangles `perm` (leaf-order indices).
+fn coordinate<const V: usize, const A: usize>(perm: &[u32], tris: &[[[f64; 3]; 3]]) -> Vec<f64> {
+    perm.iter().map(|&k| tris[k as usize][V][A]).collect()
+}
+
+/// Half the surface area of a binary node's box (the collapse's measure).
+#[inline]
+fn half_area(n: &Node) -> f64 {
+    let e = [0, 1, 2].map(|a| n.max[a] - n.min[a]);
+    e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 }
 
 /// The slots of the wide node standing for binary node `b`: its children,
-/// the one with the largest box area expanded while its expansion fits.
+/// the one with the largest box area expanded while its expansion fits
+/// (the first such slot among equal areas).
 fn gather(nodes: &[Node], b: u32) -> ([Slot; WIDTH], usize) {
     let mut slots = [Slot::Triangle(0); WIDTH];
     let node = &nodes[b as usize];
@@ -185,40 +215,51 @@ fn gather(nodes: &[Node], b: u32) -> ([Slot; WIDTH], usize) {
         }
         return (slots, node.count as usize);
     }
-    slots[0] = Slot::Binary(node.first);
-    slots[1] = Slot::Binary(node.first + 1);
+    // Per slot: the box area and how many slots its expansion adds
+    // (WIDTH for a triangle: never expanded).
+    let mut area = [0.0f64; WIDTH];
+    let mut grows = [WIDTH; WIDTH];
+    let set = |slots: &mut [Slot; WIDTH],
+               area: &mut [f64; WIDTH],
+               grows: &mut [usize; WIDTH],
+               i: usize,
+               c: u32| {
+        slots[i] = Slot::Binary(c);
+        let n = &nodes[c as usize];
+        area[i] = half_area(n);
+        grows[i] = if n.count > 0 { n.count as usize - 1 } else { 1 };
+    };
+    set(&mut slots, &mut area, &mut grows, 0, node.first);
+    set(&mut slots, &mut area, &mut grows, 1, node.first + 1);
     let mut count = 2;
     loop {
         let mut pick: Option<(f64, usize)> = None;
-        for (i, slot) in slots[..count].iter().enumerate() {
-            let Slot::Binary(n) = *slot else { continue };
-            let n = &nodes[n as usize];
-            let grows = if n.count > 0 { n.count as usize - 1 } else { 1 };
-            if count + grows > WIDTH {
+        for i in 0..count {
+            if count + grows[i] > WIDTH {
                 continue;
             }
-            let e = [0, 1, 2].map(|a| n.max[a] - n.min[a]);
-            let area = e[0] * e[1] + e[1] * e[2] + e[2] * e[0];
-            if pick.is_none_or(|(best, _)| area > best) {
-                pick = Some((area, i));
+            if pick.is_none_or(|(best, _)| area[i] > best) {
+                pick = Some((area[i], i));
             }
         }
         let Some((_, i)) = pick else {
             return (slots, count);
         };
-        let Slot::Binary(n) = slots[i] else {
+        let Slot::Binary(c) = slots[i] else {
             unreachable!("only binary slots are picked")
         };
-        let n = &nodes[n as usize];
+        let n = &nodes[c as usize];
         if n.count > 0 {
             slots[i] = Slot::Triangle(n.first);
+            grows[i] = WIDTH;
             for j in 1..n.count {
                 slots[count] = Slot::Triangle(n.first + j);
+                grows[count] = WIDTH;
                 count += 1;
             }
         } else {
-            slots[i] = Slot::Binary(n.first);
-            slots[count] = Slot::Binary(n.first + 1);
+            set(&mut slots, &mut area, &mut grows, i, n.first);
+            set(&mut slots, &mut area, &mut grows, count, n.first + 1);
             count += 1;
         }
     }
