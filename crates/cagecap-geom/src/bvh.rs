@@ -237,7 +237,14 @@ impl TriangleBvh {
         // out with siblings adjacent and children after their parent, and
         // each leaf's triangles are contiguous in `tris`, so every subtree
         // owns a contiguous range.
-        let (boxes, centroids): (Vec<([f64; 3], [f64; 3])>, Vec<[f64; 3]>) = (0..m)
+        // One parallel pass over the faces: boxes and centroids for the
+        // build, and which faces the closest-point routine must treat as
+        // edges (for the collapse, which is serial).
+        #[allow(clippy::type_complexity)]
+        let (boxes, (centroids, degenerate)): (
+            Vec<([f64; 3], [f64; 3])>,
+            (Vec<[f64; 3]>, Vec<bool>),
+        ) = (0..m)
             .into_par_iter()
             .with_min_len(4096)
             .map(|f| {
@@ -245,18 +252,12 @@ impl TriangleBvh {
                 let lo = [0, 1, 2].map(|k| lesser(lesser(t[0][k], t[1][k]), t[2][k]));
                 let hi = [0, 1, 2].map(|k| greater(greater(t[0][k], t[1][k]), t[2][k]));
                 let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
-                ((lo, hi), c)
+                ((lo, hi), (c, is_degenerate(&t)))
             })
             .unzip();
-        // Which faces the closest-point routine must treat as edges, here in
-        // parallel rather than in the serial collapse.
-        let degenerate: Vec<bool> = (0..m)
-            .into_par_iter()
-            .with_min_len(4096)
-            .map(|f| is_degenerate(&mesh.face_corners(f)))
-            .collect();
         let mut order: Vec<u32> = (0..m as u32).collect();
-        let (nodes, depth) = build_subtree(&mut order, 0, &centroids, &boxes);
+        let cbox = centroid_box(&order, &centroids);
+        let (nodes, depth) = build_subtree(&mut order, cbox, 0, &centroids, &boxes);
         drop(centroids);
         let tris: Vec<[[f64; 3]; 3]> = order
             .par_iter()
@@ -781,58 +782,97 @@ const BLANK: Node = Node {
     count: 0,
 };
 
-/// Splits `order` (a node's faces) in two: binned SAH along the widest axis
-/// of the centroid box, or a median split where SAH finds no split.
-/// Returns the size of the left part. `keys` and `bins` are scratch space
-/// for median and SAH splits.
+/// A box as `(min, max)` corners.
+type Aabb = ([f64; 3], [f64; 3]);
+
+/// The empty box: +∞ below, −∞ above.
+const EMPTY_BOX: Aabb = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+
+/// Grows `b` to hold the point `c`.
+#[inline(always)]
+fn grow(b: &mut Aabb, c: [f64; 3]) {
+    for k in 0..3 {
+        b.0[k] = lesser(b.0[k], c[k]);
+        b.1[k] = greater(b.1[k], c[k]);
+    }
+}
+
+/// The box of the centroids of the faces `order`.
+fn centroid_box(order: &[u32], centroids: &[[f64; 3]]) -> Aabb {
+    let mut b = EMPTY_BOX;
+    for &f in order {
+        grow(&mut b, centroids[f as usize]);
+    }
+    b
+}
+
+/// Splits `order` (a node's faces, whose centroids span `cbox`) in two:
+/// binned SAH along the widest axis of the centroid box, or a median split
+/// where SAH finds no split. Returns the size of the left part and the
+/// centroid boxes of both parts (either may be left empty when its part is
+/// a leaf, of at most [`MAX_LEAF_TRIANGLES`] faces). `keys` and `bins` are
+/// scratch space for median and SAH splits.
 fn split_node(
     order: &mut [u32],
+    cbox: &Aabb,
     centroids: &[[f64; 3]],
-    boxes: &[([f64; 3], [f64; 3])],
+    boxes: &[Aabb],
     keys: &mut Vec<u128>,
     bins: &mut Vec<u8>,
-) -> usize {
-    let mut bmin = [f64::INFINITY; 3];
-    let mut bmax = [f64::NEG_INFINITY; 3];
-    for &f in order.iter() {
-        let c = centroids[f as usize];
-        for k in 0..3 {
-            bmin[k] = lesser(bmin[k], c[k]);
-            bmax[k] = greater(bmax[k], c[k]);
-        }
-    }
+) -> (usize, Aabb, Aabb) {
+    let (bmin, bmax) = cbox;
     let axis = (0..3)
         .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
         .unwrap_or(0);
-    let sah = if order.len() > SAH_MIN_FACES {
-        sah_partition(order, centroids, boxes, axis, bmin[axis], bmax[axis], bins)
-    } else {
-        None
-    };
-    match sah {
-        Some(mid) => mid,
-        None => {
-            let mid = order.len() / 2;
-            if order.len() <= MEDIAN_KEYS {
-                // The same order as below on packed integer keys: no
-                // indirection and no float compare in the selection.
-                keys.clear();
-                keys.extend(order.iter().map(|&f| {
-                    (total_order_key(centroids[f as usize][axis]) as u128) << 32 | f as u128
-                }));
-                keys.select_nth_unstable(mid);
-                for (f, key) in order.iter_mut().zip(keys.iter()) {
+    if order.len() > SAH_MIN_FACES {
+        if let Some(split) =
+            sah_partition(order, centroids, boxes, axis, bmin[axis], bmax[axis], bins)
+        {
+            return split;
+        }
+    }
+    let n = order.len();
+    let mid = n / 2;
+    let leaf = MAX_LEAF_TRIANGLES as usize;
+    if n <= MEDIAN_KEYS {
+        // The same order as below on packed integer keys: no
+        // indirection and no float compare in the selection.
+        keys.clear();
+        keys.extend(
+            order
+                .iter()
+                .map(|&f| (total_order_key(centroids[f as usize][axis]) as u128) << 32 | f as u128),
+        );
+        keys.select_nth_unstable(mid);
+        let (mut left, mut right) = (EMPTY_BOX, EMPTY_BOX);
+        // The children's centroid boxes on the way (a leaf needs none).
+        let (lo, hi) = order.split_at_mut(mid);
+        let (klo, khi) = keys.split_at(mid);
+        for (side, ks, b) in [(lo, klo, &mut left), (hi, khi, &mut right)] {
+            if side.len() > leaf {
+                for (f, key) in side.iter_mut().zip(ks) {
                     *f = *key as u32;
+                    grow(b, centroids[*f as usize]);
                 }
             } else {
-                order.select_nth_unstable_by(mid, |&a, &b| {
-                    centroids[a as usize][axis]
-                        .total_cmp(&centroids[b as usize][axis])
-                        .then(a.cmp(&b))
-                });
+                for (f, key) in side.iter_mut().zip(ks) {
+                    *f = *key as u32;
+                }
             }
-            mid
         }
+        (mid, left, right)
+    } else {
+        order.select_nth_unstable_by(mid, |&a, &b| {
+            centroids[a as usize][axis]
+                .total_cmp(&centroids[b as usize][axis])
+                .then(a.cmp(&b))
+        });
+        let (lo, hi) = order.split_at(mid);
+        (
+            mid,
+            centroid_box(lo, centroids),
+            centroid_box(hi, centroids),
+        )
     }
 }
 
@@ -851,24 +891,33 @@ fn total_order_key(x: f64) -> u64 {
 }
 
 /// Builds the subtree over `order` (faces `offset..offset + order.len()` of
-/// the final leaf order), reordering `order` in place. Returns its nodes
+/// the final leaf order, their centroids spanning `cbox`), reordering
+/// `order` in place. Returns its nodes
 /// (root first, siblings adjacent, children after their parent; inner
 /// nodes' `first` local to this vector, leaves' `first` global) and its
 /// depth. Large subtrees build their two halves in parallel; the tree is the
 /// same whatever the thread count.
 fn build_subtree(
     order: &mut [u32],
+    cbox: Aabb,
     offset: usize,
     centroids: &[[f64; 3]],
-    boxes: &[([f64; 3], [f64; 3])],
+    boxes: &[Aabb],
 ) -> (Vec<Node>, usize) {
     let m = order.len();
     if m > PARALLEL_BUILD {
-        let mid = split_node(order, centroids, boxes, &mut Vec::new(), &mut Vec::new());
+        let (mid, lbox, rbox) = split_node(
+            order,
+            &cbox,
+            centroids,
+            boxes,
+            &mut Vec::new(),
+            &mut Vec::new(),
+        );
         let (left, right) = order.split_at_mut(mid);
         let ((l, dl), (r, dr)) = rayon::join(
-            || build_subtree(left, offset, centroids, boxes),
-            || build_subtree(right, offset + mid, centroids, boxes),
+            || build_subtree(left, lbox, offset, centroids, boxes),
+            || build_subtree(right, rbox, offset + mid, centroids, boxes),
         );
         // [root, left root, right root, left descendants, right descendants]
         let mut nodes = Vec::with_capacity(l.len() + r.len() + 1);
@@ -894,24 +943,31 @@ fn build_subtree(
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
     nodes.push(BLANK);
     let mut depth = 0;
-    // (node, range of `order`, depth)
-    let mut stack = vec![(0usize, 0usize, m, 1usize)];
+    // (node, range of `order`, its centroid box, depth)
+    let mut stack = vec![(0usize, 0usize, m, cbox, 1usize)];
     let mut keys = Vec::with_capacity(MEDIAN_KEYS.min(m));
     let mut bins = Vec::new();
-    while let Some((dst, lo, hi, d)) = stack.pop() {
+    while let Some((dst, lo, hi, cbox, d)) = stack.pop() {
         depth = depth.max(d);
         if hi - lo <= MAX_LEAF_TRIANGLES as usize {
             nodes[dst].first = (offset + lo) as u32;
             nodes[dst].count = (hi - lo) as u32;
             continue;
         }
-        let mid = split_node(&mut order[lo..hi], centroids, boxes, &mut keys, &mut bins);
+        let (mid, lbox, rbox) = split_node(
+            &mut order[lo..hi],
+            &cbox,
+            centroids,
+            boxes,
+            &mut keys,
+            &mut bins,
+        );
         let child = nodes.len();
         nodes[dst].first = child as u32;
         nodes.push(BLANK);
         nodes.push(BLANK);
-        stack.push((child + 1, lo + mid, hi, d + 1));
-        stack.push((child, lo, lo + mid, d + 1));
+        stack.push((child + 1, lo + mid, hi, rbox, d + 1));
+        stack.push((child, lo, lo + mid, lbox, d + 1));
     }
     // Exact boxes bottom-up (children come after their parent): a leaf's
     // is the union of its faces' boxes, the extremes of its corners.
@@ -960,8 +1016,9 @@ const SAH_BINS: usize = 16;
 /// 1990, "Heuristics for ray tracing using space subdivision"; binned after
 /// Wald 2007, "On fast construction of SAH-based bounding volume
 /// hierarchies"). Partitions `slice` in place (left first, order
-/// deterministic) and returns the size of the left part, or `None` when
-/// every centroid falls in one bin. `bins` is scratch space.
+/// deterministic) and returns the size of the left part and the centroid
+/// boxes of both parts, or `None` when every centroid falls in one bin.
+/// `bins` is scratch space.
 fn sah_partition(
     slice: &mut [u32],
     centroids: &[[f64; 3]],
@@ -970,7 +1027,7 @@ fn sah_partition(
     cmin: f64,
     cmax: f64,
     bins: &mut Vec<u8>,
-) -> Option<usize> {
+) -> Option<(usize, Aabb, Aabb)> {
     let extent = cmax - cmin;
     if !(extent > 0.0) {
         return None;
@@ -986,9 +1043,13 @@ fn sah_partition(
     let mut count = [0usize; SAH_BINS];
     let mut lo = [[f64::INFINITY; 3]; SAH_BINS];
     let mut hi = [[f64::NEG_INFINITY; 3]; SAH_BINS];
+    // Each bin's centroid box too: the children's centroid boxes are
+    // unions of bins.
+    let mut cb = [EMPTY_BOX; SAH_BINS];
     for (&f, &b) in slice.iter().zip(bins.iter()) {
         let b = b as usize;
         count[b] += 1;
+        grow(&mut cb[b], centroids[f as usize]);
         let (bl, bh) = &boxes[f as usize];
         for k in 0..3 {
             lo[b][k] = lesser(lo[b][k], bl[k]);
@@ -1031,6 +1092,14 @@ fn sah_partition(
         }
     }
     let (_, split) = best?;
+    let (mut left, mut right) = (EMPTY_BOX, EMPTY_BOX);
+    for (i, b) in cb.iter().enumerate() {
+        let side = if i <= split { &mut left } else { &mut right };
+        for k in 0..3 {
+            side.0[k] = lesser(side.0[k], b.0[k]);
+            side.1[k] = greater(side.1[k], b.1[k]);
+        }
+    }
     // In-place partition: bins 0..=split first (the bins move with their
     // faces).
     let split = split as u8;
@@ -1044,7 +1113,7 @@ fn sah_partition(
             bins.swap(a, b);
         }
     }
-    Some(a)
+    Some((a, left, right))
 }
 
 /// Relative size below which a crossing predicate counts as ambiguous.
@@ -1127,7 +1196,9 @@ pub fn is_closed_cycle(vertex_count: usize, triangles: &[[u32; 3]]) -> bool {
         return false;
     }
     // Counting sort of the directed sides by their lower vertex, then the
-    // signed multiplicity of each edge within its bucket.
+    // signed multiplicity of each edge within its bucket, summed in a
+    // per-upper-vertex scratch array (no sort: one pass to add, one to check
+    // and clear).
     let mut start = vec![0u32; vertex_count + 1];
     for t in triangles {
         for i in 0..3 {
@@ -1141,32 +1212,30 @@ pub fn is_closed_cycle(vertex_count: usize, triangles: &[[u32; 3]]) -> bool {
         start[v + 1] += start[v];
     }
     let mut fill = start.clone();
-    let mut sides = vec![0u64; start[vertex_count] as usize];
+    // Upper vertex, and +1 for a side from the lower vertex, −1 towards it.
+    let mut sides = vec![(0u32, 0i32); start[vertex_count] as usize];
     for t in triangles {
         for i in 0..3 {
             let (a, b) = (t[i], t[(i + 1) % 3]);
             if a != b {
                 let lo = a.min(b) as usize;
-                // Upper vertex and direction in one key.
-                sides[fill[lo] as usize] = (a.max(b) as u64) << 1 | (a < b) as u64;
+                sides[fill[lo] as usize] = (a.max(b), if a < b { 1 } else { -1 });
                 fill[lo] += 1;
             }
         }
     }
+    drop(fill);
+    let mut balance = vec![0i32; vertex_count];
     for v in 0..vertex_count {
-        let bucket = &mut sides[start[v] as usize..start[v + 1] as usize];
-        bucket.sort_unstable();
-        let mut k = 0;
-        while k < bucket.len() {
-            let hi = bucket[k] >> 1;
-            let mut balance = 0i64;
-            while k < bucket.len() && bucket[k] >> 1 == hi {
-                balance += if bucket[k] & 1 == 1 { 1 } else { -1 };
-                k += 1;
-            }
-            if balance != 0 {
+        let bucket = &sides[start[v] as usize..start[v + 1] as usize];
+        for &(hi, dir) in bucket {
+            balance[hi as usize] += dir;
+        }
+        for &(hi, _) in bucket {
+            if balance[hi as usize] != 0 {
                 return false;
             }
+            balance[hi as usize] = 0;
         }
     }
     true
