@@ -175,17 +175,7 @@ pub(super) fn collapse(
     debug_assert_eq!(perm.len(), n, "every triangle in exactly one wide node");
     Wide {
         nodes: wnodes,
-        corners: [
-            coordinate::<0, 0>(&perm, tris),
-            coordinate::<0, 1>(&perm, tris),
-            coordinate::<0, 2>(&perm, tris),
-            coordinate::<1, 0>(&perm, tris),
-            coordinate::<1, 1>(&perm, tris),
-            coordinate::<1, 2>(&perm, tris),
-            coordinate::<2, 0>(&perm, tris),
-            coordinate::<2, 1>(&perm, tris),
-            coordinate::<2, 2>(&perm, tris),
-        ],
+        corners: corner_arrays(&perm, tris),
         faces: perm.iter().map(|&k| faces[k as usize]).collect(),
         depth,
     }
@@ -194,6 +184,31 @@ pub(super) fn collapse(
 /// Coordinate `A` of corner `V` of the triangles `perm` (leaf-order indices).
 fn coordinate<const V: usize, const A: usize>(perm: &[u32], tris: &[[[f64; 3]; 3]]) -> Vec<f64> {
     perm.iter().map(|&k| tris[k as usize][V][A]).collect()
+}
+
+/// The nine corner arrays of the triangles `perm`, gathered in parallel
+/// (three tasks of three arrays: the collapse itself is serial).
+fn corner_arrays(perm: &[u32], tris: &[[[f64; 3]; 3]]) -> [Vec<f64>; 9] {
+    let corner = |v: usize| match v {
+        0 => [
+            coordinate::<0, 0>(perm, tris),
+            coordinate::<0, 1>(perm, tris),
+            coordinate::<0, 2>(perm, tris),
+        ],
+        1 => [
+            coordinate::<1, 0>(perm, tris),
+            coordinate::<1, 1>(perm, tris),
+            coordinate::<1, 2>(perm, tris),
+        ],
+        _ => [
+            coordinate::<2, 0>(perm, tris),
+            coordinate::<2, 1>(perm, tris),
+            coordinate::<2, 2>(perm, tris),
+        ],
+    };
+    let ([a0, a1, a2], ([b0, b1, b2], [c0, c1, c2])) =
+        rayon::join(|| corner(0), || rayon::join(|| corner(1), || corner(2)));
+    [a0, a1, a2, b0, b1, b2, c0, c1, c2]
 }
 
 /// Half the surface area of a binary node's box (the collapse's measure).
