@@ -51,6 +51,22 @@
 //! CPU 11.4 → 14.7 ms, no gain on two threads under load), and four
 //! quotients per triangle batch instead of one (no measurable difference).
 //!
+//! Session 7 (same build, callgrind instructions of one build on one thread,
+//! the tree identical to the bit: nodes, wide nodes, triangle order): the
+//! collapse allocates every array once at its final size and fills nodes in
+//! place (8.8 → 5.8 M, of which 1.8 M are corner gathers now run in
+//! parallel after it), face degeneracy and boxes come from the parallel face
+//! pass, SAH bins are computed once per node, children's centroid boxes come
+//! from the parent's bins or median write-back, and the closed-cycle test
+//! sums signed edge multiplicities in a scratch array instead of sorting
+//! (4.8 → 3.5 M); 43.9 → 40.9 M per build. What remains is the split itself
+//! (≈ 23 M: SAH binning ≈ 7 M, median key building and selection ≈ 7 M,
+//! centroid boxes ≈ 3.5 M), so two threads cannot go much below half of
+//! that. Tried and dropped: SAH down to 64 or 16 faces instead of 256
+//! (41.1 M and 43.8 M per build, closest-point instructions only 1–3 %
+//! lower), corner arrays filled by pushes in one pass (6.25 M instead of
+//! 5.8 M in the collapse).
+//!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
 
