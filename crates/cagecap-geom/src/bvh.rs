@@ -1588,6 +1588,29 @@ mod tests {
     }
 
     #[test]
+    fn closed_cycle_counts_each_edge_both_ways() {
+        let t = tetra().triangles().to_vec();
+        assert!(is_closed_cycle(4, &t));
+        // One face flipped: three edges run the same way twice.
+        let mut flipped = t.clone();
+        flipped[3] = [1, 3, 2];
+        assert!(!is_closed_cycle(4, &flipped));
+        // Two copies of the surface, and a face beside its reverse.
+        let twice: Vec<[u32; 3]> = t.iter().chain(&t).copied().collect();
+        assert!(is_closed_cycle(4, &twice));
+        assert!(is_closed_cycle(3, &[[0, 1, 2], [0, 2, 1]]));
+        // The same edge balanced at one vertex pair but not at another
+        // (the scratch counts must not leak between vertices).
+        assert!(!is_closed_cycle(4, &[[0, 1, 2], [0, 2, 1], [0, 1, 3]]));
+        // Sides from a vertex to itself are ignored; an empty list is not
+        // a surface.
+        let mut with_sliver = t.clone();
+        with_sliver.push([2, 2, 2]);
+        assert!(is_closed_cycle(4, &with_sliver));
+        assert!(!is_closed_cycle(4, &[]));
+    }
+
+    #[test]
     fn total_order_key_orders_as_total_cmp() {
         let xs = [
             f64::NEG_INFINITY,
