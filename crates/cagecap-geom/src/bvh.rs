@@ -61,8 +61,7 @@
 //! sums signed edge multiplicities in a scratch array instead of sorting
 //! (4.8 → 3.5 M); 43.9 → 40.9 M per build. What remains is the split itself
 //! (≈ 23 M: SAH binning ≈ 7 M, median key building and selection ≈ 7 M,
-//! centroid boxes ≈ 3.5 M), so two threads cannot go much below half of
-//! that. Tried and dropped: SAH down to 64 or 16 faces instead of 256
+//! centroid boxes ≈ 3.5 M), spread over two threads. Tried and dropped: SAH down to 64 or 16 faces instead of 256
 //! (41.1 M and 43.8 M per build, closest-point instructions only 1–3 %
 //! lower), corner arrays filled by pushes in one pass (6.25 M instead of
 //! 5.8 M in the collapse).
