@@ -190,35 +190,6 @@ pub fn place_cage(
     options: &PlacementOptions,
 ) -> Result<(Cage, PlacementReport)> {
     let start = std::time::Instant::now();
-    let s = samples.indices.len();
-    if s == 0 || samples.weights.len() != s {
-        return Err(Error::Invalid(format!(
-            "cage placement: {s} samples with {} weights",
-            samples.weights.len()
-        )));
-    }
-    if let Some(&i) = samples.indices.iter().find(|&&i| i >= rest.len()) {
-        return Err(Error::Invalid(format!(
-            "cage placement: sample {i} out of range ({} template vertices)",
-            rest.len()
-        )));
-    }
-    if frames.is_empty() {
-        return Err(Error::Invalid("cage placement: no frames".into()));
-    }
-    for (f, fr) in frames.iter().enumerate() {
-        if fr.len() != s {
-            return Err(Error::Invalid(format!(
-                "cage placement: frame {f} has {} sampled positions for {s} samples",
-                fr.len()
-            )));
-        }
-        if fr.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(Error::Invalid(format!(
-                "cage placement: frame {f} has a non-finite position"
-            )));
-        }
-    }
     if !(options.margin >= 0.0 && options.margin.is_finite()) {
         return Err(Error::Invalid(format!(
             "cage placement: margin {} must be finite and ≥ 0",
@@ -235,9 +206,9 @@ pub fn place_cage(
     let band = PENALTY_BAND * mean_edge;
     let mut validity = Validity::new(&tris, rest, &start_pos, options.margin, band, diag)?;
 
-    let problem = Problem::new(rest, samples, frames, diag)?;
+    let problem = FitResidual::new(rest, samples, frames)?;
     let mut evaluations = 1;
-    let mut cur = problem.evaluate(cage, &start_pos)?;
+    let mut cur = problem.evaluate_at(cage, &start_pos)?;
     let before = cur.r;
     // F = R + μ P (module docs), μ = R(C₀) / n.
     let mu = before / rest.len() as f64;
@@ -303,7 +274,7 @@ pub fn place_cage(
                     }
                     Ok(lb) => {
                         evaluations += 1;
-                        let e = problem.evaluate(cage, &trial)?;
+                        let e = problem.evaluate_at(cage, &trial)?;
                         let f = e.r + mu * validity.penalty(&lb);
                         if f <= cur_f + 1e-4 * slope {
                             step = Some((trial, e, lb, f));
@@ -362,7 +333,7 @@ pub fn place_cage(
         iterations,
         accepted,
         evaluations,
-        samples: s,
+        samples: samples.indices.len(),
         rank: problem.rank(),
         objective_before: problem.e_rms(before),
         objective_after: problem.e_rms(best_r),
@@ -429,8 +400,15 @@ fn lbfgs_direction(g: &[f64], memory: &[(Vec<f64>, Vec<f64>)]) -> Vec<f64> {
     q
 }
 
-/// The sampled animation, reduced, and the weights of the samples.
-struct Problem {
+/// The fixed-weight conversion error `R(C)` of a sampled animation, for any
+/// cage (module docs): every sample constrained and weighted by
+/// `samples.weights` (`Ω`), the frames reduced once to the leading right
+/// singular subspace of `Ω^{1/2} A` (dropping at most 10⁻⁷ of `‖A‖²`), so
+/// an evaluation costs one mean value coordinate matrix and one small normal
+/// solve whatever the number of frames. The objective [`place_cage`] lowers
+/// and the cost [`crate::cage_start`] decimates by.
+#[derive(Debug, Clone)]
+pub struct FitResidual {
     points: Vec<[f64; 3]>,
     sqrt_w: Vec<f64>,
     /// `Ω^{1/2} A V_r` (samples × rank).
@@ -526,14 +504,46 @@ fn cholesky_solve(l: &Mat<f64>, b: &mut Mat<f64>) {
     }
 }
 
-impl Problem {
-    fn new(
+impl FitResidual {
+    /// The residual of the animation whose frame `f` puts sample `k`
+    /// (`samples.indices[k]` of `rest`) at `frames[f][k]`. Frames of the
+    /// wrong size, non-finite positions or samples out of range are
+    /// [`Error::Invalid`].
+    pub fn new(
         rest: &[[f64; 3]],
         samples: &PlacementSamples,
         frames: &[Vec<[f64; 3]>],
-        diag: f64,
     ) -> Result<Self> {
         let s = samples.indices.len();
+        if s == 0 || samples.weights.len() != s {
+            return Err(Error::Invalid(format!(
+                "sampled animation: {s} samples with {} weights",
+                samples.weights.len()
+            )));
+        }
+        if let Some(&i) = samples.indices.iter().find(|&&i| i >= rest.len()) {
+            return Err(Error::Invalid(format!(
+                "sampled animation: sample {i} out of range ({} template vertices)",
+                rest.len()
+            )));
+        }
+        if frames.is_empty() {
+            return Err(Error::Invalid("sampled animation: no frames".into()));
+        }
+        for (f, fr) in frames.iter().enumerate() {
+            if fr.len() != s {
+                return Err(Error::Invalid(format!(
+                    "sampled animation: frame {f} has {} sampled positions for {s} samples",
+                    fr.len()
+                )));
+            }
+            if fr.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "sampled animation: frame {f} has a non-finite position"
+                )));
+            }
+        }
+        let diag = cagecap_geom::geometry::bounding_box_diagonal(rest);
         let cols = 3 * frames.len();
         let sqrt_w: Vec<f64> = samples.weights.iter().map(|w| w.max(0.0).sqrt()).collect();
         let full = Mat::from_fn(s, cols, |i, c| sqrt_w[i] * frames[c / 3][i][c % 3]);
@@ -577,7 +587,7 @@ impl Problem {
             .map(|c| a.col_as_slice(c).iter().map(|x| x * x).sum::<f64>())
             .sum();
         let points = samples.indices.iter().map(|&i| rest[i]).collect();
-        Ok(Problem {
+        Ok(FitResidual {
             points,
             sqrt_w,
             a,
@@ -587,17 +597,28 @@ impl Problem {
         })
     }
 
-    fn rank(&self) -> usize {
+    /// Rank kept of the sampled animation.
+    pub fn rank(&self) -> usize {
         self.a.ncols()
     }
 
-    /// `R` in E_RMS units.
-    fn e_rms(&self, r: f64) -> f64 {
+    /// `R` as the E_RMS it estimates for every vertex constrained
+    /// (Kavan et al. 2010: `1000·sqrt(R / (3·F·ΣΩ))·2/diag`).
+    pub fn e_rms(&self, r: f64) -> f64 {
         1000.0 * (r.max(0.0) / self.count).sqrt() * 2.0 / self.diag
     }
 
-    /// `R(C)` for cage positions `p`.
-    fn evaluate(&self, cage: &Cage, p: &[[f64; 3]]) -> Result<Eval> {
+    /// `R(C)`: `‖Ω^{1/2}A‖² − tr(BᵀX)`, `B = WᵀΩA`, `X = (WᵀΩW)⁻¹B`, `W`
+    /// the mean value coordinates (Ju, Schaefer & Warren 2005) of the
+    /// samples in `cage`. A cage whose weights do not determine it (fewer
+    /// samples than independent weight columns) is [`Error::Invalid`].
+    pub fn evaluate(&self, cage: &Cage) -> Result<f64> {
+        Ok(self.evaluate_at(cage, cage.positions())?.r)
+    }
+
+    /// `R(C)` for `cage`'s connectivity at positions `p`, with the weights
+    /// and optimal cages the gradient needs.
+    fn evaluate_at(&self, cage: &Cage, p: &[[f64; 3]]) -> Result<Eval> {
         let c = cage.with_positions(p)?;
         let n = p.len();
         let s = self.points.len();
@@ -607,7 +628,8 @@ impl Problem {
         let b = product(ws.transpose(), self.a.as_ref());
         if !cholesky(&mut normal) {
             return Err(Error::Invalid(
-                "cage placement: the sample weights do not determine the cage (add samples)".into(),
+                "sampled animation: the sample weights do not determine the cage (add samples)"
+                    .into(),
             ));
         }
         let mut x = b.clone();
@@ -1179,10 +1201,9 @@ mod tests {
                     .collect()
             })
             .collect();
-        let diag = cagecap_geom::geometry::bounding_box_diagonal(&rest);
-        let problem = Problem::new(&rest, &samples, &frames, diag).unwrap();
+        let problem = FitResidual::new(&rest, &samples, &frames).unwrap();
         let p0 = cage.positions().to_vec();
-        let e0 = problem.evaluate(&cage, &p0).unwrap();
+        let e0 = problem.evaluate_at(&cage, &p0).unwrap();
         let g = problem.gradient(&cage, &x_of(&p0), &e0).unwrap();
         let scale = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let h = 1e-6;
@@ -1191,8 +1212,8 @@ mod tests {
                 let (mut pp, mut pm) = (p0.clone(), p0.clone());
                 pp[i][k] += h;
                 pm[i][k] -= h;
-                let fd = (problem.evaluate(&cage, &pp).unwrap().r
-                    - problem.evaluate(&cage, &pm).unwrap().r)
+                let fd = (problem.evaluate_at(&cage, &pp).unwrap().r
+                    - problem.evaluate_at(&cage, &pm).unwrap().r)
                     / (2.0 * h);
                 assert!(
                     (fd - g[3 * i + k]).abs() < 1e-4 * scale,

@@ -5,9 +5,8 @@
 //!
 //! `R(C) = Σ_f ‖(I − P_{W(C)}) A_f‖²_Ω`,  `P_W = W (WᵀΩW)⁻¹ WᵀΩ`
 //!
-//! (the objective of [`crate::cage_fit`], evaluated here by [`FitResidual`],
-//! which repeats the definition of `cage_fit`'s private evaluator so the
-//! two can be folded together).
+//! (the objective of [`crate::cage_fit::place_cage`], evaluated by
+//! [`FitResidual`]).
 //! [`crate::cage_fit::place_cage`] only moves vertices, so it keeps the
 //! connectivity that the purely geometric decimation of
 //! [`cagecap_cage::automatic_cage`] chose. [`motion_aware_decimation`]
@@ -50,168 +49,14 @@
 //! Deterministic: candidates in a total order (cost, then vertex indices),
 //! candidates evaluated independently, ties to the earlier candidate.
 
-use crate::cage_fit::PlacementSamples;
+use crate::cage_fit::FitResidual;
 use crate::{Error, Result};
-use cagecap_cage::{AutocageOptions, Cage, automatic_cage, mean_value_coordinates};
+use cagecap_cage::{AutocageOptions, Cage, automatic_cage};
 use cagecap_cage::{enclosure, self_intersections};
 use cagecap_geom::TriMesh;
 use cagecap_geom::bvh::closest_point_on_triangle;
-use faer::linalg::matmul::matmul;
-use faer::linalg::solvers::Solve;
-use faer::{Accum, Mat, Par, Side};
 use glam::DVec3;
 use rayon::prelude::*;
-
-/// The fixed-weight conversion error `R(C)` of a sampled animation for any
-/// cage (module docs), with every sample constrained and weighted by
-/// `samples.weights` (`Ω`). The same definition as the objective of
-/// [`crate::cage_fit::place_cage`]: the frames are reduced once to the
-/// leading right singular subspace of `Ω^{1/2} A` (dropping at most 10⁻⁷
-/// of `‖A‖²`), so an evaluation costs one mean value coordinate matrix and
-/// one small normal solve whatever the number of frames.
-#[derive(Debug, Clone)]
-pub struct FitResidual {
-    points: Vec<[f64; 3]>,
-    sqrt_w: Vec<f64>,
-    /// `Ω^{1/2} A V_r` (samples × rank).
-    a: Mat<f64>,
-    total: f64,
-    /// `3 · F · ΣΩ`.
-    count: f64,
-    diag: f64,
-}
-
-impl FitResidual {
-    /// The residual of the animation whose frame `f` puts sample `k`
-    /// (`samples.indices[k]` of `rest`) at `frames[f][k]`. Frames of the
-    /// wrong size, non-finite positions or samples out of range are
-    /// [`Error::Invalid`].
-    pub fn new(
-        rest: &[[f64; 3]],
-        samples: &PlacementSamples,
-        frames: &[Vec<[f64; 3]>],
-    ) -> Result<Self> {
-        let s = samples.indices.len();
-        if s == 0 || samples.weights.len() != s {
-            return Err(Error::Invalid(format!(
-                "start cage: {s} samples with {} weights",
-                samples.weights.len()
-            )));
-        }
-        if let Some(&i) = samples.indices.iter().find(|&&i| i >= rest.len()) {
-            return Err(Error::Invalid(format!(
-                "start cage: sample {i} out of range ({} template vertices)",
-                rest.len()
-            )));
-        }
-        if frames.is_empty() {
-            return Err(Error::Invalid("start cage: no frames".into()));
-        }
-        for (f, fr) in frames.iter().enumerate() {
-            if fr.len() != s {
-                return Err(Error::Invalid(format!(
-                    "start cage: frame {f} has {} sampled positions for {s} samples",
-                    fr.len()
-                )));
-            }
-            if fr.iter().flatten().any(|v| !v.is_finite()) {
-                return Err(Error::Invalid(format!(
-                    "start cage: frame {f} has a non-finite position"
-                )));
-            }
-        }
-        let cols = 3 * frames.len();
-        let sqrt_w: Vec<f64> = samples.weights.iter().map(|w| w.max(0.0).sqrt()).collect();
-        let full = Mat::from_fn(s, cols, |i, c| sqrt_w[i] * frames[c / 3][i][c % 3]);
-        let mut gram = Mat::<f64>::zeros(cols, cols);
-        matmul(
-            gram.as_mut(),
-            Accum::Replace,
-            full.transpose(),
-            full.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        let evd = gram
-            .self_adjoint_eigen(Side::Lower)
-            .map_err(|e| Error::Invalid(format!("start cage: eigendecomposition failed: {e:?}")))?;
-        let lam: Vec<f64> = (0..cols).map(|i| evd.S()[i].max(0.0)).collect();
-        let sum: f64 = lam.iter().sum();
-        // Ascending eigenvalues: drop the smallest while their sum stays
-        // below 1e-7 of the whole.
-        let (mut dropped, mut first) = (0.0, 0);
-        while first < cols && dropped + lam[first] <= 1e-7 * sum {
-            dropped += lam[first];
-            first += 1;
-        }
-        let rank = (cols - first).max(1);
-        let v = evd.U().subcols(cols - rank, rank);
-        let mut a = Mat::<f64>::zeros(s, rank);
-        matmul(a.as_mut(), Accum::Replace, full.as_ref(), v, 1.0, Par::Seq);
-        let total = (0..rank)
-            .map(|c| a.col_as_slice(c).iter().map(|x| x * x).sum::<f64>())
-            .sum();
-        Ok(FitResidual {
-            points: samples.indices.iter().map(|&i| rest[i]).collect(),
-            sqrt_w,
-            a,
-            total,
-            count: cols as f64 * samples.weights.iter().sum::<f64>(),
-            diag: cagecap_geom::geometry::bounding_box_diagonal(rest),
-        })
-    }
-
-    /// `R(C)`: `‖Ω^{1/2}A‖² − tr(BᵀX)`, `B = WᵀΩA`, `X = (WᵀΩW)⁻¹B`, `W`
-    /// the mean value coordinates (Ju, Schaefer & Warren 2005) of the
-    /// samples in `cage`. A cage whose weights do not determine it (fewer
-    /// samples than independent weight columns) is [`Error::Invalid`].
-    pub fn evaluate(&self, cage: &Cage) -> Result<f64> {
-        let n = cage.vertex_count();
-        let s = self.points.len();
-        let w = mean_value_coordinates(cage, &self.points).values;
-        let ws = Mat::from_fn(s, n, |i, k| self.sqrt_w[i] * w[i * n + k]);
-        let mut normal = Mat::<f64>::zeros(n, n);
-        matmul(
-            normal.as_mut(),
-            Accum::Replace,
-            ws.transpose(),
-            ws.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        let mut b = Mat::<f64>::zeros(n, self.a.ncols());
-        matmul(
-            b.as_mut(),
-            Accum::Replace,
-            ws.transpose(),
-            self.a.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        let llt = normal.llt(Side::Lower).map_err(|_| {
-            Error::Invalid(
-                "start cage: the sample weights do not determine the cage (add samples)".into(),
-            )
-        })?;
-        let x = llt.solve(&b);
-        let explained: f64 = (0..b.ncols())
-            .map(|c| {
-                b.col_as_slice(c)
-                    .iter()
-                    .zip(x.col_as_slice(c))
-                    .map(|(u, v)| u * v)
-                    .sum::<f64>()
-            })
-            .sum();
-        Ok((self.total - explained).max(0.0))
-    }
-
-    /// `R` as the E_RMS it estimates for every vertex constrained
-    /// (Kavan et al. 2010: `1000·sqrt(R / (3·F·ΣΩ))·2/diag`).
-    pub fn e_rms(&self, r: f64) -> f64 {
-        1000.0 * (r.max(0.0) / self.count).sqrt() * 2.0 / self.diag
-    }
-}
 
 /// Parameters of [`motion_aware_decimation`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -868,6 +713,13 @@ pub struct StartOptions {
 impl StartOptions {
     /// Candidates evaluated per collapse by default.
     pub const CANDIDATES: usize = 8;
+
+    /// Largest cage for which `cagecap convert`/`demo` start from this cage
+    /// by default: at N = 40 it lowers E_RMS after placement by 13 %
+    /// (horse-gallop 9.56 → 8.29) and 31 % (crane) for a few seconds, at
+    /// N = 141 by 5–8 % for two to three times the cage's cost, so larger
+    /// cages keep the automatic cage unless asked (`--cage-start motion`).
+    pub const AUTO_MAX_VERTICES: usize = 80;
 
     /// Defaults for a start cage of `vertices` vertices: a finer cage of
     /// three times as many but at most 80 more (the decimation's cost grows

@@ -13,10 +13,10 @@ use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::signed_volume;
 use cagecap_geom::io::MeshSequence;
 use cagecap_register::cage_fit::{
-    PlacementOptions, PlacementSamples, place_cage, placement_samples,
+    FitResidual, PlacementOptions, PlacementSamples, place_cage, placement_samples,
 };
 use cagecap_register::cage_start::{
-    DecimationOptions, FitResidual, StartOptions, motion_aware_decimation, start_cage,
+    DecimationOptions, StartOptions, motion_aware_decimation, start_cage,
 };
 use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
 use cagecap_register::metrics::FidelityAccumulator;
