@@ -13,7 +13,8 @@ use cagecap_cage::{
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::signed_volume;
 use cagecap_geom::io::MeshSequence;
-use cagecap_register::cage_fit::{PlacementOptions, place_cage, placement_samples};
+use cagecap_register::cage_fit::{FitResidual, PlacementOptions, place_cage, placement_samples};
+use cagecap_register::cage_start::{StartOptions, start_cage};
 use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
 use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
 use cagecap_register::selection::{Selection, select_constraints};
@@ -59,15 +60,30 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
     };
     let seq = MeshSequence::open(&dir).unwrap();
     let template = seq.template().clone();
-    let options = AutocageOptions::new(cage_vertices);
-    let (cage, rep) = automatic_cage(&template, &options).unwrap();
     let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
     let samples = placement_samples(template.positions(), PlacementOptions::SAMPLES);
     let sampled: Vec<Vec<[f64; 3]>> = frames
         .iter()
         .map(|f| samples.indices.iter().map(|&i| f[i]).collect())
         .collect();
-    let margin = options.margin * rep.offset;
+    // The start `cagecap convert --cage-start auto` takes: motion-aware up
+    // to `StartOptions::AUTO_MAX_VERTICES`, the automatic cage above.
+    let (cage, margin, floor, volume_built) = if cage_vertices <= StartOptions::AUTO_MAX_VERTICES {
+        let residual = FitResidual::new(template.positions(), &samples, &sampled).unwrap();
+        let (cage, r) =
+            start_cage(&template, &residual, &StartOptions::new(cage_vertices)).unwrap();
+        let volume = signed_volume(cage.mesh()) / signed_volume(&template).abs();
+        (cage, r.margin, r.margin, volume)
+    } else {
+        let options = AutocageOptions::new(cage_vertices);
+        let (cage, rep) = automatic_cage(&template, &options).unwrap();
+        (
+            cage,
+            options.margin * rep.offset,
+            rep.min_margin,
+            rep.volume_ratio,
+        )
+    };
     let (placed, report) = place_cage(
         &cage,
         template.positions(),
@@ -89,7 +105,7 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
         report.seconds,
         report.objective_before,
         report.objective_after,
-        rep.volume_ratio,
+        volume_built,
         volume
     );
     // The placed cage is valid around the rest template.
@@ -99,7 +115,7 @@ fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
         "{name}: placed cage leaves {} vertices out",
         enc.outside.len()
     );
-    assert!(enc.min_margin >= margin.min(rep.min_margin) * (1.0 - 1e-9));
+    assert!(enc.min_margin >= margin.min(floor) * (1.0 - 1e-9));
     assert!(self_intersections(placed.positions(), placed.triangles()).is_empty());
     for ((label, fraction, alpha), &bound) in DENSITIES.into_iter().zip(bounds) {
         let (built, _) = fidelity(&cage, &template, &frames, fraction, alpha);
@@ -136,5 +152,5 @@ fn horse_gallop_141() {
 
 #[test]
 fn horse_gallop_40() {
-    convert("horse-gallop", 40, &[10.0, 13.2, 18.5]);
+    convert("horse-gallop", 40, &[9.0, 11.0, 16.0]);
 }

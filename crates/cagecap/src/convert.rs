@@ -3,17 +3,21 @@
 //! [--selection random|farthest|deviation] [--alpha A] [--refine]
 //! [--capture <folder>] [--compression quantized|delta|pca]
 //! [--compression-tolerance 2%|E] [--no-cage-fit] [--cage-fit-iterations N]
-//! -o <out>`
+//! [--cage-start auto|geometric|motion] -o <out>`
 //!
 //! When the cage is built automatically and the sequence has more than one
-//! frame, its vertices are first placed to fit the animation
+//! frame, it starts (`--cage-start`; `auto`: `motion` up to 80 cage
+//! vertices) either as `cagecap autocage` builds it (`geometric`) or as a
+//! finer automatic cage decimated by the animation's fit error
+//! ([`cagecap_register::cage_start::start_cage`], `motion`: horse-gallop at
+//! 40 vertices E_RMS 9.56 → 8.29 after placement), and its vertices are then placed to fit the animation
 //! ([`cagecap_register::cage_fit::place_cage`]: the fixed-weight conversion
 //! error of a farthest-point sample of the template, plus a penalty on
 //! template vertices approaching the cage, is lowered while the cage stays
 //! valid around the rest template with the autocage margin);
 //! `--no-cage-fit` keeps the automatic cage as built,
 //! `--cage-fit-iterations` sets the effort. Report key `cage_fit`:
-//! `{iterations, accepted, evaluations, samples, rank, objective_before,
+//! `{start: {kind, …}, iterations, accepted, evaluations, samples, rank, objective_before,
 //! objective_after, rejected: {shape, intersection, enclosure, no_decrease},
 //! seconds}` (objectives in E_RMS units, estimated on the sample with every
 //! vertex constrained; `rejected` counts the trial steps turned down, by
@@ -45,15 +49,16 @@
 //! weights, so `deform` and `ik` use them.
 
 use cagecap_cage::{
-    AutocageOptions, AutocageReport, Binding, Cage, CoordinateKind, GridOptions, Weights,
-    automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights, harmonic_coordinates,
+    AutocageOptions, Binding, Cage, CoordinateKind, GridOptions, Weights, automatic_cage,
+    biharmonic_coordinates, bounded_biharmonic_weights, harmonic_coordinates,
     mean_value_coordinates,
 };
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::{EdgeLengthDeviation, bounding_box_diagonal};
 use cagecap_geom::io::{self, MeshSequence};
 use cagecap_geom::topology::Topology;
-use cagecap_register::cage_fit::{PlacementOptions, place_cage, placement_samples};
+use cagecap_register::cage_fit::{FitResidual, PlacementOptions, place_cage, placement_samples};
+use cagecap_register::cage_start::{StartOptions, start_cage};
 use cagecap_register::compress;
 use cagecap_register::fit::{
     CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames,
@@ -126,6 +131,12 @@ pub struct Args {
     /// fit the animation).
     #[arg(long)]
     no_cage_fit: bool,
+    /// How the automatic cage starts before its vertices are placed:
+    /// `motion` decimates a finer automatic cage by the animation's fit
+    /// error (slower, lower error), `geometric` is `cagecap autocage`'s
+    /// cage, `auto` takes `motion` up to 80 cage vertices.
+    #[arg(long, value_enum, default_value = "auto")]
+    cage_start: CageStart,
     /// Most iterations of the cage placement (its effort; each takes one
     /// gradient of the fit error over the sampled template). Default: 10
     /// at 141 cage vertices and more, up to 60 for smaller cages
@@ -137,20 +148,48 @@ pub struct Args {
     json: bool,
 }
 
-/// Places the vertices of the automatic `cage` (built with `options`,
-/// `report`) to fit the animation whose frame `i` is `frame(i)`
-/// ([`place_cage`] over `PlacementOptions::SAMPLES` farthest-point samples, frames
-/// read once, in parallel). Returns the placed cage and the `cage_fit`
-/// report object.
-pub(crate) fn fit_automatic_cage(
-    cage: &Cage,
-    options: &AutocageOptions,
-    report: &AutocageReport,
+/// How the automatic cage of `convert` and `demo` starts before its
+/// vertices are placed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum CageStart {
+    /// `motion` up to [`StartOptions::AUTO_MAX_VERTICES`] cage vertices,
+    /// `geometric` above.
+    Auto,
+    /// The automatic cage as `cagecap autocage` builds it.
+    Geometric,
+    /// A finer automatic cage decimated by the fit error of the animation
+    /// ([`start_cage`]).
+    Motion,
+}
+
+/// The automatic cage of `vertices` vertices around `template` for the
+/// animation whose frame `i` is `frame(i)`: started as `start` says, then,
+/// unless `iterations` is `Some(0)`, placed to fit the animation
+/// ([`place_cage`] over `PlacementOptions::SAMPLES` farthest-point samples,
+/// frames read once, in parallel; `None` is the default effort). Returns
+/// the cage, the `cage_fit` report object when it was placed, and the
+/// seconds spent starting and placing it.
+pub(crate) fn automatic_animation_cage(
     template: &TriMesh,
+    vertices: usize,
+    start: CageStart,
     frame_count: usize,
     frame: &(dyn Fn(usize) -> Result<Vec<[f64; 3]>, String> + Sync),
-    iterations: usize,
-) -> Result<(Cage, serde_json::Value), String> {
+    iterations: Option<usize>,
+) -> Result<(Cage, Option<serde_json::Value>, [f64; 2]), String> {
+    let clock = std::time::Instant::now();
+    let iterations = iterations.unwrap_or(PlacementOptions::default_iterations(vertices));
+    let motion = match start {
+        CageStart::Auto => vertices <= StartOptions::AUTO_MAX_VERTICES,
+        CageStart::Geometric => false,
+        CageStart::Motion => true,
+    } && frame_count >= 2;
+    let fit = iterations > 0 && frame_count >= 2;
+    if !motion && !fit {
+        let (cage, _) = automatic_cage(template, &AutocageOptions::new(vertices))
+            .map_err(|e| format!("autocage: {e}"))?;
+        return Ok((cage, None, [clock.elapsed().as_secs_f64(), 0.0]));
+    }
     let samples = placement_samples(template.positions(), PlacementOptions::SAMPLES);
     let sampled: Vec<Vec<[f64; 3]>> = (0..frame_count)
         .into_par_iter()
@@ -167,13 +206,36 @@ pub(crate) fn fit_automatic_cage(
                 .collect()
         })
         .collect::<Result<_, String>>()?;
-    let placement = PlacementOptions {
-        iterations,
-        margin: options.margin * report.offset,
+    let (cage, margin, start_json) = if motion {
+        let residual = FitResidual::new(template.positions(), &samples, &sampled)
+            .map_err(|e| e.to_string())?;
+        let options = StartOptions::new(vertices);
+        let (cage, r) = start_cage(template, &residual, &options).map_err(|e| e.to_string())?;
+        let json = serde_json::json!({
+            "kind": "motion",
+            "fine_vertices": r.decimation.start_vertices,
+            "evaluations": r.decimation.evaluations,
+            "flips": r.decimation.flips,
+            "objective_before": r.decimation.objective_before,
+            "objective_after": r.decimation.objective_after,
+        });
+        (cage, r.margin, json)
+    } else {
+        let options = AutocageOptions::new(vertices);
+        let (cage, report) =
+            automatic_cage(template, &options).map_err(|e| format!("autocage: {e}"))?;
+        let json = serde_json::json!({ "kind": "geometric" });
+        (cage, options.margin * report.offset, json)
     };
-    let (placed, r) = place_cage(cage, template.positions(), &samples, &sampled, &placement)
-        .map_err(|e| e.to_string())?;
+    let seconds_start = clock.elapsed().as_secs_f64();
+    if !fit {
+        return Ok((cage, None, [seconds_start, 0.0]));
+    }
+    let placement = PlacementOptions { iterations, margin };
+    let (placed, r) = place_cage(&cage, template.positions(), &samples, &sampled, &placement)
+        .map_err(|e| format!("cage placement: {e}"))?;
     let json = serde_json::json!({
+        "start": start_json,
         "iterations": r.iterations,
         "accepted": r.accepted,
         "evaluations": r.evaluations,
@@ -189,7 +251,11 @@ pub(crate) fn fit_automatic_cage(
         },
         "seconds": r.seconds,
     });
-    Ok((placed, json))
+    Ok((
+        placed,
+        Some(json),
+        [seconds_start, clock.elapsed().as_secs_f64() - seconds_start],
+    ))
 }
 
 pub(crate) fn parse_percent(s: &str) -> Result<f64, String> {
@@ -286,26 +352,21 @@ pub fn run(args: Args) -> crate::CliResult {
                 .0
         }
         None => {
-            let options = AutocageOptions::new(args.cage_vertices);
-            let (cage, report) = automatic_cage(&template, &options).map_err(|e| e.to_string())?;
-            let iterations = args
-                .cage_fit_iterations
-                .unwrap_or(PlacementOptions::default_iterations(cage.vertex_count()));
-            if args.no_cage_fit || seq.len() < 2 || iterations == 0 {
-                cage
+            let iterations = if args.no_cage_fit {
+                Some(0)
             } else {
-                let (placed, json) = fit_automatic_cage(
-                    &cage,
-                    &options,
-                    &report,
-                    &template,
-                    seq.len(),
-                    &frame,
-                    iterations,
-                )?;
-                cage_fit = Some(json);
-                placed
-            }
+                args.cage_fit_iterations
+            };
+            let (cage, json, _) = automatic_animation_cage(
+                &template,
+                args.cage_vertices,
+                args.cage_start,
+                seq.len(),
+                &frame,
+                iterations,
+            )?;
+            cage_fit = json;
+            cage
         }
     };
     eprintln!(
@@ -383,7 +444,7 @@ pub(crate) struct Settings {
     /// may be longer).
     pub capture: Option<cagecap_vision::capture::Capture>,
     /// The `cage_fit` report object when the cage's vertices were placed
-    /// to fit the animation ([`fit_automatic_cage`]).
+    /// to fit the animation ([`automatic_animation_cage`]).
     pub cage_fit: Option<serde_json::Value>,
 }
 

@@ -23,10 +23,9 @@
 //! (with the demo's stage timings) as one JSON object on stdout.
 
 use crate::convert::{
-    CompressionTolerance, Settings, convert_to_folder, fit_automatic_cage, parse_percent,
+    CageStart, CompressionTolerance, Settings, automatic_animation_cage, convert_to_folder,
+    parse_percent,
 };
-use cagecap_cage::{AutocageOptions, automatic_cage};
-use cagecap_register::cage_fit::PlacementOptions;
 use cagecap_register::compress::Coding;
 use cagecap_register::selection::Selection;
 use cagecap_synth::capture::{clay_albedo, write_capture};
@@ -98,29 +97,15 @@ pub fn run(args: Args) -> crate::CliResult {
         .collect();
     let seconds_synth = stage.elapsed().as_secs_f64();
 
-    let stage = Instant::now();
     let template = perf.template;
-    let cage_options = AutocageOptions::new(args.cage_vertices);
-    let (cage, cage_report) =
-        automatic_cage(&template, &cage_options).map_err(|e| format!("autocage: {e}"))?;
-    let seconds_autocage = stage.elapsed().as_secs_f64();
-    let stage = Instant::now();
-    let (cage, cage_fit) = if args.no_cage_fit || frames.len() < 2 {
-        (cage, None)
-    } else {
-        let (placed, json) = fit_automatic_cage(
-            &cage,
-            &cage_options,
-            &cage_report,
-            &template,
-            frames.len(),
-            &|i| Ok(frames[i].clone()),
-            PlacementOptions::default_iterations(cage.vertex_count()),
-        )
-        .map_err(|e| format!("cage placement: {e}"))?;
-        (placed, Some(json))
-    };
-    let seconds_cage_fit = stage.elapsed().as_secs_f64();
+    let (cage, cage_fit, [seconds_autocage, seconds_cage_fit]) = automatic_animation_cage(
+        &template,
+        args.cage_vertices,
+        CageStart::Auto,
+        frames.len(),
+        &|i| Ok(frames[i].clone()),
+        args.no_cage_fit.then_some(0),
+    )?;
     eprintln!(
         "cagecap demo: performer of {} vertices, {} frames (medley), cage of {} vertices",
         template.vertex_count(),
