@@ -152,7 +152,7 @@ pub fn automatic_cage(
     for _attempt in 0..5 {
         let res = options
             .resolution
-            .unwrap_or_else(|| ((2.2 / rel).round() as usize).clamp(40, 96));
+            .unwrap_or_else(|| ((2.2 / rel).round() as usize).clamp(40, 64));
         match attempt(template, n_target, delta, options.margin, res, diag) {
             Ok(r) => return Ok(r),
             Err(e) => last_err = e,
@@ -181,7 +181,8 @@ fn attempt(
     let pad = (delta / h).ceil() as usize + 3;
     let origin = lo - DVec3::splat(pad as f64 * h);
     let dims = [0, 1, 2].map(|a| (ext[a] / h).ceil() as usize + 1 + 2 * pad);
-    let (field, solid_volume) = offset_field(template, &pts, origin, h, dims);
+    let (mut field, solid_volume) = offset_field(template, &pts, origin, h, dims);
+    keep_level_off_nodes(&mut field, delta, LEVEL_GAP * h);
     let grid = ScalarGrid {
         origin: origin.to_array(),
         spacing: h,
@@ -252,6 +253,31 @@ fn attempt(
         diagonal: diag,
     };
     Ok((cage, report))
+}
+
+/// Smallest gap, in cells, between a grid value and the extracted level
+/// (see [`keep_level_off_nodes`]).
+const LEVEL_GAP: f64 = 0.05;
+
+/// Moves every grid value closer than `gap` to `level` out to `level ± gap`,
+/// on its own side. Marching tetrahedra put a vertex on each node-to-node
+/// edge that changes sign at `t = (level − f_a)/(f_b − f_a)`; a node valued
+/// at or within rounding of the level puts the vertices of all its (up to
+/// 14) edges at the node itself, a cluster of near-coincident vertices whose
+/// tiny faces the simplifier's sliver rule can never collapse (crane's
+/// 141-vertex cage kept a 0.014° face from three vertices within 5 µm).
+/// After the move every crossing lies at least `gap·ℓ/|f_b − f_a| ≥ gap`
+/// from both nodes of its edge (ℓ the edge length; the offset field is a
+/// distance, 1-Lipschitz). No node changes side, so the surface keeps its
+/// connectivity, and its vertices move by less than about `gap`.
+fn keep_level_off_nodes(values: &mut [f64], level: f64, gap: f64) {
+    for v in values.iter_mut() {
+        if *v >= level && *v < level + gap {
+            *v = level + gap;
+        } else if *v < level && *v > level - gap {
+            *v = level - gap;
+        }
+    }
 }
 
 fn is_closed(m: &TriMesh) -> bool {

@@ -390,10 +390,11 @@ pub fn distance_to_mesh(positions: &[[f64; 3]], triangles: &[[u32; 3]], p: [f64;
 }
 
 /// Pairs of faces of a triangle mesh that intersect other than along the
-/// edge or vertex they share (Möller 1997 interval test for disjoint faces;
-/// for faces sharing one vertex, the edges away from it are tested against
-/// the other face, unless the other face's plane clears them, which answers
-/// the same). O(F²) with a bounding-box reject: meant for cages.
+/// edge or vertex they share (edge–triangle crossing tests, Möller &
+/// Trumbore 1997, for disjoint faces; for faces sharing one vertex, none when
+/// the plane of either clears the other, else the edges away from it are
+/// tested against the other face). O(F²) with a bounding-box reject: meant
+/// for cages.
 pub fn self_intersections(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<(usize, usize)> {
     let nf = triangles.len();
     let boxes: Vec<(DVec3, DVec3)> = triangles
@@ -430,26 +431,36 @@ pub fn self_intersections(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec
 /// Whether faces `ti` (corners `a`) and `tj` (corners `b`) of one mesh
 /// intersect other than along the vertices or edge they share.
 pub(crate) fn faces_intersect(ti: [u32; 3], a: [DVec3; 3], tj: [u32; 3], b: [DVec3; 3]) -> bool {
-    // Shared corners, counted without allocating (this runs for every
-    // candidate face pair of the autocage's collapses).
-    let mut count = 0;
-    let (mut ka, mut kb) = (0, 0);
-    for (k, &v) in ti.iter().enumerate() {
-        for (l, &w) in tj.iter().enumerate() {
-            if v == w {
-                if count == 0 {
-                    (ka, kb) = (k, l);
-                }
-                count += 1;
-            }
+    // Shared corners, counted branch-free (this runs for every candidate
+    // face pair of the autocage's collapses): bit `3k + l` set when corner
+    // `k` of `ti` is corner `l` of `tj`.
+    let mut bits = 0u32;
+    for k in 0..3 {
+        for l in 0..3 {
+            bits |= ((ti[k] == tj[l]) as u32) << (3 * k + l);
         }
     }
-    match count {
+    // (Zero and one set bit without a population count: the build targets
+    // baseline x86-64, where `count_ones` is a software loop.)
+    let shared = if bits == 0 {
+        0
+    } else if bits & (bits - 1) == 0 {
+        1
+    } else {
+        bits.count_ones()
+    };
+    match shared {
         0 => triangles_intersect(a, b),
         1 => {
+            let at = bits.trailing_zeros() as usize;
+            let (ka, kb) = (at / 3, at % 3);
+            // Either plane clearing the other face leaves the shared corner
+            // as the only common point.
+            if plane_clears(&b, &a, ka) || plane_clears(&a, &b, kb) {
+                return false;
+            }
             let first = ti[ka];
-            (!plane_clears(&b, &a, ka) && shared_vertex_intersect(ti, a, b, first))
-                || (!plane_clears(&a, &b, kb) && shared_vertex_intersect(tj, b, a, first))
+            shared_vertex_intersect(ti, a, b, first) || shared_vertex_intersect(tj, b, a, first)
         }
         2 => shared_edge_fold(ti, a, tj, b),
         _ => true, // duplicated face
@@ -463,15 +474,13 @@ pub(crate) fn faces_intersect(ti: [u32; 3], a: [DVec3; 3], tj: [u32; 3], b: [DVe
 /// `p₀`).
 ///
 /// For two faces sharing one corner, the plane of `p` clearing `q` means
-/// that `q` meets that plane only in the shared corner, so the faces do not
-/// intersect (exact in real arithmetic). The slack is also far above the
-/// rounding of the crossing tests of `q`'s edges against `p` in
-/// [`shared_vertex_intersect`] (their Möller–Trumbore parameters are off by
-/// about `3ε·ℓ³ / (n·(x − p₀))` at the shared corner, against its 1e-9
-/// parameter threshold; elsewhere the crossing parameter is at least about
-/// 1e-5 away from `[0, 1]`), so when the plane clears, those tests answer
-/// "no crossing" too and skipping them changes no answer. It skips 4.1 M of
-/// the 5.8 M such tests of crane's 141-vertex cage.
+/// that `q` meets that plane only in the shared corner, so the faces meet
+/// only there: [`faces_intersect`] answers "no" at once, without the edge
+/// crossing tests of either face. (Until session 7 a clearing plane skipped
+/// only the tests of `q`'s edges against `p`; the other direction's
+/// Möller–Trumbore tests then reported a few false crossings for edges
+/// nearly parallel to the other face: crane 141 on the old 96-node grid had
+/// 99 collapses rejected for intersections, 82 with the early answer.)
 fn plane_clears(p: &[DVec3; 3], q: &[DVec3; 3], shared: usize) -> bool {
     let e0 = p[1] - p[0];
     let e1 = p[2] - p[0];
@@ -690,12 +699,15 @@ pub(crate) mod tests {
         assert!(e.to_string().contains("2 of 4"), "{e}");
     }
 
-    /// The plane short cut for faces sharing a corner never contradicts the
-    /// crossing tests it skips: on random pairs, many of them nearly
-    /// coplanar (normal offsets down to 1e-12 of the edge length) and with
-    /// the shared corner at every position of either triangle, whenever the
-    /// plane of one face clears the other, the crossing tests of the other's
-    /// edges against it find nothing.
+    /// The plane short cut for faces sharing a corner: on random pairs, many
+    /// of them nearly coplanar (normal offsets down to 1e-12 of the edge
+    /// length) and with the shared corner at every position of either
+    /// triangle, whenever the plane of one face clears the other, (a) the
+    /// other face's free corners really lie strictly on one side of it
+    /// (signed distances from the shared corner along the unit normal, so
+    /// the faces meet only there), and (b) the crossing tests of the other
+    /// face's edges against it find nothing; `faces_intersect` answers "no"
+    /// then and the crossing tests otherwise.
     #[test]
     fn corner_plane_short_cut_agrees_with_crossing_tests() {
         let mut state = 0x9e37_79b9_7f4a_7c15u64;
@@ -704,6 +716,17 @@ pub(crate) mod tests {
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             ((state >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        // Whether the free corners of `q` (shared corner `s`) lie strictly
+        // on one side of the plane of `p`.
+        let one_side = |p: &[DVec3; 3], q: &[DVec3; 3], s: DVec3| {
+            let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize();
+            let d: Vec<f64> = q
+                .iter()
+                .filter(|&&x| x != s)
+                .map(|&x| n.dot(x - s))
+                .collect();
+            d.len() == 2 && d[0] * d[1] > 0.0
         };
         let (mut cleared, mut crossing) = (0, 0);
         for case in 0..200_000 {
@@ -726,21 +749,29 @@ pub(crate) mod tests {
             let crosses =
                 shared_vertex_intersect(ti, a, b, 0) || shared_vertex_intersect(tj, b, a, 0);
             crossing += crosses as usize;
-            if plane_clears(&b, &a, (3 - ra) % 3) {
+            let clear_b = plane_clears(&b, &a, (3 - ra) % 3);
+            if clear_b {
                 cleared += 1;
+                assert!(one_side(&b, &a, s), "case {case}: {a:?} {b:?}");
                 assert!(
                     !shared_vertex_intersect(ti, a, b, 0),
                     "case {case}: {a:?} {b:?}"
                 );
             }
-            if plane_clears(&a, &b, (3 - rb) % 3) {
+            let clear_a = plane_clears(&a, &b, (3 - rb) % 3);
+            if clear_a {
                 cleared += 1;
+                assert!(one_side(&a, &b, s), "case {case}: {a:?} {b:?}");
                 assert!(
                     !shared_vertex_intersect(tj, b, a, 0),
                     "case {case}: {a:?} {b:?}"
                 );
             }
-            assert_eq!(faces_intersect(ti, a, tj, b), crosses, "case {case}");
+            assert_eq!(
+                faces_intersect(ti, a, tj, b),
+                crosses && !(clear_a || clear_b),
+                "case {case}"
+            );
         }
         assert!(
             cleared > 20_000 && crossing > 20_000,

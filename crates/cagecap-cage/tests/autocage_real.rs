@@ -22,27 +22,18 @@ fn check(name: &str, template: &TriMesh, n: usize) -> (TriMesh, f64) {
     }
     assert!(rep.encloses_all && rep.min_margin > 0.0 && rep.self_intersections == 0);
     // No sliver or near-zero face (spiky MVC/Green weights, ill-conditioned
-    // cage Laplacian). Known exception: crane's 141-vertex cage keeps a face
-    // of 1.4e-12·diag² at 0.014° (three isosurface vertices within 5 µm
-    // that the sliver rule never lets collapse; exempting edges under 1% of
-    // a cell from the rule removes it, 4.6e-5·diag² / 1.08°, but made
-    // horse-gallop 141's placed fit worse, sample E_RMS 4.42 -> 5.05), so
-    // there only a non-degenerate face is required.
+    // cage Laplacian). Crane's 141-vertex cage used to keep a face of
+    // 1.4e-12·diag² at 0.014° (three isosurface vertices within 5 µm around a
+    // grid node valued at the offset level); the offset field now keeps its
+    // values off the level, and every cage meets the same bound.
     let (min_area, min_angle) = face_quality(cage.positions(), cage.triangles());
     let d2 = rep.diagonal * rep.diagonal;
     eprintln!(
         "{name} N={n}: min face area {:.2e}·diag², min angle {min_angle:.3}°",
         min_area / d2
     );
-    if name == "crane" && n == 141 {
-        assert!(
-            min_area > 1e-13 * d2,
-            "{name} N={n}: face area {min_area:e}"
-        );
-    } else {
-        assert!(min_area > 1e-7 * d2, "{name} N={n}: face area {min_area:e}");
-        assert!(min_angle > 0.25, "{name} N={n}: angle {min_angle}°");
-    }
+    assert!(min_area > 1e-7 * d2, "{name} N={n}: face area {min_area:e}");
+    assert!(min_angle > 0.25, "{name} N={n}: angle {min_angle}°");
     (cage.into_mesh(), rep.volume_ratio)
 }
 
