@@ -149,6 +149,12 @@ pub fn automatic_cage(
     });
     let mut delta = rel * diag;
     let mut last_err = String::new();
+    // Grid: about 2.2 nodes per offset along the longest axis, at most 64
+    // (was 96 until session 7). At N = 141 the 96-node grid's isosurface had
+    // 38 k vertices on crane, the 64-node one 17 k: half the collapses, for
+    // the same fit (placed E_RMS crane 141 4.92 -> 5.01, horse-gallop 141
+    // 4.40 -> 4.47, horse-gallop 40 unchanged grid 11.54 -> 11.44, together
+    // with the level gap and the corner-plane answer).
     for _attempt in 0..5 {
         let res = options
             .resolution
@@ -209,11 +215,10 @@ fn attempt(
     }
     let (cage, _) = Cage::new(mesh).map_err(|e| e.to_string())?;
     let inter = self_intersections(cage.positions(), cage.triangles()).len();
-    let enc = crate::cage::enclosure(&cage, template.positions());
-    if inter > 0 || !enc.encloses_all() {
+    let (outside, min_margin) = final_enclosure(&cage, template.positions());
+    if inter > 0 || outside > 0 {
         return Err(format!(
-            "final check: {inter} self-intersections, {} vertices outside",
-            enc.outside.len()
+            "final check: {inter} self-intersections, {outside} vertices outside"
         ));
     }
     let tvol = if is_closed(template) {
@@ -241,7 +246,7 @@ fn attempt(
         vertices: cage.vertex_count(),
         faces: cage.face_count(),
         encloses_all: true,
-        min_margin: enc.min_margin,
+        min_margin,
         self_intersections: inter,
         volume_ratio: if tvol > 0.0 {
             cvol / tvol
@@ -253,6 +258,36 @@ fn attempt(
         diagonal: diag,
     };
     Ok((cage, report))
+}
+
+/// The final, from-scratch enclosure check: how many `points` are not
+/// strictly inside the cage, and the smallest point-to-cage distance (the
+/// margin). Through a BVH of the cage ([`cagecap_geom::bvh::TriangleBvh`]):
+/// the cage is closed, so `contains` is the exact winding number (a signed
+/// ray-crossing count, Jacobson et al. 2013's `w ≥ ½` for points off the
+/// surface) and a point at a positive distance has an integer winding
+/// number, so `contains` and distance > 0 is `w > ½`. The same inside and
+/// outside answers as [`crate::cage::enclosure`]'s brute-force solid-angle
+/// sums and distances over every face, at a small part of their cost (crane
+/// 141: 10 002 points × 278 faces took 1.04 G instructions there, 18 % of
+/// the whole pipeline; the margin agrees to rounding).
+fn final_enclosure(cage: &Cage, points: &[[f64; 3]]) -> (usize, f64) {
+    let Ok(bvh) = cagecap_geom::bvh::TriangleBvh::new(cage.mesh()) else {
+        let enc = crate::cage::enclosure(cage, points);
+        return (enc.outside.len(), enc.min_margin);
+    };
+    let inside = bvh.contains_many(points);
+    let closest = bvh.closest_points(points);
+    let mut outside = 0;
+    let mut margin = f64::INFINITY;
+    for (&inside, c) in inside.iter().zip(&closest) {
+        let d = c.map_or(0.0, |c| c.distance);
+        if !inside || d <= 0.0 {
+            outside += 1;
+        }
+        margin = margin.min(d);
+    }
+    (outside, if outside == 0 { margin } else { 0.0 })
 }
 
 /// Smallest gap, in cells, between a grid value and the extracted level
@@ -719,6 +754,18 @@ impl Buckets {
     }
 }
 
+/// Per-call buffers of [`Simplifier::ring_ok`]: the new and old ring's
+/// triangles, the cone tetrahedra's boxes, the new faces' boxes grown by
+/// the margin and tight.
+#[derive(Default)]
+struct RingScratch {
+    new_tris: Vec<[DVec3; 3]>,
+    old_tris: Vec<[DVec3; 3]>,
+    tets: Vec<(DVec3, DVec3)>,
+    new_boxes: Vec<(DVec3, DVec3)>,
+    tri_boxes: Vec<(DVec3, DVec3)>,
+}
+
 /// Quadric edge-collapse simplification under the enclosure constraints.
 struct Simplifier<'a> {
     pos: Vec<DVec3>,
@@ -734,6 +781,8 @@ struct Simplifier<'a> {
     face_buckets: Buckets,
     margin: f64,
     scratch: Vec<u32>,
+    /// Buffers of [`Simplifier::ring_ok`], kept between calls.
+    ring: RingScratch,
     /// Rejected collapses by reason: flip, sliver, link, fold, enclosure,
     /// intersection.
     rejected: [usize; 6],
@@ -792,6 +841,7 @@ impl<'a> Simplifier<'a> {
             face_buckets,
             margin,
             scratch: Vec::new(),
+            ring: RingScratch::default(),
             rejected: [0; 6],
         }
     }
@@ -1054,43 +1104,49 @@ impl<'a> Simplifier<'a> {
         // Enclosure: template points near the region stay inside, with margin.
         let m = self.margin;
         let mut cand = std::mem::take(&mut self.scratch);
+        let mut ring = std::mem::take(&mut self.ring);
         self.point_buckets
             .query(lo - DVec3::splat(m), hi + DVec3::splat(m), &mut cand);
-        let new_tris: Vec<[DVec3; 3]> = new_faces.iter().map(|&(_, t)| t.map(at)).collect();
-        let old_tris: Vec<[DVec3; 3]> = old
-            .iter()
-            .map(|&f| self.faces[f as usize].map(|i| self.pos[i as usize]))
-            .collect();
+        let RingScratch {
+            new_tris,
+            old_tris,
+            tets,
+            new_boxes,
+            tri_boxes,
+        } = &mut ring;
+        new_tris.clear();
+        new_tris.extend(new_faces.iter().map(|&(_, t)| t.map(at)));
+        old_tris.clear();
+        old_tris.extend(
+            old.iter()
+                .map(|&f| self.faces[f as usize].map(|i| self.pos[i as usize])),
+        );
         // Cone decomposition of the closed surface old ring − new ring from
         // apex `p` (every new face contains `p`, so its cones are flat): the
         // swept volume lies in the union of the tetrahedra (p, old face), so
         // a point outside all of them (with a relative slack) has winding
         // number 0 there and needs no solid angles.
-        let tets: Vec<(DVec3, DVec3)> = old_tris
-            .iter()
-            .map(|t| {
-                (
-                    p.min(t[0]).min(t[1]).min(t[2]),
-                    p.max(t[0]).max(t[1]).max(t[2]),
-                )
-            })
-            .collect();
-        let new_boxes: Vec<(DVec3, DVec3)> = new_tris
-            .iter()
-            .map(|t| {
-                (
-                    t[0].min(t[1]).min(t[2]) - DVec3::splat(m),
-                    t[0].max(t[1]).max(t[2]) + DVec3::splat(m),
-                )
-            })
-            .collect();
+        tets.clear();
+        tets.extend(old_tris.iter().map(|t| {
+            (
+                p.min(t[0]).min(t[1]).min(t[2]),
+                p.max(t[0]).max(t[1]).max(t[2]),
+            )
+        }));
+        new_boxes.clear();
+        new_boxes.extend(new_tris.iter().map(|t| {
+            (
+                t[0].min(t[1]).min(t[2]) - DVec3::splat(m),
+                t[0].max(t[1]).max(t[2]) + DVec3::splat(m),
+            )
+        }));
         let mut ok = true;
         for &pi in &cand {
             let x = self.points[pi as usize];
             if x.cmplt(lo - DVec3::splat(m)).any() || x.cmpgt(hi + DVec3::splat(m)).any() {
                 continue;
             }
-            for (t, b) in new_tris.iter().zip(&new_boxes) {
+            for (t, b) in new_tris.iter().zip(new_boxes.iter()) {
                 if x.cmplt(b.0).any() || x.cmpgt(b.1).any() {
                     continue;
                 }
@@ -1107,10 +1163,10 @@ impl<'a> Simplifier<'a> {
                 && x.cmple(hi).all()
                 && old_tris
                     .iter()
-                    .zip(&tets)
+                    .zip(tets.iter())
                     .any(|(t, b)| x.cmpge(b.0).all() && x.cmple(b.1).all() && in_tet(x, p, t))
             {
-                let w = solid_angle_sum(&old_tris, x) - solid_angle_sum(&new_tris, x);
+                let w = solid_angle_sum(old_tris, x) - solid_angle_sum(new_tris, x);
                 if w.abs() > 0.5 {
                     ok = false;
                     break;
@@ -1119,22 +1175,25 @@ impl<'a> Simplifier<'a> {
         }
         if !ok {
             self.scratch = cand;
+            self.ring = ring;
             self.rejected[4] += 1;
             return false;
         }
         // Self-intersections of the new faces with the rest of the mesh.
         let (mut nlo, mut nhi) = (p, p);
-        for t in &new_tris {
+        for t in new_tris.iter() {
             for q in t {
                 nlo = nlo.min(*q);
                 nhi = nhi.max(*q);
             }
         }
         self.face_buckets.query(nlo, nhi, &mut cand);
-        let tri_boxes: Vec<(DVec3, DVec3)> = new_tris
-            .iter()
-            .map(|a| (a[0].min(a[1]).min(a[2]), a[0].max(a[1]).max(a[2])))
-            .collect();
+        tri_boxes.clear();
+        tri_boxes.extend(
+            new_tris
+                .iter()
+                .map(|a| (a[0].min(a[1]).min(a[2]), a[0].max(a[1]).max(a[2]))),
+        );
         for &g in &cand {
             if !self.face_alive[g as usize] || old.binary_search(&g).is_ok() {
                 continue;
@@ -1145,13 +1204,13 @@ impl<'a> Simplifier<'a> {
             if nlo.cmpgt(bhi).any() || blo.cmpgt(nhi).any() {
                 continue;
             }
-            for (k, &(_, t)) in new_faces.iter().enumerate() {
-                let a = new_tris[k];
-                let (alo, ahi) = tri_boxes[k];
+            for ((&(_, t), a), &(alo, ahi)) in
+                new_faces.iter().zip(new_tris.iter()).zip(tri_boxes.iter())
+            {
                 if alo.cmpgt(bhi).any() || blo.cmpgt(ahi).any() {
                     continue;
                 }
-                if !plane_separates(t, &a, tg, &b) && crate::cage::faces_intersect(t, a, tg, b) {
+                if !plane_separates(t, a, tg, &b) && crate::cage::faces_intersect(t, *a, tg, b) {
                     ok = false;
                     break;
                 }
@@ -1161,6 +1220,7 @@ impl<'a> Simplifier<'a> {
             }
         }
         self.scratch = cand;
+        self.ring = ring;
         if !ok {
             self.rejected[5] += 1;
             return false;
