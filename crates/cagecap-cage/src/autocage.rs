@@ -13,6 +13,9 @@
 //!    1980) elsewhere, `0` inside the solid. Its level set at `δ`, extracted
 //!    by watertight marching tetrahedra ([`cagecap_geom::isosurface`]), is a
 //!    closed, outward 2-manifold at distance about `δ` from the template.
+//!    Grid values are first kept 0.05 cell off `δ` (each on its own side),
+//!    so that no node sits on the level and gathers a cluster of
+//!    near-coincident surface vertices.
 //! 3. **Simplify** by quadric-error edge collapses (Garland & Heckbert 1997)
 //!    down to the requested vertex count, accepting a collapse only when it
 //!    keeps the mesh a manifold (link condition), flips no face, creates no
