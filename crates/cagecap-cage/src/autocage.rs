@@ -69,7 +69,9 @@ pub struct AutocageOptions {
     /// Smallest allowed template-vertex-to-cage distance, as a fraction of
     /// the offset.
     pub margin: f64,
-    /// Grid nodes along the template's longest axis; `None` picks one.
+    /// Grid nodes along the template's longest axis; `None` picks
+    /// `round(2.2/offset)` clamped to `[40, 64]` (offset relative, as above:
+    /// 64 at N = 141, 47 at N = 40).
     pub resolution: Option<usize>,
 }
 
