@@ -13,7 +13,7 @@
 //!    1980) elsewhere, `0` inside the solid. Its level set at `δ`, extracted
 //!    by watertight marching tetrahedra ([`cagecap_geom::isosurface`]), is a
 //!    closed, outward 2-manifold at distance about `δ` from the template.
-//!    Grid values are first kept 0.05 cell off `δ` (each on its own side),
+//!    Grid values are first kept 0.02 cell off `δ` (each on its own side),
 //!    so that no node sits on the level and gathers a cluster of
 //!    near-coincident surface vertices.
 //! 3. **Simplify** by quadric-error edge collapses (Garland & Heckbert 1997)
@@ -157,9 +157,14 @@ pub fn automatic_cage(
     // Grid: about 2.2 nodes per offset along the longest axis, at most 64
     // (was 96 until session 7). At N = 141 the 96-node grid's isosurface had
     // 38 k vertices on crane, the 64-node one 17 k: half the collapses, for
-    // the same fit (placed E_RMS crane 141 4.92 -> 5.01, horse-gallop 141
-    // 4.40 -> 4.47, horse-gallop 40 unchanged grid 11.54 -> 11.44, together
-    // with the level gap and the corner-plane answer).
+    // a fit as good (placed E_RMS at 100/5/1 % constraints, together with
+    // the 0.02-cell level gap and the corner-plane answer: crane 141
+    // 4.92/5.15/9.09 -> 4.20/4.44/8.28, horse-gallop 141 4.40/5.36/11.24 ->
+    // 4.32/5.10/11.87, horse-gallop 40 on its unchanged 47-node grid
+    // 11.54/13.19/17.80 -> 11.70/13.15/16.78). The level gap is touchy:
+    // 0.05 cell gave horse-gallop 141 4.47/5.31/10.98 but top-4
+    // sparsification +75.5 % (over the issue's +72 %), 0.1 cell gave crane
+    // 141 6.40 at 100 %; 0.02 keeps top-4 at +70.9 %.
     for _attempt in 0..5 {
         let res = options
             .resolution
@@ -297,7 +302,7 @@ fn final_enclosure(cage: &Cage, points: &[[f64; 3]]) -> (usize, f64) {
 
 /// Smallest gap, in cells, between a grid value and the extracted level
 /// (see [`keep_level_off_nodes`]).
-const LEVEL_GAP: f64 = 0.05;
+const LEVEL_GAP: f64 = 0.02;
 
 /// Moves every grid value closer than `gap` to `level` out to `level ± gap`,
 /// on its own side. Marching tetrahedra put a vertex on each node-to-node
