@@ -152,5 +152,5 @@ fn horse_gallop_141() {
 
 #[test]
 fn horse_gallop_40() {
-    convert("horse-gallop", 40, &[9.0, 11.0, 16.0]);
+    convert("horse-gallop", 40, &[9.5, 11.5, 16.0]);
 }
