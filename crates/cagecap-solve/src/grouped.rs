@@ -283,6 +283,34 @@ impl Groups {
         self.group[k] = id;
     }
 
+    /// Gives row `k` (columns `cs`) its group by the scalar rule: the
+    /// group of the previous grouped row `prev` when the columns are the
+    /// same, else found or made by [`column_set_hash`];
+    /// [`Unclean::Unsorted`] when `cs` is not strictly increasing below
+    /// `ncols`.
+    #[inline(always)]
+    fn assign_scalar(
+        &mut self,
+        k: usize,
+        cs: &[u32],
+        prev: (&[u32], u32),
+        ncols: usize,
+    ) -> Result<u32, Unclean> {
+        if same_columns(prev.0, cs) {
+            self.add(k, prev.1, false, cs);
+            return Ok(prev.1);
+        }
+        if !increasing_below(cs, ncols) {
+            return Err(Unclean::Unsorted);
+        }
+        let (cols, col_start) = (&self.cols, &self.col_start);
+        let (id, new) = self.table.find_or_insert(column_set_hash(cs), |id| {
+            Groups::has(cols, col_start, id, cs)
+        });
+        self.add(k, id, new, cs);
+        Ok(id)
+    }
+
     /// Whether group `id` has the columns `cs`.
     #[inline(always)]
     fn has(cols: &[u32], col_start: &[usize], id: u32, cs: &[u32]) -> bool {
@@ -319,20 +347,7 @@ fn assign_clean_scalar(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assignment,
             }
             continue;
         }
-        let id = if same_columns(prev.0, cs) {
-            gs.add(k, prev.1, false, cs);
-            prev.1
-        } else {
-            if !increasing_below(cs, ncols) {
-                return Err(Unclean::Unsorted);
-            }
-            let (cols, col_start) = (&gs.cols, &gs.col_start);
-            let (id, new) = gs.table.find_or_insert(column_set_hash(cs), |id| {
-                Groups::has(cols, col_start, id, cs)
-            });
-            gs.add(k, id, new, cs);
-            id
-        };
+        let id = gs.assign_scalar(k, cs, prev, ncols)?;
         prev = (cs, id);
     }
     Ok(gs.done())
@@ -440,19 +455,8 @@ unsafe fn assign_clean_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assi
                 (prev16, prev16_id) = (v, id);
                 id
             }
-        } else if same_columns(prev.0, cs) {
-            gs.add(k, prev.1, false, cs);
-            prev.1
         } else {
-            if !increasing_below(cs, ncols) {
-                return Err(Unclean::Unsorted);
-            }
-            let (cols, col_start) = (&gs.cols, &gs.col_start);
-            let (id, new) = gs.table.find_or_insert(column_set_hash(cs), |id| {
-                Groups::has(cols, col_start, id, cs)
-            });
-            gs.add(k, id, new, cs);
-            id
+            gs.assign_scalar(k, cs, prev, ncols)?
         };
         prev = (cs, id);
     }
