@@ -1,0 +1,84 @@
+//! Issue 7: "MVC and harmonic agree within a few percent; a larger gap is a
+//! bug." Both real captures are converted with the same automatic 141-vertex
+//! cage (as built, not placed: placement optimizes the cage for MVC) under
+//! mean value coordinates and under harmonic coordinates on a 64-node grid,
+//! at every vertex and at 5 % of them; E_RMS must agree within 5 %.
+//!
+//! α = 1e-6 at 100 %: harmonic weights leave cage vertices that weigh on no
+//! template vertex, so the unregularized system is singular (`convert`
+//! defaults to the same α for harmonic bindings).
+
+use cagecap_cage::{
+    AutocageOptions, GridOptions, Weights, automatic_cage, deform, harmonic_coordinates,
+    mean_value_coordinates,
+};
+use cagecap_geom::io::MeshSequence;
+use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
+use cagecap_register::metrics::FidelityAccumulator;
+use cagecap_register::selection::{Selection, select_constraints};
+
+fn e_rms(
+    weights: &Weights,
+    template: &cagecap_geom::TriMesh,
+    cage: &cagecap_geom::TriMesh,
+    frames: &[Vec<[f64; 3]>],
+    fraction: f64,
+    alpha: f64,
+) -> f64 {
+    let constraints =
+        select_constraints(template.positions(), fraction, Selection::Farthest, 1, None).unwrap();
+    let options = FitOptions {
+        alpha,
+        laplacian: CageLaplacian::Uniform,
+    };
+    let fit = CageFit::for_vertices(weights, &constraints, cage, options).unwrap();
+    let cages = convert_frames(&fit, &constraints, frames).unwrap();
+    let mut acc = FidelityAccumulator::new(template).unwrap();
+    let mut out = vec![[0.0; 3]; template.vertex_count()];
+    for (c, f) in cages.iter().zip(frames) {
+        deform(weights, c, &mut out).unwrap();
+        acc.add_frame(f, &out).unwrap();
+    }
+    acc.finish().e_rms
+}
+
+fn agree(name: &str) {
+    let Some(dir) = cagecap_testkit::dataset(name) else {
+        return;
+    };
+    let seq = MeshSequence::open(&dir).unwrap();
+    let template = seq.template().clone();
+    let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
+    let (cage, _) = automatic_cage(&template, &AutocageOptions::new(141)).unwrap();
+    let mvc = Weights::Dense(mean_value_coordinates(&cage, template.positions()));
+    let grid = GridOptions {
+        resolution: 64,
+        ..Default::default()
+    };
+    let (harmonic, _) = harmonic_coordinates(&cage, template.positions(), &grid).unwrap();
+    let harmonic = Weights::Dense(harmonic);
+    for (label, fraction, alpha) in [("100%", 1.0, 1e-6), ("5%", 0.05, 0.01)] {
+        let m = e_rms(&mvc, &template, cage.mesh(), &frames, fraction, alpha);
+        let h = e_rms(&harmonic, &template, cage.mesh(), &frames, fraction, alpha);
+        let gap = (h - m).abs() / m;
+        eprintln!(
+            "{name} 141 {label}: E_RMS MVC {m:.3}, harmonic-64 {h:.3}, gap {:.1} %",
+            100.0 * gap
+        );
+        assert!(
+            m.is_finite() && h.is_finite() && gap <= 0.05,
+            "{name} {label}: MVC {m:.3} and harmonic {h:.3} differ by {:.1} %",
+            100.0 * gap
+        );
+    }
+}
+
+#[test]
+fn horse_gallop_mvc_and_harmonic_agree() {
+    agree("horse-gallop");
+}
+
+#[test]
+fn crane_mvc_and_harmonic_agree() {
+    agree("crane");
+}
