@@ -147,18 +147,23 @@ enum Unclean {
 }
 
 /// Open addressing over group ids by a 64-bit hash of their column set:
-/// slot `h >> (64 − bits)` and on, grown ×2 when half full (the ids are
+/// slot `h >> (64 − bits)` and on, each slot holding the id in its low 32
+/// bits and the hash's high 32 bits above (so a probe compares the hash
+/// without reading elsewhere), grown ×2 when half full (the ids are
 /// re-inserted by their kept hashes).
 struct Table {
-    slots: Vec<u32>,
+    slots: Vec<u64>,
     bits: u32,
     hashes: Vec<u64>,
 }
 
+/// An empty [`Table`] slot.
+const EMPTY: u64 = u64::MAX;
+
 impl Table {
     fn new() -> Self {
         Table {
-            slots: vec![u32::MAX; 1024],
+            slots: vec![EMPTY; 1024],
             bits: 10,
             hashes: Vec::new(),
         }
@@ -171,18 +176,18 @@ impl Table {
         let mask = self.slots.len() - 1;
         let mut p = (h >> (64 - self.bits)) as usize;
         loop {
-            let id = self.slots[p];
-            if id == u32::MAX {
+            let e = self.slots[p];
+            if e == EMPTY {
                 let id = self.hashes.len() as u32;
-                self.slots[p] = id;
+                self.slots[p] = (h & !0xffff_ffff) | u64::from(id);
                 self.hashes.push(h);
                 if 2 * self.hashes.len() > self.slots.len() {
                     self.grow();
                 }
                 return (id, true);
             }
-            if self.hashes[id as usize] == h && same(id) {
-                return (id, false);
+            if (e ^ h) >> 32 == 0 && same(e as u32) {
+                return (e as u32, false);
             }
             p = (p + 1) & mask;
         }
@@ -191,14 +196,14 @@ impl Table {
     #[cold]
     fn grow(&mut self) {
         self.bits += 1;
-        self.slots = vec![u32::MAX; 1 << self.bits];
+        self.slots = vec![EMPTY; 1 << self.bits];
         let mask = self.slots.len() - 1;
         for (id, &h) in self.hashes.iter().enumerate() {
             let mut p = (h >> (64 - self.bits)) as usize;
-            while self.slots[p] != u32::MAX {
+            while self.slots[p] != EMPTY {
                 p = (p + 1) & mask;
             }
-            self.slots[p] = id as u32;
+            self.slots[p] = (h & !0xffff_ffff) | id as u64;
         }
     }
 }
@@ -374,9 +379,10 @@ fn assign_any(src: &Csr, w: &[f64]) -> Assignment {
 
 /// [`assign_clean_scalar`] with rows of 16 columns in one AVX-512
 /// register: checked (each lane below the next, the last below `ncols`),
-/// compared with the previous row and with the group's first row in one
-/// compare each, hashed by two multiply–xorshift rounds over the lanes and
-/// a sum (other lengths: the scalar way).
+/// compared with the previous row and with the group's columns (kept as
+/// one register per group) in one compare each, hashed by a lane-wise
+/// multiply and a sum spread by a 64-bit multiply (other lengths: the
+/// scalar way).
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
@@ -404,14 +410,11 @@ unsafe fn assign_clean_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assi
     ];
     let m = src.offsets.len() - 1;
     let mut gs = Groups::new(m);
+    // Each group's columns as one register when it has 16 (else all
+    // `u32::MAX`, which no strictly increasing row equals), by id.
+    let mut keys: Vec<__m512i> = Vec::new();
     // SAFETY: 16 values.
     let k1 = unsafe { _mm512_loadu_si512(LANE_K.as_ptr().cast()) };
-    let k2 = _mm512_set1_epi32(0x2c1b_3c6d);
-    let load16 = |cs: &[u32]| {
-        debug_assert_eq!(cs.len(), 16);
-        // SAFETY: `cs` holds 16 values.
-        unsafe { _mm512_loadu_si512(cs.as_ptr().cast()) }
-    };
     let mut prev: (&[u32], u32) = (&[], u32::MAX);
     // The last hashed 16-column row and its group.
     let (mut prev16, mut prev16_id) = (_mm512_set1_epi32(-1), u32::MAX);
@@ -427,7 +430,8 @@ unsafe fn assign_clean_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assi
             continue;
         }
         let id = if cs.len() == 16 {
-            let v = load16(cs);
+            // SAFETY: `cs` holds 16 values.
+            let v = unsafe { _mm512_loadu_si512(cs.as_ptr().cast()) };
             if _mm512_cmpneq_epi32_mask(v, prev16) == 0 {
                 gs.add(k, prev16_id, false, cs);
                 prev16_id
@@ -440,23 +444,27 @@ unsafe fn assign_clean_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assi
                 {
                     return Err(Unclean::Unsorted);
                 }
-                let x = _mm512_mullo_epi32(v, k1);
-                let x = _mm512_xor_si512(x, _mm512_srli_epi32(x, 15));
-                let x = _mm512_mullo_epi32(x, k2);
-                let x = _mm512_xor_si512(x, _mm512_srli_epi32(x, 13));
-                let h = (_mm512_reduce_add_epi32(x) as u32 as u64 | (16 << 32))
-                    .wrapping_mul(0x9e37_79b9_7f4a_7c15);
-                let (cols, col_start) = (&gs.cols, &gs.col_start);
-                let (id, new) = gs.table.find_or_insert(h, |id| {
-                    let f = &cols[col_start[id as usize]..col_start[id as usize + 1]];
-                    f.len() == 16 && _mm512_cmpneq_epi32_mask(v, load16(f)) == 0
-                });
+                // Σ c_i K_i over the lanes (odd K_i: two sets that differ
+                // in one column always differ), spread by a 64-bit
+                // multiply.
+                let x = _mm512_reduce_add_epi32(_mm512_mullo_epi32(v, k1)) as u32;
+                let h = (u64::from(x) | (16 << 32)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+                let (id, new) = gs
+                    .table
+                    .find_or_insert(h, |id| _mm512_cmpneq_epi32_mask(v, keys[id as usize]) == 0);
+                if new {
+                    keys.push(v);
+                }
                 gs.add(k, id, new, cs);
                 (prev16, prev16_id) = (v, id);
                 id
             }
         } else {
-            gs.assign_scalar(k, cs, prev, ncols)?
+            let id = gs.assign_scalar(k, cs, prev, ncols)?;
+            if keys.len() < gs.first.len() {
+                keys.push(_mm512_set1_epi32(-1));
+            }
+            id
         };
         prev = (cs, id);
     }
@@ -513,6 +521,13 @@ fn grouped_kernel<const FMA: bool>(
         let members = &out.member_row[out.member_start[id]..out.member_start[id + 1]];
         let wv = &mut out.wv;
         let l = cs.len();
+        if let ([k], true) = (members, l != 16) {
+            // One row (e.g. a Laplacian row): its products added straight
+            // into `g`, the same products as the block kernels' (`w v_t`
+            // times `v_u`, rounded, then added).
+            bad += single_row(g, nf, cs, src.row(*k as usize).1, w[*k as usize], wv);
+            continue;
+        }
         // The 16- and 8-entry kernels write every entry the scatter reads
         // (`u ≥ t`); the general one accumulates into zeros.
         if l == 16 || l == 8 {
@@ -543,29 +558,51 @@ fn grouped_kernel<const FMA: bool>(
     (out, bad)
 }
 
+/// A group of one row (columns `cs`, values `vs`, weight `wk`): `w v_t v_u`
+/// (`u ≥ t`) added to `g` as [`continue_scatter`] adds a block, `w v` to
+/// `wv`; returns `Σ (v − v)`.
+#[inline(always)]
+fn single_row(g: &mut [f64], nf: usize, cs: &[u32], vs: &[f64], wk: f64, wv: &mut Vec<f64>) -> f64 {
+    let start = wv.len();
+    wv.extend(vs.iter().map(|&y| wk * y));
+    let s = &wv[start..];
+    for (t, &st) in s.iter().enumerate() {
+        let col = &mut g[cs[t] as usize * nf..(cs[t] as usize + 1) * nf];
+        for (&c, &vu) in cs[t..].iter().zip(&vs[t..]) {
+            col[c as usize] += st * vu;
+        }
+    }
+    vs.iter().fold(0.0, |a, &y| a + (y - y))
+}
+
 /// Adds the lower triangle of a group's block (`l × l`, row `t` holding
 /// entries `u ≥ t`) to `g`: entry `(cs[u], cs[t])` in column `cs[t]`.
 #[inline(always)]
 fn continue_scatter(g: &mut [f64], nf: usize, cs: &[u32], local: &[f64]) {
     let l = cs.len();
+    // A group's columns increase: the last is the largest.
+    let Some(&top) = cs.last() else { return };
+    assert!((top as usize) < nf && g.len() >= nf * nf && local.len() >= l * l);
     for (t, lt) in local.chunks_exact(l).enumerate() {
         let col = &mut g[cs[t] as usize * nf..(cs[t] as usize + 1) * nf];
         for (&c, &x) in cs[t..].iter().zip(&lt[t..]) {
-            col[c as usize] += x;
+            // SAFETY: c ≤ top < nf = col.len() (checked above).
+            unsafe { *col.get_unchecked_mut(c as usize) += x };
         }
     }
 }
 
 /// Members ahead whose values [`block16_avx512`] prefetches.
 #[cfg(target_arch = "x86_64")]
-const PREFETCH: usize = 6;
+const PREFETCH: usize = 16;
 
 /// [`block16`] in AVX-512 registers: the 24 accumulators (rows `t < 8`
 /// of the block as two vectors, rows `t ≥ 8` as one) stay in registers
-/// over all the members; each member is two loads, two multiplies, two
-/// stores of its weighted copy, 16 broadcasts and 24 fused
-/// multiply-adds. The same operations in the same order as [`block16`]
-/// with `FMA`, so the same bits.
+/// over all the members; each member is two loads, two multiplies
+/// (`w_k v`, stored as its weighted copy), 16 broadcasts of its own
+/// values from memory (no shuffles on the multiply-add ports) and 24
+/// fused multiply-adds `v_t · (w_k v)`. The same operations in the same
+/// order as [`block16`] with `FMA`, so the same bits.
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
@@ -583,6 +620,11 @@ unsafe fn block16_avx512(
     let mut lo = [[z; 2]; 8];
     let mut hi = [z; 8];
     let mut bad = z;
+    let base = wv.len();
+    wv.reserve(16 * members.len());
+    // SAFETY: `wv` has room for the members' 16 values each (reserved
+    // above); every one is written before `set_len` below.
+    let out = unsafe { wv.as_mut_ptr().add(base) };
     for (i, &k) in members.iter().enumerate() {
         // The rows of a group lie anywhere in the energy: fetch a later
         // member's values ahead (both cache lines; a no-op past the end).
@@ -595,7 +637,8 @@ unsafe fn block16_avx512(
         let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
             unreachable!("a group's rows have its length")
         };
-        // SAFETY: `v` and `dst` hold 16 values each.
+        // SAFETY: `v` holds 16 values, `dst` has room for 16.
+        let dst = unsafe { out.add(16 * i) };
         let (v0, v1) = unsafe {
             (
                 _mm512_loadu_pd(v.as_ptr()),
@@ -606,22 +649,25 @@ unsafe fn block16_avx512(
         bad = _mm512_add_pd(bad, _mm512_sub_pd(v1, v1));
         let wk = _mm512_set1_pd(w[k]);
         let (s0, s1) = (_mm512_mul_pd(wk, v0), _mm512_mul_pd(wk, v1));
-        let mut dst = [0.0f64; 16];
+        // SAFETY: as above.
         unsafe {
-            _mm512_storeu_pd(dst.as_mut_ptr(), s0);
-            _mm512_storeu_pd(dst.as_mut_ptr().add(8), s1);
+            _mm512_storeu_pd(dst, s0);
+            _mm512_storeu_pd(dst.add(8), s1);
         }
-        wv.extend_from_slice(&dst);
+        // Broadcasts of the row's own values (loads from memory, no
+        // shuffles competing with the multiply-adds).
         for (t, a) in lo.iter_mut().enumerate() {
-            let st = _mm512_set1_pd(dst[t]);
-            a[0] = _mm512_fmadd_pd(st, v0, a[0]);
-            a[1] = _mm512_fmadd_pd(st, v1, a[1]);
+            let vt = _mm512_set1_pd(v[t]);
+            a[0] = _mm512_fmadd_pd(vt, s0, a[0]);
+            a[1] = _mm512_fmadd_pd(vt, s1, a[1]);
         }
         for (t, a) in hi.iter_mut().enumerate() {
-            let st = _mm512_set1_pd(dst[8 + t]);
-            *a = _mm512_fmadd_pd(st, v1, *a);
+            let vt = _mm512_set1_pd(v[8 + t]);
+            *a = _mm512_fmadd_pd(vt, s1, *a);
         }
     }
+    // SAFETY: the members' values were all written.
+    unsafe { wv.set_len(base + 16 * members.len()) };
     for (t, a) in lo.iter().enumerate() {
         // SAFETY: `local` holds 16 × 16 values.
         unsafe {
@@ -643,9 +689,10 @@ fn same_columns(a: &[u32], b: &[u32]) -> bool {
 }
 
 /// The block `Σ_k w_k v_k v_kᵀ` (row `t` at `local[16 t..]`, entries
-/// `u ≥ t` exact, the others partial) of rows of 16 entries, and their
-/// weighted copies in `wv`: rows `t < 8` of the block as two vectors, rows
-/// `t ≥ 8` as one (`u ≥ 8`), all held in registers over the members.
+/// `u ≥ t` exact, the others partial; entry `(t, u)` summed as
+/// `v_t · (w_k v_u)`) of rows of 16 entries, and their weighted copies in
+/// `wv`: rows `t < 8` of the block as two vectors, rows `t ≥ 8` as one
+/// (`u ≥ 8`), all held in registers over the members.
 #[inline(always)]
 fn block16<const FMA: bool>(
     local: &mut [f64],
@@ -669,14 +716,14 @@ fn block16<const FMA: bool>(
             *b += y - y;
         }
         wv.extend_from_slice(&s);
-        for (a, &st) in lo.iter_mut().zip(&s[..8]) {
-            for (x, &vu) in a.iter_mut().zip(v) {
-                *x = madd::<FMA>(st, vu, *x);
+        for (a, &vt) in lo.iter_mut().zip(&v[..8]) {
+            for (x, &su) in a.iter_mut().zip(&s) {
+                *x = madd::<FMA>(vt, su, *x);
             }
         }
-        for (a, &st) in hi.iter_mut().zip(&s[8..]) {
-            for (x, &vu) in a.iter_mut().zip(&v[8..]) {
-                *x = madd::<FMA>(st, vu, *x);
+        for (a, &vt) in hi.iter_mut().zip(&v[8..]) {
+            for (x, &su) in a.iter_mut().zip(&s[8..]) {
+                *x = madd::<FMA>(vt, su, *x);
             }
         }
     }
@@ -840,15 +887,17 @@ fn compact_rows(rows: &SparseRows, slot: &[u32]) -> (Vec<usize>, Vec<u32>, Vec<f
         let row = &mut idx[start..];
         if row.windows(2).any(|p| p[0].0 >= p[1].0) {
             row.sort_unstable_by_key(|e| e.0);
-            let mut merged: Vec<(u32, f64)> = Vec::with_capacity(row.len());
-            for &(c, v) in row.iter() {
-                match merged.last_mut() {
-                    Some(last) if last.0 == c => last.1 += v,
-                    _ => merged.push((c, v)),
+            // Duplicates merged in place: `kept` entries so far.
+            let mut kept = 0;
+            for i in 0..row.len() {
+                if kept > 0 && row[kept - 1].0 == row[i].0 {
+                    row[kept - 1].1 += row[i].1;
+                } else {
+                    row[kept] = row[i];
+                    kept += 1;
                 }
             }
-            idx.truncate(start);
-            idx.extend(merged);
+            idx.truncate(start + kept);
         }
         offsets.push(idx.len());
     }
