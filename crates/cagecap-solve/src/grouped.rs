@@ -239,9 +239,17 @@ fn weightless_ok(cs: &[u32], vs: &[f64], ncols: usize) -> bool {
     (top as usize) < ncols && nan == 0.0
 }
 
-/// Whether `cs` is strictly increasing and below `ncols`.
+/// Whether `cs` is strictly increasing and below `ncols` (16 columns as a
+/// fixed-size array, which the compiler unrolls into vector compares).
 #[inline(always)]
 fn increasing_below(cs: &[u32], ncols: usize) -> bool {
+    if let Ok(a) = <&[u32; 16]>::try_from(cs) {
+        let descents = a[..15]
+            .iter()
+            .zip(&a[1..])
+            .fold(0u32, |acc, (&x, &y)| acc | u32::from(x >= y));
+        return descents == 0 && (a[15] as usize) < ncols;
+    }
     let next = cs.get(1..).unwrap_or(&[]);
     let descents = cs
         .iter()
@@ -682,9 +690,14 @@ unsafe fn block16_avx512(
     _mm512_reduce_add_pd(bad)
 }
 
-/// Whether two column sets are equal (branch-free over the entries).
+/// Whether two column sets are equal (branch-free over the entries; 16
+/// columns as fixed-size arrays, which the compiler unrolls into vector
+/// compares).
 #[inline(always)]
 fn same_columns(a: &[u32], b: &[u32]) -> bool {
+    if let (Ok(x), Ok(y)) = (<&[u32; 16]>::try_from(a), <&[u32; 16]>::try_from(b)) {
+        return x.iter().zip(y).fold(0, |acc, (p, q)| acc | (p ^ q)) == 0;
+    }
     a.len() == b.len() && a.iter().zip(b).fold(0, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
