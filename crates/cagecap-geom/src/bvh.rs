@@ -1,10 +1,12 @@
 //! Spatial queries over the triangles of a mesh: closest point, ray casts and
 //! inside/outside by the generalized winding number.
 //!
-//! [`TriangleBvh`] is a binary bounding volume hierarchy built top-down:
-//! binned surface-area-heuristic splits (16 bins along the widest centroid
-//! axis) for nodes of more than 256 triangles, median splits of the
-//! centroids below, leaves of at most 4 triangles, subtrees of more than
+//! [`TriangleBvh`] is a binary bounding volume hierarchy built as a linear
+//! BVH (Lauterbach et al. 2009, "Fast BVH construction on GPUs"): the faces
+//! sorted once by the Morton code of their centroid (21 bits per axis on a
+//! cubic grid over the mesh's box, the face index breaking ties), each node
+//! split where the highest Morton bit that differs across its run of codes
+//! changes (Karras 2012), leaves of at most 4 triangles, subtrees of more than
 //! 2048 triangles built in parallel (the tree does not depend on the thread
 //! count), exact `f64` boxes (the extremes of the triangle corners), collapsed into
 //! an eight-wide tree for closest points (see `wide`). Every query
@@ -65,6 +67,19 @@
 //! (41.1 M and 43.8 M per build, closest-point instructions only 1–3 %
 //! lower), corner arrays filled by pushes in one pass (6.25 M instead of
 //! 5.8 M in the collapse).
+//!
+//! Session 8 (same mesh, callgrind instructions on one thread, AVX2 query
+//! path): the SAH-and-median builder of sessions 2–7 is replaced by the
+//! Morton sort and Karras splits above, 40.9 → 24.1 M instructions per
+//! build (the splits were 23 M: SAH binning, median selection, centroid
+//! boxes; now a parallel sort of 20 000 keys and one binary search per
+//! node). Query cost on the new tree: closest point 8.37k → 8.41k
+//! instructions per query, closed-mesh inside test (ray crossings)
+//! 6.68k → 7.29k. Measured on the way: keeping SAH above 256, 1 024 or
+//! 4 096 faces with Morton splits below cost 36.5, 33.6 and 31.7 M per build
+//! for the same query cost (8.44k–8.51k, 7.07k–7.21k); halving each Morton
+//! run by count instead of at its highest differing bit made queries
+//! 12 % (closest point) and 37 % (inside tests) dearer.
 //!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
@@ -146,7 +161,7 @@ struct Expansion {
 /// one node is below (1/β)³ = 1/16 of its own solid angle and in practice far
 /// smaller (the worst cases are points deep inside, where many equally sized
 /// nodes are expanded; measured in `tests/bvh.rs`). β = 2 left errors up to
-/// 5.3e-3 with the SAH tree; the winding number is no longer on the hot path
+/// 5.3e-3 with the SAH tree of sessions 2–7; the winding number is no longer on the hot path
 /// of closed-mesh inside tests (see [`TriangleBvh::contains`]), so accuracy
 /// won.
 const FAR_FIELD_RATIO: f64 = 2.5;
@@ -246,20 +261,31 @@ impl TriangleBvh {
                 wide::MAX_FACES
             )));
         }
-        // Top-down binned SAH splits (see `sah_partition`) along the widest
-        // axis of each node's centroid box, median splits where SAH finds no
-        // split, leaves of at most MAX_LEAF_TRIANGLES faces; nodes are laid
-        // out with siblings adjacent and children after their parent, and
-        // each leaf's triangles are contiguous in `tris`, so every subtree
-        // owns a contiguous range.
-        // One parallel pass over the faces: boxes and centroids for the
-        // build, and which faces the closest-point routine must treat as
-        // edges (for the collapse, which is serial).
+        // A linear BVH (Lauterbach et al. 2009): the faces sorted by the
+        // Morton code of their centroid, each node split where the Morton
+        // grid cuts its run of codes (see `morton_split`), leaves of at most
+        // MAX_LEAF_TRIANGLES faces; nodes are laid out with siblings
+        // adjacent and children after their parent, and each leaf's
+        // triangles are contiguous in `tris`, so every subtree owns a
+        // contiguous range.
+        // The Morton grid: cubic, over the vertices' box (the centroids lie
+        // inside it), 2^21 cells per axis.
+        let (vmin, vmax) = mesh.positions().iter().fold(EMPTY_BOX, |mut b, &v| {
+            grow(&mut b, v);
+            b
+        });
+        let extent = (0..3).map(|k| vmax[k] - vmin[k]).fold(0.0, f64::max);
+        let grid = if extent > 0.0 {
+            MORTON_CELLS as f64 / extent
+        } else {
+            0.0
+        };
+        // One parallel pass over the faces: boxes and sort keys (Morton
+        // code, then face index: unique, so the order does not depend on
+        // the sort) for the build, and which faces the closest-point
+        // routine must treat as edges (for the collapse, which is serial).
         #[allow(clippy::type_complexity)]
-        let (boxes, (centroids, degenerate)): (
-            Vec<([f64; 3], [f64; 3])>,
-            (Vec<[f64; 3]>, Vec<bool>),
-        ) = (0..m)
+        let (boxes, (mut keys, degenerate)): (Vec<Aabb>, (Vec<u128>, Vec<bool>)) = (0..m)
             .into_par_iter()
             .with_min_len(4096)
             .map(|f| {
@@ -267,13 +293,19 @@ impl TriangleBvh {
                 let lo = [0, 1, 2].map(|k| lesser(lesser(t[0][k], t[1][k]), t[2][k]));
                 let hi = [0, 1, 2].map(|k| greater(greater(t[0][k], t[1][k]), t[2][k]));
                 let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
-                ((lo, hi), (c, is_degenerate(&t)))
+                let key = (morton_code(c, vmin, grid) as u128) << 32 | f as u128;
+                ((lo, hi), (key, is_degenerate(&t)))
             })
             .unzip();
-        let mut order: Vec<u32> = (0..m as u32).collect();
-        let cbox = centroid_box(&order, &centroids);
-        let (nodes, depth) = build_subtree(&mut order, cbox, 0, &centroids, &boxes);
-        drop(centroids);
+        keys.par_sort_unstable();
+        let (codes, mut order): (Vec<u64>, Vec<u32>) = keys
+            .par_iter()
+            .with_min_len(4096)
+            .map(|&k| ((k >> 32) as u64, k as u32))
+            .unzip();
+        drop(keys);
+        let (nodes, depth) = build_subtree(&mut order, &codes, 0, &boxes);
+        drop(codes);
         let tris: Vec<[[f64; 3]; 3]> = order
             .par_iter()
             .with_min_len(4096)
@@ -812,127 +844,71 @@ fn grow(b: &mut Aabb, c: [f64; 3]) {
     }
 }
 
-/// The box of the centroids of the faces `order`.
-fn centroid_box(order: &[u32], centroids: &[[f64; 3]]) -> Aabb {
-    let mut b = EMPTY_BOX;
-    for &f in order {
-        grow(&mut b, centroids[f as usize]);
-    }
-    b
-}
+/// Cells per axis of the Morton grid, minus one (21 bits per axis: the
+/// three interleaved fit in a `u64`).
+const MORTON_CELLS: u32 = (1 << 21) - 1;
 
-/// Splits `order` (a node's faces, whose centroids span `cbox`) in two:
-/// binned SAH along the widest axis of the centroid box, or a median split
-/// where SAH finds no split. Returns the size of the left part and the
-/// centroid boxes of both parts (either may be left empty when its part is
-/// a leaf, of at most [`MAX_LEAF_TRIANGLES`] faces). `keys` and `bins` are
-/// scratch space for median and SAH splits.
-fn split_node(
-    order: &mut [u32],
-    cbox: &Aabb,
-    centroids: &[[f64; 3]],
-    boxes: &[Aabb],
-    keys: &mut Vec<u128>,
-    bins: &mut Vec<u8>,
-) -> (usize, Aabb, Aabb) {
-    let (bmin, bmax) = cbox;
-    let axis = (0..3)
-        .max_by(|&a, &b| (bmax[a] - bmin[a]).total_cmp(&(bmax[b] - bmin[b])))
-        .unwrap_or(0);
-    if order.len() > SAH_MIN_FACES {
-        if let Some(split) =
-            sah_partition(order, centroids, boxes, axis, bmin[axis], bmax[axis], bins)
-        {
-            return split;
-        }
-    }
-    let n = order.len();
-    let mid = n / 2;
-    let leaf = MAX_LEAF_TRIANGLES as usize;
-    if n <= MEDIAN_KEYS {
-        // The same order as below on packed integer keys: no
-        // indirection and no float compare in the selection.
-        keys.clear();
-        keys.extend(
-            order
-                .iter()
-                .map(|&f| (total_order_key(centroids[f as usize][axis]) as u128) << 32 | f as u128),
-        );
-        keys.select_nth_unstable(mid);
-        let (mut left, mut right) = (EMPTY_BOX, EMPTY_BOX);
-        // The children's centroid boxes on the way (a leaf needs none).
-        let (lo, hi) = order.split_at_mut(mid);
-        let (klo, khi) = keys.split_at(mid);
-        for (side, ks, b) in [(lo, klo, &mut left), (hi, khi, &mut right)] {
-            if side.len() > leaf {
-                for (f, key) in side.iter_mut().zip(ks) {
-                    *f = *key as u32;
-                    grow(b, centroids[*f as usize]);
-                }
-            } else {
-                for (f, key) in side.iter_mut().zip(ks) {
-                    *f = *key as u32;
-                }
-            }
-        }
-        (mid, left, right)
-    } else {
-        order.select_nth_unstable_by(mid, |&a, &b| {
-            centroids[a as usize][axis]
-                .total_cmp(&centroids[b as usize][axis])
-                .then(a.cmp(&b))
-        });
-        let (lo, hi) = order.split_at(mid);
-        (
-            mid,
-            centroid_box(lo, centroids),
-            centroid_box(hi, centroids),
-        )
-    }
-}
-
-/// Median splits of at most this many faces select on packed keys.
-const MEDIAN_KEYS: usize = SAH_MIN_FACES;
-
-/// An integer whose unsigned order is [`f64::total_cmp`]'s order of `x`.
+/// The Morton code (Morton 1966; as used for BVHs by Lauterbach et al.
+/// 2009, "Fast BVH construction on GPUs") of the point `c`: its cell on the
+/// cubic grid of `grid` cells per unit length from `origin`, the three
+/// 21-bit cell coordinates' bits interleaved (x lowest). Points below the
+/// grid (and NaN) clamp to cell 0, points above it to the last cell.
 #[inline]
-fn total_order_key(x: f64) -> u64 {
-    let bits = x.to_bits();
-    if bits >> 63 == 1 {
-        !bits
-    } else {
-        bits | 1 << 63
+fn morton_code(c: [f64; 3], origin: [f64; 3], grid: f64) -> u64 {
+    // `as u32` saturates (NaN to 0).
+    let cell = |k: usize| (((c[k] - origin[k]) * grid) as u32).min(MORTON_CELLS) as u64;
+    spread_bits(cell(0)) | spread_bits(cell(1)) << 1 | spread_bits(cell(2)) << 2
+}
+
+/// The 21 low bits of `x` moved to bits 0, 3, 6, …, 60.
+#[inline]
+fn spread_bits(x: u64) -> u64 {
+    let mut x = x & 0x1f_ffff;
+    x = (x | x << 32) & 0x001f_0000_0000_ffff;
+    x = (x | x << 16) & 0x001f_0000_ff00_00ff;
+    x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+    x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+    x = (x | x << 2) & 0x1249_2492_4924_9249;
+    x
+}
+
+/// Where a run of sorted Morton codes (more than a leaf) is split: at the
+/// highest bit in which its first and last codes differ (the codes before
+/// have it clear, those after set: the plane of the Morton grid that cuts
+/// the run; Karras 2012, "Maximizing parallelism in the construction of
+/// BVHs, octrees, and k-d trees"), or, for a run of equal codes, in half,
+/// the left part getting half the leaves it needs (rounded up), each full.
+#[inline]
+fn morton_split(codes: &[u64]) -> usize {
+    let n = codes.len();
+    let (first, last) = (codes[0], codes[n - 1]);
+    if first == last {
+        let leaf = MAX_LEAF_TRIANGLES as usize;
+        return (n.div_ceil(leaf).div_ceil(2) * leaf).min(n - 1);
     }
+    let bit = 1u64 << (63 - (first ^ last).leading_zeros());
+    codes.partition_point(|&c| c & bit == 0)
 }
 
 /// Builds the subtree over `order` (faces `offset..offset + order.len()` of
-/// the final leaf order, their centroids spanning `cbox`), reordering
-/// `order` in place. Returns its nodes
-/// (root first, siblings adjacent, children after their parent; inner
-/// nodes' `first` local to this vector, leaves' `first` global) and its
-/// depth. Large subtrees build their two halves in parallel; the tree is the
-/// same whatever the thread count.
+/// the final leaf order, sorted by their Morton codes `codes`), splitting
+/// each node by [`morton_split`]. Returns its nodes (root first, siblings
+/// adjacent, children after their parent; inner nodes' `first` local to
+/// this vector, leaves' `first` global) and its depth. Large subtrees build
+/// their two halves in parallel; the tree is the same whatever the thread
+/// count.
 fn build_subtree(
-    order: &mut [u32],
-    cbox: Aabb,
+    order: &[u32],
+    codes: &[u64],
     offset: usize,
-    centroids: &[[f64; 3]],
     boxes: &[Aabb],
 ) -> (Vec<Node>, usize) {
     let m = order.len();
     if m > PARALLEL_BUILD {
-        let (mid, lbox, rbox) = split_node(
-            order,
-            &cbox,
-            centroids,
-            boxes,
-            &mut Vec::new(),
-            &mut Vec::new(),
-        );
-        let (left, right) = order.split_at_mut(mid);
+        let mid = morton_split(codes);
         let ((l, dl), (r, dr)) = rayon::join(
-            || build_subtree(left, lbox, offset, centroids, boxes),
-            || build_subtree(right, rbox, offset + mid, centroids, boxes),
+            || build_subtree(&order[..mid], &codes[..mid], offset, boxes),
+            || build_subtree(&order[mid..], &codes[mid..], offset + mid, boxes),
         );
         // [root, left root, right root, left descendants, right descendants]
         let mut nodes = Vec::with_capacity(l.len() + r.len() + 1);
@@ -958,31 +934,23 @@ fn build_subtree(
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
     nodes.push(BLANK);
     let mut depth = 0;
-    // (node, range of `order`, its centroid box, depth)
-    let mut stack = vec![(0usize, 0usize, m, cbox, 1usize)];
-    let mut keys = Vec::with_capacity(MEDIAN_KEYS.min(m));
-    let mut bins = Vec::new();
-    while let Some((dst, lo, hi, cbox, d)) = stack.pop() {
+    // (node, range of `order`, depth)
+    let mut stack = vec![(0usize, 0usize, m, 1usize)];
+    while let Some((dst, lo, hi, d)) = stack.pop() {
         depth = depth.max(d);
-        if hi - lo <= MAX_LEAF_TRIANGLES as usize {
+        let n = hi - lo;
+        if n <= MAX_LEAF_TRIANGLES as usize {
             nodes[dst].first = (offset + lo) as u32;
-            nodes[dst].count = (hi - lo) as u32;
+            nodes[dst].count = n as u32;
             continue;
         }
-        let (mid, lbox, rbox) = split_node(
-            &mut order[lo..hi],
-            &cbox,
-            centroids,
-            boxes,
-            &mut keys,
-            &mut bins,
-        );
+        let mid = lo + morton_split(&codes[lo..hi]);
         let child = nodes.len();
         nodes[dst].first = child as u32;
         nodes.push(BLANK);
         nodes.push(BLANK);
-        stack.push((child + 1, lo + mid, hi, rbox, d + 1));
-        stack.push((child, lo, lo + mid, lbox, d + 1));
+        stack.push((child + 1, mid, hi, d + 1));
+        stack.push((child, lo, mid, d + 1));
     }
     // Exact boxes bottom-up (children come after their parent): a leaf's
     // is the union of its faces' boxes, the extremes of its corners.
@@ -1015,120 +983,6 @@ fn union_box(a: &Node, b: &Node) -> ([f64; 3], [f64; 3]) {
         [0, 1, 2].map(|k| lesser(a.min[k], b.min[k])),
         [0, 1, 2].map(|k| greater(a.max[k], b.max[k])),
     )
-}
-
-/// Nodes of at most this many faces are split at the median.
-const SAH_MIN_FACES: usize = 256;
-
-/// Bins of the SAH split search.
-const SAH_BINS: usize = 16;
-
-/// Surface-area-heuristic split of `slice` (face indices) along `axis`,
-/// whose centroid coordinates span `[cmin, cmax]`: the centroids are put in
-/// [`SAH_BINS`] equal bins, and the plane between two bins that minimizes
-/// `A(left)·N(left) + A(right)·N(right)` (A the half surface area of each
-/// side's triangle boxes, N its face count) is chosen (MacDonald & Booth
-/// 1990, "Heuristics for ray tracing using space subdivision"; binned after
-/// Wald 2007, "On fast construction of SAH-based bounding volume
-/// hierarchies"). Partitions `slice` in place (left first, order
-/// deterministic) and returns the size of the left part and the centroid
-/// boxes of both parts, or `None` when every centroid falls in one bin.
-/// `bins` is scratch space.
-fn sah_partition(
-    slice: &mut [u32],
-    centroids: &[[f64; 3]],
-    boxes: &[([f64; 3], [f64; 3])],
-    axis: usize,
-    cmin: f64,
-    cmax: f64,
-    bins: &mut Vec<u8>,
-) -> Option<(usize, Aabb, Aabb)> {
-    let extent = cmax - cmin;
-    if !(extent > 0.0) {
-        return None;
-    }
-    let scale = SAH_BINS as f64 / extent;
-    // Each face's bin, computed once for the binning and the partition.
-    // The product is ≥ 0 or NaN: `as u32` saturates like `as usize` would
-    // (NaN to 0, anything past 15 clamped by `min`), in fewer instructions.
-    bins.clear();
-    bins.extend(slice.iter().map(|&f| {
-        (((centroids[f as usize][axis] - cmin) * scale) as u32).min(SAH_BINS as u32 - 1) as u8
-    }));
-    let mut count = [0usize; SAH_BINS];
-    let mut lo = [[f64::INFINITY; 3]; SAH_BINS];
-    let mut hi = [[f64::NEG_INFINITY; 3]; SAH_BINS];
-    // Each bin's centroid box too: the children's centroid boxes are
-    // unions of bins.
-    let mut cb = [EMPTY_BOX; SAH_BINS];
-    for (&f, &b) in slice.iter().zip(bins.iter()) {
-        let b = b as usize;
-        count[b] += 1;
-        grow(&mut cb[b], centroids[f as usize]);
-        let (bl, bh) = &boxes[f as usize];
-        for k in 0..3 {
-            lo[b][k] = lesser(lo[b][k], bl[k]);
-            hi[b][k] = greater(hi[b][k], bh[k]);
-        }
-    }
-    let half_area = |l: &[f64; 3], h: &[f64; 3]| {
-        let d = [0, 1, 2].map(|k| (h[k] - l[k]).max(0.0));
-        d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
-    };
-    // Right sweep: cost of bins i.. for every i.
-    let mut right = [0.0f64; SAH_BINS];
-    let (mut rl, mut rh, mut rn) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3], 0usize);
-    for i in (1..SAH_BINS).rev() {
-        for k in 0..3 {
-            rl[k] = lesser(rl[k], lo[i][k]);
-            rh[k] = greater(rh[k], hi[i][k]);
-        }
-        rn += count[i];
-        right[i] = if rn > 0 {
-            half_area(&rl, &rh) * rn as f64
-        } else {
-            0.0
-        };
-    }
-    let (mut ll, mut lh, mut ln) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3], 0usize);
-    let mut best: Option<(f64, usize)> = None;
-    for i in 0..SAH_BINS - 1 {
-        for k in 0..3 {
-            ll[k] = lesser(ll[k], lo[i][k]);
-            lh[k] = greater(lh[k], hi[i][k]);
-        }
-        ln += count[i];
-        if ln == 0 || ln == slice.len() {
-            continue;
-        }
-        let cost = half_area(&ll, &lh) * ln as f64 + right[i + 1];
-        if best.is_none_or(|(c, _)| cost < c) {
-            best = Some((cost, i));
-        }
-    }
-    let (_, split) = best?;
-    let (mut left, mut right) = (EMPTY_BOX, EMPTY_BOX);
-    for (i, b) in cb.iter().enumerate() {
-        let side = if i <= split { &mut left } else { &mut right };
-        for k in 0..3 {
-            side.0[k] = lesser(side.0[k], b.0[k]);
-            side.1[k] = greater(side.1[k], b.1[k]);
-        }
-    }
-    // In-place partition: bins 0..=split first (the bins move with their
-    // faces).
-    let split = split as u8;
-    let (mut a, mut b) = (0usize, slice.len());
-    while a < b {
-        if bins[a] <= split {
-            a += 1;
-        } else {
-            b -= 1;
-            slice.swap(a, b);
-            bins.swap(a, b);
-        }
-    }
-    Some((a, left, right))
 }
 
 /// Relative size below which a crossing predicate counts as ambiguous.
@@ -1610,33 +1464,42 @@ mod tests {
     }
 
     #[test]
-    fn total_order_key_orders_as_total_cmp() {
-        let xs = [
-            f64::NEG_INFINITY,
-            -1e300,
-            -2.5,
-            -1.0,
-            -f64::MIN_POSITIVE,
-            -1e-310,
-            -0.0,
-            0.0,
-            1e-310,
-            f64::MIN_POSITIVE,
-            1.0,
-            1.0 + f64::EPSILON,
-            2.5,
-            1e300,
-            f64::INFINITY,
-        ];
-        for a in xs {
-            for b in xs {
-                assert_eq!(
-                    total_order_key(a).cmp(&total_order_key(b)),
-                    a.total_cmp(&b),
-                    "{a} vs {b}"
-                );
-            }
+    fn morton_codes_interleave_cells_and_clamp() {
+        // Bit i of the cell on axis k lands at bit 3i + k.
+        assert_eq!(spread_bits(0b1011), 0b001_000_001_001);
+        assert_eq!(spread_bits(MORTON_CELLS as u64), 0x1249_2492_4924_9249);
+        let o = [0.0; 3];
+        assert_eq!(morton_code([1.0, 0.0, 0.0], o, 1.0), 0b001);
+        assert_eq!(morton_code([0.0, 1.0, 0.0], o, 1.0), 0b010);
+        assert_eq!(morton_code([0.0, 0.0, 1.0], o, 1.0), 0b100);
+        assert_eq!(morton_code([3.0, 2.0, 1.0], o, 1.0), 0b11101);
+        // Below the grid, NaN and above it clamp.
+        assert_eq!(morton_code([-5.0, f64::NAN, 0.0], o, 1.0), 0);
+        assert_eq!(morton_code([1e30, 1e30, 1e30], o, 1.0), u64::MAX >> 1);
+    }
+
+    #[test]
+    fn morton_split_cuts_at_the_highest_differing_bit() {
+        // Runs of equal codes: halved into full leaves, the left part larger.
+        for n in 5..=600 {
+            let left = morton_split(&vec![7u64; n]);
+            assert!(left > 0 && left < n, "{n}");
+            assert_eq!(left % MAX_LEAF_TRIANGLES as usize, 0, "{n}");
+            assert!(left >= n - left, "{n}");
         }
+        assert_eq!(morton_split(&[3u64; 256]), 128);
+        assert_eq!(morton_split(&[3u64; 5]), 4);
+        // Highest differing bit 0b1000: the first code with it set.
+        assert_eq!(
+            morton_split(&[0b0001, 0b0011, 0b0111, 0b1000, 0b1001, 0b1111]),
+            3
+        );
+        // Shared high bits are ignored.
+        assert_eq!(
+            morton_split(&[0b1_0000, 0b1_0001, 0b1_0010, 0b1_0011, 0b1_0011]),
+            2
+        );
+        assert_eq!(morton_split(&[0, 0, 0, 0, u64::MAX >> 1]), 4);
     }
 
     /// A bumpy UV sphere with a collapsed pole fan (degenerate triangles)

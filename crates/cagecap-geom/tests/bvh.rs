@@ -605,3 +605,52 @@ fn closest_point_ties_go_to_the_smallest_face() {
     // Most of these queries are exact ties between several faces.
     assert!(ties > 500, "{ties} ties");
 }
+
+/// Every answer of the tree, as bits: closest points (distance, face,
+/// point, barycentric coordinates), first ray hits, winding numbers (whose
+/// far field depends on the tree's shape) and inside tests at `points`.
+fn fingerprint(bvh: &TriangleBvh, points: &[[f64; 3]]) -> Vec<u64> {
+    let mut out = Vec::new();
+    for (i, &p) in points.iter().enumerate() {
+        let c = bvh.closest_point(p).unwrap();
+        out.push(c.distance.to_bits());
+        out.push(c.face as u64);
+        out.extend(c.point.iter().chain(&c.bary).map(|x| x.to_bits()));
+        let dir = [1.0, 0.3 - (i % 7) as f64 * 0.1, 0.2];
+        match bvh.ray_cast(p, dir, f64::INFINITY) {
+            Some(h) => out.extend([h.t.to_bits(), h.face as u64]),
+            None => out.push(u64::MAX),
+        }
+        out.push(bvh.winding_number(p).to_bits());
+        out.push(bvh.contains(p) as u64);
+    }
+    out
+}
+
+/// The tree (built in parallel above 2 048 faces) and so every answer is the
+/// same to the bit with 1, 2 and 3 threads, on a 25 600-face torus and on
+/// crane frame 0.
+#[test]
+fn same_answers_for_any_thread_count() {
+    let mut meshes = vec![("torus", torus(1.0, 0.3, 160, 80))];
+    if let Some(m) = crane() {
+        meshes.push(("crane", m));
+    }
+    for (name, m) in &meshes {
+        let (lo, hi, _) = expanded_box(m, 0.2);
+        let mut rng = Rng(21);
+        let points: Vec<[f64; 3]> = (0..300).map(|_| rng.in_box(lo, hi)).collect();
+        let mut reference: Option<Vec<u64>> = None;
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let print = pool.install(|| fingerprint(&TriangleBvh::new(m).unwrap(), &points));
+            match &reference {
+                None => reference = Some(print),
+                Some(r) => assert!(*r == print, "{name}: {threads} threads differ"),
+            }
+        }
+    }
+}
