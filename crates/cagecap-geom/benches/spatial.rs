@@ -1,5 +1,5 @@
-//! Spatial queries on crane frame 0: BVH build, closest points, inside tests,
-//! kd-tree build and kNN. Peers: `xtask/peers/{closest_point,contains,knn}.py`.
+//! Spatial queries on crane frame 0: BVH build, closest points, first ray
+//! hits, inside tests, kd-tree build and kNN. Peers: `xtask/peers/{closest_point,contains,knn}.py`.
 //!
 //! Queries (same rule in the peers): for face f, its centroid moved along the
 //! unit face normal by `0.02 · diag · ((f mod 5) − 2) / 2`. Closest points and
@@ -57,6 +57,25 @@ fn spatial(c: &mut Criterion) {
                 s += bvh.closest_point(black_box(q)).unwrap().distance;
             }
             s
+        })
+    });
+    // First hits of 10 000 rays from the same points, in eight fixed
+    // directions (no Python peer row).
+    let dirs: Vec<[f64; 3]> = (0..8)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::FRAC_PI_4 + 0.1;
+            [a.cos(), a.sin(), 0.3]
+        })
+        .collect();
+    g.bench_function("ray_cast_10k", |b| {
+        b.iter(|| {
+            let mut hits = 0usize;
+            for (i, &q) in even.iter().enumerate() {
+                hits += bvh
+                    .ray_cast(black_box(q), dirs[i % 8], f64::INFINITY)
+                    .is_some() as usize;
+            }
+            hits
         })
     });
     g.bench_function("contains_10k", |b| {

@@ -73,13 +73,21 @@
 //! Morton sort and Karras splits above, 40.9 → 24.1 M instructions per
 //! build (the splits were 23 M: SAH binning, median selection, centroid
 //! boxes; now a parallel sort of 20 000 keys and one binary search per
-//! node). Query cost on the new tree: closest point 8.37k → 8.41k
-//! instructions per query, closed-mesh inside test (ray crossings)
-//! 6.68k → 7.29k. Measured on the way: keeping SAH above 256, 1 024 or
-//! 4 096 faces with Morton splits below cost 36.5, 33.6 and 31.7 M per build
-//! for the same query cost (8.44k–8.51k, 7.07k–7.21k); halving each Morton
-//! run by count instead of at its highest differing bit made queries
-//! 12 % (closest point) and 37 % (inside tests) dearer.
+//! node); the corners, boxes and degeneracy are then computed in leaf order
+//! (the refit and the collapse read them in order), and the nodes above
+//! 2 048 faces are made in place before the subtrees below them are built
+//! in parallel and copied once (the recursive join had copied every node
+//! once per parallel level: a fifth of the build's time in stalls),
+//! 24.1 → 22.9 M; one thread's CPU per build 8.5 → 5.5 ms. Query cost on
+//! the new tree: closest point 8.37k → 8.41k instructions per query,
+//! closed-mesh inside test (ray crossings) 6.68k → 7.29k. Measured on the
+//! way: keeping SAH above 256, 1 024 or 4 096 faces with Morton splits below
+//! cost 36.5, 33.6 and 31.7 M per build for the same query cost
+//! (8.44k–8.51k, 7.07k–7.21k); halving each Morton run by count instead of
+//! at its highest differing bit made queries 12 % (closest point) and 37 %
+//! (inside tests) dearer; collapsing the root's subtrees in parallel
+//! (+1.1 M instructions) and running the closed-cycle test beside the whole
+//! build instead of beside the collapse were no faster under load.
 //!
 //! Used across the book for sparse constraints and registration (closest
 //! points, §2.3.3 and §4.3) and for inside tests of cages and hulls (§4.3.2).
@@ -280,38 +288,40 @@ impl TriangleBvh {
         } else {
             0.0
         };
-        // One parallel pass over the faces: boxes and sort keys (Morton
-        // code, then face index: unique, so the order does not depend on
-        // the sort) for the build, and which faces the closest-point
-        // routine must treat as edges (for the collapse, which is serial).
-        #[allow(clippy::type_complexity)]
-        let (boxes, (mut keys, degenerate)): (Vec<Aabb>, (Vec<u128>, Vec<bool>)) = (0..m)
+        // One parallel pass over the faces: the sort keys (Morton code,
+        // then face index: unique, so the order does not depend on the sort).
+        let mut keys: Vec<u128> = (0..m)
             .into_par_iter()
             .with_min_len(4096)
             .map(|f| {
                 let t = mesh.face_corners(f);
+                let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
+                (morton_code(c, vmin, grid) as u128) << 32 | f as u128
+            })
+            .collect();
+        keys.par_sort_unstable();
+        // One parallel pass in leaf order: the codes for the splits, the
+        // corners, their boxes (read in order by the refit and the collapse)
+        // and which triangles the closest-point routine must treat as edges.
+        #[allow(clippy::type_complexity)]
+        let ((codes, faces), (tris, (boxes, degenerate))): (
+            (Vec<u64>, Vec<u32>),
+            (Vec<[[f64; 3]; 3]>, (Vec<Aabb>, Vec<bool>)),
+        ) = keys
+            .par_iter()
+            .with_min_len(4096)
+            .map(|&key| {
+                let f = key as u32;
+                let t = mesh.face_corners(f as usize);
                 let lo = [0, 1, 2].map(|k| lesser(lesser(t[0][k], t[1][k]), t[2][k]));
                 let hi = [0, 1, 2].map(|k| greater(greater(t[0][k], t[1][k]), t[2][k]));
-                let c = [0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0);
-                let key = (morton_code(c, vmin, grid) as u128) << 32 | f as u128;
-                ((lo, hi), (key, is_degenerate(&t)))
+                let degenerate = is_degenerate(&t);
+                (((key >> 32) as u64, f), (t, ((lo, hi), degenerate)))
             })
             .unzip();
-        keys.par_sort_unstable();
-        let (codes, mut order): (Vec<u64>, Vec<u32>) = keys
-            .par_iter()
-            .with_min_len(4096)
-            .map(|&k| ((k >> 32) as u64, k as u32))
-            .unzip();
         drop(keys);
-        let (nodes, depth) = build_subtree(&mut order, &codes, 0, &boxes);
+        let (nodes, depth) = build_tree(&codes, &boxes);
         drop(codes);
-        let tris: Vec<[[f64; 3]; 3]> = order
-            .par_iter()
-            .with_min_len(4096)
-            .map(|&f| mesh.face_corners(f as usize))
-            .collect();
-        let faces = order;
         debug_assert_eq!(tris.len(), m, "every face in exactly one leaf");
         // The collapse is serial: the closed-cycle test runs beside it
         // rather than beside the parallel build.
@@ -819,7 +829,7 @@ impl TriangleBvh {
     }
 }
 
-/// Subtrees with more faces than this are built in parallel (rayon::join).
+/// Subtrees of at most this many faces are built by one task each (see [`build_tree`]).
 const PARALLEL_BUILD: usize = 2048;
 
 const BLANK: Node = Node {
@@ -890,29 +900,47 @@ fn morton_split(codes: &[u64]) -> usize {
     codes.partition_point(|&c| c & bit == 0)
 }
 
-/// Builds the subtree over `order` (faces `offset..offset + order.len()` of
-/// the final leaf order, sorted by their Morton codes `codes`), splitting
+/// Builds the tree over the faces in leaf order (sorted by their Morton
+/// codes `codes`; `boxes` holds every face's box in leaf order), splitting
 /// each node by [`morton_split`]. Returns its nodes (root first, siblings
-/// adjacent, children after their parent; inner nodes' `first` local to
-/// this vector, leaves' `first` global) and its depth. Large subtrees build
-/// their two halves in parallel; the tree is the same whatever the thread
-/// count.
-fn build_subtree(
-    order: &[u32],
-    codes: &[u64],
-    offset: usize,
-    boxes: &[Aabb],
-) -> (Vec<Node>, usize) {
-    let m = order.len();
-    if m > PARALLEL_BUILD {
-        let mid = morton_split(codes);
-        let ((l, dl), (r, dr)) = rayon::join(
-            || build_subtree(&order[..mid], &codes[..mid], offset, boxes),
-            || build_subtree(&order[mid..], &codes[mid..], offset + mid, boxes),
-        );
-        // [root, left root, right root, left descendants, right descendants]
-        let mut nodes = Vec::with_capacity(l.len() + r.len() + 1);
-        let shift = |n: Node, base: usize| {
+/// adjacent, children after their parent) and its depth.
+///
+/// The nodes of more than [`PARALLEL_BUILD`] faces are made first, in
+/// place; the subtrees below them are then built in parallel (see
+/// [`build_subtree`]) and appended in order, each copied once, and the top
+/// nodes' boxes refit from their children. The tree is the same whatever
+/// the thread count.
+fn build_tree(codes: &[u64], boxes: &[Aabb]) -> (Vec<Node>, usize) {
+    let m = codes.len();
+    let mut nodes = vec![BLANK];
+    // (node, range of the leaf order, depth) of each subtree left to
+    // build_subtree, from left to right.
+    let mut frontier = Vec::new();
+    let mut stack = vec![(0usize, 0usize, m, 1usize)];
+    while let Some((dst, lo, hi, d)) = stack.pop() {
+        if hi - lo <= PARALLEL_BUILD {
+            frontier.push((dst, lo, hi, d));
+            continue;
+        }
+        let mid = lo + morton_split(&codes[lo..hi]);
+        let child = nodes.len();
+        nodes[dst].first = child as u32;
+        nodes.push(BLANK);
+        nodes.push(BLANK);
+        stack.push((child + 1, mid, hi, d + 1));
+        stack.push((child, lo, mid, d + 1));
+    }
+    let top = nodes.len();
+    let parts: Vec<(Vec<Node>, usize)> = frontier
+        .par_iter()
+        .map(|&(_, lo, hi, _)| build_subtree(&codes[lo..hi], lo, boxes))
+        .collect();
+    nodes.reserve(parts.iter().map(|(p, _)| p.len() - 1).sum());
+    let mut depth = 0;
+    for (&(dst, _, _, d), (part, part_depth)) in frontier.iter().zip(&parts) {
+        // A part is [its root, the rest], inner nodes' `first` local to it.
+        let base = nodes.len();
+        let shift = |n: Node| {
             if n.count > 0 {
                 n
             } else {
@@ -922,15 +950,29 @@ fn build_subtree(
                 }
             }
         };
-        let (lb, rb) = (3, 3 + l.len() - 1);
-        nodes.push(Node { first: 1, ..BLANK });
-        nodes.push(shift(l[0], lb));
-        nodes.push(shift(r[0], rb));
-        nodes.extend(l[1..].iter().map(|&n| shift(n, lb)));
-        nodes.extend(r[1..].iter().map(|&n| shift(n, rb)));
-        (nodes[0].min, nodes[0].max) = union_box(&nodes[1], &nodes[2]);
-        return (nodes, 1 + dl.max(dr));
+        nodes[dst] = shift(part[0]);
+        nodes.extend(part[1..].iter().map(|&n| shift(n)));
+        depth = depth.max(d - 1 + part_depth);
     }
+    // The top's inner nodes are those whose children are top nodes too.
+    for i in (0..top).rev() {
+        let n = nodes[i];
+        if n.count == 0 && (n.first as usize) < top {
+            (nodes[i].min, nodes[i].max) =
+                union_box(&nodes[n.first as usize], &nodes[n.first as usize + 1]);
+        }
+    }
+    (nodes, depth)
+}
+
+/// Builds the subtree over the faces `offset..offset + codes.len()` of the
+/// leaf order (sorted by their Morton codes `codes`; `boxes` holds every
+/// face's box in leaf order), splitting each node by [`morton_split`].
+/// Returns its nodes (root first, siblings adjacent, children after their
+/// parent; inner nodes' `first` local to this vector, leaves' `first`
+/// global) and its depth.
+fn build_subtree(codes: &[u64], offset: usize, boxes: &[Aabb]) -> (Vec<Node>, usize) {
+    let m = codes.len();
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * m / MAX_LEAF_TRIANGLES as usize + 2);
     nodes.push(BLANK);
     let mut depth = 0;
@@ -957,10 +999,9 @@ fn build_subtree(
     for i in (0..nodes.len()).rev() {
         let n = nodes[i];
         let (lo, hi) = if n.count > 0 {
-            let start = n.first as usize - offset;
+            let start = n.first as usize;
             let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-            for &f in &order[start..start + n.count as usize] {
-                let (bl, bh) = &boxes[f as usize];
+            for (bl, bh) in &boxes[start..start + n.count as usize] {
                 for k in 0..3 {
                     lo[k] = lesser(lo[k], bl[k]);
                     hi[k] = greater(hi[k], bh[k]);

@@ -89,8 +89,9 @@ enum Slot {
 /// The eight-wide tree over `nodes` (the binary tree with its boxes, root 0,
 /// children of an inner node at `first` and `first + 1`), `tris` (its
 /// triangles in leaf order) and `faces` (their mesh face indices), with
-/// `boxes` (each mesh face's corner extremes) and `degenerate` (each mesh
-/// face's [`is_degenerate`]) computed beforehand in parallel.
+/// `boxes` (each triangle's corner extremes) and `degenerate` (each
+/// triangle's [`is_degenerate`]), in leaf order, computed beforehand in
+/// parallel.
 ///
 /// Every wide node stands for one binary node, so `nodes.len()` bounds the
 /// node count and every array is allocated once, at its final size; nodes
@@ -151,13 +152,12 @@ pub(super) fn collapse(
                     (c.min, c.max)
                 }
                 Slot::Triangle(k) => {
-                    let f = faces[k as usize] as usize;
                     node.triangles |= 1 << i;
-                    if degenerate[f] {
+                    if degenerate[k as usize] {
                         node.degenerate |= 1 << i;
                     }
                     perm.push(k);
-                    boxes[f]
+                    boxes[k as usize]
                 }
             };
             for a in 0..3 {
