@@ -179,8 +179,8 @@ const FAR_FIELD_RATIO: f64 = 2.5;
 const MAX_LEAF_TRIANGLES: u32 = 4;
 
 /// Traversal stacks live in a fixed array when the tree is at most this deep
-/// (so in practice: the Morton splits of n triangles are about log2(n / 4)
-/// deep; deeper trees, from strongly clustered centroids, use a heap stack).
+/// (Morton splits over n triangles are O(log n) deep unless the centroids
+/// are strongly clustered; deeper trees use a heap stack).
 const INLINE_STACK: usize = 64;
 
 /// Relative tolerance of the ray–triangle barycentric bounds, so that a ray
