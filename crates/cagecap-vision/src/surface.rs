@@ -845,19 +845,302 @@ fn avx2_sample(
     (word, bit, inside)
 }
 
+/// Views per register of the AVX-512 projection: eight `f64` lanes.
+const WIDE: usize = 8;
+
+/// Up to [`WIDE`] pinhole views side by side, the entries of
+/// [`ViewLanes`] in eight lanes (one AVX-512 register): every view of a
+/// rig of at most eight pinhole cameras at once. Lanes past `len` repeat
+/// the last view and are masked out.
+#[derive(Clone, Copy)]
+struct WideViews {
+    p: [[[f64; WIDE]; 4]; 3],
+    size: [[f64; WIDE]; 2],
+    base: [f64; WIDE],
+    per_row: [f64; WIDE],
+    code_base: [f64; WIDE],
+    tiles: [[f64; WIDE]; 2],
+    len: usize,
+}
+
+impl WideViews {
+    /// The views of `groups` in one register, when there are one to
+    /// [`WIDE`] of them.
+    fn new(groups: &[ViewLanes]) -> Option<WideViews> {
+        let lanes: Vec<(&ViewLanes, usize)> = groups
+            .iter()
+            .flat_map(|g| (0..g.len).map(move |l| (g, l)))
+            .collect();
+        if lanes.is_empty() || lanes.len() > WIDE {
+            return None;
+        }
+        let mut w = WideViews {
+            p: [[[0.0; WIDE]; 4]; 3],
+            size: [[0.0; WIDE]; 2],
+            base: [0.0; WIDE],
+            per_row: [0.0; WIDE],
+            code_base: [0.0; WIDE],
+            tiles: [[0.0; WIDE]; 2],
+            len: lanes.len(),
+        };
+        for k in 0..WIDE {
+            let (g, l) = lanes[k.min(lanes.len() - 1)];
+            for r in 0..3 {
+                for c in 0..4 {
+                    w.p[r][c][k] = g.p[r][c][l];
+                }
+            }
+            for a in 0..2 {
+                w.size[a][k] = g.size[a][l];
+                w.tiles[a][k] = g.tiles[a][l];
+            }
+            w.base[k] = g.base[l];
+            w.per_row[k] = g.per_row[l];
+            w.code_base[k] = g.code_base[l];
+        }
+        Some(w)
+    }
+}
+
+/// [`Projection::chunk`] for a rig of at most eight pinhole views
+/// ([`WideViews`]) in AVX-512: per vertex, the segment's lines and pixel
+/// rectangles in every view at once ([`segment_lanes`]), one gather of
+/// their tile codes ([`Kernels::decide`]), and each sample of the search
+/// tests every undecided view in one register (one masked gather of mask
+/// words), where the four-lane kernels test them four at a time after
+/// packing them. The same IEEE operations in the same order per lane as
+/// [`Portable`] (no contraction; `vrndscalepd` rounds down like `floor`,
+/// `vminpd`/`vmaxpd` pick as [`min_sel`]/[`max_sel`]), the same decisions
+/// and the same [`search_along`], so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+fn chunk_avx512(
+    pr: &Projection,
+    wide: &WideViews,
+    smoothed: &[Padded],
+    first: usize,
+    out: &mut [Padded],
+) {
+    use std::arch::x86_64::*;
+    // SAFETY: every load reads one `[f64; 8]`.
+    let ld = |a: &[f64; WIDE]| unsafe { _mm512_loadu_pd(a.as_ptr()) };
+    let floor = |x: __m512d| _mm512_roundscale_pd::<0x09>(x);
+    let abs = |x: __m512d| {
+        _mm512_castsi512_pd(_mm512_and_epi64(
+            _mm512_castpd_si512(x),
+            _mm512_set1_epi64(i64::MAX),
+        ))
+    };
+    let reach = BRACKETS[BRACKETS.len() - 1] * pr.spacing;
+    let lanes: __mmask8 = ((1u32 << wide.len) - 1) as __mmask8;
+    let zero = _mm512_setzero_pd();
+    let half = _mm512_set1_pd(0.5);
+    let (w_img, h_img) = (ld(&wide.size[0]), ld(&wide.size[1]));
+    let (base, per_row) = (ld(&wide.base), ld(&wide.per_row));
+    for (v, out) in (first..).zip(out.iter_mut()) {
+        *out = smoothed[v];
+        let p = [out[0], out[1], out[2]];
+        let n = Avx2::normal(smoothed, pr.ring, v);
+        let l = norm(n);
+        if !(l > 0.0) {
+            continue;
+        }
+        let n = scale3(n, 1.0 / l);
+        // The lines h(s) = hp + s·hn in every view (`segment_lanes`).
+        let (px, py, pz) = (
+            _mm512_set1_pd(p[0]),
+            _mm512_set1_pd(p[1]),
+            _mm512_set1_pd(p[2]),
+        );
+        let (nx, ny, nz) = (
+            _mm512_set1_pd(n[0]),
+            _mm512_set1_pd(n[1]),
+            _mm512_set1_pd(n[2]),
+        );
+        let row = |r: usize| {
+            let m = &wide.p[r];
+            let hp = _mm512_add_pd(
+                _mm512_add_pd(
+                    _mm512_add_pd(_mm512_mul_pd(ld(&m[0]), px), _mm512_mul_pd(ld(&m[1]), py)),
+                    _mm512_mul_pd(ld(&m[2]), pz),
+                ),
+                ld(&m[3]),
+            );
+            let hn = _mm512_add_pd(
+                _mm512_add_pd(_mm512_mul_pd(ld(&m[0]), nx), _mm512_mul_pd(ld(&m[1]), ny)),
+                _mm512_mul_pd(ld(&m[2]), nz),
+            );
+            (hp, hn)
+        };
+        let (h0, n0) = row(0);
+        let (h1, n1) = row(1);
+        let (h2, n2) = row(2);
+        let rv = _mm512_set1_pd(reach);
+        let (z0, z1) = (
+            _mm512_sub_pd(h2, _mm512_mul_pd(rv, n2)),
+            _mm512_add_pd(h2, _mm512_mul_pd(rv, n2)),
+        );
+        let u0 = _mm512_div_pd(_mm512_sub_pd(h0, _mm512_mul_pd(rv, n0)), z0);
+        let u1 = _mm512_div_pd(_mm512_add_pd(h0, _mm512_mul_pd(rv, n0)), z1);
+        let w0 = _mm512_div_pd(_mm512_sub_pd(h1, _mm512_mul_pd(rv, n1)), z0);
+        let w1 = _mm512_div_pd(_mm512_add_pd(h1, _mm512_mul_pd(rv, n1)), z1);
+        let (one, tiny) = (_mm512_set1_pd(1.0), _mm512_set1_pd(1e-9));
+        let mu = _mm512_mul_pd(tiny, _mm512_add_pd(_mm512_add_pd(one, abs(u0)), abs(u1)));
+        let mw = _mm512_mul_pd(tiny, _mm512_add_pd(_mm512_add_pd(one, abs(w0)), abs(w1)));
+        let minus = _mm512_set1_pd(-1.0);
+        let edge = |c: __m512d, hi: __m512d| {
+            _mm512_min_pd(_mm512_max_pd(floor(_mm512_add_pd(c, half)), minus), hi)
+        };
+        let x0 = edge(_mm512_sub_pd(_mm512_min_pd(u0, u1), mu), w_img);
+        let y0 = edge(_mm512_sub_pd(_mm512_min_pd(w0, w1), mw), h_img);
+        let x1 = edge(_mm512_add_pd(_mm512_max_pd(u0, u1), mu), w_img);
+        let y1 = edge(_mm512_add_pd(_mm512_max_pd(w0, w1), mw), h_img);
+        let d = |x: __m512d| _mm512_sub_pd(x, x);
+        let finite = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(
+            _mm512_add_pd(_mm512_add_pd(_mm512_add_pd(d(u0), d(u1)), d(w0)), d(w1)),
+            zero,
+        );
+        let ok = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(z0, zero)
+            & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(z1, zero)
+            & finite;
+        // The tile codes around the rectangles' centres (`decide`).
+        let quarter = _mm512_set1_pd(0.25);
+        let (tx0, ty0, tx1, ty1) = (
+            floor(_mm512_mul_pd(x0, quarter)),
+            floor(_mm512_mul_pd(y0, quarter)),
+            floor(_mm512_mul_pd(x1, quarter)),
+            floor(_mm512_mul_pd(y1, quarter)),
+        );
+        let cx = floor(_mm512_mul_pd(_mm512_add_pd(tx0, tx1), half));
+        let cy = floor(_mm512_mul_pd(_mm512_add_pd(ty0, ty1), half));
+        let k = _mm512_max_pd(
+            _mm512_max_pd(_mm512_sub_pd(tx1, cx), _mm512_sub_pd(cx, tx0)),
+            _mm512_max_pd(_mm512_sub_pd(ty1, cy), _mm512_sub_pd(cy, ty0)),
+        );
+        let (tw, th) = (ld(&wide.tiles[0]), ld(&wide.tiles[1]));
+        let valid = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(cx, zero)
+            & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(cy, zero)
+            & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(cx, tw)
+            & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(cy, th);
+        // Index 0 (a real code) where not valid.
+        let index = _mm512_maskz_mov_pd(
+            valid,
+            _mm512_add_pd(
+                ld(&wide.code_base),
+                _mm512_add_pd(_mm512_mul_pd(cy, tw), cx),
+            ),
+        );
+        // SAFETY: every index is inside `codes` (0 or a valid lane's code),
+        // and the gather reads four bytes from there: `codes` ends with
+        // three spare bytes.
+        let code = unsafe {
+            _mm256_and_si256(
+                _mm256_i32gather_epi32::<1>(
+                    pr.codes.as_ptr() as *const i32,
+                    _mm512_cvttpd_epi32(index),
+                ),
+                _mm256_set1_epi32(0xFF),
+            )
+        };
+        let class = _mm256_srli_epi32::<6>(code);
+        let dist = _mm256_and_si256(code, _mm256_set1_epi32(63));
+        let bits = |m: __m256i| _mm256_movemask_ps(_mm256_castsi256_ps(m)) as u32;
+        let near = bits(_mm256_cmpgt_epi32(_mm512_cvttpd_epi32(k), dist));
+        let decided = (ok & valid) as u32
+            & !near
+            & !bits(_mm256_cmpeq_epi32(class, _mm256_set1_epi32(MIXED as i32)));
+        let full = decided & bits(_mm256_cmpeq_epi32(class, _mm256_set1_epi32(FULL as i32)));
+        let empty = decided & bits(_mm256_cmpeq_epi32(class, _mm256_set1_epi32(EMPTY as i32)));
+        let lanes = lanes as u32;
+        if empty & lanes != 0 {
+            continue;
+        }
+        let mixed = (lanes & !full) as __mmask8;
+        if mixed == 0 {
+            continue;
+        }
+        // The predicate in the undecided views (`Kernels::all_inside`).
+        let words = pr.words;
+        let inside = |s: f64| -> bool {
+            let sv = _mm512_set1_pd(s);
+            let z = _mm512_add_pd(h2, _mm512_mul_pd(sv, n2));
+            let iz = _mm512_div_pd(one, z);
+            let u = _mm512_mul_pd(_mm512_add_pd(h0, _mm512_mul_pd(sv, n0)), iz);
+            let w = _mm512_mul_pd(_mm512_add_pd(h1, _mm512_mul_pd(sv, n1)), iz);
+            let fx = floor(_mm512_add_pd(u, half));
+            let fy = floor(_mm512_add_pd(w, half));
+            let seen = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(z, zero)
+                & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(fx, zero)
+                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(fx, w_img)
+                & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(fy, zero)
+                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(fy, h_img);
+            if seen & mixed != mixed {
+                return false;
+            }
+            let q = floor(_mm512_mul_pd(fx, _mm512_set1_pd(1.0 / 64.0)));
+            let word = _mm512_add_pd(base, _mm512_add_pd(_mm512_mul_pd(fy, per_row), q));
+            let bit = _mm512_sub_pd(fx, _mm512_mul_pd(q, _mm512_set1_pd(64.0)));
+            // SAFETY: the lanes of `mixed` are inside their images, so
+            // their word indices are exact integers inside `words` (fewer
+            // than 2³¹ of them: exact as i32); the other lanes are not read.
+            let got = unsafe {
+                _mm512_mask_i32gather_epi64::<8>(
+                    _mm512_setzero_si512(),
+                    mixed,
+                    _mm512_cvttpd_epi32(word),
+                    words.as_ptr() as *const i64,
+                )
+            };
+            let shifted = _mm512_srlv_epi64(got, _mm512_cvtepi32_epi64(_mm512_cvttpd_epi32(bit)));
+            _mm512_test_epi64_mask(shifted, _mm512_set1_epi64(1)) & mixed == mixed
+        };
+        let [x, y, z] = search_along(inside, p, n, pr.spacing, pr.tol);
+        *out = [x, y, z, 0.0];
+    }
+}
+
 /// A vertex's search lines, reused from vertex to vertex: the pinhole
 /// views that can change the predicate along the segment, [`LANES`] per
 /// group.
+///
+/// The groups are kept from vertex to vertex (only `len` is reset): lanes
+/// past a group's `len` keep values of an earlier vertex, which no kernel
+/// reads back.
 struct SearchLines {
     groups: Vec<LineLanes>,
+    /// Groups in use, `groups[..len]`.
+    len: usize,
 }
 
 impl SearchLines {
-    fn push(&mut self, from: &LineLanes, l: usize) {
-        if self.groups.last().is_none_or(|g| g.len == LANES) {
-            self.groups.push(LineLanes::EMPTY);
+    fn new() -> SearchLines {
+        SearchLines {
+            groups: Vec::new(),
+            len: 0,
         }
-        let g = self.groups.last_mut().expect("a group");
+    }
+
+    /// The groups of the current vertex.
+    #[inline(always)]
+    fn active(&self) -> &[LineLanes] {
+        &self.groups[..self.len]
+    }
+
+    #[inline(always)]
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    #[inline(always)]
+    fn push(&mut self, from: &LineLanes, l: usize) {
+        if self.len == 0 || self.groups[self.len - 1].len == LANES {
+            if self.len == self.groups.len() {
+                self.groups.push(LineLanes::EMPTY);
+            }
+            self.groups[self.len].len = 0;
+            self.len += 1;
+        }
+        let g = &mut self.groups[self.len - 1];
         let k = g.len;
         for r in 0..3 {
             g.hp[r][k] = from.hp[r][l];
@@ -870,6 +1153,50 @@ impl SearchLines {
         g.view[k] = from.view[l];
         g.len += 1;
     }
+}
+
+/// Moves `p` along `n` (outward) to where the predicate `inside(s)` (the
+/// carving predicate at `p + s·n`) changes, within `±2·spacing`: the
+/// nearest of the [`BRACKETS`] offsets (in the direction that leaves the
+/// state of `p`) where the predicate differs brackets the change with the
+/// previous one, and bisection narrows the bracket to `tol`; the result is
+/// its midpoint. Returns `p` when no change lies in that range. Every
+/// kernel's search is this one function, so only the predicate differs.
+#[inline(always)]
+fn search_along(
+    inside: impl Fn(f64) -> bool,
+    p: [f64; 3],
+    n: [f64; 3],
+    spacing: f64,
+    tol: f64,
+) -> [f64; 3] {
+    let inside0 = inside(0.0);
+    let dir = if inside0 { spacing } else { -spacing };
+    // Bracket outwards from the vertex, finest first: after a first
+    // round the change is usually within a small fraction of a voxel.
+    let (mut a, mut b) = (0.0, f64::NAN);
+    for f in BRACKETS {
+        let s = dir * f;
+        if inside(s) != inside0 {
+            b = s;
+            break;
+        }
+        a = s;
+    }
+    if b.is_nan() {
+        return p;
+    }
+    // a keeps inside0's state, b the other one.
+    while (b - a).abs() > tol {
+        let m = 0.5 * (a + b);
+        if inside(m) == inside0 {
+            a = m;
+        } else {
+            b = m;
+        }
+    }
+    let s = 0.5 * (a + b);
+    [p[0] + s * n[0], p[1] + s * n[1], p[2] + s * n[2]]
 }
 
 /// What one projection round needs besides the positions.
@@ -886,6 +1213,9 @@ struct Projection<'a> {
     ring: &'a FaceRing,
     spacing: f64,
     tol: f64,
+    /// Every view in one AVX-512 register, for rigs of at most eight
+    /// views, all pinhole.
+    wide: Option<WideViews>,
 }
 
 impl Projection<'_> {
@@ -905,7 +1235,7 @@ impl Projection<'_> {
         reach: f64,
         lines: &mut SearchLines,
     ) -> bool {
-        lines.groups.clear();
+        lines.clear();
         for g in self.groups {
             let (line, rect, ok) = K::segment(g, p, n, reach);
             let (full, empty) = K::decide(g, &rect, ok, self.codes);
@@ -919,14 +1249,14 @@ impl Projection<'_> {
                 mixed &= mixed - 1;
             }
         }
-        !lines.groups.is_empty() || self.distorted != 0
+        lines.len != 0 || self.distorted != 0
     }
 
     /// The carving predicate at `p + s·n` in the views of `lines` and the
     /// views with distortion.
     #[inline(always)]
     fn inside<K: Kernels>(&self, lines: &SearchLines, p: [f64; 3], n: [f64; 3], s: f64) -> bool {
-        for g in &lines.groups {
+        for g in lines.active() {
             if !K::all_inside(g, s, self.words) {
                 return false;
             }
@@ -937,42 +1267,16 @@ impl Projection<'_> {
                 .point_inside([0, 1, 2].map(|a| p[a] + s * n[a]), self.distorted)
     }
 
-    /// Moves `p` along `n` (outward) to where the carving predicate
-    /// changes, within `±2·spacing`: the nearest of the [`BRACKETS`]
-    /// offsets (in the direction that leaves the state of `p`) where the
-    /// predicate differs brackets the change with the previous one, and
-    /// bisection narrows the bracket to `tol`; the result is its midpoint.
-    /// Returns `p` when no change lies in that range.
+    /// [`search_along`] with the carving predicate of `lines`.
     #[inline(always)]
     fn project<K: Kernels>(&self, lines: &SearchLines, p: [f64; 3], n: [f64; 3]) -> [f64; 3] {
-        let inside = |s: f64| self.inside::<K>(lines, p, n, s);
-        let inside0 = inside(0.0);
-        let dir = if inside0 { self.spacing } else { -self.spacing };
-        // Bracket outwards from the vertex, finest first: after a first
-        // round the change is usually within a small fraction of a voxel.
-        let (mut a, mut b) = (0.0, f64::NAN);
-        for f in BRACKETS {
-            let s = dir * f;
-            if inside(s) != inside0 {
-                b = s;
-                break;
-            }
-            a = s;
-        }
-        if b.is_nan() {
-            return p;
-        }
-        // a keeps inside0's state, b the other one.
-        while (b - a).abs() > self.tol {
-            let m = 0.5 * (a + b);
-            if inside(m) == inside0 {
-                a = m;
-            } else {
-                b = m;
-            }
-        }
-        let s = 0.5 * (a + b);
-        [p[0] + s * n[0], p[1] + s * n[1], p[2] + s * n[2]]
+        search_along(
+            |s| self.inside::<K>(lines, p, n, s),
+            p,
+            n,
+            self.spacing,
+            self.tol,
+        )
     }
 
     /// The projection of vertices `first..first + out.len()` of `smoothed`
@@ -1014,7 +1318,14 @@ impl Projection<'_> {
     ) {
         match isa {
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => {
+            Isa::Avx512 if self.wide.is_some() => {
+                let wide = self.wide.as_ref().expect("wide views");
+                // SAFETY: `Isa::Avx512` is only chosen when the CPU has
+                // AVX-512F and AVX2 (`Isa::detect`).
+                unsafe { chunk_avx512(self, wide, smoothed, first, out) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 | Isa::Avx512 => {
                 #[target_feature(enable = "avx2")]
                 fn avx2(
                     pr: &Projection,
@@ -1025,8 +1336,8 @@ impl Projection<'_> {
                 ) {
                     pr.chunk::<Avx2>(smoothed, first, out, lines)
                 }
-                // SAFETY: `Isa::Avx2` is only chosen when the CPU has AVX2
-                // (`Isa::detect`).
+                // SAFETY: `Isa::Avx2` and `Isa::Avx512` are only chosen
+                // when the CPU has AVX2 (`Isa::detect`).
                 unsafe { avx2(self, smoothed, first, out, lines) }
             }
             Isa::Portable => self.chunk::<Portable>(smoothed, first, out, lines),
@@ -1037,10 +1348,11 @@ impl Projection<'_> {
     /// normal onto the cones, into `pos`. Deterministic for any thread
     /// count (each vertex depends only on `smoothed`).
     fn round(&self, isa: Isa, smoothed: &[Padded], pos: &mut [Padded]) {
-        pos.par_chunks_mut(CHUNK).enumerate().for_each_init(
-            || SearchLines { groups: Vec::new() },
-            |lines, (c, out)| self.chunk_for(isa, smoothed, c * CHUNK, out, lines),
-        );
+        pos.par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each_init(SearchLines::new, |lines, (c, out)| {
+                self.chunk_for(isa, smoothed, c * CHUNK, out, lines)
+            });
     }
 }
 
@@ -1050,14 +1362,25 @@ enum Isa {
     Portable,
     #[cfg(target_arch = "x86_64")]
     Avx2,
+    /// AVX-512F and AVX2: the projection of rigs of up to eight pinhole
+    /// views in [`chunk_avx512`], everything else as [`Isa::Avx2`].
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
 }
 
 impl Isa {
-    /// AVX2 when this CPU has it (runtime detection), else portable code.
+    /// AVX-512 or AVX2 when this CPU has it (runtime detection), else
+    /// portable code.
     fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx2") {
-            return Isa::Avx2;
+        {
+            let avx2 = is_x86_feature_detected!("avx2");
+            if avx2 && is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if avx2 {
+                return Isa::Avx2;
+            }
         }
         Isa::Portable
     }
@@ -1084,8 +1407,9 @@ fn umbrella(isa: Isa, pos: &[Padded], out: &mut [Padded], ring: &FaceRing, lambd
         .enumerate()
         .for_each(|(c, out)| match isa {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Isa::Avx2` is only chosen when the CPU has AVX2.
-            Isa::Avx2 => unsafe { umbrella_avx2(pos, c * CHUNK, out, ring, lambda) },
+            // SAFETY: `Isa::Avx2` and `Isa::Avx512` are only chosen when
+            // the CPU has AVX2.
+            Isa::Avx2 | Isa::Avx512 => unsafe { umbrella_avx2(pos, c * CHUNK, out, ring, lambda) },
             Isa::Portable => umbrella_portable(pos, c * CHUNK, out, ring, lambda),
         });
 }
@@ -1291,6 +1615,11 @@ fn smoothing_for(
         ring: &ring,
         spacing,
         tol,
+        wide: if distorted == 0 {
+            WideViews::new(&groups)
+        } else {
+            None
+        },
     };
     let mut smoothed = vec![[0.0; 4]; pos.len()];
     for _ in 0..options.iterations {
@@ -1378,8 +1707,14 @@ mod tests {
     /// The instruction sets this CPU can run the kernels in.
     fn isas() -> Vec<Isa> {
         let mut v = vec![Isa::Portable];
-        if Isa::detect() != Isa::Portable {
-            v.push(Isa::detect());
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx2") {
+                v.push(Isa::Avx2);
+            }
+            if Isa::detect() == Isa::Avx512 {
+                v.push(Isa::Avx512);
+            }
         }
         v
     }
@@ -1394,7 +1729,7 @@ mod tests {
         match isa {
             Isa::Portable => Portable::decide(g, rect, ok, codes),
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => Avx2::decide(g, rect, ok, codes),
+            Isa::Avx2 | Isa::Avx512 => Avx2::decide(g, rect, ok, codes),
         }
     }
 
@@ -1402,7 +1737,7 @@ mod tests {
         match isa {
             Isa::Portable => Portable::sample(g, s),
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => Avx2::sample(g, s),
+            Isa::Avx2 | Isa::Avx512 => Avx2::sample(g, s),
         }
     }
 
@@ -1585,6 +1920,72 @@ mod tests {
                 .zip(expect.positions())
                 .all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits));
             assert!(same, "{isa:?}");
+        }
+    }
+
+    #[test]
+    fn pinhole_rigs_give_the_same_bits_on_every_instruction_set() {
+        use crate::{carve, render_silhouette};
+        use cagecap_geom::isosurface::{ScalarGrid, extract_isosurface};
+        // A torus fused with a wavy ball, seen by rigs of pinhole cameras
+        // only: those of up to eight views take the eight-lane AVX-512
+        // kernel (`chunk_avx512`), with masked lanes below eight views.
+        let field = ScalarGrid::from_fn([-1.6, -1.6, -1.6], 0.05, [65, 65, 65], |p| {
+            let q = (p[0] * p[0] + p[2] * p[2]).sqrt() - 0.9;
+            (q * q + p[1] * p[1] - 0.12).min(
+                (p[0] - 0.3).powi(2) + (p[1] - 0.2).powi(2) + p[2] * p[2] - 0.35
+                    + 0.1 * (5.0 * p[0]).sin(),
+            )
+        });
+        let blob = extract_isosurface(&field, 0.0).unwrap();
+        let all: Vec<Camera> = (0..9)
+            .map(|i| {
+                let a = i as f64 * 0.8;
+                let eye = [5.0 * a.cos(), 2.0 - 0.7 * (i % 3) as f64, 5.0 * a.sin()];
+                Camera::look_at(
+                    &format!("c{i}"),
+                    200,
+                    150,
+                    180.0,
+                    eye,
+                    [0.0; 3],
+                    [0.0, 1.0, 0.0],
+                )
+                .unwrap()
+            })
+            .collect();
+        for (views, res) in [(3, 40), (7, 56), (8, 40), (9, 40)] {
+            let cams = &all[..views];
+            let masks: Vec<Mask> = cams.iter().map(|c| render_silhouette(&blob, c)).collect();
+            let grid = carve(cams, &masks, res, None).unwrap();
+            let raw = polygonize(&grid).unwrap();
+            for opts in [
+                SmoothingOptions::default(),
+                SmoothingOptions {
+                    iterations: 3,
+                    bisection_steps: 8,
+                    ..SmoothingOptions::default()
+                },
+            ] {
+                let run =
+                    |isa| smoothing_for(isa, &raw, cams, &masks, grid.spacing, &opts).unwrap();
+                let expect = run(Isa::Portable);
+                let moved = raw
+                    .positions()
+                    .iter()
+                    .zip(expect.positions())
+                    .filter(|(a, b)| a != b)
+                    .count();
+                assert!(moved > raw.vertex_count() / 2, "{moved}");
+                for isa in isas() {
+                    let same = run(isa)
+                        .positions()
+                        .iter()
+                        .zip(expect.positions())
+                        .all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits));
+                    assert!(same, "{isa:?}, {views} views at {res}³");
+                }
+            }
         }
     }
 
