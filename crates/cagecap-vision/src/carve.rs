@@ -121,6 +121,8 @@ pub struct MaskTable {
     any: Vec<u32>,
     /// The same for tiles whose in-image pixels are all foreground.
     full: Vec<u32>,
+    /// Whether some tile has foreground.
+    foreground: bool,
     /// Per tile, row-major: bit 0 = some foreground, bit 1 = all foreground.
     pub(crate) flags: Vec<u8>,
 }
@@ -138,6 +140,14 @@ impl MaskTable {
     /// or >> 3` says tile `n` has some foreground, the same with `&` over
     /// `and` that it is all foreground. Both tables come from one pass.
     pub(crate) fn from_bits(bits: &BitMask) -> MaskTable {
+        MaskTable::from_bits_with(bits, true)
+    }
+
+    /// [`MaskTable::from_bits`], with the summed-area tables only when
+    /// `sums` (without them only the tile flags are kept, for the
+    /// smoothing's tile distances, and [`MaskTable::coverage`] must not be
+    /// called: two prefix passes and 2 × 4 bytes per tile saved).
+    pub(crate) fn from_bits_with(bits: &BitMask, sums: bool) -> MaskTable {
         let (w, h) = (bits.width, bits.height);
         let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
         let pr = bits.per_row;
@@ -167,6 +177,18 @@ impl MaskTable {
                     }
                 }
             });
+        let foreground = flags.iter().any(|&f| f & 1 != 0);
+        if !sums {
+            return MaskTable {
+                width: w,
+                height: h,
+                tiles: [tw, th],
+                any: Vec::new(),
+                full: Vec::new(),
+                foreground,
+                flags,
+            };
+        }
         let stride = tw + 1;
         let mut any = vec![0u32; stride * (th + 1)];
         let mut full = vec![0u32; stride * (th + 1)];
@@ -187,6 +209,7 @@ impl MaskTable {
             tiles: [tw, th],
             any,
             full,
+            foreground,
             flags,
         }
     }
@@ -203,11 +226,11 @@ impl MaskTable {
 
     /// Whether the mask has any foreground pixel.
     pub fn has_foreground(&self) -> bool {
-        self.any.last().is_some_and(|&n| n > 0)
+        self.foreground
     }
 
     /// What columns `x0..=x1`, rows `y0..=y1` show (outside the image is
-    /// background).
+    /// background). Every public constructor builds the sums this reads.
     #[inline]
     pub fn coverage(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> Coverage {
         let cx0 = x0.max(0);
@@ -365,6 +388,17 @@ impl Views<'_> {
     /// Checks the cameras against their masks and builds the summed-area
     /// tables and the bit-packed masks.
     pub(crate) fn new<'a>(cams: &'a [Camera], masks: &[Mask]) -> Result<Views<'a>> {
+        Views::build(cams, masks, true)
+    }
+
+    /// [`Views::new`] without the summed-area tables (the tile flags
+    /// only): for point tests and tile distances, never for
+    /// [`MaskTable::coverage`] (carving).
+    pub(crate) fn for_points<'a>(cams: &'a [Camera], masks: &[Mask]) -> Result<Views<'a>> {
+        Views::build(cams, masks, false)
+    }
+
+    fn build<'a>(cams: &'a [Camera], masks: &[Mask], sums: bool) -> Result<Views<'a>> {
         if cams.len() != masks.len() || cams.is_empty() {
             return Err(Error::Invalid(format!(
                 "carving needs one mask per camera: {} cameras, {} masks",
@@ -393,7 +427,10 @@ impl Views<'_> {
             }
         }
         let bits: Vec<BitMask> = masks.par_iter().map(BitMask::new).collect();
-        let tables: Vec<MaskTable> = bits.par_iter().map(MaskTable::from_bits).collect();
+        let tables: Vec<MaskTable> = bits
+            .par_iter()
+            .map(|b| MaskTable::from_bits_with(b, sums))
+            .collect();
         let empty: Vec<bool> = tables.iter().map(|t| !t.has_foreground()).collect();
         if let Some(i) = empty.iter().position(|&e| e) {
             return Err(Error::camera(

@@ -1223,7 +1223,7 @@ impl Projection<'_> {
     /// predicate along the segment `p + s·n`, `|s| ≤ reach` (the views
     /// whose silhouette is full over the segment's projection accept every
     /// point and are left out, decided by one lookup in the tile distance
-    /// transform, else the summed-area table). Returns `false` when no
+    /// transform). Returns `false` when no
     /// point of the segment can be inside (some view shows no foreground
     /// anywhere over its projection) or when no view can change the
     /// predicate.
@@ -1572,7 +1572,7 @@ fn smoothing_for(
             "voxel spacing {spacing} must be positive"
         )));
     }
-    let views = Views::new(cameras, masks)?;
+    let views = Views::for_points(cameras, masks)?;
     let near: Vec<TileDistance> = views.tables.par_iter().map(TileDistance::new).collect();
     let tris = mesh.triangles();
     let ring = FaceRing::new(mesh.vertex_count(), tris);
