@@ -1572,10 +1572,20 @@ fn smoothing_for(
             "voxel spacing {spacing} must be positive"
         )));
     }
-    let views = Views::for_points(cameras, masks)?;
-    let near: Vec<TileDistance> = views.tables.par_iter().map(TileDistance::new).collect();
+    // The face rings (one serial pass) are built while the other threads
+    // pack the masks and their tile distances.
     let tris = mesh.triangles();
-    let ring = FaceRing::new(mesh.vertex_count(), tris);
+    let (ring, views) = rayon::join(
+        || FaceRing::new(mesh.vertex_count(), tris),
+        || {
+            Views::for_points(cameras, masks).map(|views| {
+                let near: Vec<TileDistance> =
+                    views.tables.par_iter().map(TileDistance::new).collect();
+                (views, near)
+            })
+        },
+    );
+    let (views, near) = views?;
     let mut pos: Vec<Padded> = mesh
         .positions()
         .par_iter()
