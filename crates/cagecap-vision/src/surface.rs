@@ -942,7 +942,7 @@ fn chunk_avx512(
         let p = [out[0], out[1], out[2]];
         let n = Avx2::normal(smoothed, pr.ring, v);
         let l = norm(n);
-        if !(l > 0.0) {
+        if l.is_nan() || l <= 0.0 {
             continue;
         }
         let n = scale3(n, 1.0 / l);
