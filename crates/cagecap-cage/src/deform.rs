@@ -809,6 +809,126 @@ impl PlaybackWeights {
         Ok(())
     }
 
+    /// [`deform`](Self::deform) for many loaded cage frames at once:
+    /// `result[f][i]` is point `i` of frame `f` as `[x, y, z]`, the same bits
+    /// as [`deform`](Self::deform) of `cages[f]` (so the same for any thread
+    /// count and kernel). With dense weights each 16-row block's weights are
+    /// read once for all frames, eight frames at a time (one
+    /// weight load feeds 24 fused multiply-adds), so the cost
+    /// is arithmetic, not the bandwidth of one weight stream per frame;
+    /// sparse weights deform frame by frame.
+    pub fn deform_frames(&self, cages: &[PlaybackCage]) -> Result<Vec<Vec<[f32; 3]>>> {
+        self.deform_frames_with(PlaybackKernel::detect(), cages)
+    }
+
+    /// [`deform_frames`](Self::deform_frames) on the given kernel (the same
+    /// bits on every kernel); an error if this CPU does not run it.
+    pub fn deform_frames_with(
+        &self,
+        kernel: PlaybackKernel,
+        cages: &[PlaybackCage],
+    ) -> Result<Vec<Vec<[f32; 3]>>> {
+        if !kernel.is_available() {
+            return Err(Error::Invalid(format!(
+                "the {kernel:?} playback kernel needs instructions this CPU does not have"
+            )));
+        }
+        if let Some(f) = cages
+            .iter()
+            .position(|c| [&c.x, &c.y, &c.z].iter().any(|a| a.len() != self.cols))
+        {
+            return Err(Error::Invalid(format!(
+                "playback cage {f} was not loaded for these weights (use load_cage)"
+            )));
+        }
+        let rows = self.rows;
+        let mut out: Vec<Vec<[f32; 3]>> = cages.iter().map(|_| vec![[0.0; 3]; rows]).collect();
+        if rows == 0 || cages.is_empty() {
+            return Ok(out);
+        }
+        if let Layout::Sparse { .. } = self.layout {
+            out.par_iter_mut().zip(cages).try_for_each(|(o, c)| {
+                let (mut x, mut y, mut z) = (vec![0f32; rows], vec![0f32; rows], vec![0f32; rows]);
+                self.deform_with(kernel, c, &mut x, &mut y, &mut z)?;
+                for (i, p) in o.iter_mut().enumerate() {
+                    *p = [x[i], y[i], z[i]];
+                }
+                Ok::<(), Error>(())
+            })?;
+            return Ok(out);
+        }
+        // Cage coordinates interleaved by group: for group `g`, vertex `j`,
+        // frame `t` of the group and axis `d`, entry
+        // `((g·m + j)·FRAME_GROUP + t)·3 + d` (missing frames of the last
+        // group zero), so a kernel broadcasts them from one pointer.
+        let m = self.cols;
+        let groups = cages.len().div_ceil(FRAME_GROUP);
+        let mut packed = vec![0f32; groups * m * FRAME_GROUP * 3];
+        packed
+            .par_chunks_mut(m * FRAME_GROUP * 3)
+            .enumerate()
+            .for_each(|(g, dst)| {
+                for (t, c) in cages[g * FRAME_GROUP..]
+                    .iter()
+                    .take(FRAME_GROUP)
+                    .enumerate()
+                {
+                    for j in 0..m {
+                        let e = (j * FRAME_GROUP + t) * 3;
+                        dst[e] = c.x[j];
+                        dst[e + 1] = c.y[j];
+                        dst[e + 2] = c.z[j];
+                    }
+                }
+            });
+        let origins: Vec<[f32; 3]> = cages.iter().map(|c| c.origin).collect();
+        let ptrs = FramesPtr(out.iter_mut().map(|o| o.as_mut_ptr()).collect());
+        let fin = FinishFrames {
+            scale: &self.scale,
+            sums: &self.sums,
+            origins: &origins,
+            rows,
+            out: &ptrs,
+        };
+        let blocks = rows.div_ceil(LANES32);
+        let tasks = blocks.div_ceil(FRAME_TASK_BLOCKS);
+        (0..tasks).into_par_iter().for_each(|t| {
+            let b0 = t * FRAME_TASK_BLOCKS;
+            let b1 = (b0 + FRAME_TASK_BLOCKS).min(blocks);
+            // SAFETY: tasks own disjoint block ranges; the kernel is
+            // available (checked above); `packed` holds `groups` groups of
+            // `m` vertices and the output arrays `rows` points each.
+            unsafe {
+                match (kernel, &self.layout) {
+                    #[cfg(target_arch = "x86_64")]
+                    (PlaybackKernel::Avx512, Layout::Dense32(v)) => {
+                        playback::frames_avx512(v, m, &packed, b0, b1, &fin)
+                    }
+                    #[cfg(target_arch = "x86_64")]
+                    (PlaybackKernel::Avx512, Layout::Dense16(v)) => {
+                        playback::frames_avx512(v, m, &packed, b0, b1, &fin)
+                    }
+                    #[cfg(target_arch = "x86_64")]
+                    (PlaybackKernel::Avx2, Layout::Dense32(v)) => {
+                        playback::frames_avx2(v, m, &packed, b0, b1, &fin)
+                    }
+                    #[cfg(target_arch = "x86_64")]
+                    (PlaybackKernel::Avx2, Layout::Dense16(v)) => {
+                        playback::frames_avx2(v, m, &packed, b0, b1, &fin)
+                    }
+                    (_, Layout::Dense32(v)) => {
+                        playback::frames_portable(v, m, &packed, b0, b1, &fin)
+                    }
+                    (_, Layout::Dense16(v)) => {
+                        playback::frames_portable(v, m, &packed, b0, b1, &fin)
+                    }
+                    (_, Layout::Sparse { .. }) => unreachable!("sparse weights deform per frame"),
+                }
+            }
+        });
+        Ok(out)
+    }
+
     /// Blocks of part `i` of `p`: equal block counts for dense weights,
     /// about equal stored columns for sparse ones.
     fn split(&self, blocks: usize, i: usize, p: usize) -> (usize, usize) {
@@ -934,6 +1054,66 @@ impl Finish<'_> {
                 // SAFETY: row r0 + l < rows, owned by the caller.
                 unsafe { *self.out.0[d].add(r0 + l) = v };
             }
+        }
+    }
+}
+
+/// Frames per group of [`PlaybackWeights::deform_frames`]: 8 frames × 3
+/// axes are 24 AVX-512 accumulators (of 32 registers).
+const FRAME_GROUP: usize = 8;
+
+/// 16-row blocks per task of [`PlaybackWeights::deform_frames`] (crane's
+/// 10 002 rows: 20 tasks).
+const FRAME_TASK_BLOCKS: usize = 32;
+
+/// The output frames of [`PlaybackWeights::deform_frames`], written by
+/// several threads at disjoint rows.
+struct FramesPtr(Vec<*mut [f32; 3]>);
+// SAFETY: the pointers are only written at rows of disjoint block ranges.
+unsafe impl Sync for FramesPtr {}
+
+/// What turns a block's lane sums of frame `f` into points:
+/// `v = s·acc + σ·o_f`, the same operations as [`Finish`].
+struct FinishFrames<'a> {
+    scale: &'a [f32],
+    sums: &'a [f32],
+    origins: &'a [[f32; 3]],
+    rows: usize,
+    out: &'a FramesPtr,
+}
+
+impl FinishFrames<'_> {
+    /// Writes block `b` of frame `f` from lane sums `acc` (portable
+    /// finish, as [`Finish::store`]).
+    ///
+    /// # Safety
+    /// The caller owns block `b`'s rows of the output; `f` is a frame.
+    #[inline(always)]
+    unsafe fn store(&self, b: usize, f: usize, acc: [[f32; LANES32]; 3]) {
+        let r0 = b * LANES32;
+        let n = (self.rows - r0).min(LANES32);
+        let o = self.origins[f];
+        for l in 0..n {
+            let (s, sg) = (self.scale[r0 + l], self.sums[r0 + l]);
+            let v = [0, 1, 2].map(|d| acc[d][l].mul_add(s, sg * o[d]));
+            // SAFETY: row r0 + l < rows of frame f, owned by the caller.
+            unsafe { *self.out.0[f].add(r0 + l) = v };
+        }
+    }
+
+    /// Writes the finished points `v` (16 lanes per axis, already
+    /// `s·acc + σ·o_f`) of block `b`, frame `f`, as `[x, y, z]` triples.
+    ///
+    /// # Safety
+    /// As [`FinishFrames::store`].
+    #[inline(always)]
+    unsafe fn store_points(&self, b: usize, f: usize, v: &[[f32; LANES32]; 3]) {
+        let r0 = b * LANES32;
+        let n = (self.rows - r0).min(LANES32);
+        let dst = self.out.0[f];
+        for l in 0..n {
+            // SAFETY: row r0 + l < rows of frame f, owned by the caller.
+            unsafe { *dst.add(r0 + l) = [v[0][l], v[1][l], v[2][l]] };
         }
     }
 }
@@ -1143,6 +1323,79 @@ mod tests {
         let (mut s, _) = sparsify(&d, &cage, 4).unwrap();
         s.col_index[7] = m as u32;
         assert!(PlaybackWeights::new(&Weights::Sparse(s)).is_err());
+    }
+
+    /// Many frames at once give, frame by frame, the bits of the
+    /// one-frame playback call, on every kernel and thread count, for
+    /// frame counts that fill no, one or several groups exactly.
+    #[test]
+    fn playback_frames_equal_one_frame_calls() {
+        let (n, m) = (1001, 29);
+        let d = random_weights(n, m);
+        let base: Vec<[f64; 3]> = (0..m)
+            .map(|j| [(j as f64).sin() * 3.0, (j * j) as f64 * 0.01, -(j as f64)])
+            .collect();
+        let (s, _) = sparsify(&d, &base, 6).unwrap();
+        for (w, precision) in [
+            (Weights::Dense(d.clone()), PlaybackPrecision::F32),
+            (Weights::Dense(d.clone()), PlaybackPrecision::Fixed16),
+            (Weights::Sparse(s), PlaybackPrecision::F32),
+        ] {
+            let pb = PlaybackWeights::with_precision(&w, precision).unwrap();
+            for frames in [1usize, 3, 8, 19] {
+                let cages: Vec<PlaybackCage> = (0..frames)
+                    .map(|f| {
+                        let c: Vec<[f64; 3]> = base
+                            .iter()
+                            .map(|p| {
+                                [
+                                    p[0] + f as f64 * 0.7,
+                                    p[1] * (1.0 + 0.1 * f as f64),
+                                    p[2] - 2.0,
+                                ]
+                            })
+                            .collect();
+                        let mut pc = PlaybackCage::default();
+                        pb.load_cage(&c, &mut pc).unwrap();
+                        pc
+                    })
+                    .collect();
+                let expected: Vec<Vec<[f32; 3]>> = cages
+                    .iter()
+                    .map(|pc| {
+                        let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+                        pb.deform_with(PlaybackKernel::Portable, pc, &mut x, &mut y, &mut z)
+                            .unwrap();
+                        (0..n).map(|i| [x[i], y[i], z[i]]).collect()
+                    })
+                    .collect();
+                for kernel in PlaybackKernel::ALL {
+                    for threads in [1, 2, 3] {
+                        let pool = rayon::ThreadPoolBuilder::new()
+                            .num_threads(threads)
+                            .build()
+                            .unwrap();
+                        let got = pool.install(|| pb.deform_frames_with(kernel, &cages));
+                        assert_eq!(got.is_ok(), kernel.is_available(), "{kernel:?}");
+                        if let Ok(got) = got {
+                            assert!(
+                                got == expected,
+                                "{precision:?} {kernel:?} {frames} frames {threads} threads"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        // A cage not loaded for these weights is an error naming it.
+        let pb = PlaybackWeights::new(&Weights::Dense(d)).unwrap();
+        let mut pc = PlaybackCage::default();
+        pb.load_cage(&base, &mut pc).unwrap();
+        let e = pb
+            .deform_frames(&[pc.clone(), PlaybackCage::default()])
+            .unwrap_err();
+        assert!(e.to_string().contains("cage 1"), "{e}");
+        assert!(pb.deform_frames(&[]).unwrap().is_empty());
     }
 
     #[test]

@@ -1,10 +1,13 @@
 //! Conversion speed on crane (issue 7's target: all 175 frames, 141-vertex
 //! cage, every vertex constrained, binding excluded) and CageIK re-solves.
 
-use cagecap_cage::{AutocageOptions, Weights, automatic_cage, deform, mean_value_coordinates};
+use cagecap_cage::{
+    AutocageOptions, PlaybackWeights, Weights, automatic_cage, deform, mean_value_coordinates,
+};
 use cagecap_geom::io::MeshSequence;
 use cagecap_register::fit::{
     Anchor, CageFit, FitOptions, anchor_rows, convert_frames, reconstruct_frames,
+    reconstruct_frames_f32,
 };
 use cagecap_register::refine::{RefineOptions, refine};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -32,17 +35,28 @@ fn benches(c: &mut Criterion) {
             convert_frames(&fit, black_box(&all), &frames).unwrap()
         })
     });
+    // What `cagecap convert` does per constraint set: factor, solve every
+    // frame (f64), convert the weights for playback and reconstruct every
+    // frame in f32.
     g.bench_function("crane_175_all_convert", |b| {
         b.iter(|| {
             let fit = CageFit::for_vertices(&w, &all, cage.mesh(), opts).unwrap();
             let cages = convert_frames(&fit, black_box(&all), &frames).unwrap();
-            reconstruct_frames(&w, &cages).unwrap()
+            let pb = PlaybackWeights::new(&w).unwrap();
+            reconstruct_frames_f32(&pb, &cages).unwrap()
         })
     });
     let fit = CageFit::for_vertices(&w, &all, cage.mesh(), opts).unwrap();
     let cages = convert_frames(&fit, &all, &frames).unwrap();
     g.bench_function("crane_175_reconstruct", |b| {
         b.iter(|| reconstruct_frames(&w, black_box(&cages)).unwrap())
+    });
+    g.bench_function("crane_playback_weights", |b| {
+        b.iter(|| PlaybackWeights::new(black_box(&w)).unwrap())
+    });
+    let pb = PlaybackWeights::new(&w).unwrap();
+    g.bench_function("crane_175_reconstruct_f32", |b| {
+        b.iter(|| reconstruct_frames_f32(&pb, black_box(&cages)).unwrap())
     });
     let mut out = vec![[0.0; 3]; template.vertex_count()];
     g.bench_function("crane_reconstruct_frame", |b| {

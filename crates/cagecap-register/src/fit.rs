@@ -11,7 +11,7 @@
 //! factorization serves every frame and every drag.
 
 use crate::{Error, Result};
-use cagecap_cage::Weights;
+use cagecap_cage::{PlaybackCage, PlaybackWeights, Weights};
 use cagecap_geom::TriMesh;
 use cagecap_geom::laplacian::{cotangent_laplacian, normalized_uniform_laplacian};
 use cagecap_geom::topology::Topology;
@@ -457,10 +457,25 @@ fn anchor_rhs(rows: &[f64], targets: &[[f64; 3]], n: usize, x: &mut [f64]) {
     kernel::<false>(rows, targets, n, x)
 }
 
-/// Frames per batch of [`CageFit::solve_many`] and [`reconstruct_frames`]:
-/// one matrix product per batch; batches run in parallel, each
-/// sequentially, so results do not depend on the thread count.
+/// Target frames per batch of [`CageFit::solve_many`] and
+/// [`reconstruct_frames`]: one matrix product per batch; batches run in
+/// parallel, each sequentially, so results do not depend on the thread
+/// count. The actual size comes from [`batch_size`].
 const BATCH: usize = 16;
+
+/// The batch size for `count` frames: about [`BATCH`], chosen so the batches
+/// come in an even number (a 175-frame sequence makes 10 batches of 18,
+/// split 5 / 5 over two threads, rather than 11 of 16, split 6 / 5). It
+/// depends only on `count`, never on the thread count.
+fn batch_size(count: usize) -> usize {
+    let tasks = count.div_ceil(BATCH);
+    let even = if tasks > 1 { tasks & !1 } else { 1 };
+    let b = count.div_ceil(even.max(1)).max(1);
+    match std::env::var("CAGECAP_BATCH_TMP") {
+        Ok(v) => v.parse().unwrap_or(b),
+        Err(_) => b,
+    }
+}
 
 impl CageFit {
     /// Cages for many target sets at once (`targets[f]` one per
@@ -475,38 +490,57 @@ impl CageFit {
                 )));
             }
         }
-        self.solve_batched(targets.len(), &|f, k| targets[f][k])
+        self.solve_batched(targets, None)
     }
 
-    /// Cages for `count` target sets, target `k` of set `f` being
-    /// `target(f, k)`: each batch of `B` sets is one multi-right-hand-side
-    /// solve with `3B` columns (targets `m × 3B`, `δ` repeated `B` times),
-    /// so dense rows cost one product `(ΓA)ᵀ [P_1 … P_B]` and the two
-    /// triangular solves take all `3B` columns together.
-    fn solve_batched(
+    /// Cages for the target sets `sets`, target `k` of set `f` being
+    /// `sets[f][index[k]]` (`sets[f][k]` without an index; the caller has
+    /// checked every index is in range): each batch of `B` sets
+    /// ([`batch_size`]) is one multi-right-hand-side solve with `3B`
+    /// columns (targets `m × 3B`, gathered row by row so each row of the
+    /// batch is written once, `δ` repeated `B` times), so dense rows cost one
+    /// product `(ΓA)ᵀ [P_1 … P_B]` and the two triangular solves take all
+    /// `3B` columns together.
+    fn solve_batched<S: AsRef<[[f64; 3]]> + Sync>(
         &self,
-        count: usize,
-        target: &(dyn Fn(usize, usize) -> [f64; 3] + Sync),
+        sets: &[S],
+        index: Option<&[usize]>,
     ) -> Result<Vec<Vec<[f64; 3]>>> {
         let (n, m) = (self.n_cage, self.n_constraints);
-        let batches: Vec<usize> = (0..count).step_by(BATCH).collect();
+        let count = sets.len();
+        let size = batch_size(count);
+        let batches: Vec<usize> = (0..count).step_by(size).collect();
         let parts: Vec<Vec<Vec<[f64; 3]>>> = batches
             .par_iter()
             .map(|&first| {
-                let b = BATCH.min(count - first);
+                let b = size.min(count - first);
                 let w = 3 * b;
+                let frames: Vec<&[[f64; 3]]> =
+                    sets[first..first + b].iter().map(|s| s.as_ref()).collect();
                 // P: m × 3B row-major, column 3f+d = coordinate d of set f.
+                // `bad` stays 0 unless a coordinate is not finite (x − x is
+                // NaN for ±∞ and NaN).
                 let mut p = vec![0.0; m * w];
-                for f in 0..b {
-                    for (k, row) in p.chunks_exact_mut(w).enumerate() {
-                        let t = target(first + f, k);
-                        if !(t[0].is_finite() && t[1].is_finite() && t[2].is_finite()) {
-                            return Err(Error::Invalid(format!(
-                                "target set {}: target {k} has a non-finite coordinate",
-                                first + f
-                            )));
+                let mut bad = 0.0f64;
+                for (k, row) in p.chunks_exact_mut(w).enumerate() {
+                    let src = index.map_or(k, |ix| ix[k]);
+                    for (dst, fr) in row.chunks_exact_mut(3).zip(&frames) {
+                        let t = fr[src];
+                        bad += (t[0] - t[0]) + (t[1] - t[1]) + (t[2] - t[2]);
+                        dst.copy_from_slice(&t);
+                    }
+                }
+                if bad != 0.0 {
+                    for (f, fr) in frames.iter().enumerate() {
+                        for k in 0..m {
+                            let t = fr[index.map_or(k, |ix| ix[k])];
+                            if !(t[0].is_finite() && t[1].is_finite() && t[2].is_finite()) {
+                                return Err(Error::Invalid(format!(
+                                    "target set {}: target {k} has a non-finite coordinate",
+                                    first + f
+                                )));
+                            }
                         }
-                        row[3 * f..3 * f + 3].copy_from_slice(&t);
                     }
                 }
                 let mut x = vec![0.0; n * w];
@@ -556,7 +590,7 @@ pub fn convert_frames(
             frames[f].len()
         )));
     }
-    fit.solve_batched(frames.len(), &|f, k| frames[f][constraints[k]])
+    fit.solve_batched(frames, Some(constraints))
 }
 
 /// The reconstructed meshes `V_f = W C_f` (the forward deformation of
@@ -610,4 +644,32 @@ pub fn reconstruct_frames(
         })
         .collect();
     Ok(parts.into_iter().flatten().collect())
+}
+
+/// The reconstructed meshes `V_f = W C_f` (§2.2's forward deformation) of
+/// many cage frames, computed in `f32`: reconstruction in f32 through
+/// cagecap-cage's playback weights ([`PlaybackWeights::deform_frames`]:
+/// weights stored as `f32` or 16-bit fixed point, cage centred on its
+/// centroid, every 16-row block of weights read once for all frames).
+/// Within `f32` rounding of [`reconstruct_frames`] (crane in its 141-vertex
+/// MVC cage: a few 1e-7 of the mesh diagonal), far below E_RMS resolution;
+/// conversion writes float32 meshes and trajectories anyway. The cages
+/// themselves stay `f64` (the solve is ill-conditioned). Deterministic for
+/// any thread count. Errors name the cage frame that is not finite or has
+/// the wrong vertex count.
+pub fn reconstruct_frames_f32(
+    weights: &PlaybackWeights,
+    cages: &[Vec<[f64; 3]>],
+) -> Result<Vec<Vec<[f32; 3]>>> {
+    let mut loaded = vec![PlaybackCage::default(); cages.len()];
+    loaded
+        .par_iter_mut()
+        .zip(cages)
+        .enumerate()
+        .try_for_each(|(f, (pc, c))| {
+            weights
+                .load_cage(c, pc)
+                .map_err(|e| Error::Invalid(format!("cage frame {f}: {e}")))
+        })?;
+    Ok(weights.deform_frames(&loaded)?)
 }

@@ -4,7 +4,7 @@
 //! order (columns ascending, then the finish `fma(acc, s, σ o)`), so they
 //! give the same bits.
 
-use super::{Finish, LANES32, Stored};
+use super::{FRAME_GROUP, Finish, FinishFrames, LANES32, Stored};
 
 /// Dense blocks `b0..b1`: `acc_l ← fma(w_lj, c_j, acc_l)` over `j` in order,
 /// one lane per row.
@@ -66,12 +66,51 @@ pub(super) unsafe fn sparse_portable(
     }
 }
 
+/// Dense blocks `b0..b1` of every frame: for each block and each frame
+/// group, `acc_{t,l} ← fma(w_lj, c_{t,j}, acc_{t,l})` over `j` in order
+/// (`packed` as built by [`super::PlaybackWeights::deform_frames`]).
+///
+/// # Safety
+/// As [`super::PlaybackWeights::deform_frames`]'s tasks: no other thread
+/// writes rows of blocks `b0..b1`.
+pub(super) unsafe fn frames_portable<E: Stored>(
+    w: &[E],
+    m: usize,
+    packed: &[f32],
+    b0: usize,
+    b1: usize,
+    fin: &FinishFrames,
+) {
+    let frames = fin.origins.len();
+    for b in b0..b1 {
+        let wb = &w[b * m * LANES32..(b + 1) * m * LANES32];
+        for f in 0..frames {
+            let (g, t) = (f / FRAME_GROUP, f % FRAME_GROUP);
+            let cg = &packed[g * m * FRAME_GROUP * 3..(g + 1) * m * FRAME_GROUP * 3];
+            let mut acc = [[0.0f32; LANES32]; 3];
+            for j in 0..m {
+                let wj = &wb[j * LANES32..(j + 1) * LANES32];
+                let c = &cg[(j * FRAME_GROUP + t) * 3..(j * FRAME_GROUP + t) * 3 + 3];
+                for d in 0..3 {
+                    for l in 0..LANES32 {
+                        acc[d][l] = wj[l].value().mul_add(c[d], acc[d][l]);
+                    }
+                }
+            }
+            // SAFETY: the caller owns block b.
+            unsafe { fin.store(b, f, acc) };
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
-pub(super) use x86::{dense_avx2, dense_avx512, sparse_avx2, sparse_avx512};
+pub(super) use x86::{
+    dense_avx2, dense_avx512, frames_avx2, frames_avx512, sparse_avx2, sparse_avx512,
+};
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{Finish, LANES32};
+    use super::{FRAME_GROUP, Finish, FinishFrames, LANES32};
     use std::arch::x86_64::*;
 
     /// Stored weights as `f32` lanes: 16 (AVX-512) or 8 (AVX2) at a time.
@@ -409,6 +448,127 @@ mod x86 {
                     term(&mut a0, e);
                 }
                 store8x2(fin, b, a0);
+            }
+        }
+    }
+
+    /// Checks `packed` covers every frame group of `m` vertices.
+    fn check_packed(w_len: usize, m: usize, packed: &[f32], b1: usize, frames: usize) {
+        assert!(w_len >= b1 * m * LANES32);
+        assert!(packed.len() >= frames.div_ceil(FRAME_GROUP) * m * FRAME_GROUP * 3);
+    }
+
+    /// [`super::frames_portable`] with one 16-lane register per axis and
+    /// frame: a group's 8 frames are 24 accumulator chains fed by one
+    /// weight load per cage vertex (the cage coordinates broadcast from
+    /// memory); the points finished as [`store16`] does, then interleaved.
+    ///
+    /// # Safety
+    /// AVX-512F available; as [`super::frames_portable`].
+    #[target_feature(enable = "avx512f")]
+    pub(in super::super) unsafe fn frames_avx512<E: Load>(
+        w: &[E],
+        m: usize,
+        packed: &[f32],
+        b0: usize,
+        b1: usize,
+        fin: &FinishFrames,
+    ) {
+        let frames = fin.origins.len();
+        check_packed(w.len(), m, packed, b1, frames);
+        let stride = FRAME_GROUP * 3;
+        // SAFETY: every read is below b1·m·16 weights and within the
+        // packed groups (checked above); the caller owns blocks b0..b1.
+        unsafe {
+            for b in b0..b1 {
+                let wb = w.as_ptr().add(b * m * LANES32);
+                let r0 = b * LANES32;
+                let s = _mm512_loadu_ps(fin.scale.as_ptr().add(r0));
+                let sg = _mm512_loadu_ps(fin.sums.as_ptr().add(r0));
+                for g in 0..frames.div_ceil(FRAME_GROUP) {
+                    let cg = packed.as_ptr().add(g * m * stride);
+                    let mut acc = [[_mm512_setzero_ps(); 3]; FRAME_GROUP];
+                    for j in 0..m {
+                        let wv = E::load16(wb.add(j * LANES32));
+                        let c = cg.add(j * stride);
+                        for (t, a) in acc.iter_mut().enumerate() {
+                            for (d, ad) in a.iter_mut().enumerate() {
+                                *ad = _mm512_fmadd_ps(wv, _mm512_set1_ps(*c.add(t * 3 + d)), *ad);
+                            }
+                        }
+                    }
+                    let f0 = g * FRAME_GROUP;
+                    for (t, a) in acc.iter().enumerate().take(frames - f0) {
+                        let o = fin.origins[f0 + t];
+                        let mut v = [[0.0f32; LANES32]; 3];
+                        for d in 0..3 {
+                            let x =
+                                _mm512_fmadd_ps(a[d], s, _mm512_mul_ps(sg, _mm512_set1_ps(o[d])));
+                            _mm512_storeu_ps(v[d].as_mut_ptr(), x);
+                        }
+                        fin.store_points(b, f0 + t, &v);
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`frames_avx512`] in 8-lane halves, two frames of a group at a time
+    /// (twelve accumulators).
+    ///
+    /// # Safety
+    /// AVX2 and FMA available; as [`super::frames_portable`].
+    #[target_feature(enable = "avx2,fma")]
+    pub(in super::super) unsafe fn frames_avx2<E: Load>(
+        w: &[E],
+        m: usize,
+        packed: &[f32],
+        b0: usize,
+        b1: usize,
+        fin: &FinishFrames,
+    ) {
+        let frames = fin.origins.len();
+        check_packed(w.len(), m, packed, b1, frames);
+        let stride = FRAME_GROUP * 3;
+        // SAFETY: as in frames_avx512.
+        unsafe {
+            for b in b0..b1 {
+                let wb = w.as_ptr().add(b * m * LANES32);
+                let r0 = b * LANES32;
+                for f0 in (0..frames).step_by(2) {
+                    let (g, t0) = (f0 / FRAME_GROUP, f0 % FRAME_GROUP);
+                    let cg = packed.as_ptr().add(g * m * stride + t0 * 3);
+                    let mut acc = [[[_mm256_setzero_ps(); 2]; 3]; 2];
+                    for j in 0..m {
+                        let wl = E::load8(wb.add(j * LANES32));
+                        let wh = E::load8(wb.add(j * LANES32 + 8));
+                        let c = cg.add(j * stride);
+                        for (t, a) in acc.iter_mut().enumerate() {
+                            for (d, ad) in a.iter_mut().enumerate() {
+                                let bc = _mm256_broadcast_ss(&*c.add(t * 3 + d));
+                                ad[0] = _mm256_fmadd_ps(wl, bc, ad[0]);
+                                ad[1] = _mm256_fmadd_ps(wh, bc, ad[1]);
+                            }
+                        }
+                    }
+                    for (t, a) in acc.iter().enumerate().take(frames - f0) {
+                        let o = fin.origins[f0 + t];
+                        let mut v = [[0.0f32; LANES32]; 3];
+                        for d in 0..3 {
+                            for h in 0..2 {
+                                let s = _mm256_loadu_ps(fin.scale.as_ptr().add(r0 + 8 * h));
+                                let sg = _mm256_loadu_ps(fin.sums.as_ptr().add(r0 + 8 * h));
+                                let x = _mm256_fmadd_ps(
+                                    a[d][h],
+                                    s,
+                                    _mm256_mul_ps(sg, _mm256_set1_ps(o[d])),
+                                );
+                                _mm256_storeu_ps(v[d].as_mut_ptr().add(8 * h), x);
+                            }
+                        }
+                        fin.store_points(b, f0 + t, &v);
+                    }
+                }
             }
         }
     }
