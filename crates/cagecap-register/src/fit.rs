@@ -177,6 +177,12 @@ pub struct CageFit {
     factorization: Factorization,
     /// `δ` (cage × 3) when α > 0, else empty: the Laplacian energy's targets.
     delta: Vec<f64>,
+    /// Dense constraint rows with unit weights (the rows of `A`, shared with
+    /// the factorization) and the Laplacian part `α L_Cᵀ δ` of the normal
+    /// right-hand side (cage × 3, zero when α = 0): what
+    /// [`CageFit::solve_batched`] needs to form `AᵀP` itself, split by
+    /// rows of `A`.
+    dense: Option<(DenseRows, Vec<f64>)>,
     /// Few constraints (interactive CageIK): what a re-solve needs besides
     /// the factor, precomputed.
     interactive: Option<Interactive>,
@@ -309,6 +315,10 @@ impl CageFit {
     ) -> Result<Self> {
         let n_cage = rest_cage.vertex_count();
         let n_constraints = rows.nrows();
+        let dense_rows = match &rows {
+            Rows::Dense(d) if gammas.is_empty() => Some(d.clone()),
+            _ => None,
+        };
         let mut problem = Problem::new(n_cage, 3)
             .with_energy(Energy::new(rows, vec![0.0; n_constraints * 3]).with_row_weights(gammas));
         let mut delta = Vec::new();
@@ -348,12 +358,25 @@ impl CageFit {
         } else {
             None
         };
+        let dense = match dense_rows {
+            Some(d) => {
+                let lap = if delta.is_empty() {
+                    vec![0.0; n_cage * 3]
+                } else {
+                    let zeros = vec![0.0; n_constraints * 3];
+                    factorization.normal_rhs_with(&[&zeros, &delta], &[])?
+                };
+                Some((d, lap))
+            }
+            None => None,
+        };
         Ok(CageFit {
             n_cage,
             n_constraints,
             factorization,
             delta,
             interactive,
+            dense,
         })
     }
 
@@ -457,25 +480,26 @@ fn anchor_rhs(rows: &[f64], targets: &[[f64; 3]], n: usize, x: &mut [f64]) {
     kernel::<false>(rows, targets, n, x)
 }
 
-/// Target frames per batch of [`CageFit::solve_many`] and
-/// [`reconstruct_frames`]: one matrix product per batch; batches run in
-/// parallel, each sequentially, so results do not depend on the thread
-/// count. The actual size comes from [`batch_size`].
+/// Frames per batch of [`CageFit::solve_many`] (sparse or weighted
+/// constraint rows) and [`reconstruct_frames`]: one matrix product per
+/// batch; batches run in parallel, each sequentially, so results do not
+/// depend on the thread count (`3·16` columns fill the f64 GEMM kernel's
+/// 48 rows exactly).
 const BATCH: usize = 16;
 
-/// The batch size for `count` frames: about [`BATCH`], chosen so the batches
-/// come in an even number (a 175-frame sequence makes 10 batches of 18,
-/// split 5 / 5 over two threads, rather than 11 of 16, split 6 / 5). It
-/// depends only on `count`, never on the thread count.
-fn batch_size(count: usize) -> usize {
-    let tasks = count.div_ceil(BATCH);
-    let even = if tasks > 1 { tasks & !1 } else { 1 };
-    let b = count.div_ceil(even.max(1)).max(1);
-    match std::env::var("CAGECAP_BATCH_TMP") {
-        Ok(v) => v.parse().unwrap_or(b),
-        Err(_) => b,
-    }
-}
+/// Row ranges of `A` per task of [`CageFit::solve_rows`]: a fixed number,
+/// so two (or 4, 8) threads get equal work whatever the frame count,
+/// and the partial sums are added in a fixed order.
+const ROW_TASKS: usize = 8;
+
+/// Rows of `A` per product inside a task of [`CageFit::solve_rows`]: 256
+/// rows of 141 weights (289 KB) and of `3F` targets (175 frames: 1.1 MB)
+/// stay in a core's 2 MiB L2 cache while they are multiplied.
+const ROW_BLOCK: usize = 256;
+
+/// Frames per call of [`CageFit::solve_rows`] (bounds its partial sums:
+/// `ROW_TASKS × cage × 3·256` values, 6.9 MB for 141 cage vertices).
+const ROW_FRAMES: usize = 256;
 
 impl CageFit {
     /// Cages for many target sets at once (`targets[f]` one per
@@ -495,8 +519,9 @@ impl CageFit {
 
     /// Cages for the target sets `sets`, target `k` of set `f` being
     /// `sets[f][index[k]]` (`sets[f][k]` without an index; the caller has
-    /// checked every index is in range): each batch of `B` sets
-    /// ([`batch_size`]) is one multi-right-hand-side solve with `3B`
+    /// checked every index is in range). Dense unit-weight rows go through
+    /// [`CageFit::solve_rows`]; otherwise each batch of `B` = [`BATCH`] sets
+    /// is one multi-right-hand-side solve with `3B`
     /// columns (targets `m × 3B`, gathered row by row so each row of the
     /// batch is written once, `δ` repeated `B` times), so dense rows cost one
     /// product `(ΓA)ᵀ [P_1 … P_B]` and the two triangular solves take all
@@ -506,9 +531,16 @@ impl CageFit {
         sets: &[S],
         index: Option<&[usize]>,
     ) -> Result<Vec<Vec<[f64; 3]>>> {
+        if let Some((a, lap)) = &self.dense {
+            let mut out = Vec::with_capacity(sets.len());
+            for (c, chunk) in sets.chunks(ROW_FRAMES).enumerate() {
+                out.extend(self.solve_rows(a, lap, chunk, index, c * ROW_FRAMES)?);
+            }
+            return Ok(out);
+        }
         let (n, m) = (self.n_cage, self.n_constraints);
         let count = sets.len();
-        let size = batch_size(count);
+        let size = BATCH;
         let batches: Vec<usize> = (0..count).step_by(size).collect();
         let parts: Vec<Vec<Vec<[f64; 3]>>> = batches
             .par_iter()
@@ -531,17 +563,7 @@ impl CageFit {
                     }
                 }
                 if bad != 0.0 {
-                    for (f, fr) in frames.iter().enumerate() {
-                        for k in 0..m {
-                            let t = fr[index.map_or(k, |ix| ix[k])];
-                            if !(t[0].is_finite() && t[1].is_finite() && t[2].is_finite()) {
-                                return Err(Error::Invalid(format!(
-                                    "target set {}: target {k} has a non-finite coordinate",
-                                    first + f
-                                )));
-                            }
-                        }
-                    }
+                    return Err(non_finite_target(&frames, index, m, first));
                 }
                 let mut x = vec![0.0; n * w];
                 if self.delta.is_empty() {
@@ -565,6 +587,126 @@ impl CageFit {
             .collect::<Result<_>>()?;
         Ok(parts.into_iter().flatten().collect())
     }
+
+    /// [`CageFit::solve_batched`] for dense constraint rows `A` with unit
+    /// weights: `AᵀP` for all `F` sets at once (`P` = targets `m × 3F`),
+    /// split by rows of `A` into [`ROW_TASKS`] fixed ranges. Each task
+    /// gathers [`ROW_BLOCK`] rows of targets at a time from the sets (one
+    /// cache-resident block, read once) and adds `A_blockᵀ P_block` into its
+    /// own `cage × 3F` partial sum; the partials are added in task order,
+    /// the Laplacian part `α L_Cᵀ δ` added per set, and the normal
+    /// equations solved for all `3F` columns at once. Every sum is in a
+    /// fixed order: the result does not depend on the thread count.
+    /// `first` numbers the sets in errors.
+    fn solve_rows<S: AsRef<[[f64; 3]]> + Sync>(
+        &self,
+        a: &DenseRows,
+        lap: &[f64],
+        sets: &[S],
+        index: Option<&[usize]>,
+        first: usize,
+    ) -> Result<Vec<Vec<[f64; 3]>>> {
+        let (n, m) = (self.n_cage, self.n_constraints);
+        let frames: Vec<&[[f64; 3]]> = sets.iter().map(|s| s.as_ref()).collect();
+        let count = frames.len();
+        let r = 3 * count;
+        if count == 0 {
+            return Ok(Vec::new());
+        }
+        let values = a.values();
+        let partials: Vec<Vec<f64>> = (0..ROW_TASKS)
+            .into_par_iter()
+            .map(|t| {
+                let (k0, k1) = (m * t / ROW_TASKS, m * (t + 1) / ROW_TASKS);
+                let mut acc = vec![0.0; n * r];
+                let mut p = vec![0.0; ROW_BLOCK.min(k1 - k0) * r];
+                // `bad` stays 0 unless a coordinate is not finite (x − x
+                // is NaN for ±∞ and NaN).
+                let mut bad = 0.0f64;
+                for b0 in (k0..k1).step_by(ROW_BLOCK) {
+                    let b1 = (b0 + ROW_BLOCK).min(k1);
+                    let pb = &mut p[..(b1 - b0) * r];
+                    // Set by set: each reads one contiguous run of targets
+                    // (hundreds of interleaved streams would defeat the
+                    // prefetcher) into the cache-resident block.
+                    for (f, fr) in frames.iter().enumerate() {
+                        let fr = match index {
+                            None => &fr[b0..b1],
+                            Some(_) => fr,
+                        };
+                        for (j, row) in pb.chunks_exact_mut(r).enumerate() {
+                            let v = match index {
+                                None => fr[j],
+                                Some(ix) => fr[ix[b0 + j]],
+                            };
+                            bad += (v[0] - v[0]) + (v[1] - v[1]) + (v[2] - v[2]);
+                            row[3 * f..3 * f + 3].copy_from_slice(&v);
+                        }
+                    }
+                    // A_blockᵀ: cage × rows, column-major in A's row-major
+                    // storage.
+                    let at =
+                        faer::MatRef::from_column_major_slice(&values[b0 * n..b1 * n], n, b1 - b0);
+                    matmul(
+                        faer::MatMut::from_row_major_slice_mut(&mut acc, n, r),
+                        Accum::Add,
+                        at,
+                        faer::MatRef::from_row_major_slice(pb, b1 - b0, r),
+                        1.0,
+                        Par::Seq,
+                    );
+                }
+                (bad == 0.0).then_some(acc)
+            })
+            .collect::<Option<Vec<_>>>()
+            .ok_or_else(|| non_finite_target(&frames, index, m, first))?;
+        // Σ_t partial_t in task order, plus α L_Cᵀ δ, one cage row per item.
+        let mut rhs = vec![0.0; n * r];
+        rhs.par_chunks_mut(r).enumerate().for_each(|(i, row)| {
+            for part in &partials {
+                for (x, y) in row.iter_mut().zip(&part[i * r..(i + 1) * r]) {
+                    *x += y;
+                }
+            }
+            let l = &lap[3 * i..3 * i + 3];
+            for x in row.chunks_exact_mut(3) {
+                for d in 0..3 {
+                    x[d] += l[d];
+                }
+            }
+        });
+        drop(partials);
+        self.factorization.solve_normal_in_place(&mut rhs)?;
+        Ok((0..count)
+            .map(|f| {
+                rhs.chunks_exact(r)
+                    .map(|xi| [xi[3 * f], xi[3 * f + 1], xi[3 * f + 2]])
+                    .collect()
+            })
+            .collect())
+    }
+}
+
+/// The error for the first non-finite target, sets in order (set numbers
+/// from `first`).
+fn non_finite_target(
+    frames: &[&[[f64; 3]]],
+    index: Option<&[usize]>,
+    m: usize,
+    first: usize,
+) -> Error {
+    for (f, fr) in frames.iter().enumerate() {
+        for k in 0..m {
+            let t = fr[index.map_or(k, |ix| ix[k])];
+            if !(t[0].is_finite() && t[1].is_finite() && t[2].is_finite()) {
+                return Error::Invalid(format!(
+                    "target set {}: target {k} has a non-finite coordinate",
+                    first + f
+                ));
+            }
+        }
+    }
+    Error::Invalid("a target has a non-finite coordinate".into())
 }
 
 /// Converts frames to cages (§3.3): for each frame, the targets are the

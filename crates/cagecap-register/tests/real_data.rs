@@ -7,15 +7,17 @@
 //! some slack over what it reaches (issue 7's targets are reported).
 
 use cagecap_cage::{
-    AutocageOptions, Cage, Weights, automatic_cage, deform, enclosure, mean_value_coordinates,
-    self_intersections,
+    AutocageOptions, Cage, PlaybackWeights, Weights, automatic_cage, deform, enclosure,
+    mean_value_coordinates, self_intersections,
 };
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::signed_volume;
 use cagecap_geom::io::MeshSequence;
 use cagecap_register::cage_fit::{FitResidual, PlacementOptions, place_cage, placement_samples};
 use cagecap_register::cage_start::{StartOptions, start_cage};
-use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
+use cagecap_register::fit::{
+    CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames_f32,
+};
 use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
 use cagecap_register::selection::{Selection, select_constraints};
 
@@ -49,7 +51,29 @@ fn fidelity(
         deform(&w, c, &mut out).unwrap();
         acc.add_frame(f, &out).unwrap();
     }
-    (acc.finish(), constraints.len())
+    let fid = acc.finish();
+    // The f32 reconstruction `cagecap convert` writes measures the same to
+    // well under 1e-4 relative.
+    let recon = reconstruct_frames_f32(&PlaybackWeights::new(&w).unwrap(), &cages).unwrap();
+    let mut acc = FidelityAccumulator::new(template).unwrap();
+    for (r, f) in recon.iter().zip(frames) {
+        let r: Vec<[f64; 3]> = r.iter().map(|p| p.map(f64::from)).collect();
+        acc.add_frame(f, &r).unwrap();
+    }
+    let f32 = acc.finish();
+    let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+    eprintln!(
+        "  f32 reconstruction: E_RMS {:.6} (f64 {:.6}), mean_rel {:.7} ({:.7}), max_rel {:.6} ({:.6})",
+        f32.e_rms, fid.e_rms, f32.mean_rel, fid.mean_rel, f32.max_rel, fid.max_rel
+    );
+    for (a, b) in [
+        (f32.e_rms, fid.e_rms),
+        (f32.mean_rel, fid.mean_rel),
+        (f32.max_rel, fid.max_rel),
+    ] {
+        assert!(rel(a, b) < 1e-4, "f32 reconstruction {a} against f64 {b}");
+    }
+    (fid, constraints.len())
 }
 
 /// Converts `name` with an automatic cage of `cage_vertices`, placed to fit;

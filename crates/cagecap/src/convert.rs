@@ -38,7 +38,10 @@
 //! Converts a mesh animation into a cage animation (Savoye 2014, §3.3) with
 //! [`convert_to_folder`], shared with `cagecap demo`: one
 //! factorization for the constraint set, frames streamed in chunks solved in
-//! parallel. Writes `meshes/<input names>` (reconstruction), `cages/<input
+//! parallel, the reconstruction in f32 ([`reconstruct_frames_f32`]: the
+//! cages are solved in f64, the meshes `W c_f` computed and written in
+//! f32, within a few 1e-7 of the diagonal of the f64 product). Writes
+//! `meshes/<input names>` (reconstruction), `cages/<input
 //! names>`, `trajectories.npy` (F×n×3 float32), `binding.ccb`,
 //! `animation.ccq` (compressed) and `report.json`.
 //!
@@ -49,8 +52,8 @@
 //! weights, so `deform` and `ik` use them.
 
 use cagecap_cage::{
-    AutocageOptions, Binding, Cage, CoordinateKind, GridOptions, Weights, automatic_cage,
-    biharmonic_coordinates, bounded_biharmonic_weights, harmonic_coordinates,
+    AutocageOptions, Binding, Cage, CoordinateKind, GridOptions, PlaybackWeights, Weights,
+    automatic_cage, biharmonic_coordinates, bounded_biharmonic_weights, harmonic_coordinates,
     mean_value_coordinates,
 };
 use cagecap_geom::TriMesh;
@@ -61,7 +64,7 @@ use cagecap_register::cage_fit::{FitResidual, PlacementOptions, place_cage, plac
 use cagecap_register::cage_start::{StartOptions, start_cage};
 use cagecap_register::compress;
 use cagecap_register::fit::{
-    CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames,
+    CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames, reconstruct_frames_f32,
 };
 use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
 use cagecap_register::refine::{RefineOptions, Refinement, refine};
@@ -595,6 +598,7 @@ pub(crate) fn convert_to_folder(
         .save(output.join("binding.ccb"))
         .map_err(|e| e.to_string())?;
     let weights = &binding.weights;
+    let playback = PlaybackWeights::new(weights).map_err(|e| e.to_string())?;
 
     let stage = std::time::Instant::now();
     let bar = indicatif::ProgressBar::new(frame_count as u64);
@@ -620,7 +624,11 @@ pub(crate) fn convert_to_folder(
                 (frames, cages)
             }
         };
-        let recon = reconstruct_frames(weights, &cages).map_err(|e| e.to_string())?;
+        let recon32 = reconstruct_frames_f32(&playback, &cages).map_err(|e| e.to_string())?;
+        let recon: Vec<Vec<[f64; 3]>> = recon32
+            .par_iter()
+            .map(|r| r.iter().map(|p| p.map(f64::from)).collect())
+            .collect();
         if let Some(capture) = &settings.capture {
             for (k, &i) in idx.iter().enumerate() {
                 let masks = capture.masks(i).map_err(|e| e.to_string())?;
@@ -634,9 +642,9 @@ pub(crate) fn convert_to_folder(
         for (k, &i) in idx.iter().enumerate() {
             acc.add_frame(&frames[k], &recon[k])
                 .map_err(|e| e.to_string())?;
-            write_obj(
+            write_obj_f32(
                 &output.join("meshes").join(&names[i]),
-                recon[k].clone(),
+                &recon32[k],
                 template.triangles(),
             )?;
             write_obj(
@@ -825,6 +833,21 @@ fn write_obj(path: &Path, positions: Vec<[f64; 3]>, triangles: &[[u32; 3]]) -> c
     let mesh = TriMesh::new(positions, triangles.to_vec())
         .map_err(|e| format!("{}: {e}", path.display()))?;
     io::write_mesh(path, &mesh).map_err(|e| e.to_string())
+}
+
+/// Writes an f32 reconstruction as OBJ text: each coordinate in the
+/// shortest decimal that reads back as the same `f32`.
+fn write_obj_f32(path: &Path, positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> crate::CliResult {
+    io::write_atomic(path, |w| {
+        for p in positions {
+            writeln!(w, "v {} {} {}", p[0], p[1], p[2])?;
+        }
+        for t in triangles {
+            writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
+        }
+        Ok(())
+    })
+    .map_err(|e| e.to_string())
 }
 
 /// Default α with every vertex constrained when some cage vertex weighs on
