@@ -540,12 +540,11 @@ impl CageFit {
         }
         let (n, m) = (self.n_cage, self.n_constraints);
         let count = sets.len();
-        let size = BATCH;
-        let batches: Vec<usize> = (0..count).step_by(size).collect();
+        let batches: Vec<usize> = (0..count).step_by(BATCH).collect();
         let parts: Vec<Vec<Vec<[f64; 3]>>> = batches
             .par_iter()
             .map(|&first| {
-                let b = size.min(count - first);
+                let b = BATCH.min(count - first);
                 let w = 3 * b;
                 let frames: Vec<&[[f64; 3]]> =
                     sets[first..first + b].iter().map(|s| s.as_ref()).collect();
