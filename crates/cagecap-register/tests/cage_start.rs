@@ -5,8 +5,10 @@
 //! release (`--ignored`), the horse-gallop / crane table of the session-6
 //! pipeline against the motion-aware start.
 
+mod common;
+
 use cagecap_cage::{
-    AutocageOptions, Cage, Weights, automatic_cage, deform, enclosure, mean_value_coordinates,
+    AutocageOptions, Cage, Weights, automatic_cage, enclosure, mean_value_coordinates,
     self_intersections,
 };
 use cagecap_geom::TriMesh;
@@ -18,42 +20,9 @@ use cagecap_register::cage_fit::{
 use cagecap_register::cage_start::{
     DecimationOptions, StartOptions, motion_aware_decimation, start_cage,
 };
-use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
-use cagecap_register::metrics::FidelityAccumulator;
-use cagecap_register::selection::{Selection, select_constraints};
 
 const DENSITIES: [(&str, f64, f64); 3] =
     [("100%", 1.0, 0.0), ("5%", 0.05, 0.01), ("1%", 0.01, 0.01)];
-
-fn e_rms(
-    cage: &Cage,
-    template: &TriMesh,
-    frames: &[Vec<[f64; 3]>],
-    fraction: f64,
-    alpha: f64,
-) -> f64 {
-    let w = Weights::Dense(mean_value_coordinates(cage, template.positions()));
-    let constraints =
-        select_constraints(template.positions(), fraction, Selection::Farthest, 1, None).unwrap();
-    let fit = CageFit::for_vertices(
-        &w,
-        &constraints,
-        cage.mesh(),
-        FitOptions {
-            alpha,
-            laplacian: CageLaplacian::Uniform,
-        },
-    )
-    .unwrap();
-    let cages = convert_frames(&fit, &constraints, frames).unwrap();
-    let mut acc = FidelityAccumulator::new(template).unwrap();
-    let mut out = vec![[0.0; 3]; template.vertex_count()];
-    for (c, f) in cages.iter().zip(frames) {
-        deform(&w, c, &mut out).unwrap();
-        acc.add_frame(f, &out).unwrap();
-    }
-    acc.finish().e_rms
-}
 
 /// Checks `cage` (encloses `template` with `margin`, no self-intersection)
 /// and logs its E_RMS at every density and volume ratio; returns the 100 %
@@ -74,7 +43,12 @@ fn table(tag: &str, cage: &Cage, template: &TriMesh, frames: &[Vec<[f64; 3]>], m
     let vol = signed_volume(cage.mesh()) / signed_volume(template).abs();
     let values: Vec<f64> = DENSITIES
         .iter()
-        .map(|&(_, f, a)| e_rms(cage, template, frames, f, a))
+        .map(|&(_, f, a)| {
+            let w = Weights::Dense(mean_value_coordinates(cage, template.positions()));
+            common::convert_at(&w, template, cage.mesh(), frames, f, a)
+                .0
+                .e_rms
+        })
         .collect();
     let e: Vec<String> = values.iter().map(|v| format!("{v:.3}")).collect();
     eprintln!(

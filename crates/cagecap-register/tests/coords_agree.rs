@@ -8,39 +8,13 @@
 //! template vertex, so the unregularized system is singular (`convert`
 //! defaults to the same α for harmonic bindings).
 
+mod common;
+
 use cagecap_cage::{
-    AutocageOptions, GridOptions, Weights, automatic_cage, deform, harmonic_coordinates,
+    AutocageOptions, GridOptions, Weights, automatic_cage, harmonic_coordinates,
     mean_value_coordinates,
 };
 use cagecap_geom::io::MeshSequence;
-use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
-use cagecap_register::metrics::FidelityAccumulator;
-use cagecap_register::selection::{Selection, select_constraints};
-
-fn e_rms(
-    weights: &Weights,
-    template: &cagecap_geom::TriMesh,
-    cage: &cagecap_geom::TriMesh,
-    frames: &[Vec<[f64; 3]>],
-    fraction: f64,
-    alpha: f64,
-) -> f64 {
-    let constraints =
-        select_constraints(template.positions(), fraction, Selection::Farthest, 1, None).unwrap();
-    let options = FitOptions {
-        alpha,
-        laplacian: CageLaplacian::Uniform,
-    };
-    let fit = CageFit::for_vertices(weights, &constraints, cage, options).unwrap();
-    let cages = convert_frames(&fit, &constraints, frames).unwrap();
-    let mut acc = FidelityAccumulator::new(template).unwrap();
-    let mut out = vec![[0.0; 3]; template.vertex_count()];
-    for (c, f) in cages.iter().zip(frames) {
-        deform(weights, c, &mut out).unwrap();
-        acc.add_frame(f, &out).unwrap();
-    }
-    acc.finish().e_rms
-}
 
 fn agree(name: &str) {
     let Some(dir) = cagecap_testkit::dataset(name) else {
@@ -58,8 +32,12 @@ fn agree(name: &str) {
     let (harmonic, _) = harmonic_coordinates(&cage, template.positions(), &grid).unwrap();
     let harmonic = Weights::Dense(harmonic);
     for (label, fraction, alpha) in [("100%", 1.0, 1e-6), ("5%", 0.05, 0.01)] {
-        let m = e_rms(&mvc, &template, cage.mesh(), &frames, fraction, alpha);
-        let h = e_rms(&harmonic, &template, cage.mesh(), &frames, fraction, alpha);
+        let m = common::convert_at(&mvc, &template, cage.mesh(), &frames, fraction, alpha)
+            .0
+            .e_rms;
+        let h = common::convert_at(&harmonic, &template, cage.mesh(), &frames, fraction, alpha)
+            .0
+            .e_rms;
         let gap = (h - m).abs() / m;
         eprintln!(
             "{name} 141 {label}: E_RMS MVC {m:.3}, harmonic-64 {h:.3}, gap {:.1} %",

@@ -6,8 +6,10 @@
 //! placed goes to the test log; the bounds hold for the placed cage, with
 //! some slack over what it reaches (issue 7's targets are reported).
 
+mod common;
+
 use cagecap_cage::{
-    AutocageOptions, Cage, PlaybackWeights, Weights, automatic_cage, deform, enclosure,
+    AutocageOptions, Cage, PlaybackWeights, Weights, automatic_cage, enclosure,
     mean_value_coordinates, self_intersections,
 };
 use cagecap_geom::TriMesh;
@@ -15,11 +17,8 @@ use cagecap_geom::geometry::signed_volume;
 use cagecap_geom::io::MeshSequence;
 use cagecap_register::cage_fit::{FitResidual, PlacementOptions, place_cage, placement_samples};
 use cagecap_register::cage_start::{StartOptions, start_cage};
-use cagecap_register::fit::{
-    CageFit, CageLaplacian, FitOptions, convert_frames, reconstruct_frames_f32,
-};
+use cagecap_register::fit::reconstruct_frames_f32;
 use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
-use cagecap_register::selection::{Selection, select_constraints};
 
 const DENSITIES: [(&str, f64, f64); 3] =
     [("100%", 1.0, 0.0), ("5%", 0.05, 0.01), ("1%", 0.01, 0.01)];
@@ -32,26 +31,8 @@ fn fidelity(
     alpha: f64,
 ) -> (Fidelity, usize) {
     let w = Weights::Dense(mean_value_coordinates(cage, template.positions()));
-    let constraints =
-        select_constraints(template.positions(), fraction, Selection::Farthest, 1, None).unwrap();
-    let fit = CageFit::for_vertices(
-        &w,
-        &constraints,
-        cage.mesh(),
-        FitOptions {
-            alpha,
-            laplacian: CageLaplacian::Uniform,
-        },
-    )
-    .unwrap();
-    let cages = convert_frames(&fit, &constraints, frames).unwrap();
-    let mut acc = FidelityAccumulator::new(template).unwrap();
-    let mut out = vec![[0.0; 3]; template.vertex_count()];
-    for (c, f) in cages.iter().zip(frames) {
-        deform(&w, c, &mut out).unwrap();
-        acc.add_frame(f, &out).unwrap();
-    }
-    let fid = acc.finish();
+    let (fid, count, cages) =
+        common::convert_at(&w, template, cage.mesh(), frames, fraction, alpha);
     // The f32 reconstruction `cagecap convert` writes measures the same to
     // well under 1e-4 relative.
     let recon = reconstruct_frames_f32(&PlaybackWeights::new(&w).unwrap(), &cages).unwrap();
@@ -73,7 +54,7 @@ fn fidelity(
     ] {
         assert!(rel(a, b) < 1e-4, "f32 reconstruction {a} against f64 {b}");
     }
-    (fid, constraints.len())
+    (fid, count)
 }
 
 /// Converts `name` with an automatic cage of `cage_vertices`, placed to fit;

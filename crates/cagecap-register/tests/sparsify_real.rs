@@ -8,39 +8,10 @@
 //! density is printed for the log. α = 1e-6 keeps cage vertices that lose
 //! every weight at k = 4 or 8 determined (as `convert` does).
 
-use cagecap_cage::{
-    AutocageOptions, Weights, automatic_cage, deform, mean_value_coordinates, sparsify,
-};
-use cagecap_geom::TriMesh;
-use cagecap_geom::io::MeshSequence;
-use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
-use cagecap_register::metrics::FidelityAccumulator;
-use cagecap_register::selection::{Selection, select_constraints};
+mod common;
 
-fn e_rms(
-    w: &Weights,
-    cage: &TriMesh,
-    template: &TriMesh,
-    frames: &[Vec<[f64; 3]>],
-    fraction: f64,
-    alpha: f64,
-) -> f64 {
-    let constraints =
-        select_constraints(template.positions(), fraction, Selection::Farthest, 1, None).unwrap();
-    let options = FitOptions {
-        alpha,
-        laplacian: CageLaplacian::Uniform,
-    };
-    let fit = CageFit::for_vertices(w, &constraints, cage, options).unwrap();
-    let cages = convert_frames(&fit, &constraints, frames).unwrap();
-    let mut acc = FidelityAccumulator::new(template).unwrap();
-    let mut out = vec![[0.0; 3]; template.vertex_count()];
-    for (c, f) in cages.iter().zip(frames) {
-        deform(w, c, &mut out).unwrap();
-        acc.add_frame(f, &out).unwrap();
-    }
-    acc.finish().e_rms
-}
+use cagecap_cage::{AutocageOptions, Weights, automatic_cage, mean_value_coordinates, sparsify};
+use cagecap_geom::io::MeshSequence;
 
 #[test]
 fn horse_gallop_sparsification_cost() {
@@ -55,24 +26,23 @@ fn horse_gallop_sparsification_cost() {
     // The issue's reference increase per k at 100 % constraints.
     let reference = [(16, 0.02), (8, 0.15), (4, 0.72)];
     for (fraction, alpha) in [(1.0, 1e-6), (0.05, 0.01)] {
-        let base = e_rms(
-            &Weights::Dense(dense.clone()),
-            cage.mesh(),
+        let dense_weights = Weights::Dense(dense.clone());
+        let base = common::convert_at(
+            &dense_weights,
             &template,
+            cage.mesh(),
             &frames,
             fraction,
             alpha,
-        );
+        )
+        .0
+        .e_rms;
         for (k, allowed) in reference {
             let (s, rep) = sparsify(&dense, cage.positions(), k).unwrap();
-            let e = e_rms(
-                &Weights::Sparse(s),
-                cage.mesh(),
-                &template,
-                &frames,
-                fraction,
-                alpha,
-            );
+            let sparse = Weights::Sparse(s);
+            let e = common::convert_at(&sparse, &template, cage.mesh(), &frames, fraction, alpha)
+                .0
+                .e_rms;
             let change = e / base - 1.0;
             eprintln!(
                 "horse-gallop 141, {}% constraints: dense E_RMS {base:.3}, top-{k} {e:.3} ({:+.1} %; \
