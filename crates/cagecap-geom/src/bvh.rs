@@ -901,6 +901,28 @@ fn morton_split(codes: &[u64]) -> usize {
     codes.partition_point(|&c| c & bit == 0)
 }
 
+/// A node still to build: (index in its node vector, range of the leaf
+/// order, depth).
+type Pending = (usize, usize, usize, usize);
+
+/// Splits pending node `(dst, lo, hi, d)` at [`morton_split`]: appends its
+/// two children (adjacent, left first) and pushes them on `stack`, the left
+/// one on top, so the build proceeds depth first from left to right.
+fn split_node(
+    codes: &[u64],
+    nodes: &mut Vec<Node>,
+    stack: &mut Vec<Pending>,
+    (dst, lo, hi, d): Pending,
+) {
+    let mid = lo + morton_split(&codes[lo..hi]);
+    let child = nodes.len();
+    nodes[dst].first = child as u32;
+    nodes.push(BLANK);
+    nodes.push(BLANK);
+    stack.push((child + 1, mid, hi, d + 1));
+    stack.push((child, lo, mid, d + 1));
+}
+
 /// Builds the tree over the faces in leaf order (sorted by their Morton
 /// codes `codes`; `boxes` holds every face's box in leaf order), splitting
 /// each node by [`morton_split`]. Returns its nodes (root first, siblings
@@ -923,13 +945,7 @@ fn build_tree(codes: &[u64], boxes: &[Aabb]) -> (Vec<Node>, usize) {
             frontier.push((dst, lo, hi, d));
             continue;
         }
-        let mid = lo + morton_split(&codes[lo..hi]);
-        let child = nodes.len();
-        nodes[dst].first = child as u32;
-        nodes.push(BLANK);
-        nodes.push(BLANK);
-        stack.push((child + 1, mid, hi, d + 1));
-        stack.push((child, lo, mid, d + 1));
+        split_node(codes, &mut nodes, &mut stack, (dst, lo, hi, d));
     }
     let top = nodes.len();
     let parts: Vec<(Vec<Node>, usize)> = frontier
@@ -987,13 +1003,7 @@ fn build_subtree(codes: &[u64], offset: usize, boxes: &[Aabb]) -> (Vec<Node>, us
             nodes[dst].count = n as u32;
             continue;
         }
-        let mid = lo + morton_split(&codes[lo..hi]);
-        let child = nodes.len();
-        nodes[dst].first = child as u32;
-        nodes.push(BLANK);
-        nodes.push(BLANK);
-        stack.push((child + 1, mid, hi, d + 1));
-        stack.push((child, lo, mid, d + 1));
+        split_node(codes, &mut nodes, &mut stack, (dst, lo, hi, d));
     }
     // Exact boxes bottom-up (children come after their parent): a leaf's
     // is the union of its faces' boxes, the extremes of its corners.
