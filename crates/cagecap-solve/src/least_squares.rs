@@ -1310,6 +1310,37 @@ mod tests {
         }
     }
 
+    /// The dense path's normal matrix of `problem` equals the sparse path's
+    /// entry by entry (to 1e-12 of the largest entry), and both
+    /// factorizations solve `targets` (the same rows and weights) alike
+    /// (to 1e-8 of the largest unknown).
+    fn assert_grouped_matches_sparse(problem: &Problem, targets: &Problem, tag: &str) {
+        let dense = Factorization::new(problem, Method::Dense).unwrap();
+        let sparse = Factorization::new(problem, Method::Sparse).unwrap();
+        let g = dense.dense_normal(problem).unwrap().0;
+        let s = sparse.sparse_normal(problem);
+        let nf = dense.n_free();
+        let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let mut worst = 0.0f64;
+        for j in 0..nf {
+            for i in j..nf {
+                let want = s.get(i, j).unwrap_or(0.0);
+                worst = worst.max((g[j * nf + i] - want).abs());
+            }
+        }
+        assert!(worst <= 1e-12 * scale, "{tag}: {worst:e} of {scale:e}");
+        let (xd, xs) = (
+            dense.solve(targets).unwrap(),
+            sparse.solve(targets).unwrap(),
+        );
+        let norm = xs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let diff = xd
+            .iter()
+            .zip(&xs)
+            .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
+        assert!(diff <= 1e-8 * norm, "{tag}: solutions differ by {diff:e}");
+    }
+
     /// The dense path's grouped assembly of sparse rows equals the sparse
     /// path's column-by-column assembly (entry by entry, to 1e-12 of the
     /// largest entry) for one part and for several parts, with and without
@@ -1336,38 +1367,12 @@ mod tests {
             for u in 0..fixed {
                 problem.fixed.push((u * 3 + 1, vec![0.5; 3]));
             }
-            let dense = Factorization::new(&problem, Method::Dense).unwrap();
-            let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
-            let g = dense.dense_normal(&problem).unwrap().0;
-            let s = sparse.sparse_normal(&problem);
-            let nf = dense.n_free();
-            let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-            let mut worst = 0.0f64;
-            for j in 0..nf {
-                for i in j..nf {
-                    let want = s.get(i, j).unwrap_or(0.0);
-                    worst = worst.max((g[j * nf + i] - want).abs());
-                }
-            }
-            assert!(
-                worst <= 1e-12 * scale,
-                "n {n} m {m}: {worst:e} of {scale:e}"
-            );
-            // And both paths solve alike.
+            // Both paths solve alike for other targets too.
             let mut moved = problem.clone();
             for (i, v) in moved.energies[0].rhs.iter_mut().enumerate() {
                 *v = (i as f64 * 0.37).sin();
             }
-            let (xd, xs) = (dense.solve(&moved).unwrap(), sparse.solve(&moved).unwrap());
-            let norm = xs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-            let diff = xd
-                .iter()
-                .zip(&xs)
-                .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
-            assert!(
-                diff <= 1e-8 * norm,
-                "n {n} m {m}: solutions differ by {diff:e}"
-            );
+            assert_grouped_matches_sparse(&problem, &moved, &format!("n {n} m {m}"));
         }
     }
 
@@ -1532,32 +1537,11 @@ mod tests {
             for u in 0..fixed {
                 problem.fixed.push((u * 20 + 3, vec![0.25; 3]));
             }
-            let dense = Factorization::new(&problem, Method::Dense).unwrap();
-            let sparse = Factorization::new(&problem, Method::Sparse).unwrap();
-            let g = dense.dense_normal(&problem).unwrap().0;
-            let s = sparse.sparse_normal(&problem);
-            let nf = dense.n_free();
-            let scale = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-            for j in 0..nf {
-                for i in j..nf {
-                    let want = s.get(i, j).unwrap_or(0.0);
-                    assert!(
-                        (g[j * nf + i] - want).abs() <= 1e-12 * scale,
-                        "({i}, {j}): {} vs {want}",
-                        g[j * nf + i]
-                    );
-                }
-            }
-            let (xd, xs) = (
-                dense.solve(&problem).unwrap(),
-                sparse.solve(&problem).unwrap(),
+            assert_grouped_matches_sparse(
+                &problem,
+                &problem,
+                &format!("fixed {fixed} zero {zero}"),
             );
-            let norm = xs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-            let diff = xd
-                .iter()
-                .zip(&xs)
-                .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
-            assert!(diff <= 1e-8 * norm, "solutions differ by {diff:e}");
         }
     }
 }
