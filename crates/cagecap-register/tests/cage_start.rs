@@ -13,7 +13,6 @@ use cagecap_cage::{
 };
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::signed_volume;
-use cagecap_geom::io::MeshSequence;
 use cagecap_register::cage_fit::{
     FitResidual, PlacementOptions, PlacementSamples, place_cage, placement_samples,
 };
@@ -65,10 +64,7 @@ fn table(tag: &str, cage: &Cage, template: &TriMesh, frames: &[Vec<[f64; 3]>], m
 /// the motion-aware start ([`start_cage`] with its defaults, placed), E_RMS
 /// at every density in the log; returns the two placed 100 % E_RMS.
 fn compare(name: &str, n: usize) -> Option<(f64, f64)> {
-    let dir = cagecap_testkit::dataset(name)?;
-    let seq = MeshSequence::open(&dir).unwrap();
-    let template = seq.template().clone();
-    let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
+    let (template, frames) = common::capture(name)?;
     let samples = placement_samples(template.positions(), PlacementOptions::SAMPLES);
     let sampled: Vec<Vec<[f64; 3]>> = frames
         .iter()

@@ -14,15 +14,11 @@ use cagecap_cage::{
     AutocageOptions, GridOptions, Weights, automatic_cage, harmonic_coordinates,
     mean_value_coordinates,
 };
-use cagecap_geom::io::MeshSequence;
 
 fn agree(name: &str) {
-    let Some(dir) = cagecap_testkit::dataset(name) else {
+    let Some((template, frames)) = common::capture(name) else {
         return;
     };
-    let seq = MeshSequence::open(&dir).unwrap();
-    let template = seq.template().clone();
-    let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
     let (cage, _) = automatic_cage(&template, &AutocageOptions::new(141)).unwrap();
     let mvc = Weights::Dense(mean_value_coordinates(&cage, template.positions()));
     let grid = GridOptions {

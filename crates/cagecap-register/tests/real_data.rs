@@ -14,7 +14,6 @@ use cagecap_cage::{
 };
 use cagecap_geom::TriMesh;
 use cagecap_geom::geometry::signed_volume;
-use cagecap_geom::io::MeshSequence;
 use cagecap_register::cage_fit::{FitResidual, PlacementOptions, place_cage, placement_samples};
 use cagecap_register::cage_start::{StartOptions, start_cage};
 use cagecap_register::fit::reconstruct_frames_f32;
@@ -60,12 +59,9 @@ fn fidelity(
 /// Converts `name` with an automatic cage of `cage_vertices`, placed to fit;
 /// `bounds[k]` bounds E_RMS of the placed cage at density `DENSITIES[k]`.
 fn convert(name: &str, cage_vertices: usize, bounds: &[f64]) {
-    let Some(dir) = cagecap_testkit::dataset(name) else {
+    let Some((template, frames)) = common::capture(name) else {
         return;
     };
-    let seq = MeshSequence::open(&dir).unwrap();
-    let template = seq.template().clone();
-    let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
     let samples = placement_samples(template.positions(), PlacementOptions::SAMPLES);
     let sampled: Vec<Vec<[f64; 3]>> = frames
         .iter()

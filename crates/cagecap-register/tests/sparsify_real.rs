@@ -11,18 +11,14 @@
 mod common;
 
 use cagecap_cage::{AutocageOptions, Weights, automatic_cage, mean_value_coordinates, sparsify};
-use cagecap_geom::io::MeshSequence;
 
 #[test]
 fn horse_gallop_sparsification_cost() {
-    let Some(dir) = cagecap_testkit::dataset("horse-gallop") else {
+    let Some((template, frames)) = common::capture("horse-gallop") else {
         return;
     };
-    let seq = MeshSequence::open(&dir).unwrap();
-    let template = seq.template().clone();
     let (cage, _) = automatic_cage(&template, &AutocageOptions::new(141)).unwrap();
     let dense = mean_value_coordinates(&cage, template.positions());
-    let frames: Vec<Vec<[f64; 3]>> = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
     // The reference increase per k at 100 % constraints.
     let reference = [(16, 0.02), (8, 0.15), (4, 0.72)];
     for (fraction, alpha) in [(1.0, 1e-6), (0.05, 0.01)] {

@@ -3,9 +3,20 @@
 
 use cagecap_cage::{Weights, deform};
 use cagecap_geom::TriMesh;
+use cagecap_geom::io::MeshSequence;
 use cagecap_register::fit::{CageFit, CageLaplacian, FitOptions, convert_frames};
 use cagecap_register::metrics::{Fidelity, FidelityAccumulator};
 use cagecap_register::selection::{Selection, select_constraints};
+
+/// The template (first frame) and every frame's positions of the real
+/// capture `name`, or `None` (with the testkit's skip message) when the
+/// data is absent.
+pub fn capture(name: &str) -> Option<(TriMesh, Vec<Vec<[f64; 3]>>)> {
+    let dir = cagecap_testkit::dataset(name)?;
+    let seq = MeshSequence::open(&dir).unwrap();
+    let frames = seq.map_frames(|_, m| m.positions().to_vec()).unwrap();
+    Some((seq.template().clone(), frames))
+}
 
 /// Converts `frames` through `weights` over `cage`, with `fraction` of the
 /// template's vertices as farthest-point constraints (seed 1) and a uniform
