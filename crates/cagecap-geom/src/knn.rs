@@ -22,9 +22,12 @@
 use crate::{Error, Result};
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+
 /// Points per leaf: small enough to prune well, large enough to amortize
 /// the descent.
-const LEAF_SIZE: usize = 16;
+const LEAF_SIZE: usize = 64;
 
 /// One node: a leaf holds `[lo, hi)` of the reordered points; an inner node
 /// splits at `split` along `axis`, children `left` (coordinates ≤ split) and
@@ -53,6 +56,10 @@ pub struct KdTree {
     /// Per node, the tight bounding box `[min, max]` of a leaf's points
     /// (unused for inner nodes).
     leaf_boxes: Vec<[[f64; 3]; 2]>,
+    /// Tree-order position of each original point (the inverse of `index`).
+    position: Vec<u32>,
+    /// The bounding box `[min, max]` of all points.
+    bounds: [[f64; 3]; 2],
 }
 
 /// The result of [`KdTree::knn_many`]: `k` neighbours per query in one flat
@@ -177,7 +184,20 @@ impl KdTree {
                 b
             })
             .collect();
+        let mut bounds = [[f64::INFINITY; 3], [f64::NEG_INFINITY; 3]];
+        for p in points {
+            for a in 0..3 {
+                bounds[0][a] = bounds[0][a].min(p[a]);
+                bounds[1][a] = bounds[1][a].max(p[a]);
+            }
+        }
+        let mut position = vec![0u32; points.len()];
+        for (j, o) in order.iter().enumerate() {
+            position[o.0 as usize] = j as u32;
+        }
         Ok(KdTree {
+            bounds,
+            position,
             nodes,
             leaf_boxes,
             coords: [0, 1, 2].map(|k| order.iter().map(|o| o.1[k]).collect()),
@@ -214,7 +234,11 @@ impl KdTree {
         }
         let k = k.min(self.len());
         let mut best = vec![EMPTY; k];
-        self.search_knn(q, &mut best, &mut Vec::new());
+        self.search_knn(
+            q,
+            &mut KBest::new(&mut best, f64::INFINITY),
+            &mut Vec::new(),
+        );
         best.into_iter().map(|(d2, i)| (i, d2.sqrt())).collect()
     }
 
@@ -241,23 +265,62 @@ impl KdTree {
                 "query {i} has a non-finite coordinate {q:?}"
             )));
         }
-        let mut indices = vec![0u32; queries.len() * k];
-        let mut distances = vec![0.0f64; queries.len() * k];
+        let m = queries.len();
+        // Queries in Morton order (10 bits per axis over the points' box,
+        // query index breaking ties): consecutive queries are near, so the
+        // previous query's neighbours bound the next one's k-th distance.
+        let [blo, bhi] = self.bounds;
+        let scale = [0, 1, 2].map(|a| {
+            let w = bhi[a] - blo[a];
+            if w > 0.0 { 1023.0 / w } else { 0.0 }
+        });
+        let mut keys: Vec<u64> = queries
+            .par_iter()
+            .enumerate()
+            .map(|(j, q)| {
+                let cell =
+                    [0, 1, 2].map(|a| ((q[a] - blo[a]) * scale[a]).clamp(0.0, 1023.0) as u64);
+                (morton3(cell) << 32) | j as u64
+            })
+            .collect();
+        keys.par_sort_unstable();
+        let mut found = vec![EMPTY; m * k];
+        let isa = Isa::detect();
+        found
+            .par_chunks_mut(k * CHAIN)
+            .zip(keys.par_chunks(CHAIN))
+            .for_each_init(Vec::new, |stack, (rows, chain)| {
+                let mut prev: Option<&[(f64, u32)]> = None;
+                for (best, &key) in rows.chunks_exact_mut(k).zip(chain) {
+                    let q = queries[(key & 0xffff_ffff) as usize];
+                    // Every neighbour of the previous query is within r0.
+                    let r0 = prev.map_or(f64::INFINITY, |p| {
+                        p.iter()
+                            .map(|&(_, i)| self.dist2_to(self.position[i as usize] as usize, q))
+                            .fold(0.0, f64::max)
+                    });
+                    self.search_into(isa, q, best, stack, r0);
+                    prev = Some(best);
+                }
+            });
+        // Back to the caller's order.
+        let mut rank = vec![0u32; m];
+        for (r, &key) in keys.iter().enumerate() {
+            rank[(key & 0xffff_ffff) as usize] = r as u32;
+        }
+        let mut indices = vec![0u32; m * k];
+        let mut distances = vec![0.0f64; m * k];
         indices
             .par_chunks_mut(k)
             .zip(distances.par_chunks_mut(k))
-            .zip(queries.par_iter())
-            .for_each_init(
-                || (vec![EMPTY; k], Vec::new()),
-                |(best, stack), ((idx, dist), &q)| {
-                    best.fill(EMPTY);
-                    self.search_knn(q, best, stack);
-                    for (j, &(d2, i)) in best.iter().enumerate() {
-                        idx[j] = i;
-                        dist[j] = d2.sqrt();
-                    }
-                },
-            );
+            .zip(rank.par_iter())
+            .for_each(|((idx, dist), &r)| {
+                let row = &found[r as usize * k..(r as usize + 1) * k];
+                for (j, &(d2, i)) in row.iter().enumerate() {
+                    idx[j] = i;
+                    dist[j] = d2.sqrt();
+                }
+            });
         Ok(Neighbors {
             k,
             indices,
@@ -320,16 +383,16 @@ impl KdTree {
     /// terms, same order; rounding is monotone), so it never exceeds the
     /// computed distance of a point in the cell and no tie is ever pruned:
     /// the result is the unique k smallest `(d², index)` pairs.
-    fn search_knn(&self, q: [f64; 3], best: &mut [(f64, u32)], stack: &mut Vec<Deferred>) {
-        let k = best.len();
+    #[inline(always)]
+    fn search_knn<L: KList>(&self, q: [f64; 3], list: &mut L, stack: &mut Vec<Deferred>) {
         stack.clear();
         let mut cur = 0u32;
         let mut off = [0.0f64; 3];
         loop {
             let node = &self.nodes[cur as usize];
             if node.axis == LEAF {
-                if self.leaf_bound(cur as usize, q) <= best[k - 1].0 {
-                    self.scan_leaf(node.lo as usize, node.hi as usize, q, best);
+                if self.leaf_bound(cur as usize, q) <= list.radius() {
+                    list.scan_leaf(self, node.lo as usize, node.hi as usize, q);
                 }
             } else {
                 let axis = node.axis as usize;
@@ -341,11 +404,11 @@ impl KdTree {
                 far_off[axis] = diff;
                 let mut bound =
                     far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
-                if bound <= best[k - 1].0 && self.nodes[far as usize].axis == LEAF {
+                if bound <= list.radius() && self.nodes[far as usize].axis == LEAF {
                     // A far leaf is judged by its tight box straight away.
                     bound = self.leaf_bound(far as usize, q);
                 }
-                if bound <= best[k - 1].0 {
+                if bound <= list.radius() {
                     stack.push(Deferred {
                         node: far,
                         off: far_off,
@@ -360,13 +423,73 @@ impl KdTree {
                 let Some(next) = stack.pop() else {
                     return;
                 };
-                if next.bound <= best[k - 1].0 {
+                if next.bound <= list.radius() {
                     cur = next.node;
                     off = next.off;
                     break;
                 }
             }
         }
+    }
+
+    /// The k nearest points to `q` into `best` (k = `best.len()` ≤ number
+    /// of points) by [`search_knn`](Self::search_knn) on the instruction set
+    /// `isa`, `r0` bounding the k-th distance² from above (there are at
+    /// least k points within it; ∞ when nothing is known). Every path makes
+    /// the same exact selection, so the result is the same.
+    fn search_into(
+        &self,
+        isa: Isa,
+        q: [f64; 3],
+        best: &mut [(f64, u32)],
+        stack: &mut Vec<Deferred>,
+        r0: f64,
+    ) {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::detect` chose AVX-512F only when the CPU has it.
+            Isa::Avx512 if best.len() <= avx512::MAX_K => unsafe {
+                self.search_avx512(q, best, stack, r0)
+            },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::detect` chose AVX2 (or AVX-512F, which implies
+            // it) only when the CPU has it.
+            Isa::Avx2 | Isa::Avx512 => unsafe { self.search_avx2(q, best, stack, r0) },
+            Isa::Portable => {
+                best.fill(EMPTY);
+                self.search_knn(q, &mut KBest::new(best, r0), stack);
+            }
+        }
+    }
+
+    /// The portable search compiled for AVX2 (the same operations).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn search_avx2(
+        &self,
+        q: [f64; 3],
+        best: &mut [(f64, u32)],
+        stack: &mut Vec<Deferred>,
+        r0: f64,
+    ) {
+        best.fill(EMPTY);
+        self.search_knn(q, &mut KBest::new(best, r0), stack);
+    }
+
+    /// The search with the k-best list in AVX-512 registers.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn search_avx512(
+        &self,
+        q: [f64; 3],
+        best: &mut [(f64, u32)],
+        stack: &mut Vec<Deferred>,
+        r0: f64,
+    ) {
+        // SAFETY: this function runs only where AVX-512F is available.
+        let mut list = unsafe { avx512::RegBest::new(best.len(), r0) };
+        self.search_knn(q, &mut list, stack);
+        list.write(best);
     }
 
     /// Squared distance from `q` to the tight box of leaf `node`: a lower
@@ -381,40 +504,107 @@ impl KdTree {
         }
         bd[0] * bd[0] + bd[1] * bd[1] + bd[2] * bd[2]
     }
+}
 
-    /// Offers the points `lo..hi` (tree order) of a leaf to `best`.
-    #[inline]
-    fn scan_leaf(&self, lo: usize, hi: usize, q: [f64; 3], best: &mut [(f64, u32)]) {
-        let [xs, ys, zs] = &self.coords;
-        let (xs, ys, zs) = (&xs[lo..hi], &ys[lo..hi], &zs[lo..hi]);
-        let n = hi - lo;
-        if n > LEAF_SIZE {
-            // Leaves of coincident points may exceed LEAF_SIZE.
+/// A k-best list being filled: the `len` pairs found so far (sorted by
+/// distance² then index, the remaining slots [`EMPTY`]) and the pruning
+/// radius², the smaller of a known bound on the k-th distance² and the
+/// k-th distance² once `k` pairs are in.
+struct KBest<'a> {
+    best: &'a mut [(f64, u32)],
+    len: usize,
+    radius: f64,
+}
+
+/// A k-best list that a search fills: its pruning radius and the scan of
+/// one leaf's points into it.
+trait KList {
+    /// The current pruning radius²: no point farther can enter.
+    fn radius(&self) -> f64;
+    /// Offers the points `lo..hi` (tree order) of a leaf of `tree` within
+    /// the radius.
+    fn scan_leaf(&mut self, tree: &KdTree, lo: usize, hi: usize, q: [f64; 3]);
+}
+
+impl<'a> KBest<'a> {
+    /// An empty list over `best` (every slot [`EMPTY`]) whose k-th
+    /// distance² is known to be at most `r0`.
+    fn new(best: &'a mut [(f64, u32)], r0: f64) -> Self {
+        KBest {
+            best,
+            len: 0,
+            radius: r0,
+        }
+    }
+}
+
+impl KList for KBest<'_> {
+    #[inline(always)]
+    fn radius(&self) -> f64 {
+        self.radius
+    }
+
+    /// Offers the points `lo..hi` (tree order) of a leaf to the list,
+    /// eight at a time: distances² in lanes (the expression of [`dist2`]),
+    /// then only those within the radius on entry to the eight are offered.
+    #[inline(always)]
+    fn scan_leaf(&mut self, tree: &KdTree, lo: usize, hi: usize, q: [f64; 3]) {
+        let [xs, ys, zs] = &tree.coords;
+        for at in (lo..hi).step_by(8) {
+            let n = (hi - at).min(8);
+            let mut d2 = [f64::INFINITY; 8];
             for j in 0..n {
-                let p = [xs[j], ys[j], zs[j]];
-                offer(best, dist2(p, q), self.index[lo + j]);
+                let (dx, dy, dz) = (xs[at + j] - q[0], ys[at + j] - q[1], zs[at + j] - q[2]);
+                d2[j] = dx * dx + dy * dy + dz * dz;
             }
+            let radius = self.radius;
+            let mut mask = 0u32;
+            for (l, &d) in d2.iter().enumerate() {
+                mask |= ((d <= radius) as u32) << l;
+            }
+            mask &= (1u32 << n) - 1;
+            while mask != 0 {
+                let j = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                self.offer(d2[j], tree.index[at + j]);
+            }
+        }
+    }
+}
+
+impl KBest<'_> {
+    /// Inserts `(d2, i)` when it comes before the last pair of a full list
+    /// (or fits, while the list fills), dropping the pair that falls off.
+    /// Insertion from the back, shifting only real pairs: the list is short
+    /// (k). A branch-free insertion (count the pairs before, shift every
+    /// lane) and a `copy_within` shift were both measured slower for k = 10,
+    /// and so were leaf blocks padded to a fixed 16 lanes.
+    #[inline(always)]
+    fn offer(&mut self, d2: f64, i: u32) {
+        if !(d2 <= self.radius) {
             return;
         }
-        // Lanes: the same expression as `dist2`, for every point at once,
-        // then only the points no farther than the current k-th are offered.
-        let mut d2 = [f64::INFINITY; LEAF_SIZE];
-        for j in 0..n {
-            let (dx, dy, dz) = (xs[j] - q[0], ys[j] - q[1], zs[j] - q[2]);
-            d2[j] = dx * dx + dy * dy + dz * dz;
+        let k = self.best.len();
+        let best = &mut *self.best;
+        let mut pos = self.len.min(k - 1);
+        let last = best[pos];
+        if !(d2 < last.0 || (d2 == last.0 && i < last.1)) {
+            return;
         }
-        // Candidates against the k-th distance on entry (it only shrinks:
-        // `offer` checks each against the current one).
-        let worst = best[best.len() - 1].0;
-        let mut mask = 0u32;
-        for (l, &d) in d2.iter().enumerate() {
-            mask |= ((d <= worst) as u32) << l;
+        // Farther pairs first (one comparison each), then the rare equally
+        // far ones with a larger index.
+        while pos > 0 && best[pos - 1].0 > d2 {
+            best[pos] = best[pos - 1];
+            pos -= 1;
         }
-        mask &= (1u32 << n) - 1;
-        while mask != 0 {
-            let j = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            offer(best, d2[j], self.index[lo + j]);
+        while pos > 0 && best[pos - 1].0 == d2 && best[pos - 1].1 > i {
+            best[pos] = best[pos - 1];
+            pos -= 1;
+        }
+        best[pos] = (d2, i);
+        self.len += 1;
+        if self.len >= k {
+            self.radius = self.radius.min(best[k - 1].0);
         }
     }
 }
@@ -422,30 +612,53 @@ impl KdTree {
 /// An empty slot of a k-best list: after every real pair.
 const EMPTY: (f64, u32) = (f64::INFINITY, u32::MAX);
 
-/// Inserts `(d2, i)` into the sorted k-best list `best` (empty slots
-/// [`EMPTY`] at its end) when it comes before the last pair, dropping that
-/// one. Insertion from the back: the list is short (k). A branch-free
-/// insertion (count the pairs before, shift every lane) and a
-/// `copy_within` shift were both measured slower for k = 10, and so were
-/// leaf blocks padded to a fixed 16 lanes.
-#[inline]
-fn offer(best: &mut [(f64, u32)], d2: f64, i: u32) {
-    let mut pos = best.len() - 1;
-    let last = best[pos];
-    if !(d2 < last.0 || (d2 == last.0 && i < last.1)) {
-        return;
+/// The instruction set the search is compiled for. Every path evaluates
+/// the same floating-point expressions and the same exact selection, so
+/// the results are identical; only the code the compiler emits differs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Isa {
+    /// Plain code for the baseline target.
+    Portable,
+    /// The same code compiled with AVX2 enabled.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    /// The same code compiled with AVX-512F enabled.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Isa {
+    /// The widest instruction set this CPU has.
+    fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Portable
     }
-    // Farther pairs first (one comparison each), then the rare equally far
-    // ones with a larger index.
-    while pos > 0 && best[pos - 1].0 > d2 {
-        best[pos] = best[pos - 1];
-        pos -= 1;
+}
+
+/// Queries searched one after another by one task of
+/// [`KdTree::knn_many`], each bounded by its predecessor's neighbours.
+const CHAIN: usize = 256;
+
+/// Spreads the low 10 bits of each coordinate over every third bit and
+/// interleaves them (x lowest): the Morton code of a 1024³ grid cell.
+fn morton3(cell: [u64; 3]) -> u64 {
+    fn spread(mut v: u64) -> u64 {
+        v &= 0x3ff;
+        v = (v | (v << 16)) & 0x0300_00ff;
+        v = (v | (v << 8)) & 0x0300_f00f;
+        v = (v | (v << 4)) & 0x030c_30c3;
+        v = (v | (v << 2)) & 0x0924_9249;
+        v
     }
-    while pos > 0 && best[pos - 1].0 == d2 && best[pos - 1].1 > i {
-        best[pos] = best[pos - 1];
-        pos -= 1;
-    }
-    best[pos] = (d2, i);
+    spread(cell[0]) | (spread(cell[1]) << 1) | (spread(cell[2]) << 2)
 }
 
 /// A far child left for later by [`KdTree::search_knn`].
