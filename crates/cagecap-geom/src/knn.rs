@@ -265,6 +265,12 @@ impl KdTree {
                 "query {i} has a non-finite coordinate {q:?}"
             )));
         }
+        Ok(self.knn_many_on(queries, k, Isa::detect()))
+    }
+
+    /// [`knn_many`](Self::knn_many) for valid arguments (`1 ≤ k ≤ len`,
+    /// finite queries) on the instruction set `isa`.
+    fn knn_many_on(&self, queries: &[[f64; 3]], k: usize, isa: Isa) -> Neighbors {
         let m = queries.len();
         // Queries in Morton order (10 bits per axis over the points' box,
         // query index breaking ties): consecutive queries are near, so the
@@ -285,7 +291,6 @@ impl KdTree {
             .collect();
         keys.par_sort_unstable();
         let mut found = vec![EMPTY; m * k];
-        let isa = Isa::detect();
         found
             .par_chunks_mut(k * CHAIN)
             .zip(keys.par_chunks(CHAIN))
@@ -321,11 +326,11 @@ impl KdTree {
                     dist[j] = d2.sqrt();
                 }
             });
-        Ok(Neighbors {
+        Neighbors {
             k,
             indices,
             distances,
-        })
+        }
     }
 
     /// Every point within distance `r` of `q` (inclusive) as `(index,
@@ -701,6 +706,74 @@ mod tests {
         assert_eq!(t.knn([0.0; 3], 100).len(), 50);
         assert_eq!(t.within_radius([1.0, 2.0, 3.0], 0.0).len(), 50);
         assert!(t.within_radius([1.0, 2.0, 3.0], -1.0).is_empty());
+    }
+
+    /// Every instruction set this CPU has gives the brute-force k smallest
+    /// `(d², index)` pairs, on a lattice full of equal distances and on
+    /// scattered points, for k on both sides of the register list's 16.
+    #[test]
+    fn every_instruction_set_matches_brute_force() {
+        let mut isas = vec![Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                isas.push(Isa::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                isas.push(Isa::Avx512);
+            }
+        }
+        let mut lattice = Vec::new();
+        for i in 0..12 {
+            for j in 0..9 {
+                for k in 0..7 {
+                    lattice.push([i as f64, j as f64, k as f64 * 0.5]);
+                }
+            }
+        }
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let scattered: Vec<[f64; 3]> = (0..900).map(|_| [next(), next(), next()]).collect();
+        for (points, scale) in [(&lattice, 12.0), (&scattered, 1.0)] {
+            let tree = KdTree::new(points).unwrap();
+            // Lattice points themselves, half-steps (many ties) and random
+            // queries, some outside the points' box.
+            let mut queries: Vec<[f64; 3]> = points.iter().step_by(7).copied().collect();
+            queries
+                .extend((0..300).map(|_| {
+                    [0, 1, 2].map(|_| ((next() * 1.4 - 0.2) * scale * 2.0).round() / 2.0)
+                }));
+            for k in [1, 5, 10, 16, 17, 40] {
+                let want: Vec<Vec<(f64, u32)>> = queries
+                    .iter()
+                    .map(|&q| {
+                        let mut all: Vec<(f64, u32)> = points
+                            .iter()
+                            .enumerate()
+                            .map(|(i, &p)| (dist2(p, q), i as u32))
+                            .collect();
+                        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                        all.truncate(k);
+                        all
+                    })
+                    .collect();
+                for &isa in &isas {
+                    let got = tree.knn_many_on(&queries, k, isa);
+                    for (qi, w) in want.iter().enumerate() {
+                        let (idx, dist) = got.row(qi);
+                        let w_idx: Vec<u32> = w.iter().map(|x| x.1).collect();
+                        let w_dist: Vec<f64> = w.iter().map(|x| x.0.sqrt()).collect();
+                        assert_eq!(idx, w_idx.as_slice(), "{isa:?} k={k} query {qi}");
+                        assert_eq!(dist, w_dist.as_slice(), "{isa:?} k={k} query {qi}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -135,3 +135,80 @@ out({"d": d.ravel(), "i": i.ravel()})
     }
     assert!(index_differs < sd.len() / 100);
 }
+
+/// The benchmark's queries: face centroids moved along the unit face normal
+/// by `0.02 · diag · ((f mod 5) − 2) / 2` (benches/spatial.rs).
+fn displaced_centroids(mesh: &cagecap_geom::TriMesh) -> Vec<[f64; 3]> {
+    let diag = cagecap_geom::geometry::bounding_box_diagonal(mesh.positions());
+    (0..mesh.face_count())
+        .map(|f| {
+            let [a, b, c] = mesh.face_corners(f);
+            let e1 = [0, 1, 2].map(|k| b[k] - a[k]);
+            let e2 = [0, 1, 2].map(|k| c[k] - a[k]);
+            let n = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-300);
+            let s = 0.02 * diag * ((f % 5) as f64 - 2.0) / 2.0;
+            [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0 + s * n[k] / len)
+        })
+        .collect()
+}
+
+/// On real meshes (crane frame 0, horse-gallop frame 1), `knn_many` with
+/// k = 10 over every vertex, for the displaced face centroids and the
+/// vertices themselves (every query at distance 0 of one point), gives
+/// exactly the k smallest `(d², index)` pairs of a brute-force scan, and
+/// the same bits at 1, 2 and 3 threads.
+#[test]
+fn knn_many_equals_brute_force_on_real_meshes_at_any_thread_count() {
+    use rayon::prelude::*;
+    for (name, frame) in [("crane", 0), ("horse-gallop", 1)] {
+        let Some(path) = cagecap_testkit::dataset_frame(name, frame) else {
+            return;
+        };
+        let mesh = cagecap_geom::io::read_mesh(path).unwrap();
+        let points = mesh.positions();
+        let tree = KdTree::new(points).unwrap();
+        let k = 10;
+        for queries in [displaced_centroids(&mesh), points.to_vec()] {
+            let runs: Vec<_> = [1, 2, 3]
+                .into_iter()
+                .map(|t| {
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(t)
+                        .build()
+                        .unwrap()
+                        .install(|| tree.knn_many(&queries, k).unwrap())
+                })
+                .collect();
+            assert_eq!(runs[0], runs[1], "{name}: 1 vs 2 threads");
+            assert_eq!(runs[0], runs[2], "{name}: 1 vs 3 threads");
+            let got = &runs[0];
+            let bad = queries
+                .par_iter()
+                .enumerate()
+                .map(|(qi, &q)| {
+                    let mut all: Vec<(f64, u32)> = points
+                        .iter()
+                        .enumerate()
+                        .map(|(i, &p)| (d2(p, q), i as u32))
+                        .collect();
+                    let by =
+                        |a: &(f64, u32), b: &(f64, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+                    all.select_nth_unstable_by(k - 1, by);
+                    all[..k].sort_by(by);
+                    let (idx, dist) = got.row(qi);
+                    let ok = all[..k]
+                        .iter()
+                        .zip(idx.iter().zip(dist))
+                        .all(|(w, (&i, &d))| w.1 == i && w.0.sqrt() == d);
+                    (!ok) as usize
+                })
+                .sum::<usize>();
+            assert_eq!(bad, 0, "{name}: {bad} of {} rows differ", queries.len());
+        }
+    }
+}
