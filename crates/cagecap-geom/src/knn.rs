@@ -49,7 +49,9 @@ const LEAF: u8 = 3;
 pub struct KdTree {
     nodes: Vec<KdNode>,
     /// Point coordinates in tree order, one array per axis (a leaf's
-    /// distances are computed for all its points at once, in SIMD lanes).
+    /// distances are computed [`LANES`] points at a time, in SIMD lanes),
+    /// followed by `LANES` NaNs so that the last group of any leaf can be
+    /// loaded whole.
     coords: [Vec<f64>; 3],
     /// Original index of each point in tree order.
     index: Vec<u32>,
@@ -200,7 +202,13 @@ impl KdTree {
             position,
             nodes,
             leaf_boxes,
-            coords: [0, 1, 2].map(|k| order.iter().map(|o| o.1[k]).collect()),
+            coords: [0, 1, 2].map(|k| {
+                order
+                    .iter()
+                    .map(|o| o.1[k])
+                    .chain([f64::NAN; LANES])
+                    .collect()
+            }),
             index: order.iter().map(|o| o.0).collect(),
         })
     }
@@ -302,7 +310,7 @@ impl KdTree {
                     let r0 = prev.map_or(f64::INFINITY, |p| {
                         p.iter()
                             .map(|&(_, i)| self.dist2_to(self.position[i as usize] as usize, q))
-                            .fold(0.0, f64::max)
+                            .fold(0.0, larger)
                     });
                     self.search_into(isa, q, best, stack, r0);
                     prev = Some(best);
@@ -505,7 +513,7 @@ impl KdTree {
         let [lo, hi] = &self.leaf_boxes[node];
         let mut bd = [0.0f64; 3];
         for a in 0..3 {
-            bd[a] = (lo[a] - q[a]).max(q[a] - hi[a]).max(0.0);
+            bd[a] = larger(larger(lo[a] - q[a], q[a] - hi[a]), 0.0);
         }
         bd[0] * bd[0] + bd[1] * bd[1] + bd[2] * bd[2]
     }
@@ -555,19 +563,27 @@ impl KList for KBest<'_> {
     #[inline(always)]
     fn scan_leaf(&mut self, tree: &KdTree, lo: usize, hi: usize, q: [f64; 3]) {
         let [xs, ys, zs] = &tree.coords;
-        for at in (lo..hi).step_by(8) {
-            let n = (hi - at).min(8);
-            let mut d2 = [f64::INFINITY; 8];
-            for j in 0..n {
-                let (dx, dy, dz) = (xs[at + j] - q[0], ys[at + j] - q[1], zs[at + j] - q[2]);
-                d2[j] = dx * dx + dy * dy + dz * dz;
+        for at in (lo..hi).step_by(LANES) {
+            // Lanes past the leaf (the next leaf's points or the padding)
+            // are computed and masked off.
+            let (cx, cy, cz) = (
+                &xs[at..at + LANES],
+                &ys[at..at + LANES],
+                &zs[at..at + LANES],
+            );
+            let mut d2 = [0.0f64; LANES];
+            for l in 0..LANES {
+                let (dx, dy, dz) = (cx[l] - q[0], cy[l] - q[1], cz[l] - q[2]);
+                d2[l] = dx * dx + dy * dy + dz * dz;
             }
             let radius = self.radius;
             let mut mask = 0u32;
             for (l, &d) in d2.iter().enumerate() {
                 mask |= ((d <= radius) as u32) << l;
             }
-            mask &= (1u32 << n) - 1;
+            if hi - at < LANES {
+                mask &= (1u32 << (hi - at)) - 1;
+            }
             while mask != 0 {
                 let j = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -609,13 +625,16 @@ impl KBest<'_> {
         best[pos] = (d2, i);
         self.len += 1;
         if self.len >= k {
-            self.radius = self.radius.min(best[k - 1].0);
+            self.radius = smaller(self.radius, best[k - 1].0);
         }
     }
 }
 
 /// An empty slot of a k-best list: after every real pair.
 const EMPTY: (f64, u32) = (f64::INFINITY, u32::MAX);
+
+/// Points per group of the leaf scan (one AVX-512 register of `f64`).
+const LANES: usize = 8;
 
 /// The instruction set the search is compiled for. Every path evaluates
 /// the same floating-point expressions and the same exact selection, so
@@ -674,6 +693,19 @@ struct Deferred {
     off: [f64; 3],
     /// Σ off², the squared distance to the cell.
     bound: f64,
+}
+
+/// The larger of two finite numbers (one `maxsd`; `f64::max` also orders
+/// NaN, which costs a compare and a blend on every call).
+#[inline(always)]
+fn larger(a: f64, b: f64) -> f64 {
+    if a > b { a } else { b }
+}
+
+/// The smaller of two non-NaN numbers (see [`larger`]).
+#[inline(always)]
+fn smaller(a: f64, b: f64) -> f64 {
+    if a < b { a } else { b }
 }
 
 #[inline]

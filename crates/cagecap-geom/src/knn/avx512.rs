@@ -15,7 +15,7 @@
 //!
 //! The selection is exact, so the result equals the portable list's.
 
-use super::{KList, KdTree};
+use super::{KList, KdTree, smaller};
 use std::arch::x86_64::*;
 
 /// The largest k the register list holds.
@@ -175,7 +175,7 @@ impl RegBest {
                 within &= within - 1;
                 self.insert(d[j], tree.index[start + j]);
             }
-            self.radius = self.r0.min(self.kth());
+            self.radius = smaller(self.r0, self.kth());
         }
     }
 }
