@@ -55,8 +55,9 @@ pub struct KdTree {
     coords: [Vec<f64>; 3],
     /// Original index of each point in tree order.
     index: Vec<u32>,
-    /// Per node, the tight bounding box `[min, max]` of a leaf's points
-    /// (unused for inner nodes).
+    /// Per node, the tight bounding box `[min, max]` of a leaf's points;
+    /// all of space for inner nodes (so that [`KdTree::leaf_bound`] gives 0
+    /// there and the descent can take it for every far child).
     leaf_boxes: Vec<[[f64; 3]; 2]>,
     /// Tree-order position of each original point (the inverse of `index`).
     position: Vec<u32>,
@@ -174,8 +175,10 @@ impl KdTree {
         let leaf_boxes = nodes
             .iter()
             .map(|n| {
-                let mut b = [[f64::INFINITY; 3], [f64::NEG_INFINITY; 3]];
+                // All of space for inner nodes (a bound of 0).
+                let mut b = [[f64::NEG_INFINITY; 3], [f64::INFINITY; 3]];
                 if n.axis == LEAF {
+                    b = [[f64::INFINITY; 3], [f64::NEG_INFINITY; 3]];
                     for (_, p) in &order[n.lo as usize..n.hi as usize] {
                         for k in 0..3 {
                             b[0][k] = b[0][k].min(p[k]);
@@ -398,7 +401,19 @@ impl KdTree {
     /// the result is the unique k smallest `(d², index)` pairs.
     #[inline(always)]
     fn search_knn<L: KList>(&self, q: [f64; 3], list: &mut L, stack: &mut Vec<Deferred>) {
-        stack.clear();
+        // At most one deferred child per level of the current path, and
+        // median splits keep the depth ≤ 33 (see `STACK`).
+        if stack.len() < STACK {
+            stack.resize(
+                STACK,
+                Deferred {
+                    node: 0,
+                    off: [0.0; 3],
+                    bound: 0.0,
+                },
+            );
+        }
+        let mut top = 0usize;
         let mut cur = 0u32;
         let mut off = [0.0f64; 3];
         loop {
@@ -415,27 +430,31 @@ impl KdTree {
                 let (near, far) = (node.left + right, node.left + 1 - right);
                 let mut far_off = off;
                 far_off[axis] = diff;
-                let mut bound =
-                    far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
-                if bound <= list.radius() && self.nodes[far as usize].axis == LEAF {
-                    // A far leaf is judged by its tight box straight away.
-                    bound = self.leaf_bound(far as usize, q);
-                }
-                if bound <= list.radius() {
-                    stack.push(Deferred {
-                        node: far,
-                        off: far_off,
-                        bound,
-                    });
-                }
+                // The cell bound, sharpened by the tight box when the far
+                // child is a leaf (an inner node's box is all of space:
+                // bound 0), all without a branch.
+                let bound = larger(
+                    far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2],
+                    self.leaf_bound(far as usize, q),
+                );
+                // Pushed without a branch: written always, kept when within
+                // reach.
+                stack[top] = Deferred {
+                    node: far,
+                    off: far_off,
+                    bound,
+                };
+                top += (bound <= list.radius()) as usize;
                 cur = near;
                 continue;
             }
             // Next deferred child still within reach.
             loop {
-                let Some(next) = stack.pop() else {
+                if top == 0 {
                     return;
-                };
+                }
+                top -= 1;
+                let next = stack[top];
                 if next.bound <= list.radius() {
                     cur = next.node;
                     off = next.off;
@@ -632,6 +651,11 @@ impl KBest<'_> {
 
 /// An empty slot of a k-best list: after every real pair.
 const EMPTY: (f64, u32) = (f64::INFINITY, u32::MAX);
+
+/// Slots of the deferred-children stack of [`KdTree::search_knn`]: more
+/// than the tree's depth, which median splits (children of at most ⌈n/2⌉
+/// points) keep at most 33 for `u32` point counts.
+const STACK: usize = 64;
 
 /// Points per group of the leaf scan (one AVX-512 register of `f64`).
 const LANES: usize = 8;
