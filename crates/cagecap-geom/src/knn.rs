@@ -9,15 +9,25 @@
 //! `f64` coordinates (no `f32` boxes to make conservative), a node is one
 //! plane (16 bytes instead of a 48-byte box), and the pruning bound is a
 //! single subtraction. Leaves also keep the tight box of their points, a
-//! second, sharper bound checked before a leaf's points are scanned (on crane
-//! frame 0 it cuts the leaves scanned per k = 10 query from 9 to 6); a
-//! leaf's coordinates are stored per axis so its distances are computed in
-//! SIMD lanes. Used for correspondences in registration (§4.3) and
-//! for neighbourhoods of oriented point clouds (§4.3.2).
+//! second, sharper bound checked before a leaf's points are scanned. Used
+//! for correspondences in registration (§4.3) and for neighbourhoods of
+//! oriented point clouds (§4.3.2).
+//!
+//! Leaves are large (up to 64 points, about 40 on crane frame 0) because
+//! their scan is cheap and the descent is not: a leaf's coordinates are
+//! stored per axis and its distances² computed eight at a time in SIMD
+//! lanes, with one mask against the pruning radius². With AVX-512 the
+//! sorted k-best list (k ≤ 16) lives in registers and a pair is inserted
+//! without a branch (`knn/avx512.rs`); the descent pushes deferred children
+//! without a branch too. [`KdTree::knn_many`] takes its queries in Morton
+//! order and starts each search with the radius² within which the previous
+//! query's k neighbours all lie, a bound on the new k-th distance² that
+//! prunes from the first leaf on.
 //!
 //! Results are deterministic: neighbours are ordered by distance and then by
 //! index, and pruning never discards a tie, so the answer is the unique
-//! k smallest `(distance, index)` pairs whatever the tree or thread count.
+//! k smallest `(distance, index)` pairs whatever the tree, the query order,
+//! the instruction set or the thread count.
 
 use crate::{Error, Result};
 use rayon::prelude::*;
@@ -25,8 +35,11 @@ use rayon::prelude::*;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 
-/// Points per leaf: small enough to prune well, large enough to amortize
-/// the descent.
+/// Most points per leaf: small enough to prune well, large enough to
+/// amortize the descent (on crane frame 0, with the AVX-512 register list,
+/// leaves of at most 16, 32 and 64 points cost 29, 24.5 and 22.5 ms of one
+/// thread's CPU per 20 000 k = 10 queries on a loaded host; 96 the same as
+/// 64).
 const LEAF_SIZE: usize = 64;
 
 /// One node: a leaf holds `[lo, hi)` of the reordered points; an inner node
@@ -257,6 +270,13 @@ impl KdTree {
     /// flat buffer ([`Neighbors`]); the result does not depend on the thread
     /// count. Errors when `k == 0`, `k` exceeds the number of points, or a
     /// query is not finite (named by index).
+    ///
+    /// The queries are searched in Morton order (Morton 1966; 10 bits per
+    /// axis over the points' box), in runs of 256 per task; each
+    /// search after the first of a run starts with the pruning radius²
+    /// `r0 = max_j |p_j − q|²` over the previous query's neighbours `p_j`:
+    /// k points lie within it, so it bounds the k-th distance² from above,
+    /// and as a computed distance² of real points it prunes no tie.
     pub fn knn_many(&self, queries: &[[f64; 3]], k: usize) -> Result<Neighbors> {
         if k == 0 {
             return Err(Error::Invalid("k-nearest neighbours need k ≥ 1".into()));
