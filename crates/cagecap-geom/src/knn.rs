@@ -785,8 +785,9 @@ mod tests {
     }
 
     /// Every instruction set this CPU has gives the brute-force k smallest
-    /// `(d², index)` pairs, on a lattice full of equal distances and on
-    /// scattered points, for k on both sides of the register list's 16.
+    /// `(d², index)` pairs, on a lattice full of equal distances, on
+    /// scattered points and on a heap of coincident points, for k on both
+    /// sides of the register list's 16.
     #[test]
     fn every_instruction_set_matches_brute_force() {
         let mut isas = vec![Isa::Portable];
@@ -815,8 +816,18 @@ mod tests {
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
         let scattered: Vec<[f64; 3]> = (0..900).map(|_| [next(), next(), next()]).collect();
-        for (points, scale) in [(&lattice, 12.0), (&scattered, 1.0)] {
+        // 200 copies of one point: a single leaf larger than LEAF_SIZE,
+        // whose scan runs over several groups.
+        let clustered = vec![[0.5, 0.5, 0.5]; 200];
+        for (points, scale) in [(&lattice, 12.0), (&scattered, 1.0), (&clustered, 1.0)] {
             let tree = KdTree::new(points).unwrap();
+            if std::ptr::eq(points, &clustered) {
+                assert!(
+                    tree.nodes
+                        .iter()
+                        .any(|n| n.axis == LEAF && (n.hi - n.lo) as usize > LEAF_SIZE)
+                );
+            }
             // Lattice points themselves, half-steps (many ties) and random
             // queries, some outside the points' box.
             let mut queries: Vec<[f64; 3]> = points.iter().step_by(7).copied().collect();
