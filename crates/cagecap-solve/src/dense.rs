@@ -113,9 +113,209 @@ fn panels(g: &mut [f64], n: usize, s: MatRef<'_, f64>, alpha: f64) {
 /// factored one after the other. About `n³/6` multiply-adds, no scratch:
 /// for cage-sized systems faer's general recursion (scratch, dispatch,
 /// recursion down to small blocks) cost several times that.
+///
+/// With AVX-512F (and `n ≥ 24`) the same left-looking order in wider
+/// tiles over a packed copy, [`cholesky_avx512`]; the portable kernel is
+/// the one above.
 pub(crate) fn cholesky_lower(g: &mut [f64], n: usize) -> std::result::Result<(), usize> {
     assert!(g.len() >= n * n);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if n >= AVX512_MIN
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX-512F and FMA (checked above).
+            return unsafe { cholesky_avx512(g, n) };
+        }
+    }
     dispatch_fma!(cholesky_kernel(g: &mut [f64], n: usize) -> std::result::Result<(), usize>)
+}
+
+/// Rows (lanes) per block of [`cholesky_avx512`]'s packed copy, and its
+/// column block width.
+const WJ: usize = 8;
+/// Least order for [`cholesky_avx512`] (below, the portable kernel).
+const AVX512_MIN: usize = 24;
+
+/// [`cholesky_lower`] in AVX-512 registers: left-looking by blocks of
+/// [`WJ`] = 8 columns, as the portable kernel, with each factored column
+/// also copied, by blocks of 8 rows, into a packed copy `P` where block
+/// `b` of column `k` (`L[8b..8b + 8, k]`, one register) lies right after
+/// that of column `k − 1`. Block `J`'s rows `i ≥ j0` receive
+/// `G_{iJ} −= L_{i,<j0} L_{J,<j0}ᵀ` in tiles of up to 3 row blocks × 8
+/// columns, up to 24 accumulators held in registers over `k < j0`: per
+/// `k`, one aligned load from each of the tile's row streams of `P`,
+/// eight broadcasts from the column block's stream and 24 fused
+/// multiply-adds, every stream sequential (the column-major matrix
+/// itself would be read 1 128 bytes apart at n = 141). Then the block's
+/// columns are factored, the diagonal block by scalars and the rows
+/// below it by 8-row registers, and packed ([`factor_block_avx512`]).
+/// Rows past `n` are zeros in `P` and never stored.
+///
+/// # Safety
+/// The CPU must support AVX-512F and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn cholesky_avx512(g: &mut [f64], n: usize) -> std::result::Result<(), usize> {
+    assert!(g.len() >= n * n);
+    let nb = n.div_ceil(WJ);
+    // Block b of column k at packed[b · n + k] (64-byte aligned; not
+    // zeroed: every block read is written first).
+    let mut packed: Vec<std::arch::x86_64::__m512d> = Vec::with_capacity(nb * n);
+    let pp: *mut f64 = packed.as_mut_ptr().cast();
+    let mut j0 = 0;
+    while j0 < n {
+        let jb = WJ.min(n - j0);
+        let bj = j0 / WJ;
+        if j0 > 0 {
+            let mut b0 = bj;
+            while b0 < nb {
+                let rows = (nb - b0).min(3);
+                // SAFETY: blocks b0..b0 + rows < nb and bj < nb of columns
+                // k < j0 ≤ n are in `packed`; the stores stay in g (rows
+                // masked below n, columns below n).
+                unsafe {
+                    match rows {
+                        3 => update_tile_avx512::<3>(g, n, pp, b0, bj, j0),
+                        2 => update_tile_avx512::<2>(g, n, pp, b0, bj, j0),
+                        _ => update_tile_avx512::<1>(g, n, pp, b0, bj, j0),
+                    }
+                }
+                b0 += rows;
+            }
+        }
+        // SAFETY: as the function's contract (AVX-512F, FMA, n² values).
+        unsafe { factor_block_avx512(g, n, pp, j0, jb)? };
+        j0 += jb;
+    }
+    Ok(())
+}
+
+/// [`factor_block`] in AVX-512 registers, with the packing of
+/// [`cholesky_avx512`]: the diagonal `jb × jb` block factored by scalars
+/// (the same operations as [`factor_block`]), then each block of 8 rows
+/// below it solved against it in registers, `x_c = (g_c − Σ_{t<c} l_{ct}
+/// x_t) / l_cc` (8 rows per register, the same operations per entry as
+/// [`factor_block`]'s axpys), stored into `g` and into the packed copy.
+///
+/// # Safety
+/// AVX-512F and FMA; `g` holds `n²` values; `pp` has room for the packed
+/// copy's `⌈n / 8⌉ · n` blocks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn factor_block_avx512(
+    g: &mut [f64],
+    n: usize,
+    pp: *mut f64,
+    j0: usize,
+    jb: usize,
+) -> std::result::Result<(), usize> {
+    use std::arch::x86_64::*;
+    let end = j0 + jb;
+    let mut inv = [0.0f64; WJ];
+    for j in j0..end {
+        for k in j0..j {
+            let s = -g[k * n + j];
+            for i in j..end {
+                g[j * n + i] = s.mul_add(g[k * n + i], g[j * n + i]);
+            }
+        }
+        let d = g[j * n + j];
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(j);
+        }
+        let d = d.sqrt();
+        g[j * n + j] = d;
+        let r = 1.0 / d;
+        inv[j - j0] = r;
+        for i in j + 1..end {
+            g[j * n + i] *= r;
+        }
+    }
+    if end == n {
+        return Ok(());
+    }
+    // A full block (jb = 8) with rows below it, from row block end / 8.
+    debug_assert!(jb == WJ);
+    let nb = n.div_ceil(WJ);
+    let p = g.as_mut_ptr();
+    for b in end / WJ..nb {
+        let row = WJ * b;
+        let valid = (n - row).min(WJ);
+        let m: __mmask8 = (0xffu16 >> (WJ - valid)) as u8;
+        let mut x = [_mm512_setzero_pd(); WJ];
+        for c in 0..WJ {
+            // SAFETY: rows row..row + valid of column j0 + c < n; block
+            // (b, j0 + c) of the packed copy.
+            unsafe {
+                let col = p.add((j0 + c) * n);
+                let mut v = _mm512_maskz_loadu_pd(m, col.add(row));
+                for (t, xt) in x.iter().enumerate().take(c) {
+                    let lct = -*p.add((j0 + t) * n + j0 + c);
+                    v = _mm512_fmadd_pd(_mm512_set1_pd(lct), *xt, v);
+                }
+                v = _mm512_mul_pd(v, _mm512_set1_pd(inv[c]));
+                x[c] = v;
+                _mm512_mask_storeu_pd(col.add(row), m, v);
+                _mm512_store_pd(pp.add((b * n + j0 + c) * WJ), v);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One tile of [`cholesky_avx512`]: rows of blocks `b0..b0 + R`, columns
+/// `8 bj..` (below `n`), `G −= Σ_{k < kmax} P[b, k] P[bj, k]ᵀ`.
+///
+/// # Safety
+/// AVX-512F and FMA; blocks `b0 + R − 1` and `bj` of columns `< kmax`
+/// packed in `pp`; `g` holds `n²` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+#[inline]
+unsafe fn update_tile_avx512<const R: usize>(
+    g: &mut [f64],
+    n: usize,
+    pp: *const f64,
+    b0: usize,
+    bj: usize,
+    kmax: usize,
+) {
+    use std::arch::x86_64::*;
+    let z = _mm512_setzero_pd();
+    let mut acc = [[z; WJ]; R];
+    for k in 0..kmax {
+        // SAFETY: as the caller promises.
+        unsafe {
+            let bc = pp.add((bj * n + k) * WJ);
+            let mut a = [z; R];
+            for (r, ar) in a.iter_mut().enumerate() {
+                *ar = _mm512_load_pd(pp.add(((b0 + r) * n + k) * WJ));
+            }
+            for c in 0..WJ {
+                let b = _mm512_set1_pd(*bc.add(c));
+                for r in 0..R {
+                    acc[r][c] = _mm512_fmadd_pd(a[r], b, acc[r][c]);
+                }
+            }
+        }
+    }
+    let cols = (n - WJ * bj).min(WJ);
+    for c in 0..cols {
+        let col = (WJ * bj + c) * n;
+        for (r, ar) in acc.iter().enumerate() {
+            let row = WJ * (b0 + r);
+            let valid = (n - row).min(WJ);
+            let m: __mmask8 = (0xffu16 >> (WJ - valid)) as u8;
+            // SAFETY: rows row..row + valid of column WJ bj + c < n.
+            unsafe {
+                let dst = g.as_mut_ptr().add(col + row);
+                let v = _mm512_maskz_loadu_pd(m, dst);
+                _mm512_mask_storeu_pd(dst, m, _mm512_sub_pd(v, ar[c]));
+            }
+        }
+    }
 }
 
 /// Column block width of [`cholesky_lower`].
@@ -152,27 +352,43 @@ fn cholesky_kernel<const FMA: bool>(g: &mut [f64], n: usize) -> std::result::Res
                 }
             }
         }
-        for j in j0..j0 + jb {
-            let (done, rest) = g.split_at_mut(j * n);
-            let colj = &mut rest[j..n];
-            for k in j0..j {
-                let s = -done[k * n + j];
-                for (x, &l) in colj.iter_mut().zip(&done[k * n + j..(k + 1) * n]) {
-                    *x = crate::madd::<FMA>(s, l, *x);
-                }
-            }
-            let d = colj[0];
-            if !(d > 0.0 && d.is_finite()) {
-                return Err(j);
-            }
-            let d = d.sqrt();
-            colj[0] = d;
-            let inv = 1.0 / d;
-            for x in &mut colj[1..] {
-                *x *= inv;
+        factor_block::<FMA>(g, n, j0, jb)?;
+        j0 += jb;
+    }
+    Ok(())
+}
+
+/// Factors columns `j0..j0 + jb` of `g` once every earlier column's
+/// contribution has been subtracted from them: column `j` receives the
+/// block's earlier columns `k ∈ [j0, j)` by axpys down rows `j..n`, then
+/// is divided by the square root of its pivot; `Err(j)` at a pivot that
+/// is not positive and finite.
+#[inline(always)]
+fn factor_block<const FMA: bool>(
+    g: &mut [f64],
+    n: usize,
+    j0: usize,
+    jb: usize,
+) -> std::result::Result<(), usize> {
+    for j in j0..j0 + jb {
+        let (done, rest) = g.split_at_mut(j * n);
+        let colj = &mut rest[j..n];
+        for k in j0..j {
+            let s = -done[k * n + j];
+            for (x, &l) in colj.iter_mut().zip(&done[k * n + j..(k + 1) * n]) {
+                *x = crate::madd::<FMA>(s, l, *x);
             }
         }
-        j0 += jb;
+        let d = colj[0];
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(j);
+        }
+        let d = d.sqrt();
+        colj[0] = d;
+        let inv = 1.0 / d;
+        for x in &mut colj[1..] {
+            *x *= inv;
+        }
     }
     Ok(())
 }
@@ -341,16 +557,23 @@ mod tests {
     #[test]
     fn cholesky_and_solves_match_faer() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for n in [1, 2, 3, 4, 5, 7, 15, 16, 17, 19, 20, 31, 33, 64, 141, 200] {
+        for n in [
+            1, 2, 3, 4, 5, 7, 15, 16, 17, 19, 20, 23, 24, 25, 31, 33, 40, 47, 48, 49, 64, 141, 200,
+        ] {
             let g = spd(&mut rng, n);
             let (mut ours, mut theirs) = (g.clone(), g.clone());
             cholesky_lower(&mut ours, n).unwrap();
             faer_cholesky(&mut theirs, n);
+            // The portable kernel too (the dispatch picks AVX-512 here).
+            let mut portable = g.clone();
+            cholesky_kernel::<false>(&mut portable, n).unwrap();
             let scale = (0..n).map(|j| theirs[j * n + j]).fold(0.0f64, f64::max);
             for j in 0..n {
                 for i in j..n {
                     let d = (ours[j * n + i] - theirs[j * n + i]).abs();
                     assert!(d <= 1e-12 * scale, "n {n} L[{i},{j}] off by {d:e}");
+                    let d = (portable[j * n + i] - theirs[j * n + i]).abs();
+                    assert!(d <= 1e-12 * scale, "n {n} portable L[{i},{j}] off by {d:e}");
                 }
             }
             for r in 1..=9 {
@@ -376,7 +599,7 @@ mod tests {
     #[test]
     fn cholesky_reports_the_failed_pivot() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        for (n, bad) in [(3, 1), (20, 17), (141, 100), (141, 140)] {
+        for (n, bad) in [(3, 1), (20, 17), (30, 0), (30, 29), (141, 100), (141, 140)] {
             let mut g = spd(&mut rng, n);
             g[bad * n + bad] = -1.0;
             assert_eq!(cholesky_lower(&mut g.clone(), n), Err(bad), "n {n}");
