@@ -216,6 +216,14 @@ fn assign_clean(src: &Csr, ncols: usize, w: &[f64]) -> Option<Result<Assignment,
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
+            let m = w.len();
+            if src.cols.len() == 16 * m && uniform_offsets(src.offsets, 16) {
+                // SAFETY: the CPU supports AVX-512F (checked above); every
+                // row has 16 entries at 16 k.
+                if let Some(a) = unsafe { assign_uniform16_avx512(src, ncols, w) } {
+                    return Some(Ok(a));
+                }
+            }
             // SAFETY: the CPU supports AVX-512F (checked above).
             return Some(unsafe { assign_clean_avx512(src, ncols, w) });
         }
@@ -385,6 +393,26 @@ fn assign_any(src: &Csr, w: &[f64]) -> Assignment {
     gs.done()
 }
 
+/// Odd lane multipliers of the 16-column hash (AVX-512 grouping passes).
+const LANE_K: [u32; 16] = [
+    0x9e37_79b1,
+    0x85eb_ca77,
+    0xc2b2_ae3d,
+    0x27d4_eb2f,
+    0x1656_67b1,
+    0xd3a2_646d,
+    0xfd70_46c5,
+    0xb55a_4f09,
+    0x8ebc_6af1,
+    0x7fe3_1d2b,
+    0x4cf5_ad43,
+    0xa24b_aed5,
+    0x68e3_1da5,
+    0x3c6e_f373,
+    0xe654_6b65,
+    0x5bd1_e995,
+];
+
 /// [`assign_clean_scalar`] with rows of 16 columns in one AVX-512
 /// register: checked (each lane below the next, the last below `ncols`),
 /// compared with the previous row and with the group's columns (kept as
@@ -398,24 +426,6 @@ fn assign_any(src: &Csr, w: &[f64]) -> Assignment {
 #[target_feature(enable = "avx512f")]
 unsafe fn assign_clean_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assignment, Unclean> {
     use std::arch::x86_64::*;
-    const LANE_K: [u32; 16] = [
-        0x9e37_79b1,
-        0x85eb_ca77,
-        0xc2b2_ae3d,
-        0x27d4_eb2f,
-        0x1656_67b1,
-        0xd3a2_646d,
-        0xfd70_46c5,
-        0xb55a_4f09,
-        0x8ebc_6af1,
-        0x7fe3_1d2b,
-        0x4cf5_ad43,
-        0xa24b_aed5,
-        0x68e3_1da5,
-        0x3c6e_f373,
-        0xe654_6b65,
-        0x5bd1_e995,
-    ];
     let m = src.offsets.len() - 1;
     let mut gs = Groups::new(m);
     // Each group's columns as one register when it has 16 (else all
@@ -477,6 +487,114 @@ unsafe fn assign_clean_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Result<Assi
         prev = (cs, id);
     }
     Ok(gs.done())
+}
+
+/// Whether row `k` starts at `len · k` for every `k` (one branch-free
+/// pass).
+fn uniform_offsets(offsets: &[usize], len: usize) -> bool {
+    offsets
+        .iter()
+        .enumerate()
+        .fold(0, |a, (k, &o)| a | (o ^ (len * k)))
+        == 0
+}
+
+/// [`assign_clean_avx512`] for rows of exactly 16 entries each (row `k`
+/// at `16 k`), in three short loops instead of one long one (each keeps
+/// its few values in registers; fused, the same work ran at about half
+/// the rate):
+/// 1. per row, its check (strictly increasing, below `ncols`) folded into
+///    one mask tested once at the end, and its hash as there;
+/// 2. per row, its group: the previous row's when the hash is
+///    the same, else the first group in the table with the same high hash
+///    half (no exact compare on the way, so no branch waits for one);
+/// 3. every grouped row compared with its group's first row, a mismatch
+///    only recorded.
+///
+/// The same groups in the same order as [`assign_clean_avx512`]. `None`
+/// when a row fails the check, two column sets shared a hash (1 in 2³²
+/// per pair) or a row has no weight (its check differs): the general
+/// pass then decides (and names any error).
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn assign_uniform16_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Option<Assignment> {
+    use std::arch::x86_64::*;
+    let m = w.len();
+    assert!(src.cols.len() == 16 * m && src.vals.len() == 16 * m);
+    if w.iter().fold(false, |a, &x| a | (x == 0.0)) {
+        return None;
+    }
+    let cp = src.cols.as_ptr();
+    // SAFETY (every load of row k below): row k's 16 columns are in
+    // `cols` (asserted above).
+    let row = |k: usize| unsafe { _mm512_loadu_si512(cp.add(16 * k).cast()) };
+    // SAFETY: 16 values.
+    let k1 = unsafe { _mm512_loadu_si512(LANE_K.as_ptr().cast()) };
+    let limit = _mm512_set1_epi32(ncols.min(u32::MAX as usize) as u32 as i32);
+    let mut hashes: Vec<u64> = Vec::with_capacity(m);
+    // Lanes that failed the check, over all rows.
+    let mut bad: u16 = 0;
+    for k in 0..m {
+        let v = row(k);
+        // Lane i < 15 against lane i + 1 (lane 15 against lane 0, masked
+        // off), every lane below ncols.
+        let next = _mm512_alignr_epi32::<1>(v, v);
+        bad |= !(_mm512_mask_cmplt_epu32_mask(0x7fff, v, next) | 0x8000);
+        bad |= !_mm512_cmplt_epu32_mask(v, limit);
+        let x = _mm512_reduce_add_epi32(_mm512_mullo_epi32(v, k1)) as u32;
+        hashes.push((u64::from(x) | (16 << 32)).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    }
+    if bad != 0 {
+        return None;
+    }
+    let mut table = Table::new();
+    let mut group = vec![0u32; m];
+    let mut count: Vec<u32> = Vec::new();
+    let mut first: Vec<u32> = Vec::new();
+    // (No hash is 0: it has the length 16 in its high half before the
+    // multiply by an odd constant.)
+    let (mut prev_h, mut prev_id) = (0u64, u32::MAX);
+    for (k, (&h, id_k)) in hashes.iter().zip(&mut group).enumerate() {
+        let id = if h == prev_h {
+            prev_id
+        } else {
+            let (id, new) = table.find_or_insert(h, |_| true);
+            if new {
+                first.push(k as u32);
+                count.push(0);
+            }
+            (prev_h, prev_id) = (h, id);
+            id
+        };
+        // SAFETY: every id is below count.len() (one count per id).
+        unsafe { *count.get_unchecked_mut(id as usize) += 1 };
+        *id_k = id;
+    }
+    // Lanes where a row differed from its group's first row.
+    let mut collided: u16 = 0;
+    for (k, &id) in group.iter().enumerate() {
+        // SAFETY: every id is below first.len(), every first row below m.
+        let f = unsafe { *first.get_unchecked(id as usize) } as usize;
+        collided |= _mm512_cmpneq_epi32_mask(row(k), row(f));
+    }
+    if collided != 0 {
+        return None;
+    }
+    let mut cols = Vec::with_capacity(16 * first.len());
+    for &f in &first {
+        cols.extend_from_slice(&src.cols[16 * f as usize..16 * f as usize + 16]);
+    }
+    let col_start = (0..=count.len()).map(|g| 16 * g).collect();
+    Some(Assignment {
+        group,
+        first,
+        count: count.into_iter().map(|c| c as usize).collect(),
+        cols,
+        col_start,
+    })
 }
 
 #[inline(always)]
@@ -585,8 +703,12 @@ fn single_row(g: &mut [f64], nf: usize, cs: &[u32], vs: &[f64], wk: f64, wv: &mu
 
 /// Adds the lower triangle of a group's block (`l × l`, row `t` holding
 /// entries `u ≥ t`) to `g`: entry `(cs[u], cs[t])` in column `cs[t]`.
+/// 16 columns: [`scatter16`].
 #[inline(always)]
 fn continue_scatter(g: &mut [f64], nf: usize, cs: &[u32], local: &[f64]) {
+    if let (Ok(cs), Some(local)) = (<&[u32; 16]>::try_from(cs), local.first_chunk::<256>()) {
+        return scatter16(g, nf, cs, local);
+    }
     let l = cs.len();
     // A group's columns increase: the last is the largest.
     let Some(&top) = cs.last() else { return };
@@ -600,9 +722,21 @@ fn continue_scatter(g: &mut [f64], nf: usize, cs: &[u32], local: &[f64]) {
     }
 }
 
-/// Members ahead whose values [`block16_avx512`] prefetches.
-#[cfg(target_arch = "x86_64")]
-const PREFETCH: usize = 16;
+/// [`continue_scatter`] of a 16-column group with constant loop bounds:
+/// the 136 updates unrolled into straight-line code (the 16 inner loops
+/// of lengths 16 … 1 each ended in a mispredicted branch).
+#[inline(always)]
+fn scatter16(g: &mut [f64], nf: usize, cs: &[u32; 16], local: &[f64; 256]) {
+    let top = cs[15] as usize;
+    assert!(cs.iter().all(|&c| c as usize <= top) && top < nf && g.len() >= nf * nf);
+    for t in 0..16 {
+        let col = cs[t] as usize * nf;
+        for u in t..16 {
+            // SAFETY: col + cs[u] < nf² (every column ≤ top < nf, above).
+            unsafe { *g.get_unchecked_mut(col + cs[u] as usize) += local[16 * t + u] };
+        }
+    }
+}
 
 /// [`block16`] in AVX-512 registers: the 24 accumulators (rows `t < 8`
 /// of the block as two vectors, rows `t ≥ 8` as one) stay in registers
@@ -611,6 +745,12 @@ const PREFETCH: usize = 16;
 /// values from memory (no shuffles on the multiply-add ports) and 24
 /// fused multiply-adds `v_t · (w_k v)`. The same operations in the same
 /// order as [`block16`] with `FMA`, so the same bits.
+///
+/// The values are not checked on the way: each `v_t` reaches the block's
+/// diagonal entry `Σ w_k v_t²` (weights positive), which is NaN or
+/// infinite whenever some `v_t` is, so only a group whose diagonal is not
+/// finite has its members' values summed as `Σ (v − v)` (a finite but
+/// huge value can overflow the diagonal; the sum tells them apart).
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
@@ -627,20 +767,12 @@ unsafe fn block16_avx512(
     let z = _mm512_setzero_pd();
     let mut lo = [[z; 2]; 8];
     let mut hi = [z; 8];
-    let mut bad = z;
     let base = wv.len();
     wv.reserve(16 * members.len());
     // SAFETY: `wv` has room for the members' 16 values each (reserved
     // above); every one is written before `set_len` below.
     let out = unsafe { wv.as_mut_ptr().add(base) };
     for (i, &k) in members.iter().enumerate() {
-        // The rows of a group lie anywhere in the energy: fetch a later
-        // member's values ahead (both cache lines; a no-op past the end).
-        if let Some(&ahead) = members.get(i + PREFETCH) {
-            let p = src.vals[src.offsets[ahead as usize]..].as_ptr();
-            _mm_prefetch::<_MM_HINT_T0>(p.cast());
-            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(15).cast());
-        }
         let k = k as usize;
         let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
             unreachable!("a group's rows have its length")
@@ -653,8 +785,6 @@ unsafe fn block16_avx512(
                 _mm512_loadu_pd(v.as_ptr().add(8)),
             )
         };
-        bad = _mm512_add_pd(bad, _mm512_sub_pd(v0, v0));
-        bad = _mm512_add_pd(bad, _mm512_sub_pd(v1, v1));
         let wk = _mm512_set1_pd(w[k]);
         let (s0, s1) = (_mm512_mul_pd(wk, v0), _mm512_mul_pd(wk, v1));
         // SAFETY: as above.
@@ -687,7 +817,13 @@ unsafe fn block16_avx512(
         // SAFETY: as above.
         unsafe { _mm512_storeu_pd(local[16 * (t + 8) + 8..].as_mut_ptr(), *a) };
     }
-    _mm512_reduce_add_pd(bad)
+    let diagonal = (0..16).fold(0.0, |a, t| a + (local[17 * t] - local[17 * t]));
+    if diagonal == 0.0 {
+        return 0.0;
+    }
+    members.iter().fold(0.0, |a, &k| {
+        src.row(k as usize).1.iter().fold(a, |a, &y| a + (y - y))
+    })
 }
 
 /// Whether two column sets are equal (branch-free over the entries; 16
@@ -916,4 +1052,62 @@ fn compact_rows(rows: &SparseRows, slot: &[u32]) -> (Vec<usize>, Vec<u32>, Vec<f
     }
     let (cols, vals) = idx.into_iter().unzip();
     (offsets, cols, vals)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two 16-column sets with the same hash (lanes 14 and 15 moved so
+    /// that their multipliers cancel mod 2³²) are not merged: the fast
+    /// pass sees the mismatch and declines, and the exact pass it falls
+    /// back to gives them two groups.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn hash_collisions_fall_back_to_the_exact_pass() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        // inv(K15) mod 2^32 by Newton's iteration (K15 odd).
+        let k15 = LANE_K[15];
+        let mut inv = k15;
+        for _ in 0..5 {
+            inv = inv.wrapping_mul(2u32.wrapping_sub(k15.wrapping_mul(inv)));
+        }
+        assert_eq!(k15.wrapping_mul(inv), 1);
+        let d15 = LANE_K[14].wrapping_neg().wrapping_mul(inv);
+        let a: Vec<u32> = (0..16).collect();
+        let mut b = a.clone();
+        b[14] += 1;
+        b[15] += d15;
+        assert!(b[15] > b[14] && b[15] < u32::MAX);
+        let cols: Vec<u32> = [a.clone(), b, a].concat();
+        let offsets: Vec<usize> = (0..=3).map(|k| 16 * k).collect();
+        let vals = vec![1.0; 48];
+        let src = Csr {
+            offsets: &offsets,
+            cols: &cols,
+            vals: &vals,
+        };
+        let w = [1.0; 3];
+        let ncols = u32::MAX as usize;
+        // SAFETY: the CPU supports AVX-512F (checked above).
+        assert!(unsafe { assign_uniform16_avx512(&src, ncols, &w) }.is_none());
+        let Some(Ok(exact)) = assign_clean(&src, ncols, &w) else {
+            panic!("the exact pass groups valid rows")
+        };
+        assert_eq!(exact.group, [0, 1, 0]);
+        assert_eq!(exact.count, [2, 1]);
+        // Two sets without a collision: the fast pass takes them.
+        let two: Vec<u32> = (0..32).collect();
+        let src = Csr {
+            offsets: &offsets[..3],
+            cols: &two,
+            vals: &vals[..32],
+        };
+        // SAFETY: as above.
+        let fast = unsafe { assign_uniform16_avx512(&src, ncols, &w[..2]) }.unwrap();
+        assert_eq!(fast.group, [0, 1]);
+        assert_eq!(fast.first, [0, 1]);
+    }
 }
