@@ -135,6 +135,8 @@ struct Assignment {
     /// Group `g`'s columns: `cols[col_start[g]..col_start[g + 1]]`.
     cols: Vec<u32>,
     col_start: Vec<usize>,
+    /// Every row has 16 entries, row `k` at `16 k`.
+    stride16: bool,
 }
 
 /// Why rows cannot be grouped as they are.
@@ -346,6 +348,7 @@ impl Groups {
             count: self.count,
             cols: self.cols,
             col_start: self.col_start,
+            stride16: false,
         }
     }
 }
@@ -594,6 +597,7 @@ unsafe fn assign_uniform16_avx512(src: &Csr, ncols: usize, w: &[f64]) -> Option<
         count: count.into_iter().map(|c| c as usize).collect(),
         cols,
         col_start,
+        stride16: true,
     })
 }
 
@@ -611,6 +615,7 @@ fn grouped_kernel<const FMA: bool>(
         count,
         cols,
         col_start,
+        stride16,
     } = assignment;
     let groups = first.len();
     let mut out = GroupedRows {
@@ -669,7 +674,8 @@ fn grouped_kernel<const FMA: bool>(
                 {
                     if std::arch::is_x86_feature_detected!("avx512f") {
                         // SAFETY: the CPU supports AVX-512F (checked above).
-                        bad += unsafe { block16_avx512(&mut local, members, src, w, wv) };
+                        bad +=
+                            unsafe { block16_avx512(&mut local, members, src, *stride16, w, wv) };
                         continue_scatter(g, nf, cs, &local);
                         continue;
                     }
@@ -760,10 +766,14 @@ unsafe fn block16_avx512(
     local: &mut [f64],
     members: &[u32],
     src: &Csr,
+    stride16: bool,
     w: &[f64],
     wv: &mut Vec<f64>,
 ) -> f64 {
     use std::arch::x86_64::*;
+    // Rows at 16 k: addressed without reading the offsets (one load
+    // less on each member's address chain).
+    assert!(!stride16 || src.vals.len() == 16 * w.len());
     let z = _mm512_setzero_pd();
     let mut lo = [[z; 2]; 8];
     let mut hi = [z; 8];
@@ -774,7 +784,12 @@ unsafe fn block16_avx512(
     let out = unsafe { wv.as_mut_ptr().add(base) };
     for (i, &k) in members.iter().enumerate() {
         let k = k as usize;
-        let Ok(v) = <&[f64; 16]>::try_from(src.row(k).1) else {
+        let row = if stride16 {
+            &src.vals[16 * k..16 * k + 16]
+        } else {
+            src.row(k).1
+        };
+        let Ok(v) = <&[f64; 16]>::try_from(row) else {
             unreachable!("a group's rows have its length")
         };
         // SAFETY: `v` holds 16 values, `dst` has room for 16.
