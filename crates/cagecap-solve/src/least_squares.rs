@@ -408,10 +408,14 @@ impl Factorization {
 
     fn build(&mut self, problem: &Problem, dense: bool, fresh: bool) -> Result<()> {
         let nf = self.free.len();
+        // (`Energy::row_weight` of every row, without a branch per row.)
         self.weights = problem
             .energies
             .iter()
-            .map(|e| (0..e.rows.nrows()).map(|k| e.row_weight(k)).collect())
+            .map(|e| match e.row_weights.is_empty() {
+                true => vec![e.weight; e.rows.nrows()],
+                false => e.row_weights.iter().map(|&g| e.weight * g).collect(),
+            })
             .collect();
         self.shape = problem
             .energies

@@ -140,7 +140,12 @@ impl SparseRows {
         if self.offsets.first() != Some(&0) {
             return Err(Error::Invalid("row offsets must start at 0".into()));
         }
-        if self.offsets.windows(2).any(|w| w[0] > w[1]) {
+        // (Branch-free over all offsets: it vectorizes.)
+        if self
+            .offsets
+            .windows(2)
+            .fold(false, |a, w| a | (w[0] > w[1]))
+        {
             return Err(Error::Invalid("row offsets must be non-decreasing".into()));
         }
         let nnz = *self.offsets.last().unwrap();
