@@ -22,21 +22,7 @@ fn mesh() -> Option<TriMesh> {
 /// Displaced face centroids, the rule shared with the Python peers.
 fn queries(m: &TriMesh) -> Vec<[f64; 3]> {
     let diag = cagecap_geom::geometry::bounding_box_diagonal(m.positions());
-    (0..m.face_count())
-        .map(|f| {
-            let [a, b, c] = m.face_corners(f);
-            let e1 = [0, 1, 2].map(|k| b[k] - a[k]);
-            let e2 = [0, 1, 2].map(|k| c[k] - a[k]);
-            let n = [
-                e1[1] * e2[2] - e1[2] * e2[1],
-                e1[2] * e2[0] - e1[0] * e2[2],
-                e1[0] * e2[1] - e1[1] * e2[0],
-            ];
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-300);
-            let s = 0.02 * diag * ((f % 5) as f64 - 2.0) / 2.0;
-            [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0 + s * n[k] / len)
-        })
-        .collect()
+    cagecap_testkit::displaced_centroids(m.positions(), m.triangles(), diag)
 }
 
 fn spatial(c: &mut Criterion) {

@@ -136,25 +136,10 @@ out({"d": d.ravel(), "i": i.ravel()})
     assert!(index_differs < sd.len() / 100);
 }
 
-/// The benchmark's queries: face centroids moved along the unit face normal
-/// by `0.02 · diag · ((f mod 5) − 2) / 2` (benches/spatial.rs).
+/// The benchmark's queries (benches/spatial.rs): displaced face centroids.
 fn displaced_centroids(mesh: &cagecap_geom::TriMesh) -> Vec<[f64; 3]> {
     let diag = cagecap_geom::geometry::bounding_box_diagonal(mesh.positions());
-    (0..mesh.face_count())
-        .map(|f| {
-            let [a, b, c] = mesh.face_corners(f);
-            let e1 = [0, 1, 2].map(|k| b[k] - a[k]);
-            let e2 = [0, 1, 2].map(|k| c[k] - a[k]);
-            let n = [
-                e1[1] * e2[2] - e1[2] * e2[1],
-                e1[2] * e2[0] - e1[0] * e2[2],
-                e1[0] * e2[1] - e1[1] * e2[0],
-            ];
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-300);
-            let s = 0.02 * diag * ((f % 5) as f64 - 2.0) / 2.0;
-            [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0 + s * n[k] / len)
-        })
-        .collect()
+    cagecap_testkit::displaced_centroids(mesh.positions(), mesh.triangles(), diag)
 }
 
 /// On real meshes (crane frame 0, horse-gallop frame 1), `knn_many` with

@@ -199,3 +199,32 @@ fn hash(s: &str) -> u64 {
 pub fn mesh_json(positions: &[[f64; 3]], triangles: &[[u32; 3]]) -> Value {
     json!({ "V": positions, "F": triangles })
 }
+
+/// The spatial benchmarks' queries, the rule the Python peers share
+/// (`xtask/peers/_spatial_queries.py`): each face's centroid moved along
+/// its unit normal by `0.02 · diag · ((f mod 5) − 2) / 2`, with `diag` the
+/// mesh's bounding-box diagonal, so the queries lie on five layers from
+/// −2 % to +2 % of the diagonal around the surface.
+pub fn displaced_centroids(
+    positions: &[[f64; 3]],
+    triangles: &[[u32; 3]],
+    diag: f64,
+) -> Vec<[f64; 3]> {
+    triangles
+        .iter()
+        .enumerate()
+        .map(|(f, t)| {
+            let [a, b, c] = t.map(|i| positions[i as usize]);
+            let e1 = [0, 1, 2].map(|k| b[k] - a[k]);
+            let e2 = [0, 1, 2].map(|k| c[k] - a[k]);
+            let n = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-300);
+            let s = 0.02 * diag * ((f % 5) as f64 - 2.0) / 2.0;
+            [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0 + s * n[k] / len)
+        })
+        .collect()
+}
