@@ -29,6 +29,7 @@
 //! k smallest `(distance, index)` pairs whatever the tree, the query order,
 //! the instruction set or the thread count.
 
+use crate::isa::Isa;
 use crate::{Error, Result};
 use rayon::prelude::*;
 
@@ -680,37 +681,6 @@ const STACK: usize = 64;
 /// Points per group of the leaf scan (one AVX-512 register of `f64`).
 const LANES: usize = 8;
 
-/// The instruction set the search is compiled for. Every path evaluates
-/// the same floating-point expressions and the same exact selection, so
-/// the results are identical; only the code the compiler emits differs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Isa {
-    /// Plain code for the baseline target.
-    Portable,
-    /// The same code compiled with AVX2 enabled.
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    /// The same code compiled with AVX-512F enabled.
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-}
-
-impl Isa {
-    /// The widest instruction set this CPU has.
-    fn detect() -> Isa {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return Isa::Avx512;
-            }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                return Isa::Avx2;
-            }
-        }
-        Isa::Portable
-    }
-}
-
 /// Queries searched one after another by one task of
 /// [`KdTree::knn_many`], each bounded by its predecessor's neighbours.
 const CHAIN: usize = 256;
@@ -790,16 +760,7 @@ mod tests {
     /// sides of the register list's 16.
     #[test]
     fn every_instruction_set_matches_brute_force() {
-        let mut isas = vec![Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                isas.push(Isa::Avx2);
-            }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                isas.push(Isa::Avx512);
-            }
-        }
+        let isas = Isa::available();
         let mut lattice = Vec::new();
         for i in 0..12 {
             for j in 0..9 {

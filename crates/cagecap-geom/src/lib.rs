@@ -16,6 +16,7 @@ pub mod bvh;
 mod error;
 pub mod geometry;
 pub mod io;
+pub mod isa;
 pub mod isosurface;
 pub mod knn;
 pub mod laplacian;

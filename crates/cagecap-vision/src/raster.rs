@@ -15,6 +15,7 @@
 use crate::camera::Camera;
 use crate::mask::{Mask, floor_i64};
 use cagecap_geom::TriMesh;
+use cagecap_geom::isa::Isa;
 use rayon::prelude::*;
 
 /// Face id of a pixel that shows no triangle.
@@ -316,40 +317,10 @@ fn cover(
     }
 }
 
-/// Instruction sets the band kernels are compiled for. The kernels are the
-/// same plain loops in each (exact integer edge tests, IEEE `f64`/`f32`
-/// arithmetic without contraction), so every one gives the same pixels.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Isa {
-    Portable,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-}
-
-impl Isa {
-    /// The widest instruction set this CPU has (runtime detection).
-    fn detect() -> Isa {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512bw")
-                && is_x86_feature_detected!("avx512dq")
-                && is_x86_feature_detected!("avx512vl")
-            {
-                return Isa::Avx512;
-            }
-            if is_x86_feature_detected!("avx2") {
-                return Isa::Avx2;
-            }
-        }
-        Isa::Portable
-    }
-}
-
 /// `fn $name(isa, args…)`: `$imp(args…)` compiled for each [`Isa`] and
-/// dispatched on `isa`.
+/// dispatched on `isa`. The band kernels are the same plain loops in each
+/// set (exact integer edge tests, IEEE `f64`/`f32` arithmetic without
+/// contraction), so every one gives the same pixels.
 macro_rules! multiversion {
     ($name:ident => $imp:ident($($arg:ident: $ty:ty),* $(,)?)) => {
         fn $name(isa: Isa, $($arg: $ty),*) {
@@ -1974,16 +1945,7 @@ mod tests {
     #[test]
     fn every_instruction_set_gives_the_same_pixels() {
         let (m, c) = busy_scene();
-        let mut isas = vec![Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") {
-                isas.push(Isa::Avx2);
-            }
-            if Isa::detect() == Isa::Avx512 {
-                isas.push(Isa::Avx512);
-            }
-        }
+        let isas = Isa::available();
         let mut want = Raster::default();
         render(Isa::Portable, &m, &c, &mut want, true);
         assert!(want.face.iter().filter(|&&f| f != NO_FACE).count() > 5000);

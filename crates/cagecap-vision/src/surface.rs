@@ -11,6 +11,7 @@ use crate::carve::{MaskTable, Views, VoxelGrid};
 use crate::mask::Mask;
 use crate::{Error, Result};
 use cagecap_geom::TriMesh;
+use cagecap_geom::isa::Isa;
 use cagecap_geom::isosurface::extract_boundary;
 use rayon::prelude::*;
 
@@ -1356,36 +1357,6 @@ impl Projection<'_> {
     }
 }
 
-/// The instruction sets the projection kernels are compiled for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Isa {
-    Portable,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    /// AVX-512F and AVX2: the projection of rigs of up to eight pinhole
-    /// views in [`chunk_avx512`], everything else as [`Isa::Avx2`].
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-}
-
-impl Isa {
-    /// AVX-512 or AVX2 when this CPU has it (runtime detection), else
-    /// portable code.
-    fn detect() -> Isa {
-        #[cfg(target_arch = "x86_64")]
-        {
-            let avx2 = is_x86_feature_detected!("avx2");
-            if avx2 && is_x86_feature_detected!("avx512f") {
-                return Isa::Avx512;
-            }
-            if avx2 {
-                return Isa::Avx2;
-            }
-        }
-        Isa::Portable
-    }
-}
-
 /// A vertex position padded to four `f64` (the last one 0), one AVX2
 /// register, so the smoothing reads a neighbour with one load.
 type Padded = [f64; 4];
@@ -1714,21 +1685,6 @@ mod tests {
     use crate::mask::pixel_of;
     use std::collections::HashMap;
 
-    /// The instruction sets this CPU can run the kernels in.
-    fn isas() -> Vec<Isa> {
-        let mut v = vec![Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") {
-                v.push(Isa::Avx2);
-            }
-            if Isa::detect() == Isa::Avx512 {
-                v.push(Isa::Avx512);
-            }
-        }
-        v
-    }
-
     fn decide(
         isa: Isa,
         g: &ViewLanes,
@@ -1810,7 +1766,7 @@ mod tests {
             // Lanes left out by `ok` are never decided.
             let ok = if c % 7 == 3 { 0b1011 } else { 0b1111 };
             let expect = decide(Isa::Portable, &g, &rect, ok, &codes);
-            for isa in isas() {
+            for isa in Isa::available() {
                 assert_eq!(decide(isa, &g, &rect, ok, &codes), expect, "{isa:?}");
             }
             let (full, empty) = expect;
@@ -1859,7 +1815,7 @@ mod tests {
             }
             let t = 2.0 * next() - 1.0;
             let (word, bit, ok) = sample(Isa::Portable, &g, t);
-            for isa in isas() {
+            for isa in Isa::available() {
                 let (w2, b2, ok2) = sample(isa, &g, t);
                 assert_eq!(ok2, ok, "{isa:?}");
                 for l in (0..LANES).filter(|l| ok >> l & 1 == 1) {
@@ -1922,7 +1878,7 @@ mod tests {
             .filter(|(a, b)| a != b)
             .count();
         assert!(moved > raw.vertex_count() / 2, "{moved}");
-        for isa in isas() {
+        for isa in Isa::available() {
             let got = smoothing_for(isa, &raw, &cams, &masks, grid.spacing, &opts).unwrap();
             let same = got
                 .positions()
@@ -1987,7 +1943,7 @@ mod tests {
                     .filter(|(a, b)| a != b)
                     .count();
                 assert!(moved > raw.vertex_count() / 2, "{moved}");
-                for isa in isas() {
+                for isa in Isa::available() {
                     let same = run(isa)
                         .positions()
                         .iter()
