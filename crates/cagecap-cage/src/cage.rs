@@ -710,13 +710,8 @@ pub(crate) mod tests {
     /// then and the crossing tests otherwise.
     #[test]
     fn corner_plane_short_cut_agrees_with_crossing_tests() {
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let mut rng = cagecap_testkit::Lcg::new(0x9e37_79b9_7f4a_7c15);
+        let mut rnd = || rng.unit() * 2.0 - 1.0;
         // Whether the free corners of `q` (shared corner `s`) lie strictly
         // on one side of the plane of `p`.
         let one_side = |p: &[DVec3; 3], q: &[DVec3; 3], s: DVec3| {

@@ -1127,12 +1127,9 @@ mod tests {
 
     fn random_weights(rows: usize, cols: usize) -> DenseWeights {
         let mut d = DenseWeights::zeros(rows, cols);
-        let mut s = 12345u64;
+        let mut rng = cagecap_testkit::Lcg::new(12345);
         for v in d.values.iter_mut() {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            *v = ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.3;
+            *v = rng.unit() - 0.3;
         }
         d
     }

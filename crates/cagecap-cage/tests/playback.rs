@@ -31,13 +31,8 @@ fn playback_precision_on_mvc_weights() {
     let (cage, _) = Cage::new(TriMesh::new(rest.clone(), faces).unwrap()).unwrap();
     // Points along deterministic directions, at 0.05–0.85 of the cage's
     // radius there.
-    let mut s = 7u64;
-    let mut next = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = cagecap_testkit::Lcg::new(7);
+    let mut next = || rng.unit();
     let pts: Vec<[f64; 3]> = (0..4000)
         .map(|_| {
             let (a, b, t) = (next() * std::f64::consts::TAU, next() * 2.0 - 1.0, next());

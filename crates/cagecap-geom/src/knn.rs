@@ -769,13 +769,8 @@ mod tests {
                 }
             }
         }
-        let mut state = 7u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = cagecap_testkit::Lcg::new(7);
+        let mut next = || rng.unit();
         let scattered: Vec<[f64; 3]> = (0..900).map(|_| [next(), next(), next()]).collect();
         // 200 copies of one point: a single leaf larger than LEAF_SIZE,
         // whose scan runs over several groups.

@@ -186,13 +186,8 @@ fn degenerate_triangles_give_finite_matrices() {
 fn large_non_manifold_mesh_any_thread_count() {
     // 3 000 vertices (three column ranges from 3 threads on), 9 000 random
     // faces: sides in up to many faces, repeated and degenerate faces.
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
-    let mut next = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        state >> 33
-    };
+    let mut rng = cagecap_testkit::Lcg::new(0x9e37_79b9_7f4a_7c15);
+    let mut next = move || rng.next_u64() >> 33;
     let n = 3000u64;
     let positions: Vec<[f64; 3]> = (0..n)
         .map(|_| [0, 1, 2].map(|_| (next() % 1000) as f64 / 997.0))

@@ -228,3 +228,30 @@ pub fn displaced_centroids(
         })
         .collect()
 }
+
+/// The deterministic pseudo-random numbers the tests share: Knuth's MMIX
+/// linear congruential generator `s ← 6364136223846793005 s +
+/// 1442695040888963407 (mod 2⁶⁴)`, seeded with any `u64`.
+#[derive(Debug, Clone)]
+pub struct Lcg(u64);
+
+impl Lcg {
+    /// A generator whose first step starts from `seed`.
+    pub fn new(seed: u64) -> Self {
+        Lcg(seed)
+    }
+
+    /// The next state (all 64 bits; the high ones are the better mixed).
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        self.0
+    }
+
+    /// The next state's top 53 bits as a uniform `f64` in `[0, 1)`.
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}

@@ -816,12 +816,10 @@ mod tests {
         // A pseudo-random mask: every answer must be consistent with the truth.
         let (w, h) = (23u32, 17u32);
         let mut m = Mask::new(w, h);
-        let mut s = 12345u64;
+        let mut rng = cagecap_testkit::Lcg::new(12345);
         for y in 0..h {
             for x in 0..w {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
+                let s = rng.next_u64();
                 m.set(
                     x,
                     y,
@@ -852,14 +850,12 @@ mod tests {
 
     #[test]
     fn packed_masks_and_tile_flags_match_the_pixels() {
-        let mut s = 777u64;
+        let mut rng = cagecap_testkit::Lcg::new(777);
         for (w, h) in [(1u32, 1u32), (7, 5), (64, 4), (70, 9), (131, 6), (200, 3)] {
             let mut m = Mask::new(w, h);
             for y in 0..h {
                 for x in 0..w {
-                    s = s
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
+                    let s = rng.next_u64();
                     // Dense and sparse bands, so full and empty tiles occur.
                     let p = if x % 40 < 20 { 9 } else { 2 };
                     m.data[(y * w + x) as usize] = if (s >> 33) % p != 0 {

@@ -389,7 +389,7 @@ mod tests {
 
     #[test]
     fn floor_i64_is_the_saturating_floor() {
-        let mut s = 5u64;
+        let mut rng = cagecap_testkit::Lcg::new(5);
         let mut xs = vec![
             0.0,
             -0.0,
@@ -408,9 +408,7 @@ mod tests {
             f64::NEG_INFINITY,
         ];
         for _ in 0..20_000 {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            let s = rng.next_u64();
             let m = (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
             xs.push(m * 10f64.powi((s % 40) as i32 - 10));
         }

@@ -1712,12 +1712,10 @@ mod tests {
         // Blobs and noise on an image whose size is not a multiple of 4.
         let (w, h) = (61u32, 47u32);
         let mut m = Mask::new(w, h);
-        let mut s = 99u64;
+        let mut rng = cagecap_testkit::Lcg::new(99);
         for y in 0..h {
             for x in 0..w {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
+                let s = rng.next_u64();
                 let (dx, dy) = (x as f64 - 25.0, y as f64 - 22.0);
                 let blob = dx * dx + dy * dy < 300.0 || (x > 48 && y < 10);
                 m.set(x, y, blob != ((s >> 33) % 97 == 0));
@@ -1790,13 +1788,8 @@ mod tests {
 
     #[test]
     fn sample_kernels_agree_on_every_lane() {
-        let mut s = 3u64;
-        let mut next = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = cagecap_testkit::Lcg::new(3);
+        let mut next = || rng.unit();
         for _ in 0..20_000 {
             let mut g = LineLanes::EMPTY;
             g.len = LANES;
@@ -1958,7 +1951,7 @@ mod tests {
     #[test]
     fn polygonize_gives_watertight_midpoint_surfaces() {
         use cagecap_geom::topology::Topology;
-        let mut s = 7u64;
+        let mut rng = cagecap_testkit::Lcg::new(7);
         for (dims, fill) in [
             ([13, 11, 9], 2u64),
             ([70, 6, 5], 3),
@@ -1970,9 +1963,7 @@ mod tests {
             for k in 1..nz - 1 {
                 for j in 1..ny - 1 {
                     for i in 1..nx - 1 {
-                        s = s
-                            .wrapping_mul(6364136223846793005)
-                            .wrapping_add(1442695040888963407);
+                        let s = rng.next_u64();
                         occupied[i + nx * (j + ny * k)] = (s >> 33) % (fill + 1) != 0;
                     }
                 }
